@@ -1,0 +1,434 @@
+"""Rational Polynomial Camera (RPC00B) model: projection, localization, fitting, file I/O.
+
+Pixel convention (the same as GDAL's RPC transformer): image coordinates are ``(col, row)``
+floats with ``(0, 0)`` at the **top-left corner** of the top-left pixel, so the centre of the
+array element ``img[r, c]`` is at ``(c + 0.5, r + 0.5)``.  The RPC00B polynomials themselves
+use the centre-of-pixel convention (``SAMP_OFF``/``LINE_OFF`` address pixel centres), so
+:meth:`RPCModel.projection` adds half a pixel to the polynomial output and
+:meth:`RPCModel.localization` removes it — exactly what GDAL does (``gdal_rpc.cpp``).
+
+Ground coordinates are WGS84 ``lon, lat`` in degrees and ``alt`` in metres above the
+ellipsoid.  Everything broadcasts over numpy arrays of any shape.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from stockvol._typing import NDArrayf
+
+log = logging.getLogger(__name__)
+
+#: Pixel offset between the RPC00B (pixel-centre) convention and stockvol/GDAL (pixel-corner).
+HALF_PIXEL = 0.5
+
+_SCALAR_KEYS = (
+    "LINE_OFF",
+    "SAMP_OFF",
+    "LAT_OFF",
+    "LONG_OFF",
+    "HEIGHT_OFF",
+    "LINE_SCALE",
+    "SAMP_SCALE",
+    "LAT_SCALE",
+    "LONG_SCALE",
+    "HEIGHT_SCALE",
+)
+_COEF_KEYS = ("LINE_NUM_COEFF", "LINE_DEN_COEFF", "SAMP_NUM_COEFF", "SAMP_DEN_COEFF")
+_UNITS = {"LINE": "pixels", "SAMP": "pixels", "LAT": "degrees", "LONG": "degrees", "HEIGHT": "meters"}
+
+
+class RPCError(ValueError):
+    """Raised for a missing, malformed or degenerate RPC; the message names the source."""
+
+
+def _monomials(x: NDArrayf, y: NDArrayf, z: NDArrayf) -> NDArrayf:
+    """The 20 RPC00B monomials of normalised ``x = lon``, ``y = lat``, ``z = alt``.
+
+    :returns: array of shape ``(20,) + broadcast shape``, in the RPC00B term order.
+    """
+    x, y, z = np.broadcast_arrays(x, y, z)
+    one = np.ones_like(x)
+    return np.stack(
+        [
+            one, x, y, z,
+            x * y, x * z, y * z, x * x, y * y, z * z,
+            x * y * z, x**3, x * y * y, x * z * z, x * x * y,
+            y**3, y * z * z, x * x * z, y * y * z, z**3,
+        ]
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class RPCModel:
+    """An RPC00B camera.  Offsets and scales in pixels, degrees and metres.
+
+    Coefficient arrays have shape ``(20,)`` in the RPC00B term order; the ``row`` polynomials
+    are the file's ``LINE_*`` and the ``col`` ones its ``SAMP_*``.
+    """
+
+    row_num: NDArrayf
+    row_den: NDArrayf
+    col_num: NDArrayf
+    col_den: NDArrayf
+    row_off: float
+    col_off: float
+    lat_off: float
+    lon_off: float
+    alt_off: float
+    row_scale: float
+    col_scale: float
+    lat_scale: float
+    lon_scale: float
+    alt_scale: float
+    source: str = field(default="<memory>", compare=False)
+
+    def __post_init__(self) -> None:
+        for name in ("row_num", "row_den", "col_num", "col_den"):
+            arr = np.asarray(getattr(self, name), dtype=np.float64).reshape(-1)
+            if arr.shape != (20,):
+                raise RPCError(f"{self.source}: {name} has {arr.size} coefficients, expected 20")
+            if not np.all(np.isfinite(arr)):
+                raise RPCError(f"{self.source}: {name} contains NaN or infinite coefficients")
+            object.__setattr__(self, name, arr)
+        for name in ("row_off", "col_off", "lat_off", "lon_off", "alt_off"):
+            value = float(getattr(self, name))
+            if not math.isfinite(value):
+                raise RPCError(f"{self.source}: {name} is not finite ({value})")
+            object.__setattr__(self, name, value)
+        for name in ("row_scale", "col_scale", "lat_scale", "lon_scale", "alt_scale"):
+            value = float(getattr(self, name))
+            if not math.isfinite(value) or value == 0.0:
+                raise RPCError(f"{self.source}: {name} must be finite and non-zero, got {value}")
+            object.__setattr__(self, name, value)
+        if self.row_den[0] == 0.0 and not np.any(self.row_den):
+            raise RPCError(f"{self.source}: LINE_DEN_COEFF are all zero")
+        if self.col_den[0] == 0.0 and not np.any(self.col_den):
+            raise RPCError(f"{self.source}: SAMP_DEN_COEFF are all zero")
+
+    # ------------------------------------------------------------------ model
+    def _normalise(self, lon: NDArrayf, lat: NDArrayf, alt: NDArrayf) -> tuple[NDArrayf, NDArrayf, NDArrayf]:
+        x = (np.asarray(lon, dtype=np.float64) - self.lon_off) / self.lon_scale
+        y = (np.asarray(lat, dtype=np.float64) - self.lat_off) / self.lat_scale
+        z = (np.asarray(alt, dtype=np.float64) - self.alt_off) / self.alt_scale
+        return x, y, z
+
+    def projection(self, lon: NDArrayf, lat: NDArrayf, alt: NDArrayf) -> tuple[NDArrayf, NDArrayf]:
+        """Project ground points to the image.
+
+        :param lon: longitude, degrees (WGS84).
+        :param lat: latitude, degrees (WGS84).
+        :param alt: height above the WGS84 ellipsoid, metres.
+        :returns: ``(col, row)`` in pixels, (0, 0) = top-left corner of the top-left pixel.
+
+        >>> rpc = RPCModel.identity_like()
+        >>> [round(float(v), 6) for v in rpc.projection(0.001, 0.002, 0.0)]
+        [1.5, 2.5]
+        """
+        x, y, z = self._normalise(lon, lat, alt)
+        mono = _monomials(x, y, z)
+        col_n = np.tensordot(self.col_num, mono, axes=1) / np.tensordot(self.col_den, mono, axes=1)
+        row_n = np.tensordot(self.row_num, mono, axes=1) / np.tensordot(self.row_den, mono, axes=1)
+        col = col_n * self.col_scale + self.col_off + HALF_PIXEL
+        row = row_n * self.row_scale + self.row_off + HALF_PIXEL
+        return col, row
+
+    def _projection_jacobian(
+        self, lon: NDArrayf, lat: NDArrayf, alt: NDArrayf, step_deg: float = 1e-7
+    ) -> tuple[NDArrayf, NDArrayf, NDArrayf, NDArrayf]:
+        """Central-difference partials d(col,row)/d(lon,lat), pixels per degree."""
+        c1, r1 = self.projection(lon + step_deg, lat, alt)
+        c0, r0 = self.projection(lon - step_deg, lat, alt)
+        c3, r3 = self.projection(lon, lat + step_deg, alt)
+        c2, r2 = self.projection(lon, lat - step_deg, alt)
+        h = 2.0 * step_deg
+        return (c1 - c0) / h, (c3 - c2) / h, (r1 - r0) / h, (r3 - r2) / h
+
+    def localization(
+        self, col: NDArrayf, row: NDArrayf, alt: NDArrayf, tol_px: float = 1e-7, max_iter: int = 30
+    ) -> tuple[NDArrayf, NDArrayf]:
+        """Inverse of :meth:`projection` at a given height (Newton iterations).
+
+        :param col: column, pixels (top-left-corner convention).
+        :param row: row, pixels.
+        :param alt: height above the WGS84 ellipsoid, metres.
+        :param tol_px: stop when every point reprojects within this many pixels.
+        :returns: ``(lon, lat)`` in degrees, reprojecting to ``(col, row)`` within ``tol_px``.
+
+        >>> rpc = RPCModel.identity_like()
+        >>> [round(float(v), 9) for v in rpc.localization(1.5, 2.5, 0.0)]
+        [0.001, 0.002]
+        """
+        col, row, alt = np.broadcast_arrays(
+            np.asarray(col, dtype=np.float64), np.asarray(row, dtype=np.float64), np.asarray(alt, dtype=np.float64)
+        )
+        # Initial guess: the affine part of the inverse at the scene centre.
+        lon = np.full(col.shape, self.lon_off, dtype=np.float64)
+        lat = np.full(col.shape, self.lat_off, dtype=np.float64)
+        for _ in range(max_iter):
+            c, r = self.projection(lon, lat, alt)
+            dc, dr = col - c, row - r
+            if np.all(np.abs(dc) < tol_px) and np.all(np.abs(dr) < tol_px):
+                break
+            a, b, cc, d = self._projection_jacobian(lon, lat, alt)
+            det = a * d - b * cc
+            lon = lon + (d * dc - b * dr) / det
+            lat = lat + (-cc * dc + a * dr) / det
+        else:
+            err = float(np.max(np.hypot(*(np.subtract(self.projection(lon, lat, alt), (col, row))))))
+            if err > 1e-3:
+                log.warning("%s: localization did not converge (max error %.3g px)", self.source, err)
+        return lon, lat
+
+    # ------------------------------------------------------------- utilities
+    @classmethod
+    def identity_like(cls) -> RPCModel:
+        """A trivial RPC: col = 1000 * lon - 0.5 ... used in doctests (1 px = 1 mdeg)."""
+        num_c = np.zeros(20)
+        num_c[1] = 1.0
+        num_r = np.zeros(20)
+        num_r[2] = 1.0
+        den = np.zeros(20)
+        den[0] = 1.0
+        return cls(num_r, den, num_c, den.copy(), 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.001, 0.001, 1.0)
+
+    def to_dict(self) -> dict[str, float | list[float]]:
+        """RPC00B key -> value (coefficient keys hold lists of 20)."""
+        return {
+            "LINE_OFF": self.row_off,
+            "SAMP_OFF": self.col_off,
+            "LAT_OFF": self.lat_off,
+            "LONG_OFF": self.lon_off,
+            "HEIGHT_OFF": self.alt_off,
+            "LINE_SCALE": self.row_scale,
+            "SAMP_SCALE": self.col_scale,
+            "LAT_SCALE": self.lat_scale,
+            "LONG_SCALE": self.lon_scale,
+            "HEIGHT_SCALE": self.alt_scale,
+            "LINE_NUM_COEFF": self.row_num.tolist(),
+            "LINE_DEN_COEFF": self.row_den.tolist(),
+            "SAMP_NUM_COEFF": self.col_num.tolist(),
+            "SAMP_DEN_COEFF": self.col_den.tolist(),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, object], source: str = "<dict>") -> RPCModel:
+        """Build from RPC00B keys (as :meth:`to_dict`, or GDAL's RPC metadata domain).
+
+        Coefficients may be lists of 20 numbers or whitespace-separated strings.
+        """
+        upper = {str(k).upper(): v for k, v in d.items()}
+        missing = [k for k in _SCALAR_KEYS + _COEF_KEYS if k not in upper]
+        if missing:
+            raise RPCError(f"{source}: missing RPC keys {', '.join(missing)}")
+
+        def num(key: str) -> float:
+            try:
+                return float(str(upper[key]).split()[0])
+            except (ValueError, IndexError) as exc:
+                raise RPCError(f"{source}: {key} is not a number ({upper[key]!r})") from exc
+
+        def coefs(key: str) -> NDArrayf:
+            val = upper[key]
+            items = val.split() if isinstance(val, str) else list(val)  # type: ignore[call-overload]
+            try:
+                return np.array([float(v) for v in items], dtype=np.float64)
+            except ValueError as exc:
+                raise RPCError(f"{source}: {key} holds a non-number") from exc
+
+        return cls(
+            row_num=coefs("LINE_NUM_COEFF"),
+            row_den=coefs("LINE_DEN_COEFF"),
+            col_num=coefs("SAMP_NUM_COEFF"),
+            col_den=coefs("SAMP_DEN_COEFF"),
+            row_off=num("LINE_OFF"),
+            col_off=num("SAMP_OFF"),
+            lat_off=num("LAT_OFF"),
+            lon_off=num("LONG_OFF"),
+            alt_off=num("HEIGHT_OFF"),
+            row_scale=num("LINE_SCALE"),
+            col_scale=num("SAMP_SCALE"),
+            lat_scale=num("LAT_SCALE"),
+            lon_scale=num("LONG_SCALE"),
+            alt_scale=num("HEIGHT_SCALE"),
+            source=source,
+        )
+
+    def to_gdal_dict(self) -> dict[str, str]:
+        """The GDAL ``RPC`` metadata domain (strings), e.g. for rasterio's ``RPC(**...)``."""
+        out: dict[str, str] = {}
+        for key, val in self.to_dict().items():
+            out[key] = " ".join(repr(v) for v in val) if isinstance(val, list) else repr(val)
+        return out
+
+    def to_text(self) -> str:
+        """The ``.rpc`` / ``_RPC.TXT`` key: value text (RPC00B), full float precision."""
+        lines = []
+        d = self.to_dict()
+        for key in _SCALAR_KEYS:
+            unit = _UNITS[key.split("_")[0]]
+            lines.append(f"{key}: {float(d[key])!r} {unit}")  # type: ignore[arg-type]
+        for key in _COEF_KEYS:
+            for i, v in enumerate(d[key], start=1):  # type: ignore[arg-type]
+                lines.append(f"{key}_{i}: {float(v)!r}")
+        return "\n".join(lines) + "\n"
+
+    @classmethod
+    def from_text(cls, text: str, source: str = "<text>") -> RPCModel:
+        """Parse ``.rpc`` / ``_RPC.TXT`` (``KEY: value [unit]``) or ``.RPB`` (``key = value;``) text."""
+        d: dict[str, object] = {}
+        coef: dict[str, dict[int, float]] = {k: {} for k in _COEF_KEYS}
+        if "=" in text and "BEGIN_GROUP" in text.upper():
+            return cls._from_rpb(text, source)
+        for lineno, raw in enumerate(text.splitlines(), start=1):
+            line = raw.strip()
+            if not line:
+                continue
+            if ":" not in line:
+                raise RPCError(f"{source}: line {lineno} is not 'KEY: value' ({line[:40]!r})")
+            key, _, rest = line.partition(":")
+            key = key.strip().upper()
+            tokens = rest.split()
+            if not tokens:
+                raise RPCError(f"{source}: line {lineno}: {key} has no value")
+            for ck in _COEF_KEYS:
+                if key.startswith(ck + "_"):
+                    try:
+                        coef[ck][int(key[len(ck) + 1 :])] = float(tokens[0])
+                    except ValueError as exc:
+                        raise RPCError(f"{source}: line {lineno}: {key} is not a number") from exc
+                    break
+            else:
+                d[key] = tokens[0]
+        for ck, items in coef.items():
+            if items:
+                if sorted(items) != list(range(1, 21)):
+                    raise RPCError(f"{source}: {ck} must have terms 1..20, found {len(items)}")
+                d[ck] = [items[i] for i in range(1, 21)]
+        return cls.from_dict(d, source=source)
+
+    @classmethod
+    def _from_rpb(cls, text: str, source: str) -> RPCModel:
+        names = {
+            "lineOffset": "LINE_OFF", "sampOffset": "SAMP_OFF", "latOffset": "LAT_OFF",
+            "longOffset": "LONG_OFF", "heightOffset": "HEIGHT_OFF", "lineScale": "LINE_SCALE",
+            "sampScale": "SAMP_SCALE", "latScale": "LAT_SCALE", "longScale": "LONG_SCALE",
+            "heightScale": "HEIGHT_SCALE", "lineNumCoef": "LINE_NUM_COEFF", "lineDenCoef": "LINE_DEN_COEFF",
+            "sampNumCoef": "SAMP_NUM_COEFF", "sampDenCoef": "SAMP_DEN_COEFF",
+        }  # fmt: skip
+        d: dict[str, object] = {}
+        flat = text.replace("\n", " ")
+        for rpb_key, key in names.items():
+            idx = flat.find(rpb_key + " ")
+            if idx < 0:
+                idx = flat.find(rpb_key + "=")
+            if idx < 0:
+                continue
+            value = flat[flat.index("=", idx) + 1 : flat.index(";", idx)]
+            value = value.replace("(", " ").replace(")", " ").replace(",", " ")
+            d[key] = value.split() if key in _COEF_KEYS else value.strip()
+        return cls.from_dict(d, source=source)
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> RPCModel:
+        """Read an RPC from a GeoTIFF's tags, a ``.rpc``/``_RPC.TXT`` text file or a ``.RPB``.
+
+        :raises RPCError: naming the file and the reason when it cannot be read.
+        """
+        path = Path(path)
+        if not path.exists():
+            raise RPCError(f"{path}: RPC file not found")
+        if path.suffix.lower() in (".tif", ".tiff"):
+            import rasterio
+
+            try:
+                with rasterio.open(path) as ds:
+                    tags = ds.tags(ns="RPC")
+            except rasterio.errors.RasterioIOError as exc:
+                raise RPCError(f"{path}: cannot open as GeoTIFF ({exc})") from exc
+            if not tags:
+                raise RPCError(f"{path}: the GeoTIFF has no RPC tags")
+            return cls.from_dict(tags, source=str(path))
+        try:
+            text = path.read_text()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise RPCError(f"{path}: cannot read RPC text ({exc})") from exc
+        return cls.from_text(text, source=str(path))
+
+    def to_file(self, path: str | Path) -> None:
+        """Write the ``.rpc`` key: value text; :meth:`from_file` reads it back exactly."""
+        Path(path).write_text(self.to_text())
+
+
+def fit_rpc(
+    project: Callable[[NDArrayf, NDArrayf, NDArrayf], tuple[NDArrayf, NDArrayf]],
+    lon_range: tuple[float, float],
+    lat_range: tuple[float, float],
+    alt_range: tuple[float, float],
+    n_xy: int = 21,
+    n_alt: int = 9,
+    reg: float = 1e-12,
+) -> tuple[RPCModel, float]:
+    """Fit a third-order RPC to any projection function by linear least squares.
+
+    The classic RPC fit (Tao & Hu 2001): for each image coordinate ``u = N(X) / D(X)`` with
+    ``D[0] = 1`` the linear system ``N(X) - u * (D(X) - 1) = u`` is solved, then refined with a
+    few iterations re-weighted by ``1 / D(X)`` so the residual minimised is the pixel error.
+
+    :param project: ``(lon, lat, alt) -> (col, row)`` in the top-left-corner convention.
+    :param lon_range: ``(min, max)`` longitudes, degrees, of the fitting volume.
+    :param lat_range: ``(min, max)`` latitudes, degrees.
+    :param alt_range: ``(min, max)`` heights, metres.
+    :returns: the RPC and its maximum fit error in pixels on a denser check grid.
+    """
+    lon_g, lat_g, alt_g = np.meshgrid(
+        np.linspace(*lon_range, n_xy), np.linspace(*lat_range, n_xy), np.linspace(*alt_range, n_alt), indexing="ij"
+    )
+    lon_g, lat_g, alt_g = lon_g.ravel(), lat_g.ravel(), alt_g.ravel()
+    col, row = project(lon_g, lat_g, alt_g)
+    col = np.asarray(col, dtype=np.float64) - HALF_PIXEL
+    row = np.asarray(row, dtype=np.float64) - HALF_PIXEL
+    lon_off, lat_off, alt_off = (float(np.mean(r)) for r in (lon_range, lat_range, alt_range))
+    lon_scale = max((lon_range[1] - lon_range[0]) / 2, 1e-9)
+    lat_scale = max((lat_range[1] - lat_range[0]) / 2, 1e-9)
+    alt_scale = max((alt_range[1] - alt_range[0]) / 2, 1.0)
+    col_off, row_off = float(np.mean(col)), float(np.mean(row))
+    col_scale = max(float(np.max(np.abs(col - col_off))), 1.0)
+    row_scale = max(float(np.max(np.abs(row - row_off))), 1.0)
+    x = (lon_g - lon_off) / lon_scale
+    y = (lat_g - lat_off) / lat_scale
+    z = (alt_g - alt_off) / alt_scale
+    mono = _monomials(x, y, z).T  # (n, 20)
+
+    def solve(u: NDArrayf) -> tuple[NDArrayf, NDArrayf]:
+        weights = np.ones_like(u)
+        num = den = np.zeros(20)
+        for _ in range(4):
+            a = np.hstack([mono, -u[:, None] * mono[:, 1:]]) * weights[:, None]
+            b = u * weights
+            sol = np.linalg.solve(a.T @ a + reg * np.eye(39), a.T @ b)
+            num, den = sol[:20], np.concatenate([[1.0], sol[20:]])
+            weights = 1.0 / np.abs(mono @ den)
+        return num, den
+
+    col_num, col_den = solve((col - col_off) / col_scale)
+    row_num, row_den = solve((row - row_off) / row_scale)
+    rpc = RPCModel(
+        row_num, row_den, col_num, col_den, row_off, col_off, lat_off, lon_off, alt_off,
+        row_scale, col_scale, lat_scale, lon_scale, alt_scale, source="fit_rpc",
+    )  # fmt: skip
+    # Check on a staggered grid (between the fitting nodes).
+    rng = np.random.default_rng(0)
+    lon_c = rng.uniform(*lon_range, 2000)
+    lat_c = rng.uniform(*lat_range, 2000)
+    alt_c = rng.uniform(*alt_range, 2000)
+    c_true, r_true = project(lon_c, lat_c, alt_c)
+    c_fit, r_fit = rpc.projection(lon_c, lat_c, alt_c)
+    err_px = float(np.max(np.hypot(c_fit - c_true, r_fit - r_true)))
+    return rpc, err_px
