@@ -10,6 +10,7 @@ import json
 import logging
 import os
 import tempfile
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -123,11 +124,17 @@ def read_raster(path: str | Path) -> tuple[NDArrayf, Grid]:
 
 
 def read_image(path: str | Path) -> NDArrayf:
-    """Read a scene's band 1 (uint16 DN) fully; :class:`InputError` if unreadable or truncated."""
+    """Read a scene's band 1 (uint16 DN) fully; :class:`InputError` if unreadable or truncated.
+
+    L1B scenes carry no geotransform (only RPCs); rasterio's NotGeoreferencedWarning is expected
+    and silenced here, locally.
+    """
     path = Path(path)
     try:
-        with rasterio.open(path) as ds:
-            return ds.read(1)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
+            with rasterio.open(path) as ds:
+                return ds.read(1)
     except (rasterio.errors.RasterioIOError, rasterio.errors.RasterioError) as exc:
         raise InputError(f"{path}: unreadable or truncated image ({exc})") from exc
 

@@ -65,7 +65,7 @@ def _monomials(x: NDArrayf, y: NDArrayf, z: NDArrayf) -> NDArrayf:
     )  # fmt: skip
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class RPCModel:
     """An RPC00B camera.  Offsets and scales in pixels, degrees and metres.
 
@@ -111,6 +111,15 @@ class RPCModel:
             raise RPCError(f"{self.source}: LINE_DEN_COEFF are all zero")
         if self.col_den[0] == 0.0 and not np.any(self.col_den):
             raise RPCError(f"{self.source}: SAMP_DEN_COEFF are all zero")
+
+    def __eq__(self, other: object) -> bool:
+        """Exact equality of every offset, scale and coefficient (``source`` is ignored)."""
+        if not isinstance(other, RPCModel):
+            return NotImplemented
+        a, b = self.to_dict(), other.to_dict()
+        return all(np.array_equal(np.asarray(a[k]), np.asarray(b[k])) for k in a)
+
+    __hash__ = None  # type: ignore[assignment]
 
     # ------------------------------------------------------------------ model
     def _normalise(self, lon: NDArrayf, lat: NDArrayf, alt: NDArrayf) -> tuple[NDArrayf, NDArrayf, NDArrayf]:
@@ -264,7 +273,7 @@ class RPCModel:
         """The GDAL ``RPC`` metadata domain (strings), e.g. for rasterio's ``RPC(**...)``."""
         out: dict[str, str] = {}
         for key, val in self.to_dict().items():
-            out[key] = " ".join(repr(v) for v in val) if isinstance(val, list) else repr(val)
+            out[key] = " ".join(repr(float(v)) for v in val) if isinstance(val, list) else repr(float(val))
         return out
 
     def to_text(self) -> str:
@@ -345,11 +354,15 @@ class RPCModel:
         if not path.exists():
             raise RPCError(f"{path}: RPC file not found")
         if path.suffix.lower() in (".tif", ".tiff"):
+            import warnings
+
             import rasterio
 
             try:
-                with rasterio.open(path) as ds:
-                    tags = ds.tags(ns="RPC")
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
+                    with rasterio.open(path) as ds:
+                        tags = ds.tags(ns="RPC")
             except rasterio.errors.RasterioIOError as exc:
                 raise RPCError(f"{path}: cannot open as GeoTIFF ({exc})") from exc
             if not tags:
@@ -373,7 +386,7 @@ def fit_rpc(
     alt_range: tuple[float, float],
     n_xy: int = 21,
     n_alt: int = 9,
-    reg: float = 1e-12,
+    reg: float = 1e-10,
 ) -> tuple[RPCModel, float]:
     """Fit a third-order RPC to any projection function by linear least squares.
 
@@ -412,7 +425,11 @@ def fit_rpc(
         for _ in range(4):
             a = np.hstack([mono, -u[:, None] * mono[:, 1:]]) * weights[:, None]
             b = u * weights
-            sol = np.linalg.solve(a.T @ a + reg * np.eye(39), a.T @ b)
+            # Tikhonov-damped least squares, solved by SVD on the augmented system (stable, unlike
+            # the normal equations: the 39 monomial columns are strongly correlated).
+            a_aug = np.vstack([a, np.sqrt(reg) * np.eye(39)])
+            b_aug = np.concatenate([b, np.zeros(39)])
+            sol = np.linalg.lstsq(a_aug, b_aug, rcond=None)[0]
             num, den = sol[:20], np.concatenate([[1.0], sol[20:]])
             weights = 1.0 / np.abs(mono @ den)
         return num, den
