@@ -86,3 +86,24 @@ class Grid:
     def from_dict(cls, d: dict[str, float | int]) -> Grid:
         return cls(int(d["epsg"]), float(d["x0_m"]), float(d["y0_m"]), float(d["gsd_m"]), int(d["width"]),
                    int(d["height"]))  # fmt: skip
+
+
+def grid_for_aoi(aoi_lonlat: NDArrayf, gsd_m: float = 1.0, margin_m: float = 0.0) -> Grid:
+    """The site-wide grid: the AOI's bounding box in its UTM zone, plus a margin, snapped to the GSD.
+
+    :param aoi_lonlat: ``(k, 2)`` AOI polygon vertices, ``lon, lat`` degrees.
+    :param gsd_m: cell size, metres (the paper uses 1 m).
+    :param margin_m: margin added on every side, metres.
+
+    >>> g = grid_for_aoi(np.array([[32.0, -28.8], [32.01, -28.8], [32.01, -28.79], [32.0, -28.79]]), 1.0)
+    >>> g.epsg, g.width, g.height
+    (32736, 986, 1117)
+    """
+    from stockvol import geo
+
+    aoi = np.asarray(aoi_lonlat, dtype=np.float64)
+    epsg = geo.utm_epsg(float(aoi[:, 0].mean()), float(aoi[:, 1].mean()))
+    x, y = geo.lonlat_to_utm(aoi[:, 0], aoi[:, 1], epsg)
+    return Grid.from_bounds(
+        epsg, x.min() - margin_m, y.min() - margin_m, x.max() + margin_m, y.max() + margin_m, gsd_m
+    )
