@@ -15,6 +15,7 @@ import sys
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("stockvol.simulate", "generate a synthetic SkySat site with exact ground truth"),
     "inventory": ("stockvol.scenes", "discover the scenes of a site and write per-date inventories"),
+    "demo": ("stockvol.demo", "simulate a site, run the workflow end to end and print the volume table"),
 }
 
 

@@ -1,0 +1,23 @@
+# stockvol: stockpile volumes from SkySat time series (Marí et al. 2021).
+# Thin top level: config validation and helpers in rules/common.smk, one .smk per stage.
+from snakemake.utils import min_version
+
+min_version("8.20")
+
+
+configfile: "config/config.yaml"
+
+
+include: "rules/common.smk"
+include: "rules/scenes.smk"
+include: "rules/tracks.smk"
+include: "rules/bundle.smk"
+include: "rules/stereo.smk"
+include: "rules/merge.smk"
+include: "rules/align.smk"
+include: "rules/volume.smk"
+
+
+rule all:
+    input:
+        get_final_output(),

@@ -1,0 +1,61 @@
+# stockvol workflow configuration.  Every key is described (with its unit) in
+# workflow/schemas/config.schema.yaml, which also holds the defaults; Snakemake validates this
+# file against it before building the DAG.
+
+# Input site folder: one sub-folder per acquisition date (YYYY-MM-DD) of SkySat scenes.
+site_dir: demo/small/site
+# AOI polygon (GeoJSON, lon/lat).  Empty: <site_dir>/aoi.geojson.
+aoi: ""
+# On-site stock measurements (CSV: date,tonnes).  Empty: <site_dir>/measurements.csv if it exists.
+measurements: ""
+# Ground height of the site above the WGS84 ellipsoid, metres (used for footprints).  The AOI
+# GeoJSON property "ground_alt_m" takes precedence when present.
+ground_alt_m: 0.0
+# Height range of the scene above ground, metres (bounds disparity search and RPC fitting volumes).
+height_range_m: [-20.0, 60.0]
+# Stop the workflow on the first unusable date instead of flagging it in volumes.csv.
+strict: false
+# Seed of every random step (RANSAC, bootstrap): same inputs + same seed = same numbers.
+seed: 0
+
+features:
+  max_keypoints: 8000
+matching:
+  ratio: 0.6
+  ransac_px: 1.0
+  epipolar: true
+  epipolar_band_px: 30.0
+  min_convergence_deg: 0.0
+bundle:
+  reference: ""
+  loss_scale_px: 1.0
+  outlier_px: 2.0
+  min_tracks: 30
+pairs:
+  min_convergence_deg: 5.0
+  max_convergence_deg: 35.0
+  min_overlap_m: 200.0
+stereo:
+  block_size: 5
+  lr_max_diff_px: 1.0
+  min_valid_share: 0.02
+  noba_std: false
+grid:
+  gsd_m: 1.0
+  margin_m: 0.0
+merge:
+  max_hole_area_m2: 400.0
+align:
+  reference_date: ""
+  max_shift_m: 10.0
+volume:
+  dtm: plane
+  dtm_percentile: 25.0
+  min_height_m: 3.0
+  max_height_m: 30.0
+  toe_tolerance_m: 0.3
+  std_threshold_m: 0.0
+  max_void_share: 0.5
+validate:
+  train_share: 0.85
+  split: chronological

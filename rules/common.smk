@@ -1,0 +1,120 @@
+# Config validation, wildcard constraints and the named input functions of every rule.
+import os
+from pathlib import Path
+
+from snakemake.utils import validate
+
+from stockvol.scenes import list_candidates
+
+
+validate(config, schema="../workflow/schemas/config.schema.yaml")
+
+SITE = Path(config["site_dir"])
+AOI = config["aoi"] or str(SITE / "aoi.geojson")
+MEASUREMENTS = config["measurements"] or (
+    str(SITE / "measurements.csv") if (SITE / "measurements.csv").exists() else ""
+)
+LISTING = list_candidates(SITE)
+DATES = sorted(LISTING.dates)
+SCENES = {d: {c.scene_id: c for c in LISTING.dates[d]} for d in DATES}
+REFERENCE_DATE = config["align"]["reference_date"] or (DATES[0] if DATES else "")
+
+
+wildcard_constraints:
+    date=r"\d{4}-\d{2}-\d{2}",
+    scene=r"[A-Za-z0-9][A-Za-z0-9_.\-]*?",
+    pair=r"[A-Za-z0-9][A-Za-z0-9_.\-]*__[A-Za-z0-9][A-Za-z0-9_.\-]*",
+
+
+def get_final_output():
+    out = ["results/volumes.csv", "results/provenance/provenance.json", "results/plots/volume_series.png"]
+    if MEASUREMENTS:
+        out.append("results/validation/validation.json")
+    return out
+
+
+def get_scene_image(wildcards):
+    return str(SCENES[wildcards.date][wildcards.scene].image)
+
+
+def get_scene_rpc(wildcards):
+    cand = SCENES[wildcards.date][wildcards.scene]
+    return str(cand.rpc or cand.image)
+
+
+def get_date_images(wildcards):
+    return [str(c.image) for c in SCENES[wildcards.date].values()]
+
+
+def get_date_rpcs(wildcards):
+    return [str(c.rpc or c.image) for c in SCENES[wildcards.date].values()]
+
+
+def get_date_features(wildcards):
+    return [f"results/features/{wildcards.date}/{s}.npz" for s in SCENES[wildcards.date]]
+
+
+def _pair_scenes(wildcards):
+    a, b = wildcards.pair.split("__")
+    return SCENES[wildcards.date][a], SCENES[wildcards.date][b]
+
+
+def get_pair_images(wildcards):
+    a, b = _pair_scenes(wildcards)
+    return [str(a.image), str(b.image)]
+
+
+def get_pair_rpcs_delivered(wildcards):
+    a, b = _pair_scenes(wildcards)
+    return [str(a.rpc or a.image), str(b.rpc or b.image)]
+
+
+def _pairs_of(date):
+    import json
+
+    with checkpoints.pairs.get(date=date).output.pairs.open() as f:
+        return [p["name"] for p in json.load(f)["pairs"]]
+
+
+def get_date_pair_dsms(wildcards):
+    return [f"results/dsm/{wildcards.date}/{p}.tif" for p in _pairs_of(wildcards.date)]
+
+
+def get_date_pair_infos(wildcards):
+    return [f"results/dsm/{wildcards.date}/{p}.json" for p in _pairs_of(wildcards.date)]
+
+
+def get_date_pair_dsms_noba(wildcards):
+    return [f"results/dsm_noba/{wildcards.date}/{p}.tif" for p in _pairs_of(wildcards.date)]
+
+
+def get_reference_dsm(wildcards):
+    return f"results/dsm_merged/{REFERENCE_DATE}.tif"
+
+
+def get_all_aligned(wildcards):
+    return [f"results/aligned/{d}.tif" for d in DATES]
+
+
+def get_all_qa(wildcards):
+    return [f"results/qa/{d}.json" for d in DATES]
+
+
+def get_site_inputs(wildcards):
+    """Every input file of the site (for the provenance checksums)."""
+    files = [AOI] + ([MEASUREMENTS] if MEASUREMENTS else [])
+    for d in DATES:
+        for c in SCENES[d].values():
+            files += [str(p) for p in (c.image, c.rpc, c.metadata) if p]
+    return files
+
+
+def get_all_shifts(wildcards):
+    return [f"results/aligned/{d}.json" for d in DATES]
+
+
+def get_noba_info(wildcards):
+    """The no-bundle-adjustment merged DSM info (the paper's Fig. 2d), when configured."""
+    if config["stereo"]["noba_std"]:
+        return [f"results/dsm_noba_merged/{wildcards.date}.json"]
+    return []

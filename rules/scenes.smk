@@ -1,0 +1,31 @@
+# Scene ingestion: per-date inventory, and the site-wide output grid.
+
+
+rule inventory:
+    input:
+        images=get_date_images,
+        rpcs=get_date_rpcs,
+        aoi=AOI,
+    output:
+        inventory="results/inventory/{date}.json",
+    params:
+        site_dir=str(SITE),
+        ground_alt_m=config["ground_alt_m"],
+    log:
+        "logs/inventory/{date}.log",
+    script:
+        "../workflow/scripts/inventory.py"
+
+
+rule grid:
+    input:
+        aoi=AOI,
+    output:
+        grid="results/site/grid.json",
+    params:
+        gsd_m=config["grid"]["gsd_m"],
+        margin_m=config["grid"]["margin_m"],
+    log:
+        "logs/grid/site.log",
+    script:
+        "../workflow/scripts/grid.py"

@@ -1,0 +1,46 @@
+# Feature tracks (paper 3.1): SIFT keypoints per scene, matches and union-find tracks per date.
+
+
+rule features:
+    input:
+        image=get_scene_image,
+        rpc=get_scene_rpc,
+        aoi=AOI,
+    output:
+        features="results/features/{date}/{scene}.npz",
+    params:
+        max_keypoints=config["features"]["max_keypoints"],
+        ground_alt_m=config["ground_alt_m"],
+    log:
+        "logs/features/{date}/{scene}.log",
+    benchmark:
+        "benchmarks/features/{date}/{scene}.tsv"
+    threads: 1
+    resources:
+        mem_mb=2000,
+    script:
+        "../workflow/scripts/features.py"
+
+
+rule tracks:
+    input:
+        features=get_date_features,
+        rpcs=get_date_rpcs,
+        inventory="results/inventory/{date}.json",
+    output:
+        tracks="results/tracks/{date}/tracks.npz",
+        stats="results/tracks/{date}/matches.json",
+    params:
+        matching=config["matching"],
+        height_range_m=config["height_range_m"],
+        ground_alt_m=config["ground_alt_m"],
+        seed=config["seed"],
+    log:
+        "logs/tracks/{date}.log",
+    benchmark:
+        "benchmarks/tracks/{date}.tsv"
+    threads: 2
+    resources:
+        mem_mb=3000,
+    script:
+        "../workflow/scripts/tracks.py"

@@ -1,0 +1,69 @@
+# Series level: dynamic mask, DTM, nDSM and volumes; validation against tonnage; plots; provenance.
+
+
+rule volume:
+    input:
+        aligned=get_all_aligned,
+        shifts=get_all_shifts,
+        qa=get_all_qa,
+        grid="results/site/grid.json",
+    output:
+        table="results/volumes.csv",
+        per_date=directory("results/volume"),
+        mask="results/mask/dynamic_mask.tif",
+        mask_png="results/mask/dynamic_mask.png",
+        piles="results/piles/piles.geojson",
+        series="results/series.nc",
+    params:
+        volume=config["volume"],
+        strict=config["strict"],
+    log:
+        "logs/volume/series.log",
+    benchmark:
+        "benchmarks/volume/series.tsv"
+    resources:
+        mem_mb=4000,
+    script:
+        "../workflow/scripts/volume.py"
+
+
+rule validate:
+    input:
+        table="results/volumes.csv",
+        measurements=MEASUREMENTS or [],
+    output:
+        report="results/validation/validation.json",
+        plots=directory("results/validation/plots"),
+    params:
+        validate=config["validate"],
+        seed=config["seed"],
+    log:
+        "logs/validate/series.log",
+    script:
+        "../workflow/scripts/validate.py"
+
+
+rule plots:
+    input:
+        table="results/volumes.csv",
+        series="results/series.nc",
+    output:
+        series_png=report("results/plots/volume_series.png", caption="../workflow/report/volume.rst", category="Volumes"),
+        maps=directory("results/plots/maps"),
+    log:
+        "logs/plots/series.log",
+    script:
+        "../workflow/scripts/plots.py"
+
+
+rule provenance:
+    input:
+        table="results/volumes.csv",
+        site=get_site_inputs,
+    output:
+        provenance="results/provenance/provenance.json",
+        config="results/provenance/config.yaml",
+    log:
+        "logs/provenance/series.log",
+    script:
+        "../workflow/scripts/provenance.py"

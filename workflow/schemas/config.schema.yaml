@@ -1,0 +1,245 @@
+$schema: "https://json-schema.org/draft/2020-12/schema"
+description: stockvol workflow configuration (config/config.yaml)
+type: object
+additionalProperties: false
+properties:
+  site_dir:
+    type: string
+    minLength: 1
+    description: input site folder holding one sub-folder per acquisition date (YYYY-MM-DD)
+  aoi:
+    type: string
+    default: ""
+    description: AOI polygon GeoJSON in lon/lat; empty means <site_dir>/aoi.geojson
+  measurements:
+    type: string
+    default: ""
+    description: on-site tonnage CSV (date,tonnes); empty means <site_dir>/measurements.csv when present
+  ground_alt_m:
+    type: number
+    default: 0.0
+    description: ground height above the WGS84 ellipsoid, metres (AOI property ground_alt_m wins)
+  height_range_m:
+    type: array
+    items: {type: number}
+    minItems: 2
+    maxItems: 2
+    default: [-20.0, 60.0]
+    description: scene heights relative to ground_alt_m, metres [min, max]; bounds stereo search and RPC fits
+  strict:
+    type: boolean
+    default: false
+    description: fail the workflow on an unusable date instead of writing a flagged row
+  seed:
+    type: integer
+    minimum: 0
+    default: 0
+    description: seed of every random step (RANSAC, train/test split, bootstrap)
+  features:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      max_keypoints:
+        type: integer
+        minimum: 100
+        default: 8000
+        description: SIFT keypoints kept per scene (strongest), count
+  matching:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      ratio:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 1
+        default: 0.6
+        description: Lowe ratio test threshold (paper 0.6), dimensionless
+      ransac_px:
+        type: number
+        exclusiveMinimum: 0
+        default: 1.0
+        description: RANSAC fundamental-matrix inlier threshold, pixels
+      epipolar:
+        type: boolean
+        default: true
+        description: restrict matching to the RPC-predicted epipolar band (false = exhaustive)
+      epipolar_band_px:
+        type: number
+        exclusiveMinimum: 0
+        default: 30.0
+        description: half-width of the epipolar search band, pixels (covers the RPC pointing errors)
+      min_convergence_deg:
+        type: number
+        minimum: 0
+        default: 0.0
+        description: minimum convergence angle for a pair to be matched, degrees
+  bundle:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      reference:
+        type: string
+        default: ""
+        description: scene id of the fixed reference camera; empty = the scene linked to most tracks
+      loss_scale_px:
+        type: number
+        exclusiveMinimum: 0
+        default: 1.0
+        description: robust loss scale, pixels
+      outlier_px:
+        type: number
+        exclusiveMinimum: 0
+        default: 2.0
+        description: observations with a residual above this are removed before the second solve, pixels
+      min_tracks:
+        type: integer
+        minimum: 1
+        default: 30
+        description: fewer tracks than this and the date keeps its delivered RPCs (flagged), count
+  pairs:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      min_convergence_deg:
+        type: number
+        minimum: 0
+        default: 5.0
+        description: minimum stereo convergence angle, degrees (paper 5)
+      max_convergence_deg:
+        type: number
+        minimum: 0
+        default: 35.0
+        description: maximum stereo convergence angle, degrees (paper 35)
+      min_overlap_m:
+        type: number
+        minimum: 0
+        default: 200.0
+        description: footprint A ∩ B ∩ AOI bounding box must exceed this in both UTM dimensions, metres
+  stereo:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      block_size:
+        type: integer
+        minimum: 1
+        default: 5
+        description: SGBM matching block size, pixels (odd)
+      lr_max_diff_px:
+        type: number
+        minimum: 0
+        default: 1.0
+        description: left-right consistency tolerance, pixels
+      min_valid_share:
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.02
+        description: a pair DSM covering less than this share of its overlap is dropped from the merge (flagged)
+      noba_std:
+        type: boolean
+        default: false
+        description: also compute pair DSMs with the delivered RPCs, for the no-BA std raster (paper Fig. 2d)
+  grid:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      gsd_m:
+        type: number
+        exclusiveMinimum: 0
+        default: 1.0
+        description: DSM cell size, metres (paper 1 m)
+      margin_m:
+        type: number
+        minimum: 0
+        default: 0.0
+        description: margin added around the AOI bounding box, metres
+  merge:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      max_hole_area_m2:
+        type: number
+        minimum: 0
+        default: 400.0
+        description: holes up to this area are filled (5x5 median + cubic); larger voids stay NaN, square metres
+  align:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      reference_date:
+        type: string
+        default: ""
+        pattern: "^(\\d{4}-\\d{2}-\\d{2})?$"
+        description: date whose DSM the others are aligned to; empty = the first date
+      max_shift_m:
+        type: number
+        exclusiveMinimum: 0
+        default: 10.0
+        description: largest horizontal shift searched, metres
+  volume:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      dtm:
+        type: string
+        enum: [plane, csf]
+        default: plane
+        description: ground model; plane = percentile plane (flat sites, the paper), csf = cloth simulation
+      dtm_percentile:
+        type: number
+        minimum: 0
+        maximum: 100
+        default: 25.0
+        description: percentile of the DSM heights giving the DTM plane, percent (paper 25)
+      min_height_m:
+        type: number
+        minimum: 0
+        default: 3.0
+        description: lower bound of the nDSM band that finds piles, metres (paper 3)
+      max_height_m:
+        type: number
+        exclusiveMinimum: 0
+        default: 30.0
+        description: upper bound of the nDSM band (above = machinery), metres (paper 30)
+      toe_tolerance_m:
+        type: number
+        minimum: 0
+        default: 0.3
+        description: piles are grown to their toe while the height above the DTM exceeds this, metres
+      std_threshold_m:
+        type: number
+        minimum: 0
+        default: 0.0
+        description: dynamic-mask threshold on the per-pixel std over time, metres; 0 = data-driven
+      max_void_share:
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.5
+        description: a date whose DSM void share exceeds this is flagged and left out of the std
+  validate:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      train_share:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 1
+        default: 0.85
+        description: share of the interpolated samples used to fit S = aV + b (paper 85 %)
+      split:
+        type: string
+        enum: [chronological, random]
+        default: chronological
+        description: how the training samples are chosen (random is seeded)
+required: [site_dir]
