@@ -1,0 +1,504 @@
+"""Scene ingestion: discover a site's SkySat scenes, group them by date, and inventory them.
+
+Input layout (one site)::
+
+    site/
+      aoi.geojson                 area of interest, lon/lat (optional property ground_alt_m)
+      measurements.csv, truth/    ignored here
+      2020-04-13/                 one folder per acquisition date, YYYY-MM-DD
+        20200413_151408_ssc4d2_0011_basic_panchromatic_dn.tif       uint16 pan DN
+        20200413_151408_ssc4d2_0011_basic_panchromatic_dn_RPC.TXT   RPC (or .rpc, .RPB, or tags)
+        20200413_151408_ssc4d2_0011_metadata.json                   optional, key "acquired"
+
+A scene is any ``*.tif`` of a date folder with an RPC (GeoTIFF tags or a sidecar
+``<stem>_RPC.TXT``, ``<stem>.rpc`` or ``<stem>.RPB``; the sidecar wins).  Its id is the file
+stem without the ``_basic_panchromatic_dn`` suffix.  Its acquisition time is the metadata
+``acquired`` time, else the ``YYYYMMDD_HHMMSS`` file-name prefix, else the folder date; scenes
+are grouped by the UTC date of that time, and a date differing from the folder name is
+reported.  Footprints are the RPC localization of the image border at the site's ground
+height; view angles come from the RPC ray through the image centre.
+
+Pixel convention: ``(col, row)``, (0, 0) = top-left corner of the top-left pixel (as
+:mod:`stockvol.rpc`), so the image border runs from 0 to ``width`` / ``height``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import logging
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from stockvol import geo, io
+from stockvol._typing import NDArrayf
+from stockvol.polygon import AOI, as_ring
+from stockvol.rpc import RPCError, RPCModel
+
+log = logging.getLogger(__name__)
+
+DATE_RE = re.compile(r"^\d{4}-\d{2}-\d{2}$")
+STAMP_RE = re.compile(r"^(\d{8})_(\d{6})")
+PAN_SUFFIX = "_basic_panchromatic_dn"
+#: folder names of a site that are not date folders and are ignored without a message
+IGNORED_FOLDERS = frozenset({"truth"})
+#: sidecar RPC name endings, in order of preference (matched case-insensitively after the stem)
+RPC_SUFFIXES = ("_rpc.txt", ".rpc", ".rpb")
+#: a share of the AOI below this counts as "outside the AOI"
+MIN_AOI_SHARE = 1e-9
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A file or folder that was skipped or excluded, and why."""
+
+    path: str
+    reason: str
+
+    def to_dict(self) -> dict[str, str]:
+        return {"path": self.path, "reason": self.reason}
+
+
+@dataclass(frozen=True)
+class SceneCandidate:
+    """A scene found by file names only (nothing opened but its optional metadata JSON).
+
+    :ivar scene_id: file stem without ``_basic_panchromatic_dn``.
+    :ivar image: the GeoTIFF.
+    :ivar rpc_path: sidecar RPC file, or ``None`` (then the GeoTIFF's RPC tags are tried).
+    :ivar metadata_path: Planet metadata JSON, or ``None``.
+    :ivar folder_date: name of the date folder holding it, ``YYYY-MM-DD``.
+    :ivar acquired: acquisition time, ISO-8601 UTC (``...Z``), or the bare folder date.
+    :ivar date_source: ``"metadata"``, ``"filename"`` or ``"folder"``: where ``acquired`` came from.
+    """
+
+    scene_id: str
+    image: Path
+    rpc_path: Path | None
+    metadata_path: Path | None
+    folder_date: str
+    acquired: str
+    date_source: str
+
+    @property
+    def date(self) -> str:
+        """The acquisition date ``YYYY-MM-DD`` (UTC) the scene is grouped under."""
+        return self.acquired[:10]
+
+    @property
+    def rpc(self) -> Path | None:
+        """Alias of :attr:`rpc_path`."""
+        return self.rpc_path
+
+    @property
+    def metadata(self) -> Path | None:
+        """Alias of :attr:`metadata_path`."""
+        return self.metadata_path
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "scene_id": self.scene_id, "image": str(self.image),
+            "rpc_path": None if self.rpc_path is None else str(self.rpc_path),
+            "metadata_path": None if self.metadata_path is None else str(self.metadata_path),
+            "folder_date": self.folder_date, "acquired": self.acquired, "date_source": self.date_source,
+            "date": self.date,
+        }  # fmt: skip
+
+
+@dataclass(frozen=True)
+class SiteListing:
+    """The scenes of a site by acquisition date, and what was skipped.
+
+    :ivar dates: ``YYYY-MM-DD`` -> candidates sorted by ``(acquired, scene_id)``; an empty date
+        folder appears with an empty tuple.
+    :ivar problems: skipped folders/files and date mismatches, in a deterministic order.
+    """
+
+    site_dir: Path
+    dates: dict[str, tuple[SceneCandidate, ...]]
+    problems: tuple[Problem, ...] = ()
+
+    def images(self, date: str) -> list[str]:
+        """The image paths of one date (for Snakemake inputs)."""
+        return [str(c.image) for c in self.dates.get(date, ())]
+
+    def input_files(self, date: str) -> list[str]:
+        """Every file of one date's scenes: images, RPC sidecars and metadata JSONs."""
+        out: list[str] = []
+        for c in self.dates.get(date, ()):
+            out += [str(p) for p in (c.image, c.rpc_path, c.metadata_path) if p is not None]
+        return out
+
+
+def _valid_date(name: str) -> bool:
+    if not DATE_RE.match(name):
+        return False
+    try:
+        dt.date.fromisoformat(name)
+    except ValueError:
+        return False
+    return True
+
+
+def normalise_time(text: str) -> str:
+    """An ISO-8601 time as UTC ``YYYY-MM-DDTHH:MM:SS[.ffffff]Z`` (naive times are taken as UTC).
+
+    >>> normalise_time("2020-04-13T17:14:08.5+02:00")
+    '2020-04-13T15:14:08.500000Z'
+    """
+    t = dt.datetime.fromisoformat(text.strip())
+    if t.tzinfo is not None:
+        t = t.astimezone(dt.timezone.utc).replace(tzinfo=None)
+    return t.isoformat() + "Z"
+
+
+def time_from_name(stem: str) -> str | None:
+    """The UTC time of a Planet ``YYYYMMDD_HHMMSS_...`` file name, or ``None``.
+
+    >>> time_from_name("20200413_151408_ssc4d2_0011_basic_panchromatic_dn")
+    '2020-04-13T15:14:08Z'
+    """
+    m = STAMP_RE.match(stem)
+    if not m:
+        return None
+    try:
+        t = dt.datetime.strptime(m.group(1) + m.group(2), "%Y%m%d%H%M%S")
+    except ValueError:
+        return None
+    return t.isoformat() + "Z"
+
+
+def scene_id_of(stem: str) -> str:
+    """The scene id: the stem without the ``_basic_panchromatic_dn`` suffix."""
+    return stem[: -len(PAN_SUFFIX)] if stem.endswith(PAN_SUFFIX) else stem
+
+
+def _find(names_lower: dict[str, str], stems: list[str], suffixes: tuple[str, ...]) -> str | None:
+    for suffix in suffixes:
+        for stem in stems:
+            hit = names_lower.get(stem.lower() + suffix)
+            if hit is not None:
+                return hit
+    return None
+
+
+def list_candidates(site_dir: str | Path, read_metadata: bool = True) -> SiteListing:
+    """Discover the scenes of a site from file names (no TIFF is opened): cheap and deterministic.
+
+    :param site_dir: the site folder (one ``YYYY-MM-DD`` sub-folder per acquisition date).
+    :param read_metadata: read each scene's small metadata JSON for its ``acquired`` time
+        (else the file name's time is used).
+    :returns: the candidates by acquisition date and the problems met (non-date folders, empty
+        date folders, unreadable metadata, a scene whose date differs from its folder's).
+    """
+    site_dir = Path(site_dir)
+    folders = io.list_site_dir(site_dir)
+    problems: list[Problem] = []
+    dates: dict[str, list[SceneCandidate]] = {}
+    for folder, names in folders.items():
+        fpath = site_dir / folder
+        if folder in IGNORED_FOLDERS or folder.startswith("."):
+            continue
+        if not _valid_date(folder):
+            problems.append(Problem(str(fpath), "folder name is not a date YYYY-MM-DD; skipped"))
+            log.warning("%s: folder name is not a date YYYY-MM-DD; skipped", fpath)
+            continue
+        lower = {n.lower(): n for n in names}
+        tifs = [n for n in names if n.lower().endswith((".tif", ".tiff"))]
+        if not tifs:
+            problems.append(Problem(str(fpath), "empty date folder: no .tif scene"))
+            log.warning("%s: empty date folder: no .tif scene", fpath)
+            dates.setdefault(folder, [])
+            continue
+        for name in tifs:
+            stem = name.rsplit(".", 1)[0]
+            sid = scene_id_of(stem)
+            stems = [stem] if sid == stem else [stem, sid]
+            rpc_name = _find(lower, stems, RPC_SUFFIXES)
+            meta_name = _find(lower, stems, ("_metadata.json",))
+            acquired, source = None, "folder"
+            if meta_name is not None and read_metadata:
+                try:
+                    acquired, source = normalise_time(io.read_acquired(fpath / meta_name)), "metadata"
+                except io.InputError as exc:
+                    problems.append(Problem(str(fpath / meta_name), f"{exc}; using the file-name time"))
+                    log.warning("%s; using the file-name time", exc)
+                except ValueError as exc:
+                    reason = f"'acquired' is not an ISO-8601 time ({exc}); using the file-name time"
+                    problems.append(Problem(str(fpath / meta_name), reason))
+                    log.warning("%s: %s", fpath / meta_name, reason)
+            if acquired is None:
+                acquired = time_from_name(stem)
+                source = "filename" if acquired else "folder"
+            if acquired is None:
+                acquired = folder
+            cand = SceneCandidate(
+                sid, fpath / name, None if rpc_name is None else fpath / rpc_name,
+                None if meta_name is None else fpath / meta_name, folder, acquired, source,
+            )  # fmt: skip
+            if cand.date != folder:
+                reason = f"acquired {acquired} ({source}) is not on the folder date {folder}; grouped under {cand.date}"
+                problems.append(Problem(str(cand.image), reason))
+                log.warning("%s: %s", cand.image, reason)
+            dates.setdefault(cand.date, []).append(cand)
+    out = {d: tuple(sorted(c, key=lambda s: (s.acquired, s.scene_id, str(s.image)))) for d, c in sorted(dates.items())}
+    return SiteListing(site_dir, out, tuple(problems))
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A valid scene: its image, RPC, footprint and viewing geometry.
+
+    :ivar footprint_lonlat: ``(k, 2)`` lon/lat degrees of the image border localized at
+        ``ground_alt_m`` (corner convention: from (0, 0) to (width, height)), in the order
+        top edge, right edge, bottom edge, left edge.
+    :ivar incidence_deg: angle between the local vertical and the direction to the satellite
+        at the footprint centre, degrees.
+    :ivar azimuth_deg: azimuth of the satellite seen from the ground, degrees clockwise from north.
+    :ivar aoi_share: share (0-1) of the AOI area inside the footprint.
+    """
+
+    scene_id: str
+    date: str
+    acquired: str
+    image: Path
+    rpc_path: Path
+    width: int
+    height: int
+    footprint_lonlat: NDArrayf
+    incidence_deg: float
+    azimuth_deg: float
+    aoi_share: float
+    folder_date: str = ""
+    date_source: str = "folder"
+    metadata_path: Path | None = None
+    ground_alt_m: float = 0.0
+    rpc: RPCModel | None = field(default=None, compare=False, repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "scene_id": self.scene_id, "date": self.date, "acquired": self.acquired,
+            "image": str(self.image), "rpc_path": str(self.rpc_path),
+            "metadata_path": None if self.metadata_path is None else str(self.metadata_path),
+            "folder_date": self.folder_date, "date_source": self.date_source,
+            "width": self.width, "height": self.height, "ground_alt_m": self.ground_alt_m,
+            "footprint_lonlat": np.asarray(self.footprint_lonlat).tolist(),
+            "incidence_deg": self.incidence_deg, "azimuth_deg": self.azimuth_deg, "aoi_share": self.aoi_share,
+        }  # fmt: skip
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Scene:
+        """Inverse of :meth:`to_dict` (the RPC is not loaded: read ``rpc_path`` with :mod:`stockvol.io`)."""
+        return cls(
+            d["scene_id"], d["date"], d["acquired"], Path(d["image"]), Path(d["rpc_path"]), int(d["width"]),
+            int(d["height"]), np.asarray(d["footprint_lonlat"], dtype=np.float64), float(d["incidence_deg"]),
+            float(d["azimuth_deg"]), float(d["aoi_share"]), d.get("folder_date", ""), d.get("date_source", "folder"),
+            None if d.get("metadata_path") is None else Path(d["metadata_path"]), float(d.get("ground_alt_m", 0.0)),
+        )  # fmt: skip
+
+
+def border_points(width: int, height: int, n_per_edge: int = 10) -> tuple[NDArrayf, NDArrayf]:
+    """``(col, row)`` points along the image border, corner convention, ``4 * n_per_edge`` of them.
+
+    Order: top edge left to right, right edge top to bottom, bottom edge right to left, left
+    edge bottom to top; each edge starts at its corner.
+
+    >>> c, r = border_points(4, 2, 2)
+    >>> c.tolist(), r.tolist()
+    ([0.0, 2.0, 4.0, 4.0, 4.0, 2.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0, 2.0, 2.0, 2.0, 1.0])
+    """
+    t = np.arange(n_per_edge) / n_per_edge
+    w, h = float(width), float(height)
+    col = np.concatenate([t * w, np.full(n_per_edge, w), w - t * w, np.zeros(n_per_edge)])
+    row = np.concatenate([np.zeros(n_per_edge), t * h, np.full(n_per_edge, h), h - t * h])
+    return col, row
+
+
+def footprint(rpc: RPCModel, width: int, height: int, ground_alt_m: float, n_per_edge: int = 10) -> NDArrayf:
+    """The image border localized on the ellipsoid-height surface ``ground_alt_m``.
+
+    :returns: ``(4 * n_per_edge, 2)`` lon/lat degrees (order of :func:`border_points`).
+    """
+    col, row = border_points(width, height, n_per_edge)
+    lon, lat = rpc.localization(col, row, np.full(col.shape, float(ground_alt_m)))
+    return np.stack([lon, lat], axis=-1)
+
+
+def view_angles(
+    rpc: RPCModel, col: float, row: float, ground_alt_m: float, dz_m: float = 100.0
+) -> tuple[float, float]:
+    """Incidence and azimuth of the RPC viewing ray through pixel ``(col, row)``.
+
+    The pixel is localized at ``ground_alt_m`` and ``ground_alt_m + dz_m``; the ECEF segment
+    between the two points points to the satellite.
+
+    :returns: ``(incidence_deg, azimuth_deg)``: angle from the local vertical (ellipsoid
+        normal) and azimuth of the satellite seen from the ground, degrees clockwise from north
+        in ``[0, 360)``.
+    """
+    alts = np.array([ground_alt_m, ground_alt_m + dz_m], dtype=np.float64)
+    lon, lat = rpc.localization(np.full(2, col), np.full(2, row), alts)
+    xyz = np.stack(geo.lonlatalt_to_ecef(lon, lat, alts), axis=-1)
+    east, north, up = geo.enu_basis(float(lon[0]), float(lat[0])) @ (xyz[1] - xyz[0])
+    incidence = math.degrees(math.atan2(math.hypot(east, north), up))
+    azimuth = math.degrees(math.atan2(east, north)) % 360.0
+    return incidence, azimuth
+
+
+def _as_aoi(aoi_lonlat: AOI | NDArrayf) -> AOI:
+    return aoi_lonlat if isinstance(aoi_lonlat, AOI) else AOI.from_ring(aoi_lonlat)
+
+
+def inspect_scene(candidate: SceneCandidate, aoi_lonlat: AOI | NDArrayf, ground_alt_m: float = 0.0) -> Scene:
+    """Validate one scene and compute its footprint, view angles and AOI share.
+
+    :param candidate: from :func:`list_candidates`.
+    :param aoi_lonlat: the AOI (an :class:`~stockvol.polygon.AOI` or a ``(k, 2)`` lon/lat ring).
+    :param ground_alt_m: the site's ground height above the WGS84 ellipsoid, metres; the
+        AOI's own ``ground_alt_m`` takes precedence when present.
+    :raises io.InputError: naming the file and the reason: unreadable or truncated TIFF, not a
+        single-band uint16 image, missing or malformed RPC, footprint outside the AOI.
+    """
+    aoi = _as_aoi(aoi_lonlat)
+    alt_m = float(aoi.ground_alt_m if aoi.ground_alt_m is not None else ground_alt_m)
+    image = candidate.image
+    info = io.probe_scene_image(image)
+    if info.count != 1:
+        raise io.InputError(f"{image}: has {info.count} bands, expected a single panchromatic band")
+    if info.dtype != "uint16":
+        raise io.InputError(f"{image}: pixels are {info.dtype}, expected uint16 panchromatic DN")
+    if candidate.rpc_path is not None:
+        rpc_path = candidate.rpc_path
+    elif info.has_rpc_tags:
+        rpc_path = image
+    else:
+        raise io.InputError(
+            f"{image}: missing RPC: no RPC tags in the GeoTIFF and no sidecar "
+            f"({image.stem}_RPC.TXT, {image.stem}.rpc or {image.stem}.RPB)"
+        )
+    try:
+        rpc = io.read_rpc(rpc_path)
+    except RPCError as exc:
+        raise io.InputError(f"malformed RPC for {image.name}: {exc}") from exc
+    fp = footprint(rpc, info.width, info.height, alt_m)
+    if not np.all(np.isfinite(fp)):
+        raise io.InputError(f"{rpc_path}: RPC localization of the image border failed (non-finite footprint)")
+    share = aoi.share_covered(fp)
+    if share <= MIN_AOI_SHARE:
+        raise io.InputError(f"{image}: scene outside the AOI (its footprint does not intersect {aoi.source})")
+    incidence, azimuth = view_angles(rpc, info.width / 2.0, info.height / 2.0, alt_m)
+    return Scene(
+        candidate.scene_id, candidate.date, candidate.acquired, image, rpc_path, info.width, info.height, fp,
+        incidence, azimuth, share, candidate.folder_date, candidate.date_source, candidate.metadata_path, alt_m, rpc,
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Inventory:
+    """The scenes of one acquisition date.
+
+    :ivar date: ``YYYY-MM-DD``.
+    :ivar scenes: the valid scenes, sorted by acquisition time.
+    :ivar excluded: the scenes left out, with the reason.
+    :ivar flags: date-level notes: ``"no_valid_scene"``, ``"date_mismatch"`` (a scene's
+        acquisition date differs from its folder's).
+    :ivar ground_alt_m: the height of the footprints, metres above the ellipsoid.
+    """
+
+    date: str
+    scenes: tuple[Scene, ...]
+    excluded: tuple[Problem, ...] = ()
+    flags: tuple[str, ...] = ()
+    ground_alt_m: float = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "date": self.date, "ground_alt_m": self.ground_alt_m, "n_scenes": len(self.scenes),
+            "scenes": [s.to_dict() for s in self.scenes], "excluded": [p.to_dict() for p in self.excluded],
+            "flags": list(self.flags),
+        }  # fmt: skip
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Inventory:
+        """Inverse of :meth:`to_dict`."""
+        return cls(
+            d["date"], tuple(Scene.from_dict(s) for s in d["scenes"]),
+            tuple(Problem(p["path"], p["reason"]) for p in d.get("excluded", [])), tuple(d.get("flags", [])),
+            float(d.get("ground_alt_m", 0.0)),
+        )  # fmt: skip
+
+
+def build_inventory(
+    date: str, candidates: tuple[SceneCandidate, ...] | list[SceneCandidate], aoi_lonlat: AOI | NDArrayf,
+    ground_alt_m: float = 0.0,
+) -> Inventory:  # fmt: skip
+    """Inspect every candidate of one date; a bad scene is excluded with its reason, never raised.
+
+    :param date: ``YYYY-MM-DD``.
+    :param candidates: the date's candidates (``SiteListing.dates[date]``).
+    :param aoi_lonlat: the AOI (see :func:`inspect_scene`).
+    :param ground_alt_m: ground height, metres above the ellipsoid (the AOI's own wins).
+    """
+    aoi = _as_aoi(aoi_lonlat)
+    alt_m = float(aoi.ground_alt_m if aoi.ground_alt_m is not None else ground_alt_m)
+    scenes: list[Scene] = []
+    excluded: list[Problem] = []
+    for cand in candidates:
+        try:
+            scenes.append(inspect_scene(cand, aoi, alt_m))
+        except io.InputError as exc:
+            log.warning("excluded scene %s: %s", cand.scene_id, exc)
+            excluded.append(Problem(str(cand.image), str(exc)))
+    flags: list[str] = []
+    if not scenes:
+        flags.append("no_valid_scene")
+        log.warning("%s: no valid scene", date)
+    if any(c.folder_date != date for c in candidates):
+        flags.append("date_mismatch")
+    scenes.sort(key=lambda s: (s.acquired, s.scene_id))
+    return Inventory(date, tuple(scenes), tuple(excluded), tuple(flags), alt_m)
+
+
+# ---------------------------------------------------------------------------- CLI
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``stockvol inventory``."""
+    parser.add_argument("site_dir", type=Path, help="site folder: one YYYY-MM-DD folder per date")
+    parser.add_argument("--aoi", type=Path, help="AOI GeoJSON, lon/lat (default: SITE_DIR/aoi.geojson)")
+    parser.add_argument(
+        "--ground-alt-m", type=float, default=0.0,
+        help="site ground height above the WGS84 ellipsoid, metres (the AOI's ground_alt_m property wins)",
+    )  # fmt: skip
+    parser.add_argument("--date", action="append", help="only this date (repeatable)")
+    parser.add_argument(
+        "--out-dir", type=Path, default=Path("results/inventory"),
+        help="writes OUT_DIR/<date>/inventory.json and OUT_DIR/listing.json",
+    )  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> int:
+    """Write one inventory JSON per date; returns 0 unless the site or AOI cannot be read."""
+    try:
+        aoi = io.read_aoi(args.aoi or args.site_dir / "aoi.geojson")
+        listing = list_candidates(args.site_dir)
+    except io.InputError as exc:
+        log.error("%s", exc)
+        return 2
+    dates = args.date or list(listing.dates)
+    io.write_json(
+        args.out_dir / "listing.json",
+        {
+            "site_dir": str(listing.site_dir), "problems": [p.to_dict() for p in listing.problems],
+            "dates": {d: [c.to_dict() for c in cands] for d, cands in listing.dates.items()},
+        },
+    )  # fmt: skip
+    for date in dates:
+        inv = build_inventory(date, listing.dates.get(date, ()), aoi, args.ground_alt_m)
+        io.write_json(args.out_dir / date / "inventory.json", inv.to_dict())
+        log.info("%s: %d scenes, %d excluded, flags %s", date, len(inv.scenes), len(inv.excluded), list(inv.flags))
+    return 0
+
