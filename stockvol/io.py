@@ -181,14 +181,19 @@ def probe_scene_image(path: str | Path) -> ImageInfo:
     :raises InputError: naming the file when it cannot be opened or its pixels cannot be read.
     """
     path = Path(path)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
-            with rasterio.open(path) as ds:
-                info = ImageInfo(int(ds.width), int(ds.height), int(ds.count), str(ds.dtypes[0]), bool(ds.tags(ns="RPC")))
+    errors = (rasterio.errors.RasterioIOError, rasterio.errors.RasterioError)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
+        try:
+            ds = rasterio.open(path)
+        except errors as exc:
+            raise InputError(f"{path}: unreadable or truncated TIFF: cannot open it ({exc})") from exc
+        with ds:
+            info = ImageInfo(int(ds.width), int(ds.height), int(ds.count), str(ds.dtypes[0]), bool(ds.tags(ns="RPC")))
+            try:
                 ds.read(1)
-    except (rasterio.errors.RasterioIOError, rasterio.errors.RasterioError) as exc:
-        raise InputError(f"{path}: unreadable or truncated TIFF ({exc})") from exc
+            except errors as exc:
+                raise InputError(f"{path}: unreadable or truncated TIFF: its pixel data cannot be decoded ({exc})") from exc
     return info
 
 

@@ -228,7 +228,7 @@ def _expect_excluded(tmp_path: Path, reason: str, name_in_message: Path, aoi: AO
 def test_unreadable_tiff(tmp_path: Path) -> None:
     image = make_scene(tmp_path / "2020-04-13")
     image.write_bytes(b"this is not a TIFF at all" * 10)
-    _expect_excluded(tmp_path, "unreadable or truncated TIFF", image)
+    _expect_excluded(tmp_path, "unreadable or truncated TIFF: cannot open", image)
 
 
 @pytest.mark.allow_warnings
@@ -238,7 +238,12 @@ def test_truncated_tiff(tmp_path: Path) -> None:
     write_tif(image, rng.integers(0, 4000, (1, 480, 640), dtype=np.uint16))  # incompressible enough
     data = image.read_bytes()
     image.write_bytes(data[: len(data) // 2])
-    _expect_excluded(tmp_path, "unreadable or truncated TIFF", image)
+    # the header survives, so the file opens: only decoding the pixels finds the truncation
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
+        with rasterio.open(image) as ds:
+            assert (ds.width, ds.height) == (640, 480)
+    _expect_excluded(tmp_path, "unreadable or truncated TIFF: its pixel data cannot be decoded", image)
 
 
 @pytest.mark.allow_warnings
