@@ -1,0 +1,241 @@
+"""One DSM per date: merge of the pair DSMs and hole filling (paper section 3.2).
+
+The pair DSMs of a date are registered by construction (refined RPCs), so they are merged by
+the NaN-aware **mean** at each cell of the site grid; the **count** and the **standard
+deviation** rasters come with it (the std is the inter-pair disagreement, the paper's Fig. 2c).
+Pairs flagged by :func:`stockvol.stereo.pair_dsm` (too few matches, empty) are dropped.
+
+Hole filling: a 5 x 5 median of the valid neighbours fills the cells of small holes, then
+cubic interpolation (``scipy.interpolate.griddata``, Clough-Tocher, on the valid cells
+bordering the holes) fills the rest of every hole up to ``max_hole_area_m2``.  Larger voids
+(including the area outside the coverage) stay NaN; their area is reported.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.interpolate
+import scipy.ndimage
+
+from stockvol._typing import NDArrayf
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class MergedDSM:
+    """The merge of a date's pair DSMs on the site grid.
+
+    :ivar mean: ``(H, W)`` mean height, metres, NaN where no pair has data.
+    :ivar count: ``(H, W)`` number of pairs with data (int).
+    :ivar std: ``(H, W)`` population standard deviation of the pair heights, metres, NaN where
+        ``count < 2``.
+    :ivar used: indices of the pair DSMs that were merged.
+    :ivar dropped: ``(index, reason)`` of the pair DSMs left out.
+    """
+
+    mean: NDArrayf
+    count: NDArrayf
+    std: NDArrayf
+    used: tuple[int, ...]
+    dropped: tuple[tuple[int, str], ...]
+
+
+def merge_pair_dsms(
+    dsms: list[NDArrayf], flags: list[tuple[str, ...]] | None = None, min_valid_cells: int = 1
+) -> MergedDSM:
+    """NaN-aware mean, count and std of pair DSMs on the same grid.
+
+    :param dsms: pair DSMs, each ``(H, W)`` metres, NaN = no data.
+    :param flags: per-pair flags (``PairDSMInfo.flags``); a pair with any flag is dropped.
+    :param min_valid_cells: pairs with fewer valid cells are dropped too.
+    :returns: the merge; ``mean`` is all NaN when no pair remains.
+    """
+    if not dsms:
+        raise ValueError("no pair DSM to merge")
+    shape = np.shape(dsms[0])
+    flags = flags or [()] * len(dsms)
+    used, dropped = [], []
+    for i, (d, f) in enumerate(zip(dsms, flags)):
+        if np.shape(d) != shape:
+            raise ValueError(f"pair DSM {i} has shape {np.shape(d)}, expected {shape}")
+        n = int(np.isfinite(d).sum())
+        if f:
+            dropped.append((i, "flagged: " + ", ".join(f)))
+        elif n < min_valid_cells:
+            dropped.append((i, f"{n} valid cells < {min_valid_cells}"))
+        else:
+            used.append(i)
+    for i, why in dropped:
+        log.warning("pair DSM %d dropped from the merge (%s)", i, why)
+    total = np.zeros(shape)
+    total2 = np.zeros(shape)
+    count = np.zeros(shape, np.int64)
+    for i in used:
+        d = np.asarray(dsms[i], np.float64)
+        ok = np.isfinite(d)
+        ref = np.where(ok, d, 0.0)
+        total += ref
+        total2 += ref * ref
+        count += ok
+    # centre on the mean before the std for numerical safety (heights ~ 1e3 m)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(count > 0, total / np.maximum(count, 1), np.nan)
+        var = np.zeros(shape)
+        for i in used:
+            d = np.asarray(dsms[i], np.float64)
+            ok = np.isfinite(d)
+            var += np.where(ok, (d - np.nan_to_num(mean)) ** 2, 0.0)
+        std = np.where(count >= 2, np.sqrt(var / np.maximum(count, 1)), np.nan)
+    return MergedDSM(mean, count, std, tuple(used), tuple(dropped))
+
+
+def inter_pair_std(merged: MergedDSM, min_count: int = 2) -> tuple[float, int]:
+    """Median inter-pair std over the overlaps (cells seen by ``>= min_count`` pairs).
+
+    :returns: ``(median std metres (NaN without overlap), number of overlap cells)``.
+    """
+    sel = (merged.count >= min_count) & np.isfinite(merged.std)
+    n = int(sel.sum())
+    return (float(np.median(merged.std[sel])) if n else float("nan")), n
+
+
+@dataclass(frozen=True)
+class FillInfo:
+    """What the hole filling did.
+
+    :ivar n_filled_median: cells filled by the 5 x 5 median.
+    :ivar n_filled_cubic: cells filled by cubic interpolation.
+    :ivar n_large_voids: NaN components left (too large, or not reachable by the interpolation).
+    :ivar void_area_m2: area left NaN, square metres.
+    :ivar max_void_area_m2: area of the largest void left, square metres.
+    """
+
+    n_filled_median: int
+    n_filled_cubic: int
+    n_large_voids: int
+    void_area_m2: float
+    max_void_area_m2: float
+
+
+def fill_holes(
+    dsm: NDArrayf, gsd_m: float, max_hole_area_m2: float = 100.0, median_size: int = 5, min_median_support: int = 8
+) -> tuple[NDArrayf, FillInfo]:
+    """Fill the small holes of a DSM: 5 x 5 median of valid neighbours, then cubic interpolation.
+
+    A hole is a 4-connected component of NaN cells with an area ``<= max_hole_area_m2``.  Its cells with at least ``min_median_support`` valid cells
+    in their ``median_size`` window take the median of those; the others are interpolated
+    cubically from the valid cells bordering the holes.
+
+    :param dsm: ``(H, W)`` heights, metres, NaN = no data.
+    :param gsd_m: cell size, metres.
+    :returns: ``(filled copy, info)``.
+    """
+    out = np.array(dsm, dtype=np.float64, copy=True)
+    nan = ~np.isfinite(out)
+    cell_m2 = gsd_m * gsd_m
+    if not nan.any() or nan.all():
+        area = float(nan.sum() * cell_m2)
+        return out, FillInfo(0, 0, int(nan.any()), area, area)
+    lab, n = scipy.ndimage.label(nan)
+    sizes = np.bincount(lab.ravel(), minlength=n + 1)
+    small = sizes * cell_m2 <= max_hole_area_m2
+    small[0] = False
+    holes = small[lab]
+    # 1. median of the valid neighbours
+    r = median_size // 2
+    pad = np.pad(out, r, constant_values=np.nan)
+    win = np.lib.stride_tricks.sliding_window_view(pad, (median_size, median_size))
+    ii, jj = np.nonzero(holes)
+    vals = win[ii, jj].reshape(len(ii), -1)
+    support = np.isfinite(vals).sum(axis=1)
+    ok = support >= min_median_support
+    n_med = int(ok.sum())
+    if n_med:
+        with np.errstate(all="ignore"):
+            out[ii[ok], jj[ok]] = np.nanmedian(vals[ok], axis=1)
+    # 2. cubic interpolation of what remains of the small holes, from their valid border ring
+    rest = holes & ~np.isfinite(out)
+    n_cub = 0
+    if rest.any():
+        ring = scipy.ndimage.binary_dilation(rest, np.ones((3, 3), bool), iterations=2) & np.isfinite(out)
+        ri, rj = np.nonzero(ring)
+        ti, tj = np.nonzero(rest)
+        if len(ri) >= 4:
+            z = scipy.interpolate.griddata((ri, rj), out[ri, rj], (ti, tj), method="cubic")
+            good = np.isfinite(z)
+            out[ti[good], tj[good]] = z[good]
+            n_cub = int(good.sum())
+    left = ~np.isfinite(out)
+    lab2, n2 = scipy.ndimage.label(left)
+    sizes2 = np.bincount(lab2.ravel(), minlength=n2 + 1)[1:]
+    info = FillInfo(n_med, n_cub, int(n2), float(left.sum() * cell_m2),
+                    float(sizes2.max() * cell_m2) if n2 else 0.0)  # fmt: skip
+    log.info("hole filling: %d cells by median, %d by cubic interpolation; %d voids left (%.0f m2)",
+             n_med, n_cub, n2, info.void_area_m2)  # fmt: skip
+    return out, info
+
+
+@dataclass(frozen=True)
+class DateDSMInfo:
+    """Summary of a date's merged DSM (JSON-able via :meth:`to_dict`).
+
+    :ivar n_pairs: pair DSMs given.
+    :ivar used: indices of the merged ones.
+    :ivar dropped: ``(index, reason)`` of the dropped ones.
+    :ivar n_valid_cells: valid cells of the merged DSM before filling.
+    :ivar n_valid_filled: valid cells after filling.
+    :ivar inter_pair_std_m: median inter-pair std over overlaps, metres (NaN if none).
+    :ivar n_overlap_cells: cells seen by at least two pairs.
+    :ivar fill: what the hole filling did.
+    :ivar flag: empty when the date has a DSM, otherwise why not.
+    """
+
+    n_pairs: int
+    used: tuple[int, ...]
+    dropped: tuple[tuple[int, str], ...]
+    n_valid_cells: int
+    n_valid_filled: int
+    inter_pair_std_m: float
+    n_overlap_cells: int
+    fill: FillInfo | None
+    flag: str
+
+    def to_dict(self) -> dict[str, object]:
+        return {"n_pairs": self.n_pairs, "used": list(self.used), "dropped": [list(d) for d in self.dropped],
+                "n_valid_cells": self.n_valid_cells, "n_valid_filled": self.n_valid_filled,
+                "inter_pair_std_m": self.inter_pair_std_m, "n_overlap_cells": self.n_overlap_cells,
+                "fill": None if self.fill is None else self.fill.__dict__, "flag": self.flag}  # fmt: skip
+
+
+def date_dsm(
+    dsms: list[NDArrayf],
+    flags: list[tuple[str, ...]] | None,
+    gsd_m: float,
+    max_hole_area_m2: float = 100.0,
+    min_valid_cells: int = 1,
+) -> tuple[MergedDSM | None, NDArrayf | None, DateDSMInfo]:
+    """Merge, measure and fill one date.
+
+    :returns: ``(merge or None, filled DSM or None, info)``; ``None`` and a ``flag`` when no
+        usable pair DSM remains (no pair, all flagged, all empty).
+    """
+    if not dsms:
+        info = DateDSMInfo(0, (), (), 0, 0, float("nan"), 0, None, "no pair DSM for this date")
+        log.warning("date DSM: %s", info.flag)
+        return None, None, info
+    merged = merge_pair_dsms(dsms, flags, min_valid_cells)
+    n_valid = int(np.isfinite(merged.mean).sum())
+    if not merged.used or n_valid == 0:
+        info = DateDSMInfo(len(dsms), merged.used, merged.dropped, 0, 0, float("nan"), 0, None,
+                           "no usable pair DSM (all dropped or empty)")  # fmt: skip
+        log.warning("date DSM: %s", info.flag)
+        return merged, None, info
+    std, n_ov = inter_pair_std(merged)
+    filled, fill = fill_holes(merged.mean, gsd_m, max_hole_area_m2)
+    info = DateDSMInfo(len(dsms), merged.used, merged.dropped, n_valid, int(np.isfinite(filled).sum()), std, n_ov,
+                       fill, "")  # fmt: skip
+    return merged, filled, info

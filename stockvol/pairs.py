@@ -1,0 +1,256 @@
+"""Selection of the stereo pairs of a date (paper section 3.2).
+
+A pair of scenes ``(A, B)`` is kept when
+
+* its **convergence angle** -- the angle between the two viewing rays at the AOI centre,
+  computed from the RPCs -- lies in ``[min_angle_deg, max_angle_deg]`` (default 5-35 deg), and
+* the **bounding box** (UTM frame) of ``footprint A ∩ footprint B ∩ AOI`` is larger than
+  ``min_overlap_m`` (default 200 m) in both dimensions.
+
+Footprints are the image borders localised by the RPC at a ground height (``alt_m``) in
+lon/lat, convex quadrilaterals.  The intersection is computed in UTM by Sutherland-Hodgman
+clipping of the AOI polygon by the two (convex) footprints: the AOI may be any simple polygon
+(the clipped result of a non-convex AOI may contain zero-width bridges along the footprint
+edges, which do not change its bounding box); the footprints must be convex, which RPC image
+borders over a few kilometres are.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from stockvol import geo
+from stockvol._typing import NDArrayf
+from stockvol.rpc import RPCModel
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Scene:
+    """The geometry of one scene needed for pair selection.
+
+    :ivar name: scene identifier.
+    :ivar rpc: its RPC (refined when available).
+    :ivar width: image width, pixels.
+    :ivar height: image height, pixels.
+    """
+
+    name: str
+    rpc: RPCModel
+    width: int
+    height: int
+
+
+@dataclass(frozen=True)
+class PairCandidate:
+    """One examined pair.
+
+    :ivar a: name of the first scene (reference image of the stereo).
+    :ivar b: name of the second scene.
+    :ivar convergence_deg: angle between the viewing rays at the AOI centre, degrees.
+    :ivar bbox_width_m: easting extent of ``A ∩ B ∩ AOI``, metres (0 if empty).
+    :ivar bbox_height_m: northing extent, metres.
+    :ivar kept: whether the pair passes the selection.
+    :ivar reason: why it was rejected (empty when kept).
+    :ivar polygon_lonlat: ``(n, 2)`` lon/lat vertices of ``A ∩ B ∩ AOI`` (degrees), possibly empty.
+    """
+
+    a: str
+    b: str
+    convergence_deg: float
+    bbox_width_m: float
+    bbox_height_m: float
+    kept: bool
+    reason: str
+    polygon_lonlat: tuple[tuple[float, float], ...]
+
+    @property
+    def name(self) -> str:
+        """``"<a>__<b>"``, the pair's wildcard value."""
+        return f"{self.a}__{self.b}"
+
+    def to_dict(self) -> dict[str, object]:
+        return {"name": self.name, "a": self.a, "b": self.b, "convergence_deg": self.convergence_deg,
+                "bbox_width_m": self.bbox_width_m, "bbox_height_m": self.bbox_height_m, "kept": self.kept,
+                "reason": self.reason, "polygon_lonlat": [list(p) for p in self.polygon_lonlat]}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class PairSelection:
+    """Result of :func:`select_pairs` for one date.
+
+    :ivar pairs: every examined pair, kept or not.
+    :ivar flag: empty when at least one pair is kept, otherwise why the date has no DSM.
+    """
+
+    pairs: tuple[PairCandidate, ...]
+    flag: str
+
+    @property
+    def kept(self) -> tuple[PairCandidate, ...]:
+        return tuple(p for p in self.pairs if p.kept)
+
+    def to_dict(self) -> dict[str, object]:
+        return {"pairs": [p.to_dict() for p in self.kept], "rejected": [p.to_dict() for p in self.pairs if not p.kept],
+                "n_kept": len(self.kept), "flag": self.flag}  # fmt: skip
+
+
+def footprint(rpc: RPCModel, width: int, height: int, alt_m: float) -> NDArrayf:
+    """Ground footprint of an image: its four corners localised at ``alt_m``.
+
+    :returns: ``(4, 2)`` lon/lat degrees, in the order top-left, top-right, bottom-right, bottom-left.
+    """
+    cols = np.array([0.0, width, width, 0.0])
+    rows = np.array([0.0, 0.0, height, height])
+    lon, lat = rpc.localization(cols, rows, np.full(4, float(alt_m)))
+    return np.stack([lon, lat], -1)
+
+
+def _signed_area(poly: NDArrayf) -> float:
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+def clip_polygon(subject: NDArrayf, clip: NDArrayf) -> NDArrayf:
+    """Sutherland-Hodgman: the part of ``subject`` inside the **convex** polygon ``clip``.
+
+    :param subject: ``(n, 2)`` vertices (any simple polygon, any orientation).
+    :param clip: ``(m, 2)`` vertices of a convex polygon (any orientation).
+    :returns: ``(k, 2)`` vertices of the intersection (``k = 0`` when empty).
+
+    >>> sq = np.array([[0, 0], [2, 0], [2, 2], [0, 2]], float)
+    >>> clip_polygon(sq, sq + 1).tolist()
+    [[1.0, 1.0], [2.0, 1.0], [2.0, 2.0], [1.0, 2.0]]
+    """
+    clip = np.asarray(clip, float)
+    if _signed_area(clip) < 0:
+        clip = clip[::-1]
+    out = [tuple(p) for p in np.asarray(subject, float)]
+    for i in range(len(clip)):
+        if not out:
+            break
+        p, q = clip[i], clip[(i + 1) % len(clip)]
+        edge = q - p
+
+        def inside(v: tuple[float, float]) -> bool:
+            return edge[0] * (v[1] - p[1]) - edge[1] * (v[0] - p[0]) >= 0.0
+
+        def cross(s: tuple[float, float], e: tuple[float, float]) -> tuple[float, float]:
+            d = np.subtract(e, s)
+            den = edge[0] * d[1] - edge[1] * d[0]
+            t = (edge[0] * (p[1] - s[1]) - edge[1] * (p[0] - s[0])) / den
+            return (s[0] + t * d[0], s[1] + t * d[1])
+
+        inp, out = out, []
+        for j, cur in enumerate(inp):
+            prev = inp[j - 1]
+            if inside(cur):
+                if not inside(prev):
+                    out.append(cross(prev, cur))
+                out.append(cur)
+            elif inside(prev):
+                out.append(cross(prev, cur))
+    return np.array(out, float).reshape(-1, 2)
+
+
+def convergence_angle_deg(rpc_a: RPCModel, rpc_b: RPCModel, lon: float, lat: float, alt_m: float,
+                          dz_m: float = 100.0) -> float:  # fmt: skip
+    """Angle between the viewing rays of two RPCs at the ground point ``(lon, lat, alt_m)``, degrees.
+
+    Each ray is the line through the point's image pixel localised at ``alt_m ± dz_m``.
+    """
+    dirs = []
+    for rpc in (rpc_a, rpc_b):
+        col, row = rpc.projection(lon, lat, alt_m)
+        ends = []
+        for alt in (alt_m - dz_m, alt_m + dz_m):
+            lo, la = rpc.localization(col, row, alt)
+            ends.append(np.array(geo.lonlatalt_to_ecef(lo, la, alt), float).ravel())
+        d = ends[1] - ends[0]
+        dirs.append(d / np.linalg.norm(d))
+    return float(np.degrees(np.arccos(np.clip(np.dot(dirs[0], dirs[1]), -1.0, 1.0))))
+
+
+def select_pairs(
+    scenes: list[Scene],
+    aoi_lonlat: NDArrayf,
+    alt_m: float,
+    min_angle_deg: float = 5.0,
+    max_angle_deg: float = 35.0,
+    min_overlap_m: float = 200.0,
+) -> PairSelection:
+    """Examine every unordered pair of ``scenes`` (in the given order, ``A`` before ``B``).
+
+    :param scenes: the scenes of one date.
+    :param aoi_lonlat: ``(n, 2)`` AOI polygon, lon/lat degrees.
+    :param alt_m: ground height for the footprints and the convergence angle, metres (ellipsoid).
+    :param min_angle_deg: minimum convergence angle, degrees.
+    :param max_angle_deg: maximum convergence angle, degrees.
+    :param min_overlap_m: minimum width and height of the bbox of ``A ∩ B ∩ AOI`` (UTM), metres.
+    :returns: every pair with its numbers and the reason of each rejection; ``flag`` says why
+        the date has no pair when none passes.
+    """
+    aoi = np.asarray(aoi_lonlat, float)
+    lon_c, lat_c = (float(v) for v in aoi.mean(axis=0))
+    epsg = geo.utm_epsg(lon_c, lat_c)
+    aoi_utm = np.stack(geo.lonlat_to_utm(aoi[:, 0], aoi[:, 1], epsg), -1)
+    # AOI centre: the centroid of its vertices (the paper's "at the AOI centre")
+    feet = {}
+    for s in scenes:
+        fp = footprint(s.rpc, s.width, s.height, alt_m)
+        feet[s.name] = np.stack(geo.lonlat_to_utm(fp[:, 0], fp[:, 1], epsg), -1)
+    out = []
+    for sa, sb in itertools.combinations(scenes, 2):
+        angle = convergence_angle_deg(sa.rpc, sb.rpc, lon_c, lat_c, alt_m)
+        poly = clip_polygon(clip_polygon(aoi_utm, feet[sa.name]), feet[sb.name])
+        if len(poly) >= 3:
+            bw, bh = (float(v) for v in poly.max(axis=0) - poly.min(axis=0))
+            lon, lat = geo.utm_to_lonlat(poly[:, 0], poly[:, 1], epsg)
+            poly_ll = tuple((float(x), float(y)) for x, y in zip(lon, lat))
+        else:
+            bw = bh = 0.0
+            poly_ll = ()
+        reasons = []
+        if not min_angle_deg <= angle <= max_angle_deg:
+            reasons.append(f"convergence angle {angle:.2f} deg outside [{min_angle_deg:g}, {max_angle_deg:g}]")
+        if min(bw, bh) <= min_overlap_m:
+            reasons.append(f"overlap bbox {bw:.0f} x {bh:.0f} m not larger than {min_overlap_m:g} m")
+        out.append(PairCandidate(sa.name, sb.name, angle, bw, bh, not reasons, "; ".join(reasons), poly_ll))
+        log.debug("pair %s-%s: %.2f deg, %.0f x %.0f m, %s", sa.name, sb.name, angle, bw, bh, reasons or "kept")
+    n_kept = sum(p.kept for p in out)
+    flag = ""
+    if len(scenes) < 2:
+        flag = f"only {len(scenes)} scene(s): no stereo pair"
+    elif n_kept == 0:
+        flag = f"none of the {len(out)} pairs passes the selection"
+    if flag:
+        log.warning("pair selection: %s", flag)
+    else:
+        log.info("pair selection: %d of %d pairs kept", n_kept, len(out))
+    return PairSelection(tuple(out), flag)
+
+
+def roi_in_image(
+    rpc: RPCModel, polygon_lonlat: NDArrayf, alt_range_m: tuple[float, float], width: int, height: int
+) -> tuple[float, float, float, float]:
+    """Bounding box in an image of a ground polygon over a height range, clipped to the image.
+
+    :param polygon_lonlat: ``(n, 2)`` lon/lat degrees (e.g. ``PairCandidate.polygon_lonlat``).
+    :returns: ``(col0, row0, width, height)`` pixels (corner convention); width or height 0 when
+        the polygon is outside the image.
+    """
+    poly = np.asarray(polygon_lonlat, float)
+    cols, rows = [], []
+    for alt in alt_range_m:
+        c, r = rpc.projection(poly[:, 0], poly[:, 1], np.full(len(poly), float(alt)))
+        cols.append(c)
+        rows.append(r)
+    c, r = np.concatenate(cols), np.concatenate(rows)
+    c0, c1 = float(np.clip(c.min(), 0, width)), float(np.clip(c.max(), 0, width))
+    r0, r1 = float(np.clip(r.min(), 0, height)), float(np.clip(r.max(), 0, height))
+    return (c0, r0, c1 - c0, r1 - r0)

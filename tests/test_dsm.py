@@ -1,0 +1,93 @@
+"""Tests of stockvol.dsm: merge of pair DSMs, inter-pair std, hole filling, bad dates."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from stockvol import dsm
+
+
+def cone_on_plane(shape=(80, 100), gsd_m=1.0):
+    """Heights (m): a plane at 100 m with a cone of height 10 m, radius 25 m."""
+    ii, jj = np.mgrid[0:shape[0], 0:shape[1]]
+    r = np.hypot((ii - 40) * gsd_m, (jj - 50) * gsd_m)
+    return 100.0 + 0.02 * jj + np.clip(10.0 - 0.4 * r, 0.0, None)
+
+
+def test_merge_mean_count_std():
+    truth = cone_on_plane()
+    a = truth + 0.1
+    b = truth - 0.1
+    a[:, 60:] = np.nan
+    b[:, :40] = np.nan
+    m = dsm.merge_pair_dsms([a, b])
+    assert m.used == (0, 1) and m.dropped == ()
+    assert np.allclose(m.mean[:, 40:60], truth[:, 40:60])
+    assert np.allclose(m.mean[:, :40], a[:, :40]) and np.allclose(m.mean[:, 60:], b[:, 60:])
+    assert (m.count[:, 40:60] == 2).all() and (m.count[:, :40] == 1).all()
+    assert np.allclose(m.std[:, 40:60], 0.1) and np.isnan(m.std[:, :40]).all()
+    med, n = dsm.inter_pair_std(m)
+    assert med == pytest.approx(0.1) and n == 80 * 20
+
+
+@pytest.mark.allow_warnings
+def test_flagged_and_empty_pairs_are_dropped():
+    truth = cone_on_plane()
+    junk = np.full(truth.shape, np.nan)
+    junk[0, 0] = 1e4
+    empty = np.full(truth.shape, np.nan)
+    m = dsm.merge_pair_dsms([truth, junk, empty], [(), ("few_matches",), ()])
+    assert m.used == (0,)
+    assert dict(m.dropped)[1].startswith("flagged") and 2 in dict(m.dropped)
+    assert np.allclose(m.mean, truth)
+
+
+def test_fill_small_holes_median_and_cubic_leave_large_voids():
+    truth = cone_on_plane()
+    d = truth.copy()
+    rng = np.random.default_rng(0)
+    speck = rng.random(d.shape) < 0.05
+    d[speck] = np.nan  # isolated missing cells -> median
+    d[30:38, 45:53] = np.nan  # 64 m2 hole on the cone flank -> cubic
+    d[60:75, 5:35] = np.nan  # 450 m2 void: too large, stays
+    d[:, -3:] = np.nan  # edge strip: outside coverage, stays
+    filled, info = dsm.fill_holes(d, 1.0, max_hole_area_m2=100.0)
+    assert info.n_filled_median > 0 and info.n_filled_cubic > 0
+    assert np.isnan(filled[60:75, 5:35]).all() and np.isnan(filled[:, -3:]).all()
+    assert np.isfinite(filled[30:38, 45:53]).all()
+    err = np.abs(filled - truth)[np.isfinite(filled) & ~np.isfinite(d)]
+    assert np.median(err) < 0.1 and np.max(err) < 1.5
+    assert info.n_large_voids == 2
+    assert info.void_area_m2 == pytest.approx(15 * 30 + 80 * 3, abs=15 * 30 * 0.05 + 10)
+    assert info.max_void_area_m2 >= 450
+
+
+def test_fill_all_nan_and_no_hole():
+    nan = np.full((10, 10), np.nan)
+    out, info = dsm.fill_holes(nan, 1.0)
+    assert np.isnan(out).all() and info.void_area_m2 == 100.0
+    ok = cone_on_plane()
+    out, info = dsm.fill_holes(ok, 1.0)
+    assert np.array_equal(out, ok) and info.n_large_voids == 0
+
+
+@pytest.mark.allow_warnings
+def test_date_without_pairs_or_all_nan_is_flagged():
+    merged, filled, info = dsm.date_dsm([], None, 1.0)
+    assert merged is None and filled is None and info.flag
+    nan = np.full((20, 20), np.nan)
+    merged, filled, info = dsm.date_dsm([nan, nan], [(), ()], 1.0)
+    assert filled is None and "no usable pair" in info.flag
+    assert info.to_dict()["flag"] == info.flag
+
+
+def test_date_dsm_reports_inter_pair_std():
+    truth = cone_on_plane()
+    rng = np.random.default_rng(3)
+    a = truth + rng.normal(0, 0.2, truth.shape)
+    b = truth + rng.normal(0, 0.2, truth.shape)
+    merged, filled, info = dsm.date_dsm([a, b], [(), ()], 1.0)
+    # std of 2 samples of N(0, 0.2): |a-b|/2, median = 0.2 * sqrt(2) * 0.674 / 2 ~ 0.095
+    assert info.inter_pair_std_m == pytest.approx(0.095, rel=0.15)
+    assert info.flag == "" and info.n_overlap_cells == truth.size and np.isfinite(filled).all()

@@ -1,0 +1,109 @@
+"""Tests of stockvol.pairs: footprints, polygon clipping, convergence angle, selection."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from stockvol import geo, pairs
+from stockvol.camera import PinholeCamera
+from stockvol.rpc import fit_rpc
+
+LON0, LAT0 = 32.0, -28.8
+W, H = 1000, 600
+
+
+def frame_scene(name: str, tilt_north: float, shift_east_m: float = 0.0) -> tuple[pairs.Scene, np.ndarray]:
+    """A nadir-ish frame camera 500 km up looking at (LON0, LAT0) + shift, tilted along north."""
+    up = geo.enu_basis(LON0, LAT0)
+    ground = np.array(geo.lonlatalt_to_ecef(LON0, LAT0, 0.0)) + shift_east_m * up[0]
+    center = ground + 500e3 * (up[2] + tilt_north * up[1])
+    z = (ground - center) / np.linalg.norm(ground - center)
+    x = np.cross(z, up[1])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    k = np.array([[694e3, 0, W / 2], [0, 694e3, H / 2], [0, 0, 1]])
+    cam = PinholeCamera(k, np.stack([x, y, z]), center)
+    rpc, err = fit_rpc(cam.project, (LON0 - 0.02, LON0 + 0.02), (LAT0 - 0.02, LAT0 + 0.02), (-100.0, 200.0))
+    assert err < 0.01
+    return pairs.Scene(name, rpc, W, H), z
+
+
+def square_aoi(half_m: float) -> np.ndarray:
+    epsg = geo.utm_epsg(LON0, LAT0)
+    e, n = geo.lonlat_to_utm(LON0, LAT0, epsg)
+    xs = e + np.array([-1, 1, 1, -1]) * half_m
+    ys = n + np.array([-1, -1, 1, 1]) * half_m
+    return np.stack(geo.utm_to_lonlat(xs, ys, epsg), -1)
+
+
+def test_clip_polygon_cases():
+    sq = np.array([[0, 0], [2, 0], [2, 2], [0, 2]], float)
+    tri = np.array([[1, -1], [3, 1], [1, 3]], float)[::-1]  # clockwise: orientation must not matter
+    out = pairs.clip_polygon(sq, tri)
+    assert abs(abs(pairs._signed_area(out)) - 2.0) < 1e-12
+    assert len(pairs.clip_polygon(sq, sq + 5)) == 0
+    inner = pairs.clip_polygon(sq, sq * 10 - 1)
+    assert abs(pairs._signed_area(inner) - 4.0) < 1e-12
+
+
+def test_convergence_angle_matches_geometry():
+    sa, za = frame_scene("a", -0.15)
+    sb, zb = frame_scene("b", 0.15)
+    expected = np.degrees(np.arccos(np.dot(za, zb)))
+    got = pairs.convergence_angle_deg(sa.rpc, sb.rpc, LON0, LAT0, 0.0)
+    assert got == pytest.approx(expected, abs=0.01)
+    assert 16.5 < got < 17.5
+
+
+def test_selection_keeps_and_rejects_with_reasons():
+    sa, _ = frame_scene("a", -0.15)
+    sb, _ = frame_scene("b", 0.15)
+    sc, _ = frame_scene("c", -0.14)  # ~0.5 deg from a: too small an angle
+    sd, _ = frame_scene("d", 0.15, shift_east_m=600.0)  # overlaps a by ~120 m in easting
+    sel = pairs.select_pairs([sa, sb, sc, sd], square_aoi(2000.0), 0.0)
+    by = {p.name: p for p in sel.pairs}
+    assert len(sel.pairs) == 6 and sel.flag == ""
+    ab = by["a__b"]
+    assert ab.kept and ab.reason == ""
+    assert ab.bbox_width_m == pytest.approx(720, rel=0.05) and ab.bbox_height_m == pytest.approx(432, rel=0.08)
+    assert not by["a__c"].kept and "convergence angle" in by["a__c"].reason
+    assert not by["a__d"].kept and "overlap bbox" in by["a__d"].reason
+    assert by["a__d"].bbox_width_m == pytest.approx(120, abs=15)
+    d = sel.to_dict()
+    json.dumps(d)
+    assert {p["name"] for p in d["pairs"]} == {p.name for p in sel.kept}
+    assert all(r["reason"] for r in d["rejected"])
+
+
+@pytest.mark.allow_warnings
+def test_aoi_limits_overlap_and_thresholds_are_parameters():
+    sa, _ = frame_scene("a", -0.15)
+    sb, _ = frame_scene("b", 0.15)
+    sel = pairs.select_pairs([sa, sb], square_aoi(90.0), 0.0)  # 180 m AOI
+    p = sel.pairs[0]
+    assert p.bbox_width_m == pytest.approx(180, abs=1) and p.bbox_height_m == pytest.approx(180, abs=1)
+    assert not p.kept
+    assert pairs.select_pairs([sa, sb], square_aoi(90.0), 0.0, min_overlap_m=150.0).pairs[0].kept
+    assert not pairs.select_pairs([sa, sb], square_aoi(2000.0), 0.0, max_angle_deg=10.0).pairs[0].kept
+
+
+@pytest.mark.allow_warnings
+def test_date_without_valid_pair_is_flagged():
+    sa, _ = frame_scene("a", -0.15)
+    sc, _ = frame_scene("c", -0.14)
+    sel = pairs.select_pairs([sa, sc], square_aoi(2000.0), 0.0)
+    assert sel.kept == () and "none of the 1 pairs" in sel.flag
+    assert pairs.select_pairs([sa], square_aoi(2000.0), 0.0).flag.startswith("only 1 scene")
+
+
+def test_roi_in_image_covers_the_polygon():
+    sa, _ = frame_scene("a", -0.15)
+    roi = pairs.roi_in_image(sa.rpc, square_aoi(100.0), (0.0, 50.0), W, H)
+    c0, r0, w, h = roi
+    assert 0 < c0 and 0 < r0 and c0 + w < W and r0 + h < H
+    assert w == pytest.approx(200 / 0.72, rel=0.05)
+    full = pairs.roi_in_image(sa.rpc, square_aoi(5000.0), (0.0, 50.0), W, H)
+    assert full == (0.0, 0.0, float(W), float(H))
