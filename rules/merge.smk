@@ -9,7 +9,7 @@ rule merge:
         grid="results/site/grid.json",
     output:
         dsm="results/dsm_merged/{date}.tif",
-        count="results/dsm_merged/{date}_count.tif",
+        counts="results/dsm_merged/{date}_count.tif",
         std="results/dsm_merged/{date}_std.tif",
         info="results/dsm_merged/{date}.json",
     params:
@@ -31,7 +31,7 @@ rule merge_noba:
         grid="results/site/grid.json",
     output:
         dsm="results/dsm_noba_merged/{date}.tif",
-        count="results/dsm_noba_merged/{date}_count.tif",
+        counts="results/dsm_noba_merged/{date}_count.tif",
         std="results/dsm_noba_merged/{date}_std.tif",
         info="results/dsm_noba_merged/{date}.json",
     params:
