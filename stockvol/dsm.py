@@ -207,7 +207,7 @@ class DateDSMInfo:
     def to_dict(self) -> dict[str, object]:
         return {"n_pairs": self.n_pairs, "used": list(self.used), "dropped": [list(d) for d in self.dropped],
                 "n_valid_cells": self.n_valid_cells, "n_valid_filled": self.n_valid_filled,
-                "inter_pair_std_m": self.inter_pair_std_m, "n_overlap_cells": self.n_overlap_cells,
+                "inter_pair_std_m": _finite_or_none(self.inter_pair_std_m), "n_overlap_cells": self.n_overlap_cells,
                 "fill": None if self.fill is None else self.fill.__dict__, "flag": self.flag}  # fmt: skip
 
 
@@ -239,3 +239,8 @@ def date_dsm(
     info = DateDSMInfo(len(dsms), merged.used, merged.dropped, n_valid, int(np.isfinite(filled).sum()), std, n_ov,
                        fill, "")  # fmt: skip
     return merged, filled, info
+
+
+def _finite_or_none(v: float) -> float | None:
+    """JSON has no NaN: missing numbers are ``null``."""
+    return float(v) if np.isfinite(v) else None

@@ -207,7 +207,7 @@ def select_pairs(
     out = []
     for sa, sb in itertools.combinations(scenes, 2):
         angle = convergence_angle_deg(sa.rpc, sb.rpc, lon_c, lat_c, alt_m)
-        poly = clip_polygon(clip_polygon(aoi_utm, feet[sa.name]), feet[sb.name])
+        poly = _clip_utm(aoi_utm, feet[sa.name], feet[sb.name])
         if len(poly) >= 3:
             bw, bh = (float(v) for v in poly.max(axis=0) - poly.min(axis=0))
             lon, lat = geo.utm_to_lonlat(poly[:, 0], poly[:, 1], epsg)
@@ -233,6 +233,26 @@ def select_pairs(
     else:
         log.info("pair selection: %d of %d pairs kept", n_kept, len(out))
     return PairSelection(tuple(out), flag)
+
+
+def _clip_utm(aoi_utm: NDArrayf, foot_a: NDArrayf, foot_b: NDArrayf) -> NDArrayf:
+    return clip_polygon(clip_polygon(aoi_utm, foot_a), foot_b)
+
+
+def pair_polygon(scene_a: Scene, scene_b: Scene, aoi_lonlat: NDArrayf, alt_m: float) -> NDArrayf:
+    """``footprint A ∩ footprint B ∩ AOI`` as computed by :func:`select_pairs`.
+
+    :returns: ``(k, 2)`` lon/lat degrees (``k = 0`` when empty).
+    """
+    aoi = np.asarray(aoi_lonlat, float)
+    epsg = geo.utm_epsg(*(float(v) for v in aoi.mean(axis=0)))
+    utm = [np.stack(geo.lonlat_to_utm(p[:, 0], p[:, 1], epsg), -1) for p in
+           (aoi, footprint(scene_a.rpc, scene_a.width, scene_a.height, alt_m),
+            footprint(scene_b.rpc, scene_b.width, scene_b.height, alt_m))]  # fmt: skip
+    poly = _clip_utm(*utm)
+    if len(poly) == 0:
+        return np.zeros((0, 2))
+    return np.stack(geo.utm_to_lonlat(poly[:, 0], poly[:, 1], epsg), -1)
 
 
 def roi_in_image(

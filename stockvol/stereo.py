@@ -457,7 +457,7 @@ class PairDSMInfo:
         return {
             "n_valid_cells": self.n_valid_cells, "valid_fraction": self.valid_fraction, "n_points": self.n_points,
             "alt_range_m": list(self.alt_range_m), "disp_range_px": list(self.disp_range_px),
-            "median_ray_miss_m": self.median_ray_miss_m, "seconds": self.seconds, "flags": list(self.flags),
+            "median_ray_miss_m": _finite_or_none(self.median_ray_miss_m), "seconds": self.seconds, "flags": list(self.flags),
             "tiles": [t.__dict__ for t in self.tiles],
         }  # fmt: skip
 
@@ -685,3 +685,8 @@ def _exact_rays(rpc: RPCModel, pts: NDArrayf, alt_range_m: tuple[float, float]) 
         lon, lat = rpc.localization(pts[:, 0], pts[:, 1], a)
         out.append(np.stack(geo.lonlatalt_to_ecef(lon, lat, a), -1))
     return out[0], out[1]
+
+
+def _finite_or_none(v: float) -> float | None:
+    """JSON has no NaN: missing numbers are ``null``."""
+    return float(v) if np.isfinite(v) else None

@@ -107,3 +107,12 @@ def test_roi_in_image_covers_the_polygon():
     assert w == pytest.approx(200 / 0.72, rel=0.05)
     full = pairs.roi_in_image(sa.rpc, square_aoi(5000.0), (0.0, 50.0), W, H)
     assert full == (0.0, 0.0, float(W), float(H))
+
+
+def test_pair_polygon_matches_selection():
+    sa, _ = frame_scene("a", -0.15)
+    sb, _ = frame_scene("b", 0.15)
+    aoi = square_aoi(2000.0)
+    sel = pairs.select_pairs([sa, sb], aoi, 0.0)
+    poly = pairs.pair_polygon(sa, sb, aoi, 0.0)
+    assert np.allclose(poly, np.array(sel.pairs[0].polygon_lonlat))
