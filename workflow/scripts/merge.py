@@ -22,7 +22,7 @@ cfg = snakemake.params.merge
 merged, filled, info = date_dsm(dsms, flags, grid.gsd_m, cfg.get("max_hole_area_m2", 400.0))
 nan = np.full(grid.shape, np.nan)
 io.write_raster(snakemake.output.dsm, nan if filled is None else filled, grid)
-io.write_raster(snakemake.output.count, np.zeros(grid.shape, np.uint8) if merged is None else
+io.write_raster(snakemake.output.counts, np.zeros(grid.shape, np.uint8) if merged is None else
                 np.minimum(merged.count, 255).astype(np.uint8), grid, nodata=None)
 io.write_raster(snakemake.output.std, nan if merged is None else merged.std, grid)
 out = info.to_dict()
