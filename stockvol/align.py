@@ -1,0 +1,366 @@
+"""Multi-date DSM co-registration by a 3-D translation maximising normalised cross-correlation (paper §3.2).
+
+Every date's merged DSM is registered to a reference date's by the translation ``(dx_m, dy_m, dz_m)``
+that maximises the normalised cross-correlation (NCC) of their geometry, as in Facciolo et al. 2017.
+
+**Sign convention** -- the shift is the one *applied to the DSM to be aligned (tba) to match the
+reference*: the aligned surface is ``aligned(x, y) = tba(x - dx_m, y - dy_m) + dz_m`` with ``x``
+easting and ``y`` northing (UTM metres).  If the tba surface is the reference moved by ``+2 m`` east,
+the result is ``dx_m = -2``.
+
+Method (slope-free, so flat yards do not defeat it the way they defeat Nuth-Kääb):
+
+1. both DSMs are high-pass filtered (height minus a void-aware Gaussian blur of ``highpass_sigma_m``):
+   this removes the vertical offset and any regional tilt and keeps the structures that carry the
+   horizontal position (buildings, piles, berms, rails);
+2. the integer shift is the peak of the exact *masked* NCC (Padfield 2012) of the two high-passed
+   DSMs over every shift within ``max_shift_m``, computed with FFTs (voids weigh nothing);
+3. sub-pixel: Gauss-Newton (Lucas-Kanade) refinement from that peak on the lightly smoothed high-passed
+   DSMs, minimising their squared difference over the stable cells, i.e. climbing to the local NCC
+   maximum (equal amplitudes); the reported ``ncc`` is the masked NCC at the final shift;
+4. robustness to change: cells whose height difference after alignment departs from the median by more
+   than ``max(change_k * 1.4826 * MAD, min_change_m)`` are declared *changed* and excluded; steps 3-4
+   are repeated ``n_robust_iter`` times;
+5. ``dz_m`` is the median height difference ``ref - shifted tba`` over the stable cells.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+import scipy.fft
+
+from stockvol._typing import NDArrayb, NDArrayf
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class AlignResult:
+    """A 3-D translation registering a DSM to the reference DSM.
+
+    :ivar dx_m: easting shift applied to the tba DSM, metres.
+    :ivar dy_m: northing shift applied to the tba DSM, metres.
+    :ivar dz_m: height offset added to the tba DSM, metres.
+    :ivar ncc: NCC of the high-passed DSMs over the stable cells after alignment, in [-1, 1].
+    :ivar ncc_before: same NCC with no shift.
+    :ivar stable_fraction: share of the commonly valid cells kept as stable (not changed).
+    :ivar dz_mad_m: robust std (1.4826 MAD) of ``ref - aligned`` over the stable cells, metres.
+    :ivar n_stable: number of stable cells used for ``dz_m``.
+    :ivar flags: ``"low_ncc"`` (ncc < 0.3, the shift is unreliable), ``"at_search_edge"``
+        (peak on the border of the search window), ``"few_stable"`` (< 5 % stable cells).
+    """
+
+    dx_m: float
+    dy_m: float
+    dz_m: float
+    ncc: float
+    ncc_before: float
+    stable_fraction: float
+    dz_mad_m: float
+    n_stable: int
+    flags: tuple[str, ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["flags"] = list(self.flags)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> AlignResult:
+        return cls(float(d["dx_m"]), float(d["dy_m"]), float(d["dz_m"]), float(d["ncc"]), float(d["ncc_before"]),
+                   float(d["stable_fraction"]), float(d["dz_mad_m"]), int(d["n_stable"]),
+                   tuple(d.get("flags", ())))  # fmt: skip
+
+    @classmethod
+    def identity(cls) -> AlignResult:
+        """The reference date's own result: no shift."""
+        return cls(0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0, 0)
+
+
+def highpass(dsm: NDArrayf, sigma_px: float) -> tuple[NDArrayf, NDArrayb]:
+    """Height minus its void-aware Gaussian blur; voids set to 0.
+
+    :param dsm: ``(H, W)`` heights, metres, NaN = void.
+    :param sigma_px: Gaussian sigma, pixels.
+    :returns: ``(hp, valid)``: float32 ``(H, W)`` high-passed heights (metres, 0 on voids) and the
+        boolean valid mask.
+    """
+    valid = np.isfinite(dsm)
+    z = np.where(valid, dsm, 0.0).astype(np.float32)
+    w = valid.astype(np.float32)
+    ksize = (0, 0)
+    num = cv2.GaussianBlur(z, ksize, sigma_px, borderType=cv2.BORDER_REFLECT)
+    den = cv2.GaussianBlur(w, ksize, sigma_px, borderType=cv2.BORDER_REFLECT)
+    low = num / np.maximum(den, 1e-6)
+    hp = np.where(valid, z - low, 0.0).astype(np.float32)
+    return hp, valid
+
+
+def masked_ncc_surface(
+    ref: NDArrayf, ref_w: NDArrayf, tba: NDArrayf, tba_w: NDArrayf, max_shift_px: int, min_overlap: float = 0.2
+) -> NDArrayf:
+    """Exact masked NCC for every integer shift within ``max_shift_px`` (FFT, Padfield 2012).
+
+    ``ncc[dr + M, dc + M]`` correlates ``ref[r, c]`` with ``tba[r - dr, c - dc]``, i.e. the tba moved by
+    ``(+dr rows, +dc cols)``.
+
+    :param ref: ``(H, W)`` reference image, 0 where ``ref_w`` is 0.
+    :param ref_w: ``(H, W)`` 0/1 weights of the reference.
+    :param tba: ``(H, W)`` image to align, 0 where ``tba_w`` is 0.
+    :param tba_w: ``(H, W)`` 0/1 weights.
+    :param max_shift_px: ``M``, search half-width, pixels.
+    :param min_overlap: shifts whose overlap is below this share of the valid cells get NaN.
+    :returns: ``(2M+1, 2M+1)`` NCC values (NaN where undefined).
+    """
+    h, w = ref.shape
+    m = int(max_shift_px)
+    shape = (scipy.fft.next_fast_len(h + m, real=True), scipy.fft.next_fast_len(w + m, real=True))
+
+    def f(a: NDArrayf) -> NDArrayf:
+        return scipy.fft.rfft2(a, s=shape, workers=-1)
+
+    a, ma, b, mb = (np.asarray(v, np.float64) for v in (ref, ref_w, tba, tba_w))
+    fa, fa2, fma = f(a * ma), f(a * a * ma), f(ma)
+    fb, fb2, fmb = np.conj(f(b * mb)), np.conj(f(b * b * mb)), np.conj(f(mb))
+
+    def corr(x: NDArrayf, y: NDArrayf) -> NDArrayf:
+        full = scipy.fft.irfft2(x * y, s=shape, workers=-1)
+        idx_r = np.r_[-m : m + 1] % shape[0]
+        idx_c = np.r_[-m : m + 1] % shape[1]
+        return full[np.ix_(idx_r, idx_c)]
+
+    n = corr(fma, fmb)
+    s_ab = corr(fa, fb)
+    s_a, s_b = corr(fa, fmb), corr(fma, fb)
+    s_a2, s_b2 = corr(fa2, fmb), corr(fma, fb2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        nn = np.maximum(n, 1.0)
+        num = s_ab - s_a * s_b / nn
+        var_a = s_a2 - s_a**2 / nn
+        var_b = s_b2 - s_b**2 / nn
+        ncc = num / np.sqrt(np.maximum(var_a * var_b, 1e-12))
+    need = min_overlap * min(ma.sum(), mb.sum())
+    ncc[(n < need) | (var_a <= 0) | (var_b <= 0)] = np.nan
+    return ncc
+
+
+def shift_image(img: NDArrayf, drow_px: float, dcol_px: float, interpolation: int = cv2.INTER_LINEAR) -> NDArrayf:
+    """Move ``img`` content by ``(+drow_px, +dcol_px)``: ``out[r, c] = img[r - drow_px, c - dcol_px]``.
+
+    Cells sampled outside the image become NaN; with linear interpolation a void spreads to its
+    neighbours at a fractional shift (never invented heights).
+
+    :param img: ``(H, W)`` float array (NaN allowed).
+    :returns: ``(H, W)`` float32 shifted array.
+    """
+    h, w = img.shape
+    map_x = np.broadcast_to((np.arange(w, dtype=np.float32) - np.float32(dcol_px))[None, :], (h, w))
+    map_y = np.broadcast_to((np.arange(h, dtype=np.float32) - np.float32(drow_px))[:, None], (h, w))
+    return cv2.remap(np.asarray(img, np.float32), np.ascontiguousarray(map_x), np.ascontiguousarray(map_y),
+                     interpolation, borderMode=cv2.BORDER_CONSTANT, borderValue=float("nan"))  # fmt: skip
+
+
+def _ncc_at(ref: NDArrayf, ref_ok: NDArrayb, tba: NDArrayf, tba_ok: NDArrayf, dr: float, dc: float) -> float:
+    """Masked NCC of ``ref`` and ``tba`` moved by the sub-pixel ``(dr, dc)`` (bicubic)."""
+    moved = shift_image(tba, dr, dc, cv2.INTER_CUBIC)
+    ok = ref_ok & (shift_image(tba_ok, dr, dc, cv2.INTER_LINEAR) > 0.999) & np.isfinite(moved)
+    if ok.sum() < 16:
+        return float("nan")
+    x = ref[ok].astype(np.float64)
+    y = moved[ok].astype(np.float64)
+    x -= x.mean()
+    y -= y.mean()
+    den = np.sqrt((x @ x) * (y @ y))
+    return float((x @ y) / den) if den > 0 else float("nan")
+
+
+def _bilinear(img: NDArrayf, rows: NDArrayf, cols: NDArrayf) -> NDArrayf:
+    """Bilinear samples of ``img`` at float ``(rows, cols)`` (pixel-centre indices); NaN outside."""
+    h, w = img.shape
+    r0 = np.floor(rows).astype(np.int64)
+    c0 = np.floor(cols).astype(np.int64)
+    fr, fc = (rows - r0).astype(np.float32), (cols - c0).astype(np.float32)
+    inside = (r0 >= 0) & (c0 >= 0) & (r0 < h - 1) & (c0 < w - 1)
+    r0, c0 = np.where(inside, r0, 0), np.where(inside, c0, 0)
+    v = ((img[r0, c0] * (1 - fc) + img[r0, c0 + 1] * fc) * (1 - fr)
+         + (img[r0 + 1, c0] * (1 - fc) + img[r0 + 1, c0 + 1] * fc) * fr)  # fmt: skip
+    return np.where(inside, v, np.nan)
+
+
+def _lucas_kanade(ref: NDArrayf, ref_ok: NDArrayb, tba: NDArrayf, tba_ok: NDArrayf, dr: float, dc: float,
+                  n_iter: int = 10, tol_px: float = 2e-3, max_samples: int = 60_000,
+                  seed: int = 0) -> tuple[float, float]:  # fmt: skip
+    """Sub-pixel refinement of the shift ``(dr, dc)`` of ``tba`` onto ``ref`` by Gauss-Newton.
+
+    Minimises ``sum (ref(p) - tba(p - d))**2`` over valid cells (a local NCC maximum for images of equal
+    amplitude), linearised with the symmetric gradient ``(grad ref + grad moved tba) / 2`` (less biased by
+    noise than either alone).  Works on the cells of the strongest gradients (top half, at most ``max_samples``,
+    seeded subsample), bilinear sampling of the (smoothed) images.  Steps are clipped to 1 px.
+    """
+    g_r, g_c = np.gradient(ref)
+    mag = np.abs(g_r) + np.abs(g_c)
+    ok = ref_ok & np.isfinite(mag)
+    if ok.sum() < 16:
+        return dr, dc
+    thr = np.median(mag[ok][:: max(1, int(ok.sum()) // 100_000)])
+    rows, cols = np.nonzero(ok & (mag >= thr))
+    if rows.size > max_samples:
+        pick = np.random.default_rng(seed).choice(rows.size, max_samples, replace=False)
+        rows, cols = rows[pick], cols[pick]
+    gr, gc = g_r[rows, cols].astype(np.float64), g_c[rows, cols].astype(np.float64)
+    rv = ref[rows, cols].astype(np.float64)
+    rows_f, cols_f = rows.astype(np.float64), cols.astype(np.float64)
+    t_r, t_c = np.gradient(tba)
+    for _ in range(n_iter):
+        moved = _bilinear(tba, rows_f - dr, cols_f - dc)
+        w = _bilinear(tba_ok, rows_f - dr, cols_f - dc)
+        use = np.isfinite(moved) & (w > 0.999)
+        if use.sum() < 16:
+            break
+        a_r = 0.5 * (gr[use] + _bilinear(t_r, rows_f[use] - dr, cols_f[use] - dc))
+        a_c = 0.5 * (gc[use] + _bilinear(t_c, rows_f[use] - dr, cols_f[use] - dc))
+        res = rv[use] - moved[use]
+        good = np.isfinite(a_r) & np.isfinite(a_c)
+        a_r, a_c, res = a_r[good], a_c[good], res[good]
+        normal = np.array([[a_r @ a_r, a_r @ a_c], [a_r @ a_c, a_c @ a_c]])
+        if np.linalg.cond(normal) > 1e8:
+            break
+        step = np.clip(np.linalg.solve(normal, np.array([a_r @ res, a_c @ res])), -1.0, 1.0)
+        # ref(p) ~ tba(p - d - s) ~ tba(p - d) - grad . s  =>  s = -(G^T G)^-1 G^T (ref - moved)
+        dr, dc = dr - float(step[0]), dc - float(step[1])
+        if np.hypot(*step) < tol_px:
+            break
+    return dr, dc
+
+
+def align_dsm(
+    ref: NDArrayf,
+    tba: NDArrayf,
+    gsd_m: float = 1.0,
+    max_shift_m: float = 15.0,
+    highpass_sigma_m: float = 5.0,
+    change_k: float = 3.0,
+    min_change_m: float = 1.0,
+    n_robust_iter: int = 2,
+) -> AlignResult:
+    """Find the 3-D translation registering ``tba`` to ``ref`` (see the module docstring).
+
+    :param ref: ``(H, W)`` reference DSM on the site grid, metres, NaN = void.
+    :param tba: ``(H, W)`` DSM to align, same grid.
+    :param gsd_m: grid cell size, metres.
+    :param max_shift_m: horizontal search half-width, metres.
+    :param highpass_sigma_m: Gaussian sigma of the low-pass removed before correlating, metres.
+    :param change_k: changed cells depart from the median difference by > ``change_k`` robust stds.
+    :param min_change_m: ... and by more than this, metres (floor of the change threshold).
+    :param n_robust_iter: number of change-exclusion / sub-pixel refinement rounds.
+    :returns: the :class:`AlignResult` (shift applied to ``tba`` to match ``ref``).
+
+    >>> yy, xx = np.mgrid[0:80, 0:80].astype(float)
+    >>> ref = 10 * np.exp(-((xx - 40) ** 2 + (yy - 35) ** 2) / 50) + 5 * (np.hypot(xx - 20, yy - 60) < 6)
+    >>> tba = shift_image(ref, 2, -3) + 1.0   # content moved 2 rows down (south), 3 cols left (west), +1 m
+    >>> r = align_dsm(ref, tba, max_shift_m=6)
+    >>> round(r.dx_m, 1), round(r.dy_m, 1), round(r.dz_m, 1)
+    (3.0, 2.0, -1.0)
+    """
+    if ref.shape != tba.shape:
+        raise ValueError(f"ref {ref.shape} and tba {tba.shape} are not on the same grid")
+    m = max(1, int(np.ceil(max_shift_m / gsd_m)))
+    sigma_px = highpass_sigma_m / gsd_m
+    ref_hp, ref_ok = highpass(ref, sigma_px)
+    tba_hp, tba_ok = highpass(tba, sigma_px)
+    flags: list[str] = []
+
+    surf = masked_ncc_surface(ref_hp, ref_ok.astype(np.float32), tba_hp, tba_ok.astype(np.float32), m)
+    if not np.isfinite(surf).any():
+        raise ValueError("no overlap between the DSMs within the search window")
+    ncc_before = float(surf[m, m])
+    ir, ic = np.unravel_index(np.nanargmax(surf), surf.shape)
+    if ir in (0, 2 * m) or ic in (0, 2 * m):
+        flags.append("at_search_edge")
+    dr, dc = float(ir - m), float(ic - m)
+    stable = ref_ok.copy()
+    tba_okf = tba_ok.astype(np.float32)
+    ref_s = cv2.GaussianBlur(ref_hp, (0, 0), 1.0)
+    tba_s = cv2.GaussianBlur(tba_hp, (0, 0), 1.0)
+    dz, mad = 0.0, float("nan")
+    for _ in range(max(1, n_robust_iter)):
+        dr, dc = _lucas_kanade(ref_s, stable, tba_s, tba_okf, dr, dc)
+        diff = ref - shift_image(tba, dr, dc)
+        both = np.isfinite(diff)
+        sel = both & stable if (both & stable).sum() > 100 else both
+        d_sub = diff[sel][:: max(1, int(sel.sum()) // 200_000)]  # robust statistics on a regular subsample
+        if d_sub.size == 0:
+            raise ValueError("no commonly valid cells after the shift")
+        med = float(np.median(d_sub))
+        mad = 1.4826 * float(np.median(np.abs(d_sub - med)))
+        stable = both & (np.abs(diff - med) <= max(change_k * mad, min_change_m))
+        if stable.sum() < 16:
+            stable = both
+        d_sub = diff[stable][:: max(1, int(stable.sum()) // 200_000)]
+        dz = float(np.median(d_sub))
+        mad = 1.4826 * float(np.median(np.abs(d_sub - dz)))
+    ncc = _ncc_at(ref_hp, stable, tba_hp, tba_okf, dr, dc)
+    stable_fraction = float(stable.sum() / max(int(both.sum()), 1))
+    if not np.isfinite(ncc) or ncc < 0.3:
+        flags.append("low_ncc")
+    if stable_fraction < 0.05:
+        flags.append("few_stable")
+    res = AlignResult(dx_m=dc * gsd_m, dy_m=-dr * gsd_m, dz_m=dz, ncc=float(ncc), ncc_before=ncc_before,
+                      stable_fraction=stable_fraction, dz_mad_m=mad, n_stable=int(stable.sum()),
+                      flags=tuple(flags))  # fmt: skip
+    log.info("aligned: dx=%.2f m dy=%.2f m dz=%.2f m ncc %.3f (before %.3f), %.0f%% stable %s", res.dx_m, res.dy_m,
+             res.dz_m, res.ncc, res.ncc_before, 100 * stable_fraction, ",".join(flags))  # fmt: skip
+    return res
+
+
+def apply_shift(dsm: NDArrayf, result: AlignResult, gsd_m: float = 1.0) -> NDArrayf:
+    """Apply an :class:`AlignResult` to a DSM: ``out(x, y) = dsm(x - dx_m, y - dy_m) + dz_m``.
+
+    Bilinear resampling; cells that fall outside the grid or next to a void become NaN.
+
+    :param dsm: ``(H, W)`` DSM on the site grid, metres.
+    :param result: the translation.
+    :param gsd_m: grid cell size, metres.
+    :returns: ``(H, W)`` float32 aligned DSM.
+    """
+    dr, dc = -result.dy_m / gsd_m, result.dx_m / gsd_m
+    if abs(dr - round(dr)) < 1e-6 and abs(dc - round(dc)) < 1e-6:
+        out = shift_image(dsm, round(dr), round(dc), cv2.INTER_NEAREST)
+    else:
+        out = shift_image(dsm, dr, dc)
+    return out + np.float32(result.dz_m)
+
+
+class Align3D:
+    """xdem-like co-registration: ``Align3D(...).fit(ref, tba).apply(dsm)``.
+
+    The parameters are those of :func:`align_dsm`; after :meth:`fit`, :attr:`result` holds the
+    :class:`AlignResult` (the shift applied to tba to match ref).
+    """
+
+    def __init__(self, gsd_m: float = 1.0, max_shift_m: float = 15.0, highpass_sigma_m: float = 5.0,
+                 change_k: float = 3.0, min_change_m: float = 1.0, n_robust_iter: int = 2) -> None:  # fmt: skip
+        self.gsd_m = gsd_m
+        self.params = dict(max_shift_m=max_shift_m, highpass_sigma_m=highpass_sigma_m, change_k=change_k,
+                           min_change_m=min_change_m, n_robust_iter=n_robust_iter)  # fmt: skip
+        self._result: AlignResult | None = None
+
+    def fit(self, ref: NDArrayf, tba: NDArrayf) -> Align3D:
+        """Estimate the translation of ``tba`` onto ``ref`` (both ``(H, W)`` metres on the same grid)."""
+        self._result = align_dsm(ref, tba, gsd_m=self.gsd_m, **self.params)  # type: ignore[arg-type]
+        return self
+
+    @property
+    def result(self) -> AlignResult:
+        if self._result is None:
+            raise RuntimeError("Align3D.fit() has not been called")
+        return self._result
+
+    def apply(self, dsm: NDArrayf) -> NDArrayf:
+        """The DSM shifted by the fitted translation (see :func:`apply_shift`)."""
+        return apply_shift(dsm, self.result, self.gsd_m)

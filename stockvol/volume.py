@@ -1,0 +1,618 @@
+"""Dynamic mask, DTM, nDSM, pile segmentation and volumes of a series of aligned DSMs (paper §3.3).
+
+Heights are metres on the site grid (NaN = void); volumes are m^3, areas m^2.
+
+* **Dynamic mask** (:func:`dynamic_mask`): per-cell std of the aligned heights over the dates that are
+  not mostly void.  Default threshold (data-driven): Otsu's threshold of the std histogram, never below
+  3 x the median std of the cells under it (the static noise floor), so a series without change
+  does not split its own noise.  Clean-up: opening, closing, hole filling, removal of small
+  components, then a dilation (``dilate_m``) so the unchanged toes of changing piles stay inside.
+  With fewer than two usable dates there is no std: the mask is the whole AOI, flagged.
+* **DTM** (:func:`estimate_dtm`): ``"percentile"`` = the paper's plane at the 25th percentile of the
+  heights; ``"plane"`` (default) = a robust least-squares plane on the ground cells (iterated from
+  the percentile plane; unbiased by noise, handles a tilted planar site); ``"morph"`` = progressive
+  morphological ground filter (Zhang et al. 2003) and ``"csf"`` = cloth simulation filter (Zhang et
+  al. 2016, PyPI ``cloth-simulation-filter``), both for non-planar sites: their ground cells are
+  interpolated under the piles by a harmonic (Laplace) fill on a coarse grid, exact for planes.
+* **Piles and volume** (:func:`measure_volume`): the paper's 3-30 m band inside the mask *finds* the
+  piles (seeds, opened to drop thin objects such as crane booms, small components removed); each seed
+  is grown to its toe through the cells whose height above the DTM exceeds ``toe_tol_m`` (at most
+  ``toe_max_m`` away), never into cells above 30 m (machinery) or next to them; holes enclosed by a
+  pile (voids, machinery) are filled by interpolating the pile's heights.  ``volume_m3`` integrates the
+  full height above the DTM over the grown piles; ``volume_strict_m3`` is the paper's strict clipping
+  (sum of the nDSM cells within 3-30 m inside the mask), which drops the toes.
+* **Uncertainty** (documented in :func:`volume_uncertainty`): random height noise over the piles'
+  area with a correlation length, plus each pile's local DTM error measured on a ground ring around it.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+import scipy.ndimage as ndi
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from stockvol._typing import NDArrayb, NDArrayf, NDArrayi
+
+log = logging.getLogger(__name__)
+
+DTM_METHODS = ("percentile", "plane", "morph", "csf")
+
+
+# --- quality inputs ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DateQA:
+    """Per-date quality figures written by the earlier stages (NaN / 0 when unknown).
+
+    :ivar n_scenes: scenes of the date. :ivar n_pairs: stereo pairs merged.
+    :ivar ba_rms_px: bundle-adjustment reprojection RMS, pixels.
+    :ivar inter_pair_std_m: median per-cell std of the pair DSMs' heights, metres.
+    """
+
+    n_scenes: int = 0
+    n_pairs: int = 0
+    ba_rms_px: float = float("nan")
+    inter_pair_std_m: float = float("nan")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> DateQA:
+        """Tolerant reader: missing keys keep their defaults."""
+        return cls(int(d.get("n_scenes", 0) or 0), int(d.get("n_pairs", 0) or 0),
+                   float(d.get("ba_rms_px", math.nan) if d.get("ba_rms_px") is not None else math.nan),
+                   float(d.get("inter_pair_std_m", math.nan) if d.get("inter_pair_std_m") is not None
+                         else math.nan))  # fmt: skip
+
+
+# --- dynamic mask -----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DynamicMask:
+    """The dynamic-area mask of a series.
+
+    :ivar mask: ``(H, W)`` bool, True where stockpiles may change.
+    :ivar std_m: ``(H, W)`` float32 per-cell std of the heights over the used dates (NaN if < 2 values).
+    :ivar threshold_m: std threshold used, metres (NaN for the whole-AOI fallback).
+    :ivar used: ``(T,)`` bool, dates that entered the std.
+    :ivar flags: ``"whole_aoi_fallback"`` when fewer than two dates were usable.
+    """
+
+    mask: NDArrayb
+    std_m: NDArrayf
+    threshold_m: float
+    used: NDArrayb
+    flags: tuple[str, ...] = ()
+
+
+def _disk(radius_px: int) -> NDArrayf:
+    r = max(int(radius_px), 0)
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+
+
+def otsu_threshold(values: NDArrayf, bins: int = 256) -> float:
+    """Otsu's threshold of a 1-D sample (between-class variance maximum)."""
+    v = values[np.isfinite(values)]
+    if v.size == 0:
+        return float("nan")
+    hist, edges = np.histogram(v, bins=bins)
+    centers = 0.5 * (edges[:-1] + edges[1:])
+    w0 = np.cumsum(hist).astype(float)
+    w1 = w0[-1] - w0
+    m0 = np.cumsum(hist * centers)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mu0 = m0 / w0
+        mu1 = (m0[-1] - m0) / w1
+        between = w0 * w1 * (mu0 - mu1) ** 2
+    between[~np.isfinite(between)] = -1
+    return float(edges[int(np.argmax(between)) + 1])
+
+
+def height_std(dsms: NDArrayf, used: NDArrayb) -> NDArrayf:
+    """Per-cell std (ddof 0) of the heights over the ``used`` dates; NaN where < 2 finite values.
+
+    :param dsms: ``(T, H, W)`` aligned DSMs, metres. :param used: ``(T,)`` bool.
+    :returns: ``(H, W)`` float32 std, metres.
+    """
+    h, w = dsms.shape[1:]
+    n = np.zeros((h, w), np.float32)
+    s = np.zeros((h, w), np.float64)
+    s2 = np.zeros((h, w), np.float64)
+    ref = np.zeros((h, w), np.float64)  # shift for numerical stability: first finite value
+    have = np.zeros((h, w), bool)
+    for t in np.nonzero(used)[0]:
+        z = dsms[t]
+        ok = np.isfinite(z)
+        new = ok & ~have
+        ref[new] = z[new]
+        have |= ok
+        d = np.where(ok, z - ref, 0.0)
+        n += ok
+        s += d
+        s2 += d * d
+    with np.errstate(invalid="ignore", divide="ignore"):
+        var = s2 / n - (s / n) ** 2
+    std = np.sqrt(np.maximum(var, 0)).astype(np.float32)
+    std[n < 2] = np.nan
+    return std
+
+
+def dynamic_mask(
+    dsms: NDArrayf,
+    coverage_pct: NDArrayf | None = None,
+    gsd_m: float = 1.0,
+    threshold_m: float | None = None,
+    min_coverage_pct: float = 50.0,
+    open_m: float = 2.0,
+    close_m: float = 5.0,
+    min_area_m2: float = 200.0,
+    dilate_m: float = 5.0,
+) -> DynamicMask:
+    """Mask of the dynamic parts of the site from the per-cell std of the aligned heights.
+
+    :param dsms: ``(T, H, W)`` aligned DSMs, metres, NaN = void.
+    :param coverage_pct: ``(T,)`` valid-cell share of each DSM, percent (computed when ``None``).
+    :param gsd_m: cell size, metres.
+    :param threshold_m: std threshold, metres; ``None`` = data-driven default (module docstring).
+    :param min_coverage_pct: dates below this coverage are mostly void and excluded from the std.
+    :param open_m: opening radius (removes speckle), metres.
+    :param close_m: closing radius (bridges gaps), metres.
+    :param min_area_m2: smaller components are dropped.
+    :param dilate_m: final dilation radius, metres.
+    :returns: the :class:`DynamicMask`.
+    """
+    t, h, w = dsms.shape
+    if coverage_pct is None:
+        coverage_pct = np.array([100.0 * np.isfinite(d).mean() for d in dsms])
+    used = np.asarray(coverage_pct) >= min_coverage_pct
+    if used.sum() < 2:
+        log.warning("%d usable date(s): no height std over time, the dynamic mask is the whole AOI", used.sum())
+        return DynamicMask(np.ones((h, w), bool), np.full((h, w), np.nan, np.float32), float("nan"), used,
+                           ("whole_aoi_fallback",))  # fmt: skip
+    std = height_std(dsms, used)
+    if threshold_m is None:
+        finite = std[np.isfinite(std)][:: max(1, int(np.isfinite(std).sum()) // 500_000)]
+        otsu = otsu_threshold(np.clip(finite, 0, np.percentile(finite, 99)))
+        floor = 3.0 * float(np.median(finite[finite < otsu])) if (finite < otsu).any() else otsu
+        threshold_m = max(otsu, floor)
+    raw = np.nan_to_num(std, nan=0.0) > threshold_m
+    m = raw.astype(np.uint8)
+    m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disk(round(open_m / gsd_m)))
+    m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _disk(round(close_m / gsd_m)))
+    filled = ndi.binary_fill_holes(m.astype(bool))
+    lab, n = ndi.label(filled)
+    if n:
+        areas = np.bincount(lab.ravel()) * gsd_m**2
+        keep = areas >= min_area_m2
+        keep[0] = False
+        filled = keep[lab]
+    mask = cv2.dilate(filled.astype(np.uint8), _disk(round(dilate_m / gsd_m))).astype(bool)
+    log.info("dynamic mask: std threshold %.2f m, %.1f%% of the AOI, %d/%d dates used", threshold_m,
+             100 * mask.mean(), used.sum(), t)  # fmt: skip
+    return DynamicMask(mask, std, float(threshold_m), used)
+
+
+# --- DTM --------------------------------------------------------------------------------------------
+
+
+def _plane_fit(dsm: NDArrayf, sel: NDArrayb, max_samples: int = 200_000) -> NDArrayf:
+    """Least-squares plane ``a + b col + c row`` through ``dsm[sel]``; returns its ``(H, W)`` heights."""
+    rows, cols = np.nonzero(sel)
+    step = max(1, rows.size // max_samples)
+    rows, cols = rows[::step], cols[::step]
+    design = np.c_[np.ones(rows.size), cols, rows].astype(np.float64)
+    k = np.linalg.lstsq(design, dsm[rows, cols].astype(np.float64), rcond=None)[0]
+    rr, cc = np.mgrid[0 : dsm.shape[0], 0 : dsm.shape[1]]
+    return (k[0] + k[1] * cc + k[2] * rr).astype(np.float32)
+
+
+def dtm_percentile(dsm: NDArrayf, percentile: float = 25.0) -> NDArrayf:
+    """The paper's flat-site DTM: a horizontal plane at the ``percentile`` of the valid heights.
+
+    >>> float(dtm_percentile(np.array([[1.0, 2.0], [3.0, np.nan]]), 50)[0, 0])
+    2.0
+    """
+    return np.full(dsm.shape, np.nanpercentile(dsm, percentile), np.float32)
+
+
+def dtm_plane(dsm: NDArrayf, percentile: float = 25.0, n_iter: int = 6, tol_min_m: float = 0.3,
+              tol_k: float = 3.0) -> NDArrayf:  # fmt: skip
+    """Robust plane through the ground cells, iterated from the percentile plane.
+
+    Each round keeps the cells within ``max(tol_k * robust std, tol_min_m)`` of the current plane
+    (the first round: within 1 m) and refits the plane to them.  With noise the ground cells are
+    symmetric about the true plane, so unlike the percentile plane this is unbiased.
+
+    :param dsm: ``(H, W)`` heights, metres. :returns: ``(H, W)`` float32 plane heights.
+    """
+    valid = np.isfinite(dsm)
+    plane = dtm_percentile(dsm, percentile)
+    tol = 1.0
+    for _ in range(n_iter):
+        r = np.where(valid, dsm - plane, np.inf)
+        sel = np.abs(r) <= tol
+        if sel.sum() < 3:
+            break
+        plane = _plane_fit(dsm, sel)
+        res = (dsm - plane)[sel][:: max(1, int(sel.sum()) // 200_000)]
+        tol = max(tol_k * 1.4826 * float(np.median(np.abs(res - np.median(res)))), tol_min_m)
+    return plane
+
+
+def harmonic_fill(coarse: NDArrayf) -> NDArrayf:
+    """Fill the NaNs of a 2-D array with the harmonic (Laplace) interpolant of the known cells.
+
+    Exact for planes (the discrete Laplacian of a linear function is 0); borders are free (Neumann).
+    """
+    out = np.array(coarse, np.float64)
+    unknown = ~np.isfinite(out)
+    if not unknown.any() or unknown.all():
+        return out
+    h, w = out.shape
+    idx = -np.ones((h, w), np.int64)
+    idx[unknown] = np.arange(unknown.sum())
+    n = int(unknown.sum())
+    rows_u, cols_u = np.nonzero(unknown)
+    diag = np.zeros(n)
+    rhs = np.zeros(n)
+    i_list, j_list = [], []
+    for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        rr, cc = rows_u + dr, cols_u + dc
+        inside = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+        diag[inside] += 1
+        rr_i, cc_i, me = rr[inside], cc[inside], np.nonzero(inside)[0]
+        nb_unknown = unknown[rr_i, cc_i]
+        i_list.append(me[nb_unknown])
+        j_list.append(idx[rr_i[nb_unknown], cc_i[nb_unknown]])
+        np.add.at(rhs, me[~nb_unknown], out[rr_i[~nb_unknown], cc_i[~nb_unknown]])
+    ii = np.concatenate(i_list)
+    jj = np.concatenate(j_list)
+    lap = sp.csr_matrix((np.r_[diag, -np.ones(ii.size)], (np.r_[np.arange(n), ii], np.r_[np.arange(n), jj])),
+                        shape=(n, n))  # fmt: skip
+    # components with no known neighbour are singular: tie them weakly to the mean of the known cells
+    lap = lap + sp.identity(n) * 1e-9
+    rhs += 1e-9 * float(np.nanmean(out))
+    out[unknown] = spla.spsolve(lap.tocsc(), rhs)
+    return out
+
+
+def surface_from_ground(dsm: NDArrayf, ground: NDArrayb, gsd_m: float = 1.0, cell_m: float = 4.0) -> NDArrayf:
+    """DTM from ground cells: block medians on a ``cell_m`` coarse grid, harmonic fill, bilinear up.
+
+    :param dsm: ``(H, W)`` heights, metres. :param ground: ``(H, W)`` bool ground cells.
+    :returns: ``(H, W)`` float32 DTM.
+    """
+    h, w = dsm.shape
+    k = max(1, int(round(cell_m / gsd_m)))
+    hp, wp = -(-h // k) * k, -(-w // k) * k
+    z = np.full((hp, wp), np.nan, np.float32)
+    z[:h, :w] = np.where(ground & np.isfinite(dsm), dsm, np.nan)
+    blocks = z.reshape(hp // k, k, wp // k, k).transpose(0, 2, 1, 3).reshape(hp // k, wp // k, k * k)
+    enough = np.isfinite(blocks).sum(axis=2) >= max(1, (k * k) // 4)
+    coarse = np.full(enough.shape, np.nan)
+    if enough.any():
+        coarse[enough] = np.nanmedian(blocks[enough], axis=1)
+    else:
+        raise ValueError("no ground cells to build the DTM from")
+    coarse = harmonic_fill(coarse)
+    up = cv2.resize(coarse.astype(np.float32), (wp, hp), interpolation=cv2.INTER_LINEAR)
+    return up[:h, :w]
+
+
+def ground_morph(dsm: NDArrayf, gsd_m: float = 1.0, max_window_m: float = 80.0, slope: float = 0.15,
+                 dh0_m: float = 0.5, dh_max_m: float = 3.0) -> NDArrayb:  # fmt: skip
+    """Progressive morphological ground filter (Zhang et al. 2003) on the raster.
+
+    Openings with square windows doubling up to ``max_window_m``; a cell is non-ground once it stands
+    above the opened surface by more than ``min(dh0_m + slope * (w_k - w_{k-1}), dh_max_m)``.  The
+    largest window must exceed the widest pile.  Openings preserve planes, so tilted ground stays ground.
+
+    :returns: ``(H, W)`` bool ground cells.
+    """
+    valid = np.isfinite(dsm)
+    fill = float(np.nanmax(dsm)) if valid.any() else 0.0
+    z = np.where(valid, dsm, fill).astype(np.float32)  # voids high: never ground
+    ground = valid.copy()
+    prev_w, surf = 1.0, z
+    w_px = 3
+    while True:
+        k = np.ones((w_px, 1), np.uint8), np.ones((1, w_px), np.uint8)
+        er = cv2.erode(cv2.erode(surf, k[0]), k[1])
+        op = cv2.dilate(cv2.dilate(er, k[0]), k[1])
+        dh = min(dh0_m + slope * (w_px - prev_w) * gsd_m, dh_max_m)
+        ground &= (z - op) <= dh
+        surf, prev_w = op, w_px
+        if w_px * gsd_m >= max_window_m:
+            break
+        w_px = min(2 * w_px - 1, int(math.ceil(max_window_m / gsd_m)) | 1)
+    return ground
+
+
+def ground_csf(dsm: NDArrayf, gsd_m: float = 1.0, cloth_resolution_m: float = 2.0, rigidness: int = 3,
+               class_threshold_m: float = 0.5, slope_smooth: bool = True) -> NDArrayb:  # fmt: skip
+    """Cloth simulation ground filter (Zhang et al. 2016) via PyPI ``cloth-simulation-filter``.
+
+    The DSM cells become a point cloud (cell centres, heights); the cloth is dropped on the inverted
+    surface.  (The library prints its progress on stdout.)
+
+    :returns: ``(H, W)`` bool ground cells.
+    """
+    try:
+        import CSF  # type: ignore[import-not-found]
+    except ImportError as exc:  # pragma: no cover - dependency declared in pyproject
+        raise ImportError("dtm method 'csf' needs the PyPI package cloth-simulation-filter") from exc
+    valid = np.isfinite(dsm)
+    rows, cols = np.nonzero(valid)
+    pts = np.c_[cols * gsd_m, -rows * gsd_m, dsm[rows, cols]].astype(np.float64)
+    csf = CSF.CSF()
+    csf.params.bSloopSmooth = bool(slope_smooth)
+    csf.params.cloth_resolution = float(cloth_resolution_m)
+    csf.params.rigidness = int(rigidness)
+    csf.params.class_threshold = float(class_threshold_m)
+    csf.setPointCloud(pts)
+    g_idx, ng_idx = CSF.VecInt(), CSF.VecInt()
+    csf.do_filtering(g_idx, ng_idx, False)
+    ground = np.zeros(dsm.shape, bool)
+    gi = np.asarray(list(g_idx), np.int64)
+    ground[rows[gi], cols[gi]] = True
+    return ground
+
+
+def _buffered(ground: NDArrayb, dsm: NDArrayf, gsd_m: float, buffer_m: float) -> NDArrayb:
+    """Ground cells farther than ``buffer_m`` from any object (opened non-ground component)."""
+    objects = cv2.morphologyEx((~ground & np.isfinite(dsm)).astype(np.uint8), cv2.MORPH_OPEN, _disk(1))
+    near = cv2.dilate(objects, _disk(round(buffer_m / gsd_m))).astype(bool)
+    return ground & ~near
+
+
+def estimate_dtm(dsm: NDArrayf, gsd_m: float = 1.0, method: str = "plane", percentile: float = 25.0,
+                 max_window_m: float = 80.0, cell_m: float = 4.0, refine_tol_m: float = 0.5,
+                 refine_iter: int = 2, ground_buffer_m: float = 5.0) -> NDArrayf:  # fmt: skip
+    """DTM of one date's DSM by ``method`` in :data:`DTM_METHODS` (see the module docstring).
+
+    For ``"morph"`` and ``"csf"`` the filters keep the lower toes of the piles as ground: the ground
+    cells within ``ground_buffer_m`` of an object (non-ground component wider than 3 cells) are
+    dropped before the interpolation, and the ground is re-classified ``refine_iter`` times as the
+    cells within ``refine_tol_m`` of the interpolated DTM (again buffered).
+
+    :param dsm: ``(H, W)`` heights, metres, NaN = void.
+    :param gsd_m: cell size, metres.
+    :param method: one of :data:`DTM_METHODS`.
+    :param percentile: percentile of the paper's plane.
+    :param max_window_m: largest window of the morphological filter (wider than the widest pile).
+    :param cell_m: coarse cell of the ground interpolation, metres.
+    :returns: ``(H, W)`` float32 DTM heights, metres.
+    """
+    if method == "percentile":
+        return dtm_percentile(dsm, percentile)
+    if method == "plane":
+        return dtm_plane(dsm, percentile)
+    if method in ("morph", "csf"):
+        ground = ground_morph(dsm, gsd_m, max_window_m) if method == "morph" else ground_csf(dsm, gsd_m)
+        dtm = surface_from_ground(dsm, _buffered(ground, dsm, gsd_m, ground_buffer_m), gsd_m, cell_m)
+        for _ in range(refine_iter):
+            ground = np.abs(dsm - dtm) <= refine_tol_m
+            dtm = surface_from_ground(dsm, _buffered(ground, dsm, gsd_m, ground_buffer_m), gsd_m, cell_m)
+        return dtm
+    raise ValueError(f"unknown DTM method {method!r} (choose from {', '.join(DTM_METHODS)})")
+
+
+# --- piles and volume -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Pile:
+    """One stockpile of one date (a connected component of the grown pile region).
+
+    :ivar label: component label in :attr:`DateVolume.labels` (1..n).
+    :ivar volume_m3: full-height volume above the DTM. :ivar area_m2: footprint.
+    :ivar max_height_m: highest cell above the DTM. :ivar centroid_x_m, centroid_y_m: volume-weighted
+        centroid, UTM metres (cell centres). :ivar dtm_bias_m: median height above the DTM of the ground
+        ring around the pile (its local DTM error). :ivar track_id: id stable across dates (0 = untracked).
+    """
+
+    label: int
+    volume_m3: float
+    area_m2: float
+    max_height_m: float
+    centroid_x_m: float
+    centroid_y_m: float
+    dtm_bias_m: float
+    ring_std_m: float
+    ring_n: int
+    track_id: int = 0
+
+
+@dataclass(frozen=True)
+class DateVolume:
+    """Volume of one date.
+
+    :ivar volume_m3: full-height volume of the piles grown to their toes.
+    :ivar volume_strict_m3: the paper's strict volume (mask x nDSM cells within the band only).
+    :ivar area_m2: total pile footprint. :ivar uncertainty_m3: 1-sigma volume uncertainty.
+    :ivar noise_m: per-cell height noise used for the uncertainty, metres.
+    :ivar ndsm: ``(H, W)`` float32 heights above the DTM inside the piles, 0 elsewhere, NaN on voids.
+    :ivar labels: ``(H, W)`` int32 pile labels (0 = no pile). :ivar dtm: ``(H, W)`` float32 DTM.
+    :ivar piles: per-pile figures.
+    """
+
+    volume_m3: float
+    volume_strict_m3: float
+    area_m2: float
+    uncertainty_m3: float
+    noise_m: float
+    ndsm: NDArrayf
+    labels: NDArrayi
+    dtm: NDArrayf
+    piles: tuple[Pile, ...]
+
+
+def _geodesic_grow(seed: NDArrayb, allowed: NDArrayb, n_steps: int) -> NDArrayb:
+    """Dilate ``seed`` (8-connected) at most ``n_steps`` times, staying inside ``allowed``."""
+    grown = seed.astype(np.uint8)
+    ok = (allowed | seed).astype(np.uint8)
+    kernel = np.ones((3, 3), np.uint8)
+    for _ in range(max(0, n_steps)):
+        nxt = cv2.dilate(grown, kernel) & ok
+        if np.array_equal(nxt, grown):
+            break
+        grown = nxt
+    return grown.astype(bool)
+
+
+def _fill_by_interpolation(h: NDArrayf, known: NDArrayb, todo: NDArrayb) -> NDArrayf:
+    """Fill ``todo`` cells of ``h`` from the ``known`` ones by normalised convolution of growing sigma."""
+    out = np.array(h, np.float32)
+    remaining = todo & ~known
+    val = np.where(known, h, 0).astype(np.float32)
+    wt = known.astype(np.float32)
+    sigma = 1.5
+    while remaining.any() and sigma < 4096:
+        num = cv2.GaussianBlur(val, (0, 0), sigma)
+        den = cv2.GaussianBlur(wt, (0, 0), sigma)
+        ok = remaining & (den > 1e-3)
+        out[ok] = num[ok] / den[ok]
+        remaining &= ~ok
+        sigma *= 2
+    out[remaining] = 0.0
+    return out
+
+
+def measure_volume(
+    dsm: NDArrayf,
+    dtm: NDArrayf,
+    mask: NDArrayb,
+    gsd_m: float = 1.0,
+    origin_xy_m: tuple[float, float] = (0.0, 0.0),
+    min_height_m: float = 3.0,
+    max_height_m: float = 30.0,
+    toe_tol_m: float = 0.3,
+    toe_max_m: float = 10.0,
+    seed_open_m: float = 1.0,
+    min_pile_area_m2: float = 50.0,
+    machinery_buffer_m: float = 1.0,
+    ring_m: float = 5.0,
+    noise_m: float | None = None,
+    corr_length_m: float = 3.0,
+) -> DateVolume:
+    """Piles and volumes of one date (see the module docstring).
+
+    :param dsm: ``(H, W)`` aligned DSM, metres, NaN = void.
+    :param dtm: ``(H, W)`` DTM, metres.
+    :param mask: ``(H, W)`` bool dynamic mask.
+    :param gsd_m: cell size, metres.
+    :param origin_xy_m: UTM ``(x, y)`` of the grid's top-left corner (for the pile centroids).
+    :param min_height_m: lower bound of the band that finds the piles (the paper's 3 m).
+    :param max_height_m: upper bound (the paper's 30 m): higher cells are machinery, never pile.
+    :param toe_tol_m: the piles grow to their toes through cells higher than this above the DTM.
+    :param toe_max_m: maximum growth distance from the band, metres.
+    :param seed_open_m: opening radius applied to the band (drops booms and thin structures), metres.
+    :param min_pile_area_m2: smaller seed components are dropped.
+    :param machinery_buffer_m: cells this close to a > ``max_height_m`` cell count as machinery.
+    :param ring_m: width of the ground ring around each pile that measures its DTM error, metres.
+    :param noise_m: per-cell height noise (1 sigma) for the uncertainty; ``None`` = robust std of the
+        heights above the DTM on the ground cells.
+    :param corr_length_m: correlation length of the height noise, metres.
+    :returns: the :class:`DateVolume`.
+    """
+    valid = np.isfinite(dsm)
+    hgt = np.where(valid, dsm - dtm, np.nan).astype(np.float32)
+    cell = gsd_m * gsd_m
+    band = valid & mask & (hgt >= min_height_m) & (hgt <= max_height_m)
+    volume_strict = float(np.sum(hgt[band], dtype=np.float64) * cell)
+
+    high = valid & (hgt > max_height_m)
+    buf = int(round(machinery_buffer_m / gsd_m))
+    machinery = cv2.dilate(high.astype(np.uint8), _disk(buf)).astype(bool) if buf > 0 else high
+    seeds = cv2.morphologyEx((band & ~machinery).astype(np.uint8), cv2.MORPH_OPEN,
+                             _disk(round(seed_open_m / gsd_m))).astype(bool)  # fmt: skip
+    lab, n = ndi.label(seeds, structure=np.ones((3, 3)))
+    if n:
+        keep = np.bincount(lab.ravel()) * cell >= min_pile_area_m2
+        keep[0] = False
+        seeds = keep[lab]
+    allowed = valid & (hgt > toe_tol_m) & ~machinery
+    grown = _geodesic_grow(seeds, allowed, int(math.ceil(toe_max_m / gsd_m)))
+    region = ndi.binary_fill_holes(grown)
+    bad = region & (~valid | machinery)  # enclosed voids and machinery: interpolate the pile's heights
+    heights = np.where(region, np.nan_to_num(hgt, nan=0.0), 0.0).astype(np.float32)
+    if bad.any():
+        heights = _fill_by_interpolation(heights, region & ~bad, bad)
+        heights[~region] = 0.0
+    heights = np.clip(heights, 0.0, None)
+    labels, n = ndi.label(region, structure=np.ones((3, 3)))
+    labels = labels.astype(np.int32)
+
+    # ground cells and noise
+    ground = valid & ~region & ~machinery & (np.abs(hgt) < 2.0)
+    g_sub = hgt[ground][:: max(1, int(ground.sum()) // 200_000)]
+    if noise_m is None:
+        noise_m = 1.4826 * float(np.median(np.abs(g_sub - np.median(g_sub)))) if g_sub.size else float("nan")
+
+    piles: list[Pile] = []
+    if n:
+        idx = np.arange(1, n + 1)
+        vol = ndi.sum_labels(heights, labels, idx) * cell
+        area = ndi.sum_labels(np.ones_like(heights), labels, idx) * cell
+        hmax = ndi.maximum(heights, labels, idx)
+        rows, cols = np.mgrid[0 : dsm.shape[0], 0 : dsm.shape[1]]
+        w_sum = np.maximum(ndi.sum_labels(heights, labels, idx), 1e-9)
+        cx = origin_xy_m[0] + (ndi.sum_labels(heights * (cols + 0.5), labels, idx) / w_sum) * gsd_m
+        cy = origin_xy_m[1] - (ndi.sum_labels(heights * (rows + 0.5), labels, idx) / w_sum) * gsd_m
+        # ground ring of each pile: nearest-label map restricted to ring_m around the piles
+        dist, (ir, ic) = ndi.distance_transform_edt(labels == 0, return_indices=True)
+        near = labels[ir, ic]
+        ring = ground & (dist <= ring_m / gsd_m) & (near > 0)
+        ring_h = np.where(ring, hgt, np.nan)
+        for k, lbl in enumerate(idx):
+            sel = near[ring] == lbl
+            vals = ring_h[ring][sel]
+            if vals.size:
+                med = float(np.median(vals))
+                rstd = 1.4826 * float(np.median(np.abs(vals - med)))
+            else:
+                med, rstd = float("nan"), float("nan")
+            piles.append(Pile(int(lbl), float(vol[k]), float(area[k]), float(hmax[k]), float(cx[k]), float(cy[k]),
+                              med, rstd, int(vals.size)))  # fmt: skip
+    volume = float(np.sum(heights, dtype=np.float64) * cell)
+    area_total = float(region.sum() * cell)
+    unc = volume_uncertainty(piles, area_total, float(noise_m), gsd_m, corr_length_m)
+    ndsm = np.where(region, heights, 0.0).astype(np.float32)
+    ndsm[~valid & ~region] = np.nan
+    log.info("volume %.0f m3 (strict %.0f m3) +- %.0f m3 in %d piles, %.0f m2", volume, volume_strict, unc, n,
+             area_total)  # fmt: skip
+    return DateVolume(volume, volume_strict, area_total, unc, float(noise_m), ndsm, labels,
+                      np.asarray(dtm, np.float32), tuple(piles))  # fmt: skip
+
+
+def volume_uncertainty(piles: list[Pile] | tuple[Pile, ...], area_m2: float, noise_m: float, gsd_m: float = 1.0,
+                       corr_length_m: float = 3.0) -> float:  # fmt: skip
+    """1-sigma volume uncertainty of a date, m^3.
+
+    ``sigma_V**2 = sigma_rand**2 + (sum_i A_i * sigma_dtm_i)**2`` where
+
+    * ``sigma_rand = noise_m * sqrt(area_m2 * L**2)`` (``L = max(corr_length_m, gsd_m)``): the cell
+      heights' random noise, averaging over independent patches of ``L x L``;
+    * ``sigma_dtm_i = sqrt(b_i**2 + (s_i / sqrt(n_i / L**2))**2)``: pile ``i``'s DTM error, with ``b_i``
+      the median and ``s_i`` the robust std of the heights above the DTM on its ground ring (``n_i``
+      cells); a systematic offset, summed linearly over the piles (conservative: the DTM is shared).
+    """
+    length = max(corr_length_m, gsd_m)
+    noise = noise_m if np.isfinite(noise_m) else 0.0
+    rand = noise * math.sqrt(max(area_m2, 0.0) * length**2)
+    sys_sum = 0.0
+    for p in piles:
+        if p.ring_n == 0 or not np.isfinite(p.dtm_bias_m):
+            s_dtm = noise
+        else:
+            n_eff = max(p.ring_n * gsd_m**2 / length**2, 1.0)
+            s_dtm = math.sqrt(p.dtm_bias_m**2 + (p.ring_std_m if np.isfinite(p.ring_std_m) else noise) ** 2 / n_eff)
+        sys_sum += p.area_m2 * s_dtm
+    return float(math.sqrt(rand**2 + sys_sum**2))
