@@ -15,12 +15,15 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.interpolate
 import scipy.ndimage
 
+from stockvol import pairs, stereo
 from stockvol._typing import NDArrayf
+from stockvol.grid import Grid
 
 log = logging.getLogger(__name__)
 
@@ -244,3 +247,57 @@ def date_dsm(
 def _finite_or_none(v: float) -> float | None:
     """JSON has no NaN: missing numbers are ``null``."""
     return float(v) if np.isfinite(v) else None
+
+
+@dataclass(frozen=True)
+class DateStereoResult:
+    """Everything :func:`stereo_date` produced for one date.
+
+    :ivar selection: the pair selection.
+    :ivar pair_dsms: ``pair name -> (H, W)`` DSM of each kept pair, metres.
+    :ivar pair_infos: ``pair name -> PairDSMInfo``.
+    :ivar merged: the merge (``None`` when no pair DSM).
+    :ivar filled: the hole-filled DSM (``None`` when the date has no DSM).
+    :ivar info: the date summary.
+    """
+
+    selection: pairs.PairSelection
+    pair_dsms: dict[str, NDArrayf]
+    pair_infos: dict[str, stereo.PairDSMInfo]
+    merged: MergedDSM | None
+    filled: NDArrayf | None
+    info: DateDSMInfo
+
+
+def stereo_date(
+    images: dict[str, NDArrayf], scenes: list[pairs.Scene], aoi_lonlat: NDArrayf, ground_alt_m: float,
+    alt_range_m: tuple[float, float], grid: Grid, max_hole_area_m2: float = 400.0, min_angle_deg: float = 5.0,
+    max_angle_deg: float = 35.0, min_overlap_m: float = 200.0, **stereo_kwargs: Any,
+) -> DateStereoResult:  # fmt: skip
+    """Pair selection, every pair DSM and the merge of one date, in memory (bench and tests).
+
+    :param images: ``scene name -> image`` arrays.
+    :param scenes: :class:`stockvol.pairs.Scene` of the date (RPCs refined or not).
+    :param aoi_lonlat: ``(n, 2)`` AOI polygon, degrees.
+    :param ground_alt_m: ground height for the footprints, metres.
+    :param alt_range_m: scene heights bounding the disparity search, metres (ellipsoid).
+    :param grid: the site :class:`~stockvol.grid.Grid`.
+    :param min_angle_deg, max_angle_deg, min_overlap_m: pair selection thresholds (degrees, metres).
+    :param stereo_kwargs: passed to :func:`stockvol.stereo.pair_dsm`.
+    """
+    sel = pairs.select_pairs(scenes, aoi_lonlat, ground_alt_m, min_angle_deg, max_angle_deg, min_overlap_m)
+    by_name = {s.name: s for s in scenes}
+    dsms, infos = {}, {}
+    for p in sel.kept:
+        sa, sb = by_name[p.a], by_name[p.b]
+        roi = pairs.roi_in_image(sa.rpc, np.array(p.polygon_lonlat), alt_range_m, sa.width, sa.height)
+        try:
+            d, i = stereo.pair_dsm(images[p.a], images[p.b], sa.rpc, sb.rpc, roi, alt_range_m, grid, **stereo_kwargs)
+        except stereo.StereoError as exc:
+            log.warning("pair %s: %s", p.name, exc)
+            continue
+        dsms[p.name], infos[p.name] = d, i
+    names = list(dsms)
+    merged, filled, info = date_dsm([dsms[n] for n in names], [infos[n].flags for n in names], grid.gsd_m,
+                                    max_hole_area_m2)  # fmt: skip
+    return DateStereoResult(sel, dsms, infos, merged, filled, info)

@@ -91,3 +91,36 @@ def test_date_dsm_reports_inter_pair_std():
     # std of 2 samples of N(0, 0.2): |a-b|/2, median = 0.2 * sqrt(2) * 0.674 / 2 ~ 0.095
     assert info.inter_pair_std_m == pytest.approx(0.095, rel=0.15)
     assert info.flag == "" and info.n_overlap_cells == truth.size and np.isfinite(filled).all()
+
+
+@pytest.fixture(scope="module")
+def pleiades_date(shared_data):
+    from stockvol import io, pairs
+
+    d = shared_data / "s2p_pair"
+    imgs = {n: io.read_image(d / f"{n}.tif") for n in ("img_01", "img_02")}
+    scenes = [pairs.Scene(n, io.read_rpc(d / f"{n}.tif"), a.shape[1], a.shape[0]) for n, a in imgs.items()]
+    ref, grid = io.read_raster(d / "dsm_s2p_reference.tif")
+    x0, y0, x1, y1 = grid.bounds
+    from stockvol import geo
+
+    aoi = np.stack(geo.utm_to_lonlat(np.array([x0, x1, x1, x0]), np.array([y0, y0, y1, y1]), grid.epsg), -1)
+    return imgs, scenes, aoi, ref, grid
+
+
+def test_stereo_date_on_real_pair(pleiades_date):
+    imgs, scenes, aoi, ref, grid = pleiades_date
+    res = dsm.stereo_date(imgs, scenes, aoi, 2320.0, (2260.0, 2390.0), grid)
+    assert list(res.pair_dsms) == ["img_01__img_02"] and res.info.flag == ""
+    dh = res.filled - ref
+    assert np.nanmedian(np.abs(dh - np.nanmedian(dh))) < 0.5
+    assert res.info.n_valid_filled >= res.info.n_valid_cells >= 0.9 * np.isfinite(ref).sum()
+    assert res.info.n_overlap_cells == 0 and np.isnan(res.info.inter_pair_std_m)
+
+
+@pytest.mark.allow_warnings
+def test_stereo_date_without_passing_pair(pleiades_date):
+    imgs, scenes, aoi, ref, grid = pleiades_date
+    res = dsm.stereo_date(imgs, scenes, aoi, 2320.0, (2260.0, 2390.0), grid, min_angle_deg=20.0)
+    assert res.selection.flag and res.pair_dsms == {}
+    assert res.filled is None and res.info.flag == "no pair DSM for this date"
