@@ -1,0 +1,500 @@
+"""Date-wise bundle adjustment of the RPCs by rotations about the camera centres (paper §3.1).
+
+The problem (paper eq. 1) is
+
+    min over R_m, X_k of  sum_k sum_m || P_m(R_m (X_k - C_m) + C_m) - x_mk ||^2
+
+with ``P_m`` the input RPC projection (lon/lat/alt -> (col, row) pixels, top-left-corner
+convention), ``C_m`` the perspective centre of its projective approximation
+(:func:`stockvol.camera.approximate_rpc`), ``R_m`` a rotation given by three Euler angles
+(paper eq. 2, :func:`stockvol.camera.euler_to_matrix`) and ``X_k`` the tie points, ECEF.  One
+reference camera is held fixed.  Tie points are parametrised as offsets (metres, ECEF axes) from
+their initial triangulation, which keeps the problem well conditioned.  The Jacobian is sparse
+(each residual depends on the 3 angles of its camera and the 3 coordinates of its point) and is
+computed analytically from the RPC's local derivative.
+
+Each refined RPC is a new RPC00B fitted to the corrected projection ``X -> P_m(R_m (X - C_m) + C_m)``
+over the scene's lon/lat/height volume, so any RPC tool can use it.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any, Callable, Literal
+
+import numpy as np
+import scipy.sparse
+from scipy.optimize import least_squares
+from scipy.sparse.csgraph import connected_components
+
+from stockvol import camera, geo
+from stockvol._typing import NDArrayf, NDArrayi
+from stockvol.rpc import RPCModel, fit_rpc
+from stockvol.tracks import Tracks
+
+log = logging.getLogger(__name__)
+
+#: Step of the central differences of the RPC projection w.r.t. ECEF, metres.
+_JAC_STEP_M = 1.0
+
+# Flags that can appear in a :class:`BundleReport` / :class:`CameraReport`.
+FLAG_SINGLE_SCENE = "single_scene"
+FLAG_TOO_FEW_TRACKS = "too_few_tracks"
+FLAG_TOO_MANY_OUTLIERS = "too_few_tracks_after_outlier_rejection"
+FLAG_WORSE = "solve_worse_than_start"
+FLAG_UNLINKED = "scene_not_linked"
+FLAG_REFERENCE = "reference"
+FLAG_FIT_ERROR = "rpc_fit_error_above_tolerance"
+FLAG_NOT_CONVERGED = "solver_not_converged"
+
+
+# ------------------------------------------------------------------------------ geometry
+def _euler_derivatives(phi: float, theta: float, alpha: float) -> tuple[NDArrayf, NDArrayf, NDArrayf]:
+    """Partial derivatives of :func:`camera.euler_to_matrix` w.r.t. ``phi, theta, alpha``."""
+    cp, sp = np.cos(phi), np.sin(phi)
+    ct, st = np.cos(theta), np.sin(theta)
+    ca, sa = np.cos(alpha), np.sin(alpha)
+    rx = np.array([[1, 0, 0], [0, cp, -sp], [0, sp, cp]])
+    ry = np.array([[ct, 0, st], [0, 1, 0], [-st, 0, ct]])
+    rz = np.array([[ca, -sa, 0], [sa, ca, 0], [0, 0, 1]])
+    drx = np.array([[0, 0, 0], [0, -sp, -cp], [0, cp, -sp]])
+    dry = np.array([[-st, 0, ct], [0, 0, 0], [-ct, 0, -st]])
+    drz = np.array([[-sa, -ca, 0], [ca, -sa, 0], [0, 0, 0]])
+    return drx @ ry @ rz, rx @ dry @ rz, rx @ ry @ drz
+
+
+def project_ecef(rpc: RPCModel, xyz_ecef: NDArrayf) -> tuple[NDArrayf, NDArrayf]:
+    """RPC projection of ECEF points ``(n, 3)`` (metres) to ``(col, row)`` pixels."""
+    lon, lat, alt = geo.ecef_to_lonlatalt(xyz_ecef[:, 0], xyz_ecef[:, 1], xyz_ecef[:, 2])
+    return rpc.projection(lon, lat, alt)
+
+
+def corrected_projection(
+    rpc: RPCModel, rotation: NDArrayf, center_ecef: NDArrayf
+) -> Callable[[NDArrayf, NDArrayf, NDArrayf], tuple[NDArrayf, NDArrayf]]:
+    """The corrected projection ``(lon, lat, alt) -> P(R (X - C) + C)`` as a function.
+
+    :param rpc: the input RPC ``P``.
+    :param rotation: ``(3, 3)`` correction rotation ``R`` (ECEF axes).
+    :param center_ecef: ``(3,)`` rotation centre ``C``, ECEF metres.
+    """
+    rot = np.asarray(rotation, dtype=np.float64)
+    c = np.asarray(center_ecef, dtype=np.float64)
+
+    def project(lon: NDArrayf, lat: NDArrayf, alt: NDArrayf) -> tuple[NDArrayf, NDArrayf]:
+        shape = np.broadcast(lon, lat, alt).shape
+        x = np.stack([v.ravel() for v in geo.lonlatalt_to_ecef(*np.broadcast_arrays(lon, lat, alt))], axis=1)
+        col, row = project_ecef(rpc, (x - c) @ rot.T + c)
+        return col.reshape(shape), row.reshape(shape)
+
+    return project
+
+
+def scene_volume(
+    rpc: RPCModel, shape: tuple[int, int], alt_range: tuple[float, float], margin: float = 0.05
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """Lon/lat bounding box (degrees) of an image's footprint over a height range, with a margin.
+
+    :param shape: ``(height, width)`` of the image, pixels.
+    :param margin: relative enlargement of the box on each side.
+    :returns: ``(lon_range, lat_range)``.
+    """
+    h, w = shape
+    t = np.linspace(0.0, 1.0, 5)
+    col = np.concatenate([t * w, np.full(5, w), t * w, np.zeros(5)])
+    row = np.concatenate([np.zeros(5), t * h, np.full(5, h), t * h])
+    lons, lats = [], []
+    for alt in alt_range:
+        lon, lat = rpc.localization(col, row, np.full(col.shape, float(alt)))
+        lons.append(lon)
+        lats.append(lat)
+    lon, lat = np.concatenate(lons), np.concatenate(lats)
+    dl, dp = (lon.max() - lon.min()) * margin, (lat.max() - lat.min()) * margin
+    return (float(lon.min() - dl), float(lon.max() + dl)), (float(lat.min() - dp), float(lat.max() + dp))
+
+
+def refine_rpc(
+    rpc: RPCModel,
+    rotation: NDArrayf,
+    center_ecef: NDArrayf,
+    shape: tuple[int, int],
+    alt_range: tuple[float, float],
+    margin: float = 0.05,
+) -> tuple[RPCModel, float]:
+    """Fit a new RPC to ``X -> P(R (X - C) + C)`` over the scene's lon/lat/height volume.
+
+    :param shape: ``(height, width)`` of the image, pixels.
+    :param alt_range: ``(min, max)`` heights of the fitting volume, metres.
+    :returns: the refined RPC and its maximum fit error, pixels.
+    """
+    lon_range, lat_range = scene_volume(rpc, shape, alt_range, margin)
+    refined, err_px = fit_rpc(corrected_projection(rpc, rotation, center_ecef), lon_range, lat_range, alt_range)
+    return refined, err_px
+
+
+# ------------------------------------------------------------------------------ problem
+@dataclass(frozen=True)
+class _Problem:
+    rpcs: list[RPCModel]
+    centers: NDArrayf  # (M, 3) ECEF
+    free_cam: NDArrayi  # (M,) index of the camera's angle block, -1 for fixed cameras
+    image_index: NDArrayi  # (n_obs,)
+    track_id: NDArrayi  # (n_obs,)
+    obs: NDArrayf  # (n_obs, 2) col, row
+    xyz0: NDArrayf  # (n_tracks, 3) ECEF initial points
+    n_free: int
+
+    @property
+    def n_tracks(self) -> int:
+        return int(self.xyz0.shape[0])
+
+    def unpack(self, params: NDArrayf) -> tuple[NDArrayf, NDArrayf]:
+        """``params -> (angles (M, 3) rad, points (n_tracks, 3) ECEF)``."""
+        angles = np.zeros((len(self.rpcs), 3))
+        free = self.free_cam >= 0
+        angles[free] = params[: 3 * self.n_free].reshape(-1, 3)[self.free_cam[free]]
+        return angles, self.xyz0 + params[3 * self.n_free :].reshape(-1, 3)
+
+    def rotated_points(self, angles: NDArrayf, xyz: NDArrayf) -> tuple[NDArrayf, NDArrayf]:
+        """Per observation: ``Y = R_m (X_k - C_m) + C_m`` and ``X_k - C_m`` (both ``(n_obs, 3)``)."""
+        rots = np.stack([camera.euler_to_matrix(*a) for a in angles])
+        d = xyz[self.track_id] - self.centers[self.image_index]
+        y = np.einsum("nij,nj->ni", rots[self.image_index], d) + self.centers[self.image_index]
+        return y, d
+
+    def project(self, y: NDArrayf) -> NDArrayf:
+        """``(n_obs, 2)`` RPC projections of the (rotated) ECEF points of the observations."""
+        out = np.empty((y.shape[0], 2))
+        lon, lat, alt = geo.ecef_to_lonlatalt(y[:, 0], y[:, 1], y[:, 2])
+        for m, rpc in enumerate(self.rpcs):
+            sel = self.image_index == m
+            if np.any(sel):
+                out[sel, 0], out[sel, 1] = rpc.projection(lon[sel], lat[sel], alt[sel])
+        return out
+
+    def residuals(self, params: NDArrayf) -> NDArrayf:
+        angles, xyz = self.unpack(params)
+        y, _ = self.rotated_points(angles, xyz)
+        return (self.project(y) - self.obs).ravel()
+
+    def jacobian(self, params: NDArrayf) -> scipy.sparse.csr_matrix:
+        angles, xyz = self.unpack(params)
+        y, d = self.rotated_points(angles, xyz)
+        n = y.shape[0]
+        # d(col,row)/dY by central differences along the ECEF axes: (n, 2, 3)
+        jy = np.empty((n, 2, 3))
+        for c in range(3):
+            step = np.zeros(3)
+            step[c] = _JAC_STEP_M
+            jy[:, :, c] = (self.project(y + step) - self.project(y - step)) / (2 * _JAC_STEP_M)
+        rots = np.stack([camera.euler_to_matrix(*a) for a in angles])
+        j_point = np.einsum("nkj,nji->nki", jy, rots[self.image_index])  # (n, 2, 3)
+        rows_l, cols_l, vals_l = [], [], []
+        obs_rows = np.arange(n)[:, None, None] * 2 + np.arange(2)[None, :, None]  # (n, 2, 1)
+        base = 3 * self.n_free
+        pcols = base + 3 * self.track_id[:, None, None] + np.arange(3)[None, None, :]
+        rows_l.append(np.broadcast_to(obs_rows, (n, 2, 3)).ravel())
+        cols_l.append(np.broadcast_to(pcols, (n, 2, 3)).ravel())
+        vals_l.append(j_point.ravel())
+        fc = self.free_cam[self.image_index]
+        sel = fc >= 0
+        if np.any(sel):
+            j_ang = np.empty((n, 2, 3))
+            for m in np.flatnonzero(self.free_cam >= 0):
+                om = self.image_index == m
+                derivs = _euler_derivatives(*angles[m])
+                for c in range(3):
+                    dy = d[om] @ derivs[c].T  # dY/dangle (n_m, 3)
+                    j_ang[om, :, c] = np.einsum("nkj,nj->nk", jy[om], dy)
+            acols = 3 * fc[:, None, None] + np.arange(3)[None, None, :]
+            rows_l.append(np.broadcast_to(obs_rows, (n, 2, 3))[sel].ravel())
+            cols_l.append(np.broadcast_to(acols, (n, 2, 3))[sel].ravel())
+            vals_l.append(j_ang[sel].ravel())
+        return scipy.sparse.csr_matrix(
+            (np.concatenate(vals_l), (np.concatenate(rows_l), np.concatenate(cols_l))),
+            shape=(2 * n, base + 3 * self.n_tracks),
+        )
+
+    def sparsity(self) -> scipy.sparse.csr_matrix:
+        """The Jacobian's sparsity pattern (for reference and tests)."""
+        j = self.jacobian(np.zeros(3 * self.n_free + 3 * self.n_tracks))
+        return (j != 0).astype(np.int8)
+
+
+def _obs_errors_px(problem: _Problem, params: NDArrayf) -> NDArrayf:
+    """``(n_obs,)`` reprojection error norms, pixels."""
+    return np.hypot(*problem.residuals(params).reshape(-1, 2).T)
+
+
+def solve(
+    problem: _Problem,
+    params0: NDArrayf,
+    loss: str = "soft_l1",
+    f_scale_px: float = 1.0,
+    max_nfev: int = 100,
+    xtol: float = 1e-10,
+) -> tuple[NDArrayf, bool]:
+    """One robust sparse least-squares solve (scipy TRF + LSMR); returns ``(params, converged)``."""
+    res = least_squares(
+        problem.residuals, params0, jac=problem.jacobian, method="trf", tr_solver="lsmr",
+        loss=loss, f_scale=f_scale_px, x_scale="jac", max_nfev=max_nfev, xtol=xtol, ftol=1e-12, gtol=1e-12,
+    )  # fmt: skip
+    log.debug("least_squares: %s (%d evaluations, cost %.4g)", res.message, res.nfev, res.cost)
+    return res.x, bool(res.status > 0)
+
+
+# ------------------------------------------------------------------------------ reports
+@dataclass(frozen=True)
+class CameraReport:
+    """Per-scene outcome of the adjustment.
+
+    :ivar scene: scene identifier.
+    :ivar n_obs: observations of the scene used in the final solve.
+    :ivar rms_before_px: RMS reprojection error with the input RPCs and the initial tie points, pixels.
+    :ivar median_before_px: median of the same errors, pixels.
+    :ivar rms_after_px: RMS reprojection error after adjustment, pixels (NaN if not adjusted).
+    :ivar median_after_px: median after adjustment, pixels.
+    :ivar angles_urad: ``(phi, theta, alpha)`` correction angles (paper eq. 2), microradians.
+    :ivar rpc_fit_err_px: maximum error of the refined RPC fit, pixels (0 when the input is kept).
+    :ivar adjusted: whether the written RPC is a refined one.
+    :ivar flags: reasons why the scene keeps its input RPC, ``reference``, ...
+    """
+
+    scene: str
+    n_obs: int
+    rms_before_px: float
+    median_before_px: float
+    rms_after_px: float
+    median_after_px: float
+    angles_urad: tuple[float, float, float]
+    rpc_fit_err_px: float
+    adjusted: bool
+    flags: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class BundleReport:
+    """Per-date report of the bundle adjustment (JSON-able with :meth:`to_dict`).
+
+    :ivar date: acquisition date (``YYYY-MM-DD``) or any label.
+    :ivar n_scenes: scenes of the date.
+    :ivar n_tracks: tracks used in the final solve.
+    :ivar n_obs: observations used in the final solve.
+    :ivar n_outliers: observations rejected (residual above the threshold) before the final solve.
+    :ivar reference: identifier of the fixed reference scene (``""`` if none).
+    :ivar rms_before_px: global RMS reprojection error before, pixels (final observation set).
+    :ivar rms_after_px: global RMS after, pixels.
+    :ivar time_s: wall time of the adjustment, seconds.
+    :ivar cameras: one :class:`CameraReport` per scene, in input order.
+    :ivar flags: date-level flags (``single_scene``, ``too_few_tracks``, ``solve_worse_than_start``, ...).
+    """
+
+    date: str
+    n_scenes: int
+    n_tracks: int
+    n_obs: int
+    n_outliers: int
+    reference: str
+    rms_before_px: float
+    rms_after_px: float
+    time_s: float
+    cameras: tuple[CameraReport, ...]
+    flags: tuple[str, ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["cameras"] = [asdict(c) for c in self.cameras]
+        return _nan_to_none(d)
+
+
+def _nan_to_none(o: Any) -> Any:
+    if isinstance(o, dict):
+        return {k: _nan_to_none(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_nan_to_none(v) for v in o]
+    if isinstance(o, float) and not np.isfinite(o):
+        return None
+    return o
+
+
+@dataclass(frozen=True)
+class BundleResult:
+    """Everything the adjustment of one date produced.
+
+    :ivar rpcs: output RPC per scene (refined, or the input one when flagged).
+    :ivar angles_rad: ``(M, 3)`` correction Euler angles per scene, radians (zeros when not adjusted).
+    :ivar centers_ecef: ``(M, 3)`` rotation centres ``C_m``, ECEF metres.
+    :ivar tracks: the tracks of the final solve, with adjusted tie points (ECEF).
+    :ivar report: the per-date report.
+    """
+
+    rpcs: list[RPCModel]
+    angles_rad: NDArrayf
+    centers_ecef: NDArrayf
+    tracks: Tracks
+    report: BundleReport
+    rotations: NDArrayf = field(repr=False, default_factory=lambda: np.zeros((0, 3, 3)))
+
+
+def _stats(err: NDArrayf) -> tuple[float, float]:
+    if err.size == 0:
+        return float("nan"), float("nan")
+    return float(np.sqrt(np.mean(err**2))), float(np.median(err))
+
+
+def _kept(
+    date: str, scene_ids: list[str], rpcs: list[RPCModel], centers: NDArrayf, tracks: Tracks, flags: list[str],
+    t0: float, per_scene_flags: dict[int, list[str]] | None = None, err_before: NDArrayf | None = None,
+) -> BundleResult:  # fmt: skip
+    """Result keeping every input RPC (a failure mode)."""
+    per_scene_flags = per_scene_flags or {}
+    cams = []
+    for m, sid in enumerate(scene_ids):
+        sel = tracks.image_index == m
+        rb, mb = _stats(err_before[sel]) if err_before is not None else (float("nan"), float("nan"))
+        cams.append(CameraReport(sid, int(sel.sum()), rb, mb, float("nan"), float("nan"), (0.0, 0.0, 0.0), 0.0,
+                                 False, tuple(per_scene_flags.get(m, []))))  # fmt: skip
+    rb_all = _stats(err_before)[0] if err_before is not None else float("nan")
+    report = BundleReport(date, len(scene_ids), tracks.n_tracks, tracks.n_obs, 0, "", rb_all, float("nan"),
+                          time.perf_counter() - t0, tuple(cams), tuple(flags))  # fmt: skip
+    for f in flags:
+        log.log(logging.INFO if f == FLAG_SINGLE_SCENE else logging.WARNING, "date %s: %s, input RPCs kept", date, f)
+    n = len(scene_ids)
+    return BundleResult(list(rpcs), np.zeros((n, 3)), centers, tracks, report, np.tile(np.eye(3), (n, 1, 1)))
+
+
+def adjust_date(
+    tracks: Tracks,
+    rpcs: list[RPCModel],
+    shapes: list[tuple[int, int]],
+    scene_ids: list[str] | None = None,
+    date: str = "",
+    reference: int | str | None = None,
+    min_tracks: int = 20,
+    loss: Literal["linear", "soft_l1", "huber", "cauchy", "arctan"] = "soft_l1",
+    f_scale_px: float = 1.0,
+    outlier_px: float = 2.0,
+    max_nfev: int = 100,
+    alt_margin_m: float = 50.0,
+    fit_tol_px: float = 0.01,
+) -> BundleResult:
+    """Bundle-adjust the RPCs of one date and fit refined RPCs; never raises on bad geometry.
+
+    :param tracks: tracks with initial tie points (:func:`stockvol.tracks.initialise_points`).
+    :param rpcs: input RPCs, one per scene (``tracks.image_index`` indexes this list).
+    :param shapes: ``(height, width)`` of each scene, pixels.
+    :param scene_ids: scene identifiers for the report (default ``"0", "1", ...``).
+    :param date: date label for the report.
+    :param reference: index or identifier of the fixed camera (default: the one in most tracks).
+    :param min_tracks: fewer tracks than this: input RPCs kept, flagged ``too_few_tracks``.
+    :param loss: robust loss of :func:`scipy.optimize.least_squares`.
+    :param f_scale_px: scale of the robust loss, pixels.
+    :param outlier_px: after the first solve, observations with a larger error are rejected, pixels.
+    :param max_nfev: maximum function evaluations per solve.
+    :param alt_margin_m: margin added to the tie points' height range for the refined RPCs' volume, m.
+    :param fit_tol_px: refined RPC fit error above which the scene is flagged, pixels.
+    :returns: the refined RPCs, angles and report.
+    """
+    t0 = time.perf_counter()
+    n_scenes = len(rpcs)
+    scene_ids = [str(i) for i in range(n_scenes)] if scene_ids is None else list(scene_ids)
+    if len(scene_ids) != n_scenes or len(shapes) != n_scenes:
+        raise ValueError(f"date {date}: {n_scenes} RPCs, {len(scene_ids)} scene ids, {len(shapes)} shapes")
+    centers = np.stack([camera.approximate_rpc(r, s[1], s[0]).center_ecef for r, s in zip(rpcs, shapes)])
+    if n_scenes < 2:
+        return _kept(date, scene_ids, rpcs, centers, tracks, [FLAG_SINGLE_SCENE], t0)
+    valid = np.all(np.isfinite(tracks.xyz_ecef), axis=1)
+    tracks = tracks.subset_observations(valid[tracks.track_id])
+    if tracks.n_tracks < min_tracks:
+        return _kept(date, scene_ids, rpcs, centers, tracks, [FLAG_TOO_FEW_TRACKS], t0,
+                     {m: [FLAG_UNLINKED] for m in range(n_scenes) if not np.any(tracks.image_index == m)})  # fmt: skip
+
+    # Reference and the connected component of scenes that can be adjusted with it.
+    per_track = tracks.tracks_per_image()
+    if reference is None:
+        ref = int(np.argmax(per_track))
+    else:
+        ref = scene_ids.index(reference) if isinstance(reference, str) else int(reference)
+    comp = _scene_components(tracks)
+    linked = (comp == comp[ref]) & (per_track > 0)
+    scene_flags: dict[int, list[str]] = {m: [FLAG_UNLINKED] for m in range(n_scenes) if not linked[m]}
+    for m in scene_flags:
+        log.warning("date %s: scene %s is not linked to the reference by any track, RPC kept", date, scene_ids[m])
+    tracks = tracks.subset_observations(linked[tracks.image_index])
+    if tracks.n_tracks < min_tracks:
+        return _kept(date, scene_ids, rpcs, centers, tracks, [FLAG_TOO_FEW_TRACKS], t0, scene_flags)
+
+    free_cam = np.full(n_scenes, -1, dtype=np.int64)
+    free_ids = [m for m in range(n_scenes) if linked[m] and m != ref]
+    free_cam[free_ids] = np.arange(len(free_ids))
+
+    def make_problem(tr: Tracks, xyz0: NDArrayf) -> _Problem:
+        return _Problem(rpcs, centers, free_cam, tr.image_index, tr.track_id,
+                        np.stack([tr.col, tr.row], axis=1), xyz0, len(free_ids))  # fmt: skip
+
+    prob = make_problem(tracks, tracks.xyz_ecef)
+    p0 = np.zeros(3 * len(free_ids) + 3 * tracks.n_tracks)
+    err0_all = _obs_errors_px(prob, p0)
+    p1, _ = solve(prob, p0, loss, f_scale_px, max_nfev)
+    err1 = _obs_errors_px(prob, p1)
+    inlier = err1 <= outlier_px
+    n_out = int((~inlier).sum())
+    angles1, xyz1 = prob.unpack(p1)
+    # Second solve on the inliers, from the first solution.
+    tr2 = tracks.with_points(xyz1).subset_observations(inlier)
+    lost = [m for m in free_ids + [ref] if not np.any(tr2.image_index == m)]
+    if tr2.n_tracks < min_tracks or lost:
+        return _kept(date, scene_ids, rpcs, centers, tracks, [FLAG_TOO_MANY_OUTLIERS], t0, scene_flags, err0_all)
+    prob2 = make_problem(tr2, tr2.xyz_ecef)
+    p2_0 = np.concatenate([p1[: 3 * len(free_ids)], np.zeros(3 * tr2.n_tracks)])
+    p2, converged = solve(prob2, p2_0, loss, f_scale_px, max_nfev)
+    angles, xyz = prob2.unpack(p2)
+    err_after = _obs_errors_px(prob2, p2)
+    # "Before" on the same observations: input RPCs (identity rotations), initial tie points.
+    keep_obs = inlier & (np.bincount(tracks.track_id[inlier], minlength=tracks.n_tracks)[tracks.track_id] >= 2)
+    err_before = err0_all[keep_obs]
+    rms_b, rms_a = _stats(err_before)[0], _stats(err_after)[0]
+    flags: list[str] = []
+    if not converged:
+        flags.append(FLAG_NOT_CONVERGED)
+    if not rms_a < rms_b:
+        return _kept(date, scene_ids, rpcs, centers, tr2, flags + [FLAG_WORSE], t0, scene_flags, err0_all[keep_obs])
+
+    tie_alt = geo.ecef_to_lonlatalt(xyz[:, 0], xyz[:, 1], xyz[:, 2])[2]
+    alt_range = (float(np.min(tie_alt) - alt_margin_m), float(np.max(tie_alt) + alt_margin_m))
+    out_rpcs, cams = list(rpcs), []
+    rotations = np.tile(np.eye(3), (n_scenes, 1, 1))
+    for m, sid in enumerate(scene_ids):
+        sel_b = tr2.image_index == m
+        rb, mb = _stats(err_before[sel_b])
+        ra, ma = _stats(err_after[sel_b])
+        fl = list(scene_flags.get(m, []))
+        fit_err, adjusted = 0.0, False
+        if m == ref:
+            fl.append(FLAG_REFERENCE)
+        elif linked[m]:
+            rotations[m] = camera.euler_to_matrix(*angles[m])
+            refined, fit_err = refine_rpc(rpcs[m], rotations[m], centers[m], shapes[m], alt_range)
+            out_rpcs[m], adjusted = refined, True
+            if fit_err > fit_tol_px:
+                fl.append(FLAG_FIT_ERROR)
+                log.warning("date %s: scene %s refined RPC fit error %.3g px", date, sid, fit_err)
+        cams.append(CameraReport(sid, int(sel_b.sum()), rb, mb, ra, ma, tuple(float(a * 1e6) for a in angles[m]),
+                                 float(fit_err), adjusted, tuple(fl)))  # fmt: skip
+    report = BundleReport(date, n_scenes, tr2.n_tracks, tr2.n_obs, n_out, scene_ids[ref], rms_b, rms_a,
+                          time.perf_counter() - t0, tuple(cams), tuple(flags))  # fmt: skip
+    log.info("date %s: %d scenes, %d tracks, %d obs, %d outliers, RMS %.3f -> %.3f px (%.1f s)",
+             date, n_scenes, tr2.n_tracks, tr2.n_obs, n_out, rms_b, rms_a, report.time_s)  # fmt: skip
+    return BundleResult(out_rpcs, angles, centers, tr2.with_points(xyz), report, rotations)
+
+
+def _scene_components(tracks: Tracks) -> NDArrayi:
+    """``(M,)`` connected-component label of each scene in the scene graph linked by tracks."""
+    n = tracks.n_images
+    first = np.r_[0, np.flatnonzero(np.diff(tracks.track_id)) + 1]
+    a = tracks.image_index
+    b = tracks.image_index[first][tracks.track_id]  # each obs linked to its track's first image
+    g = scipy.sparse.coo_matrix((np.ones(a.size, dtype=np.int8), (a, b)), shape=(n, n))
+    return connected_components(g, directed=False)[1]

@@ -1,0 +1,429 @@
+"""SIFT keypoints per scene, pair selection and pairwise matching (paper §3.1, feature tracks).
+
+Pixel convention (as :mod:`stockvol.rpc`): ``(col, row)`` floats with ``(0, 0)`` at the top-left
+**corner** of the top-left pixel.  OpenCV's ``KeyPoint.pt`` puts ``(0, 0)`` at the centre of that
+pixel, so :func:`detect_sift` adds half a pixel.
+
+Matching follows the paper: Lowe's ratio test at 0.6, then RANSAC fundamental-matrix filtering.
+In the default ``"epipolar"`` mode each keypoint is only compared with the keypoints of the other
+image lying within ``band_px`` of its predicted epipolar segment (its RPC ray between the minimum
+and maximum scene heights, projected into the other image): faster than the exhaustive search
+and robust on repetitive texture.  ``"exhaustive"`` compares every pair of descriptors.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Literal
+
+import cv2
+import numpy as np
+from matplotlib.path import Path as MplPath
+from scipy.spatial import cKDTree
+
+from stockvol import camera, geo
+from stockvol._typing import NDArrayb, NDArrayf, NDArrayi
+from stockvol.rpc import RPCModel
+
+log = logging.getLogger(__name__)
+
+#: OpenCV's keypoint origin is the centre of the top-left pixel; stockvol's is its corner.
+OPENCV_TO_CORNER_PX = 0.5
+
+
+@dataclass(frozen=True)
+class Keypoints:
+    """SIFT keypoints of one scene.
+
+    :ivar xy_colrow: ``(n, 2)`` float64 ``(col, row)`` pixels, top-left-corner convention.
+    :ivar descriptors: ``(n, 128)`` float32 SIFT descriptors.
+    :ivar response: ``(n,)`` detector response (keypoints are sorted by decreasing response).
+    :ivar size_px: ``(n,)`` keypoint diameter, pixels.
+    :ivar angle_deg: ``(n,)`` keypoint orientation, degrees.
+    :ivar image_shape: ``(height, width)`` of the scene, pixels.
+    """
+
+    xy_colrow: NDArrayf
+    descriptors: NDArrayf
+    response: NDArrayf
+    size_px: NDArrayf
+    angle_deg: NDArrayf
+    image_shape: tuple[int, int]
+
+    def __len__(self) -> int:
+        return int(self.xy_colrow.shape[0])
+
+
+@dataclass(frozen=True)
+class PairMatches:
+    """Matches between scenes ``i`` and ``j`` of one date.
+
+    :ivar i: index of the first scene.
+    :ivar j: index of the second scene.
+    :ivar idx: ``(k, 2)`` int keypoint indices ``(in i, in j)`` of the RANSAC inliers.
+    :ivar n_candidates: matches passing the ratio test (before RANSAC).
+    """
+
+    i: int
+    j: int
+    idx: NDArrayi
+    n_candidates: int
+
+    def to_dict(self) -> dict[str, int]:
+        return {"i": self.i, "j": self.j, "n_matches": int(len(self.idx)), "n_candidates": self.n_candidates}
+
+
+def stretch_to_uint8(
+    image: NDArrayf, mask: NDArrayb | None = None, low_pct: float = 0.5, high_pct: float = 99.5
+) -> NDArrayf:
+    """Robust linear stretch of a (uint16) image to uint8 between two percentiles.
+
+    :param image: ``(h, w)`` DN array.
+    :param mask: ``(h, w)`` bool, pixels used to compute the percentiles (default: all non-zero).
+    :returns: ``(h, w)`` uint8.
+    """
+    img = np.asarray(image, dtype=np.float32)
+    sel = mask if mask is not None else img > 0
+    values = img[sel] if np.any(sel) else img.ravel()
+    lo, hi = np.percentile(values, [low_pct, high_pct])
+    scale = 255.0 / max(float(hi - lo), 1e-6)
+    return np.clip((img - lo) * scale, 0, 255).astype(np.uint8)
+
+
+def polygon_mask(shape: tuple[int, int], polygon_colrow: NDArrayf, margin_px: float = 0.0) -> NDArrayb:
+    """Boolean mask of the pixels whose centre lies inside a polygon (optionally dilated).
+
+    :param shape: ``(height, width)`` of the image.
+    :param polygon_colrow: ``(n, 2)`` vertices ``(col, row)``, pixels, top-left-corner convention.
+    :param margin_px: dilation of the mask, pixels.
+    :returns: ``(h, w)`` bool.
+    """
+    shift = 4
+    # fillPoly addresses pixel centres at integer coordinates: corner -> centre convention.
+    pts = np.round((np.asarray(polygon_colrow, dtype=np.float64) - 0.5) * (1 << shift)).astype(np.int32)
+    m = np.zeros(shape, dtype=np.uint8)
+    cv2.fillPoly(m, [pts.reshape(-1, 1, 2)], 1, lineType=cv2.LINE_8, shift=shift)
+    if margin_px > 0:
+        r = int(np.ceil(margin_px))
+        m = cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+    return m.astype(bool)
+
+
+def aoi_pixel_polygon(rpc: RPCModel, aoi_lonlat: NDArrayf, alt_m: float | None = None) -> NDArrayf:
+    """Project an AOI polygon (WGS84 ``lon, lat`` degrees, ``(n, 2)``) into an image at one height.
+
+    :param alt_m: height of the AOI, metres (default: the RPC's height offset).
+    :returns: ``(n, 2)`` ``(col, row)`` pixels.
+    """
+    aoi = np.asarray(aoi_lonlat, dtype=np.float64)
+    alt = rpc.alt_off if alt_m is None else alt_m
+    col, row = rpc.projection(aoi[:, 0], aoi[:, 1], np.full(len(aoi), alt))
+    return np.stack([col, row], axis=1)
+
+
+def detect_sift(
+    image: NDArrayf,
+    mask: NDArrayb | NDArrayf | None = None,
+    max_keypoints: int = 8000,
+    low_pct: float = 0.5,
+    high_pct: float = 99.5,
+    contrast_threshold: float = 0.02,
+) -> Keypoints:
+    """SIFT keypoints of one scene, restricted to a mask, strongest ``max_keypoints`` kept.
+
+    :param image: ``(h, w)`` uint16 (or any numeric) scene.
+    :param mask: ``(h, w)`` bool array, or a polygon ``(n, 2)`` in ``(col, row)`` pixels
+        (top-left-corner convention); default the whole image.
+    :param max_keypoints: cap on the number of keypoints (largest detector responses).
+    :param low_pct: lower percentile of the 8-bit stretch.
+    :param high_pct: upper percentile of the 8-bit stretch.
+    :param contrast_threshold: OpenCV SIFT ``contrastThreshold``.
+    :returns: the keypoints sorted by decreasing response.
+    """
+    image = np.asarray(image)
+    if image.ndim != 2:
+        raise ValueError(f"detect_sift expects a single-band image, got shape {image.shape}")
+    if mask is None:
+        mask_b = np.ones(image.shape, dtype=bool)
+    elif np.asarray(mask).dtype == bool:
+        mask_b = np.asarray(mask)
+        if mask_b.shape != image.shape:
+            raise ValueError(f"mask shape {mask_b.shape} differs from image shape {image.shape}")
+    else:
+        mask_b = polygon_mask(image.shape, np.asarray(mask, dtype=np.float64))
+    img8 = stretch_to_uint8(image, mask_b & (image > 0), low_pct, high_pct)
+    sift = cv2.SIFT_create(contrastThreshold=contrast_threshold)
+    kps, desc = sift.detectAndCompute(img8, mask_b.astype(np.uint8) * 255)
+    n = len(kps)
+    if n == 0:
+        log.info("no SIFT keypoint found in the mask (%d pixels)", int(mask_b.sum()))
+        empty = np.zeros(0)
+        return Keypoints(np.zeros((0, 2)), np.zeros((0, 128), np.float32), empty, empty, empty, image.shape)
+    xy = np.array([k.pt for k in kps], dtype=np.float64) + OPENCV_TO_CORNER_PX
+    resp = np.array([k.response for k in kps], dtype=np.float64)
+    size = np.array([k.size for k in kps], dtype=np.float64)
+    ang = np.array([k.angle for k in kps], dtype=np.float64)
+    order = np.argsort(-resp, kind="stable")[:max_keypoints]
+    log.info("%d SIFT keypoints detected, %d kept", n, len(order))
+    return Keypoints(
+        xy[order], np.asarray(desc, dtype=np.float32)[order], resp[order], size[order], ang[order],
+        (int(image.shape[0]), int(image.shape[1])),
+    )  # fmt: skip
+
+
+# ------------------------------------------------------------------------- pair selection
+@dataclass(frozen=True)
+class PairInfo:
+    """Geometry of a candidate pair of scenes.
+
+    :ivar i: first scene index.
+    :ivar j: second scene index (``j > i``).
+    :ivar overlap_m2: area of the intersection of both footprints with the AOI, m².
+    :ivar convergence_deg: angle between the two viewing directions at the overlap centre, degrees.
+    """
+
+    i: int
+    j: int
+    overlap_m2: float
+    convergence_deg: float
+
+
+def _inside_image(rpc: RPCModel, shape: tuple[int, int], lon: NDArrayf, lat: NDArrayf, alt: float) -> NDArrayb:
+    col, row = rpc.projection(lon, lat, np.full(np.shape(lon), alt))
+    return (col >= 0) & (col <= shape[1]) & (row >= 0) & (row <= shape[0])
+
+
+def select_pairs(
+    rpcs: list[RPCModel],
+    shapes: list[tuple[int, int]],
+    aoi_lonlat: NDArrayf | None = None,
+    alt_m: float | None = None,
+    min_overlap_m2: float = 0.0,
+    min_angle_deg: float = 0.0,
+    max_angle_deg: float = 90.0,
+    n_samples: int = 60,
+) -> list[PairInfo]:
+    """Pairs of scenes whose footprints overlap on the AOI with a convergence angle in range.
+
+    The overlap is measured on a regular lon/lat grid over the AOI's bounding box (or the union of
+    footprints when no AOI is given): a grid point counts when it lies in the AOI polygon and
+    projects inside both images at ``alt_m``.
+
+    :param rpcs: the scenes' RPCs.
+    :param shapes: the scenes' ``(height, width)``, pixels.
+    :param aoi_lonlat: ``(n, 2)`` AOI polygon, WGS84 ``lon, lat`` degrees (default: no restriction).
+    :param alt_m: ground height, metres (default: mean of the RPCs' height offsets).
+    :param min_overlap_m2: minimum overlap area, m² (pairs with no overlap are always dropped).
+    :param min_angle_deg: minimum convergence angle, degrees.
+    :param max_angle_deg: maximum convergence angle, degrees.
+    :param n_samples: grid points per side of the sampling grid.
+    :returns: the selected pairs ``(i < j)``.
+    """
+    alt = float(np.mean([r.alt_off for r in rpcs])) if alt_m is None else float(alt_m)
+    if aoi_lonlat is not None:
+        aoi = np.asarray(aoi_lonlat, dtype=np.float64)
+        lon_min, lat_min = aoi.min(axis=0)
+        lon_max, lat_max = aoi.max(axis=0)
+    else:
+        corners = []
+        for rpc, (h, w) in zip(rpcs, shapes):
+            lon, lat = rpc.localization(np.array([0.0, w, w, 0.0]), np.array([0.0, 0.0, h, h]), np.full(4, alt))
+            corners.append(np.stack([lon, lat], axis=1))
+        allc = np.concatenate(corners)
+        lon_min, lat_min = allc.min(axis=0)
+        lon_max, lat_max = allc.max(axis=0)
+    lon_g, lat_g = np.meshgrid(np.linspace(lon_min, lon_max, n_samples), np.linspace(lat_min, lat_max, n_samples))
+    lon_g, lat_g = lon_g.ravel(), lat_g.ravel()
+    in_aoi = (
+        MplPath(aoi).contains_points(np.stack([lon_g, lat_g], axis=1))
+        if aoi_lonlat is not None
+        else np.ones(lon_g.size, dtype=bool)
+    )
+    e, n = geo.lonlat_to_utm(
+        np.array([lon_min, lon_max]), np.array([lat_min, lat_max]), geo.utm_epsg(float(lon_g.mean()), float(lat_g.mean()))
+    )
+    cell_m2 = abs(float(e[1] - e[0]) * float(n[1] - n[0])) / max(n_samples - 1, 1) ** 2
+    inside = [_inside_image(r, s, lon_g, lat_g, alt) & in_aoi for r, s in zip(rpcs, shapes)]
+    pairs = []
+    for i in range(len(rpcs)):
+        for j in range(i + 1, len(rpcs)):
+            both = inside[i] & inside[j]
+            if not np.any(both):
+                continue
+            area = float(both.sum()) * cell_m2
+            lon_c, lat_c = float(lon_g[both].mean()), float(lat_g[both].mean())
+            angle = convergence_angle_deg(rpcs[i], rpcs[j], lon_c, lat_c, alt)
+            if area >= min_overlap_m2 and min_angle_deg <= angle <= max_angle_deg:
+                pairs.append(PairInfo(i, j, area, angle))
+            else:
+                log.debug("pair (%d, %d) dropped: overlap %.0f m2, angle %.2f deg", i, j, area, angle)
+    return pairs
+
+
+def viewing_direction_ecef(rpc: RPCModel, lon: float, lat: float, alt: float, dz_m: float = 100.0) -> NDArrayf:
+    """Unit ECEF vector from the ground point towards the satellite along the RPC ray."""
+    col, row = rpc.projection(np.array([lon]), np.array([lat]), np.array([alt]))
+    p0, p1 = camera.rpc_rays_ecef(rpc, col, row, (alt, alt + dz_m))
+    d = (p1 - p0)[0]
+    return d / np.linalg.norm(d)
+
+
+def convergence_angle_deg(rpc_a: RPCModel, rpc_b: RPCModel, lon: float, lat: float, alt: float) -> float:
+    """Angle between the viewing rays of two RPCs through one ground point, degrees."""
+    da = viewing_direction_ecef(rpc_a, lon, lat, alt)
+    db = viewing_direction_ecef(rpc_b, lon, lat, alt)
+    return float(np.degrees(np.arccos(np.clip(da @ db, -1.0, 1.0))))
+
+
+# -------------------------------------------------------------------------------- matching
+def _ratio_exhaustive(d1: NDArrayf, d2: NDArrayf, ratio: float) -> NDArrayi:
+    matcher = cv2.BFMatcher(cv2.NORM_L2)
+    knn = matcher.knnMatch(np.asarray(d1, np.float32), np.asarray(d2, np.float32), k=2)
+    out = [(m[0].queryIdx, m[0].trainIdx) for m in knn if len(m) == 2 and m[0].distance < ratio * m[1].distance]
+    return np.array(out, dtype=np.int64).reshape(-1, 2)
+
+
+def epipolar_segments(
+    kp_xy: NDArrayf, rpc_src: RPCModel, rpc_dst: RPCModel, alt_range: tuple[float, float]
+) -> tuple[NDArrayf, NDArrayf]:
+    """Project the rays of keypoints of one image, between two heights, into another image.
+
+    :param kp_xy: ``(n, 2)`` ``(col, row)`` in the source image.
+    :param alt_range: ``(min, max)`` scene heights, metres.
+    :returns: ``(a, b)`` ``(n, 2)`` ``(col, row)`` segment ends in the destination image.
+    """
+    ends = []
+    for alt in alt_range:
+        h = np.full(len(kp_xy), float(alt))
+        lon, lat = rpc_src.localization(kp_xy[:, 0], kp_xy[:, 1], h)
+        ends.append(np.stack(rpc_dst.projection(lon, lat, h), axis=1))
+    return ends[0], ends[1]
+
+
+def _ratio_epipolar(
+    kp1: Keypoints, kp2: Keypoints, a: NDArrayf, b: NDArrayf, band_px: float, ratio: float, chunk: int = 500_000
+) -> NDArrayi:
+    """Ratio test among the keypoints of image 2 within ``band_px`` of each segment ``a-b``."""
+    tree = cKDTree(kp2.xy_colrow)
+    mid = 0.5 * (a + b)
+    radius = 0.5 * np.linalg.norm(b - a, axis=1) + band_px
+    # Query with one radius per point, grouped so that the tree is queried a few times only.
+    cand_lists = tree.query_ball_point(mid, r=radius)
+    lens = np.fromiter((len(c) for c in cand_lists), dtype=np.int64, count=len(cand_lists))
+    if lens.sum() == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    q = np.repeat(np.arange(len(kp1)), lens)
+    t = np.fromiter((k for c in cand_lists for k in c), dtype=np.int64, count=int(lens.sum()))
+    # Exact point-to-segment distance.
+    ab = b[q] - a[q]
+    ap = kp2.xy_colrow[t] - a[q]
+    s = np.clip(np.einsum("ij,ij->i", ap, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0.0, 1.0)
+    dist = np.linalg.norm(ap - s[:, None] * ab, axis=1)
+    keep = dist <= band_px
+    q, t = q[keep], t[keep]
+    if q.size == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    d1 = np.asarray(kp1.descriptors, np.float32)
+    d2 = np.asarray(kp2.descriptors, np.float32)
+    desc_d = np.empty(q.size, dtype=np.float32)
+    for s0 in range(0, q.size, chunk):
+        sl = slice(s0, s0 + chunk)
+        diff = d1[q[sl]] - d2[t[sl]]
+        desc_d[sl] = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+    # Best and second best per query (q is sorted by construction).
+    order = np.lexsort((desc_d, q))
+    q, t, desc_d = q[order], t[order], desc_d[order]
+    first = np.flatnonzero(np.r_[True, q[1:] != q[:-1]])
+    counts = np.diff(np.r_[first, q.size])
+    best_d = desc_d[first]
+    second_d = np.where(counts > 1, desc_d[np.minimum(first + 1, q.size - 1)], np.inf)
+    ok = best_d < ratio * second_d
+    return np.stack([q[first][ok], t[first][ok]], axis=1)
+
+
+def match_pair(
+    kp1: Keypoints,
+    kp2: Keypoints,
+    rpc1: RPCModel | None = None,
+    rpc2: RPCModel | None = None,
+    alt_range: tuple[float, float] | None = None,
+    mode: Literal["epipolar", "exhaustive"] = "epipolar",
+    ratio: float = 0.6,
+    band_px: float = 20.0,
+    ransac_px: float = 1.0,
+    ransac_confidence: float = 0.9999,
+    min_matches: int = 10,
+    seed: int = 0,
+    i: int = 0,
+    j: int = 1,
+) -> PairMatches:
+    """Match the keypoints of two scenes: ratio test, then RANSAC fundamental-matrix filter.
+
+    :param kp1: keypoints of scene ``i``.
+    :param kp2: keypoints of scene ``j``.
+    :param rpc1: RPC of scene ``i`` (needed by the ``"epipolar"`` mode).
+    :param rpc2: RPC of scene ``j``.
+    :param alt_range: ``(min, max)`` scene heights, metres, bounding the epipolar segments.
+    :param mode: ``"epipolar"`` (search along the RPC-predicted epipolar segment) or ``"exhaustive"``.
+    :param ratio: Lowe ratio (best / second-best descriptor distance).
+    :param band_px: half-width of the epipolar search band, pixels (covers the RPC pointing errors).
+    :param ransac_px: RANSAC threshold on the distance to the epipolar line, pixels.
+    :param min_matches: fewer ratio-test matches than this: no match is returned.
+    :param seed: OpenCV RNG seed (deterministic RANSAC).
+    :returns: the inlier matches.
+    """
+    if len(kp1) < 2 or len(kp2) < 2:
+        return PairMatches(i, j, np.zeros((0, 2), dtype=np.int64), 0)
+    if mode == "exhaustive":
+        cand = _ratio_exhaustive(kp1.descriptors, kp2.descriptors, ratio)
+    elif mode == "epipolar":
+        if rpc1 is None or rpc2 is None or alt_range is None:
+            raise ValueError("the epipolar matching mode needs both RPCs and alt_range")
+        a, b = epipolar_segments(kp1.xy_colrow, rpc1, rpc2, alt_range)
+        cand = _ratio_epipolar(kp1, kp2, a, b, band_px, ratio)
+    else:
+        raise ValueError(f"unknown matching mode {mode!r} (expected 'epipolar' or 'exhaustive')")
+    # A keypoint of image 2 claimed by several keypoints of image 1: keep none (ambiguous).
+    if len(cand):
+        _, inv, cnt = np.unique(cand[:, 1], return_inverse=True, return_counts=True)
+        cand = cand[cnt[inv] == 1]
+    n_cand = int(len(cand))
+    if n_cand < max(min_matches, 8):
+        log.info("pair (%d, %d): only %d ratio-test matches, none kept", i, j, n_cand)
+        return PairMatches(i, j, np.zeros((0, 2), dtype=np.int64), n_cand)
+    cv2.setRNGSeed(seed)
+    p1 = kp1.xy_colrow[cand[:, 0]].astype(np.float64)
+    p2 = kp2.xy_colrow[cand[:, 1]].astype(np.float64)
+    _, inl = cv2.findFundamentalMat(p1, p2, cv2.FM_RANSAC, ransac_px, ransac_confidence, 10000)
+    if inl is None:
+        log.info("pair (%d, %d): RANSAC found no fundamental matrix", i, j)
+        return PairMatches(i, j, np.zeros((0, 2), dtype=np.int64), n_cand)
+    idx = cand[inl.ravel().astype(bool)]
+    log.info("pair (%d, %d): %d ratio-test matches, %d RANSAC inliers", i, j, n_cand, len(idx))
+    return PairMatches(i, j, idx, n_cand)
+
+
+def match_date(
+    keypoints: list[Keypoints],
+    rpcs: list[RPCModel],
+    pairs: list[PairInfo] | list[tuple[int, int]],
+    alt_range: tuple[float, float],
+    mode: Literal["epipolar", "exhaustive"] = "epipolar",
+    ratio: float = 0.6,
+    band_px: float = 20.0,
+    ransac_px: float = 1.0,
+    min_matches: int = 10,
+    seed: int = 0,
+) -> list[PairMatches]:
+    """:func:`match_pair` over the selected pairs of one date (same parameters)."""
+    out = []
+    for p in pairs:
+        i, j = (p.i, p.j) if isinstance(p, PairInfo) else (int(p[0]), int(p[1]))
+        out.append(
+            match_pair(
+                keypoints[i], keypoints[j], rpcs[i], rpcs[j], alt_range, mode, ratio, band_px, ransac_px,
+                min_matches=min_matches, seed=seed, i=i, j=j,
+            )
+        )  # fmt: skip
+    return out

@@ -1,0 +1,206 @@
+"""Feature tracks from pairwise matches and their tie-point initialisation (paper §3.1).
+
+A track is a connected component of the graph whose nodes are the keypoints of all scenes of
+a date and whose edges are the pairwise matches; this is the partition the union-find of
+Moulon & Monasse (2012) builds, computed here in one vectorised pass
+(:func:`scipy.sparse.csgraph.connected_components`).  As in that paper, a track holding two
+different keypoints of one image is inconsistent and dropped.
+
+Each track's 3-D tie point is the mean of the triangulations (least-squares intersection of
+the RPC rays, ECEF) of the stereo matches it contains.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, replace
+
+import numpy as np
+import scipy.sparse
+from scipy.sparse.csgraph import connected_components
+
+from stockvol import camera
+from stockvol._typing import NDArrayf, NDArrayi
+from stockvol.features import Keypoints, PairMatches
+from stockvol.rpc import RPCModel
+
+log = logging.getLogger(__name__)
+
+_KP_CODE = 1 << 24  # keypoint codes: image * 2**24 + keypoint (< 2**31 for <= 128 images)
+_PAIR_CODE = 1 << 31
+
+
+@dataclass(frozen=True)
+class Tracks:
+    """Feature tracks of one date: flat observations and one tie point per track.
+
+    Observations are sorted by ``(track_id, image_index)``.
+
+    :ivar track_id: ``(n_obs,)`` int, track of each observation, in ``0 .. n_tracks-1``.
+    :ivar image_index: ``(n_obs,)`` int, scene of each observation (index in the date's list).
+    :ivar keypoint_index: ``(n_obs,)`` int, keypoint index in that scene's :class:`Keypoints`.
+    :ivar col: ``(n_obs,)`` float, observed column, pixels (top-left-corner convention).
+    :ivar row: ``(n_obs,)`` float, observed row, pixels.
+    :ivar xyz_ecef: ``(n_tracks, 3)`` tie points, ECEF metres (NaN before initialisation).
+    :ivar n_images: number of scenes of the date.
+    :ivar scene_ids: identifiers of the scenes (``n_images`` entries, or empty).
+    :ivar image_shapes: ``(height, width)`` of each scene, pixels (or empty).
+    """
+
+    track_id: NDArrayi
+    image_index: NDArrayi
+    keypoint_index: NDArrayi
+    col: NDArrayf
+    row: NDArrayf
+    xyz_ecef: NDArrayf
+    n_images: int
+    scene_ids: tuple[str, ...] = ()
+    image_shapes: tuple[tuple[int, int], ...] = ()
+
+    @property
+    def n_tracks(self) -> int:
+        return int(self.xyz_ecef.shape[0])
+
+    @property
+    def n_obs(self) -> int:
+        return int(self.track_id.size)
+
+    def track_lengths(self) -> NDArrayi:
+        """``(n_tracks,)`` number of observations of each track."""
+        return np.bincount(self.track_id, minlength=self.n_tracks)
+
+    def tracks_per_image(self) -> NDArrayi:
+        """``(n_images,)`` number of tracks each scene takes part in."""
+        return np.bincount(self.image_index, minlength=self.n_images)
+
+    def with_points(self, xyz_ecef: NDArrayf) -> Tracks:
+        return replace(self, xyz_ecef=np.asarray(xyz_ecef, dtype=np.float64))
+
+    def subset_observations(self, keep: NDArrayf) -> Tracks:
+        """Keep the observations where ``keep`` is true, then drop tracks left with < 2 and renumber."""
+        keep = np.asarray(keep, dtype=bool)
+        n_left = np.bincount(self.track_id[keep], minlength=self.n_tracks)
+        keep &= n_left[self.track_id] >= 2
+        alive = np.flatnonzero(n_left >= 2)
+        new_id = np.full(self.n_tracks, -1, dtype=np.int64)
+        new_id[alive] = np.arange(alive.size)
+        return replace(self, track_id=new_id[self.track_id[keep]], image_index=self.image_index[keep],
+                       keypoint_index=self.keypoint_index[keep], col=self.col[keep], row=self.row[keep],
+                       xyz_ecef=self.xyz_ecef[alive])  # fmt: skip
+
+
+def build_tracks(
+    matches: list[PairMatches], keypoints: list[Keypoints], min_length: int = 2, scene_ids: list[str] | None = None
+) -> Tracks:
+    """Connect pairwise matches into tracks (union-find partition), dropping inconsistent ones.
+
+    :param matches: pairwise matches (keypoint indices into ``keypoints[i]`` and ``keypoints[j]``).
+    :param keypoints: the date's keypoints, one entry per scene.
+    :param min_length: minimum number of observations of a kept track.
+    :param scene_ids: identifiers of the scenes, stored in the tracks.
+    :returns: the tracks, with ``xyz_ecef`` NaN (see :func:`initialise_points`).
+    """
+    n_kp = np.array([len(k) for k in keypoints], dtype=np.int64)
+    offset = np.concatenate([[0], np.cumsum(n_kp)])
+    n_nodes = int(offset[-1])
+    edges = [np.stack([offset[m.i] + m.idx[:, 0], offset[m.j] + m.idx[:, 1]], axis=1) for m in matches if len(m.idx)]
+    ids = tuple(scene_ids) if scene_ids is not None else tuple(str(i) for i in range(len(keypoints)))
+    shapes = tuple(tuple(int(v) for v in k.image_shape) for k in keypoints)
+    if not edges or n_nodes == 0:
+        return replace(_empty_tracks(len(keypoints)), scene_ids=ids, image_shapes=shapes)  # type: ignore[arg-type]
+    e = np.concatenate(edges)
+    graph = scipy.sparse.coo_matrix((np.ones(len(e), dtype=np.int8), (e[:, 0], e[:, 1])), shape=(n_nodes, n_nodes))
+    _, label = connected_components(graph, directed=False)
+    nodes = np.unique(e.ravel())  # keypoints in at least one match
+    comp = label[nodes]
+    image = np.searchsorted(offset, nodes, side="right") - 1
+    # Inconsistent: a component with two keypoints of one image.
+    key = comp.astype(np.int64) * len(keypoints) + image
+    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    bad_comp = np.unique(comp[cnt[inv] > 1])
+    size = np.bincount(comp, minlength=int(label.max()) + 1)
+    ok = ~np.isin(comp, bad_comp) & (size[comp] >= min_length)
+    n_bad = int(bad_comp.size)
+    nodes, comp, image = nodes[ok], comp[ok], image[ok]
+    uniq, tid = np.unique(comp, return_inverse=True)
+    order = np.lexsort((image, tid))
+    nodes, tid, image = nodes[order], tid[order], image[order]
+    kp_idx = nodes - offset[image]
+    xy = np.concatenate([k.xy_colrow for k in keypoints])[nodes] if n_nodes else np.zeros((0, 2))
+    log.info("%d tracks (%d observations) from %d matches; %d inconsistent tracks dropped",
+             uniq.size, nodes.size, len(e), n_bad)  # fmt: skip
+    return Tracks(tid.astype(np.int64), image.astype(np.int64), kp_idx.astype(np.int64), xy[:, 0].copy(),
+                  xy[:, 1].copy(), np.full((uniq.size, 3), np.nan), len(keypoints), ids, shapes)  # type: ignore[arg-type]
+
+
+def _empty_tracks(n_images: int) -> Tracks:
+    z = np.zeros(0, dtype=np.int64)
+    return Tracks(z, z.copy(), z.copy(), np.zeros(0), np.zeros(0), np.zeros((0, 3)), n_images)
+
+
+def stereo_pairs_of_tracks(tracks: Tracks) -> tuple[NDArrayi, NDArrayi]:
+    """All pairs of observations ``(a, b)``, ``a < b``, belonging to one track (indices into obs)."""
+    lengths = tracks.track_lengths()
+    start = np.concatenate([[0], np.cumsum(lengths)])[:-1]
+    a_list, b_list = [], []
+    for length in np.unique(lengths):
+        if length < 2:
+            continue
+        ids = np.flatnonzero(lengths == length)
+        ia, ib = np.triu_indices(int(length), k=1)
+        a_list.append((start[ids][:, None] + ia[None, :]).ravel())
+        b_list.append((start[ids][:, None] + ib[None, :]).ravel())
+    if not a_list:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    return np.concatenate(a_list), np.concatenate(b_list)
+
+
+def initialise_points(
+    tracks: Tracks,
+    rpcs: list[RPCModel],
+    alt_range: tuple[float, float],
+    matches: list[PairMatches] | None = None,
+) -> Tracks:
+    """Tie points: mean of the RPC triangulations of every stereo match of each track.
+
+    :param tracks: the tracks (observations in pixels).
+    :param rpcs: the date's input RPCs, in scene order.
+    :param alt_range: heights (m) at which the RPC rays are sampled (should bracket the scene).
+    :param matches: the pairwise matches the tracks came from; when given only those pairs of
+        observations are triangulated, otherwise every pair of observations of a track.
+    :returns: the tracks with ``xyz_ecef`` filled in (ECEF metres).
+    """
+    if tracks.n_obs == 0:
+        return tracks
+    p0 = np.zeros((tracks.n_obs, 3))
+    p1 = np.zeros((tracks.n_obs, 3))
+    for m, rpc in enumerate(rpcs):
+        sel = tracks.image_index == m
+        if np.any(sel):
+            p0[sel], p1[sel] = camera.rpc_rays_ecef(rpc, tracks.col[sel], tracks.row[sel], alt_range)
+    a, b = stereo_pairs_of_tracks(tracks)
+    if matches is not None:
+        def code(image: NDArrayi, kp: NDArrayi) -> NDArrayi:
+            return np.asarray(image, dtype=np.int64) * _KP_CODE + np.asarray(kp, dtype=np.int64)
+
+        def pair_code(c1: NDArrayi, c2: NDArrayi) -> NDArrayi:
+            return np.minimum(c1, c2) * _PAIR_CODE + np.maximum(c1, c2)
+
+        matched = np.unique(np.concatenate([
+            pair_code(code(np.full(len(mt.idx), mt.i), mt.idx[:, 0]), code(np.full(len(mt.idx), mt.j), mt.idx[:, 1]))
+            for mt in matches
+        ] + [np.zeros(0, dtype=np.int64)]))  # fmt: skip
+        obs_code = code(tracks.image_index, tracks.keypoint_index)
+        pc = pair_code(obs_code[a], obs_code[b])
+        pos = np.clip(np.searchsorted(matched, pc), 0, max(matched.size - 1, 0))
+        keep = matched[pos] == pc if matched.size else np.zeros(a.size, dtype=bool)
+        a, b = a[keep], b[keep]
+    pts = np.stack([p0[a], p0[b]], axis=1)
+    dirs = np.stack([p1[a] - p0[a], p1[b] - p0[b]], axis=1)
+    xyz, _ = camera.intersect_rays(pts, dirs)
+    tid = tracks.track_id[a]
+    n = np.bincount(tid, minlength=tracks.n_tracks).astype(np.float64)
+    mean = np.stack([np.bincount(tid, weights=xyz[:, c], minlength=tracks.n_tracks) for c in range(3)], axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = mean / n[:, None]
+    return tracks.with_points(mean)

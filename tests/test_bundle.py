@@ -1,0 +1,158 @@
+"""Bundle adjustment: recovery of injected rotations, consistency, refined RPCs, failure modes."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ba_fixtures import make_date, make_tracks
+from stockvol import bundle, camera, geo, io
+from stockvol.rpc import RPCModel
+from stockvol.tracks import initialise_points
+
+WIDE = dict(width=3199, height=1349, offsets_e_m=[-500.0, -150.0, 150.0, 500.0],
+            tilts=[(-0.28, 0.24), (-0.1, 0.24), (0.1, 0.24), (0.28, 0.24)])  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def date_exact_ref():
+    """4 SkySat-sized cameras, camera 0 unperturbed (so the truth needs no gauge), noiseless obs."""
+    d = make_date(4, sigma_urad=25.0, unperturbed=0, **WIDE)
+    tracks, xyz = make_tracks(d, 400, noise_px=0.0, extent_m=900.0)
+    return d, initialise_points(tracks, d.rpcs, d.alt_range), xyz
+
+
+def test_jacobian_matches_finite_differences(date_exact_ref) -> None:
+    d, tracks, _ = date_exact_ref
+    tr = tracks.subset_observations(tracks.track_id < 5)
+    free = np.array([-1, 0, 1, 2])
+    centers = np.stack([camera.approximate_rpc(r, 3199, 1349).center_ecef for r in d.rpcs])
+    prob = bundle._Problem(d.rpcs, centers, free, tr.image_index, tr.track_id, np.stack([tr.col, tr.row], 1),
+                           tr.xyz_ecef, 3)  # fmt: skip
+    x = np.concatenate([np.full(9, 20e-6), np.full(3 * tr.n_tracks, 0.3)])
+    j = prob.jacobian(x).toarray()
+    num = np.zeros_like(j)
+    for k in range(x.size):
+        h = 1e-7 if k < 9 else 1e-2
+        e = np.zeros_like(x)
+        e[k] = h
+        num[:, k] = (prob.residuals(x + e) - prob.residuals(x - e)) / (2 * h)
+    np.testing.assert_allclose(j, num, rtol=1e-4, atol=1e-4 * np.abs(num).max())
+    # each residual depends on 3 angles (non-reference) and 3 point coordinates only
+    assert np.all((j != 0).sum(axis=1) <= 6)
+
+
+def test_recovers_injected_rotations(date_exact_ref) -> None:
+    d, tracks, xyz_true = date_exact_ref
+    res = bundle.adjust_date(tracks, d.rpcs, d.shapes, date="2020-04-13", reference=0)
+    rep = res.report
+    assert rep.flags == ()
+    assert rep.rms_before_px > 2.0
+    assert rep.rms_after_px < 0.01
+    for m in range(1, 4):
+        np.testing.assert_allclose(res.angles_rad[m], d.perturb[m], atol=1e-6)  # 1 microradian
+        assert res.report.cameras[m].adjusted and res.report.cameras[m].rpc_fit_err_px <= 0.01
+    assert rep.cameras[0].flags == ("reference",) and not rep.cameras[0].adjusted
+    np.testing.assert_allclose(res.tracks.xyz_ecef, xyz_true, atol=0.05)
+    json.dumps(rep.to_dict())  # JSON-able
+
+
+def test_pairs_agree_in_height_after(tmp_path: Path) -> None:
+    """Noisy SIFT-like observations: RMS at the noise level; pairwise triangulations agree in height."""
+    d = make_date(4, sigma_urad=25.0, seed=3, **WIDE)
+    tracks, xyz_true = make_tracks(d, 600, noise_px=0.15, extent_m=900.0, seed=5)
+    tracks = initialise_points(tracks, d.rpcs, d.alt_range)
+    res = bundle.adjust_date(tracks, d.rpcs, d.shapes, reference=None)
+    assert res.report.rms_before_px > 2.0
+    assert res.report.rms_after_px < 0.3
+    # refined RPCs round-trip through the .rpc text format
+    for m, rpc in enumerate(res.rpcs):
+        io.write_rpc(tmp_path / f"{m}.rpc", rpc)
+        assert io.read_rpc(tmp_path / f"{m}.rpc") == rpc
+
+    def pair_heights(rpcs: list[RPCModel]) -> np.ndarray:
+        # project truth points with the true cameras, triangulate with each pair of RPCs
+        out = []
+        for a, b in [(0, 1), (1, 2), (2, 3), (0, 3)]:
+            ca, ra = d.cams_true[a].project_ecef(xyz_true)
+            cb, rb = d.cams_true[b].project_ecef(xyz_true)
+            pts, _ = camera.triangulate_rpc([rpcs[a], rpcs[b]], np.stack([ca, cb], 1), np.stack([ra, rb], 1),
+                                            d.alt_range)  # fmt: skip
+            out.append(geo.ecef_to_lonlatalt(*pts.T)[2])
+        return np.array(out)
+
+    spread_before = np.ptp(pair_heights(d.rpcs), axis=0)
+    spread_after = np.ptp(pair_heights(res.rpcs), axis=0)
+    assert np.median(spread_before) > 1.0
+    assert np.max(spread_after) < 0.2
+
+
+def test_single_scene_copies_rpc(date_exact_ref) -> None:
+    d, tracks, _ = date_exact_ref
+    res = bundle.adjust_date(tracks.subset_observations(tracks.image_index == 0), d.rpcs[:1], d.shapes[:1])
+    assert res.report.flags == (bundle.FLAG_SINGLE_SCENE,)
+    assert res.rpcs[0] is d.rpcs[0]
+
+
+@pytest.mark.allow_warnings
+def test_unlinked_scene_keeps_rpc(date_exact_ref) -> None:
+    d, tracks, _ = date_exact_ref
+    # a fifth scene (a copy of camera 3's RPC) with no observation at all
+    rpcs = d.rpcs + [d.rpcs[3]]
+    tr = replace(tracks, n_images=5)
+    res = bundle.adjust_date(tr, rpcs, d.shapes + [d.shapes[3]], reference=0)
+    assert bundle.FLAG_UNLINKED in res.report.cameras[4].flags
+    assert res.rpcs[4] is rpcs[4]
+    assert res.report.cameras[1].adjusted and res.report.rms_after_px < 0.01
+
+
+@pytest.mark.allow_warnings
+def test_too_few_tracks_keeps_rpcs(date_exact_ref) -> None:
+    d, tracks, _ = date_exact_ref
+    res = bundle.adjust_date(tracks.subset_observations(tracks.track_id < 10), d.rpcs, d.shapes, min_tracks=20)
+    assert res.report.flags == (bundle.FLAG_TOO_FEW_TRACKS,)
+    assert all(a is b for a, b in zip(res.rpcs, d.rpcs))
+
+
+@pytest.mark.allow_warnings
+def test_solve_no_better_keeps_rpcs(date_exact_ref) -> None:
+    d, tracks, _ = date_exact_ref
+    res = bundle.adjust_date(tracks, d.rpcs, d.shapes, max_nfev=1, outlier_px=1e9)  # no step allowed
+    assert bundle.FLAG_WORSE in res.report.flags
+    assert all(a is b for a, b in zip(res.rpcs, d.rpcs))
+    json.dumps(res.report.to_dict())
+
+
+@pytest.mark.allow_warnings
+def test_everything_rejected_keeps_rpcs(date_exact_ref) -> None:
+    d, tracks, _ = date_exact_ref
+    res = bundle.adjust_date(tracks, d.rpcs, d.shapes, max_nfev=1, outlier_px=0.5)  # all residuals > 0.5 px
+    assert res.report.flags == (bundle.FLAG_TOO_MANY_OUTLIERS,)
+    assert all(a is b for a, b in zip(res.rpcs, d.rpcs))
+
+
+SKYSAT = ["20200413_151408_ssc4d2_0011_basic_panchromatic_dn", "20200413_151442_ssc4d2_0011_basic_panchromatic_dn"]
+
+
+@pytest.mark.parametrize("name", SKYSAT)
+def test_refit_rotated_skysat_rpc(shared_data: Path, name: str) -> None:
+    """A real SkySat RPC composed with a rotation about its centre is refitted to <= 0.01 px."""
+    rpc = io.read_rpc(shared_data / "skysat_rpc" / f"{name}.rpc")
+    center = camera.approximate_rpc(rpc, 3199, 1349).center_ecef
+    rot = camera.euler_to_matrix(40e-6, -25e-6, 60e-6)
+    alt = (rpc.alt_off - 100.0, rpc.alt_off + 200.0)
+    refined, err_px = bundle.refine_rpc(rpc, rot, center, (1349, 3199), alt)
+    assert err_px <= 0.01
+    lon_r, lat_r = bundle.scene_volume(rpc, (1349, 3199), alt, margin=0.0)
+    rng = np.random.default_rng(1)
+    lon, lat, h = rng.uniform(*lon_r, 3000), rng.uniform(*lat_r, 3000), rng.uniform(*alt, 3000)
+    c_true, r_true = bundle.corrected_projection(rpc, rot, center)(lon, lat, h)
+    c_fit, r_fit = refined.projection(lon, lat, h)
+    assert np.max(np.hypot(c_fit - c_true, r_fit - r_true)) <= 0.01
+    # the correction itself is large: ~ 500 km x 75 urad / 0.7 m
+    c0, r0 = rpc.projection(lon, lat, h)
+    assert np.median(np.hypot(c_true - c0, r_true - r0)) > 20.0
