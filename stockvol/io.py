@@ -358,3 +358,58 @@ def read_tracks(path: str | Path) -> Any:
         z["track_id"].astype(np.int64), z["image_index"].astype(np.int64), z["keypoint_index"].astype(np.int64),
         z["col"].astype(np.float64), z["row"].astype(np.float64), xyz, int(z["n_images"]), ids, shapes,
     )  # fmt: skip
+
+
+# --- simulate ---
+def write_image_uint16(path: str | Path, image: np.ndarray) -> None:
+    """Write a scene image as a plain (non-georeferenced) uint16 GeoTIFF, deflate, atomically.
+
+    Like a Planet ``basic`` product: no CRS, no transform, no RPC tags (the RPC is a sidecar).
+    """
+    import warnings
+
+    path = ensure_parent(path)
+    image = np.asarray(image)
+    if image.dtype != np.uint16 or image.ndim != 2:
+        raise ValueError(f"{path}: expected a 2-D uint16 image, got {image.dtype} {image.shape}")
+    tmp = path.with_name(f".tmp_{path.name}")
+    profile = {"driver": "GTiff", "dtype": "uint16", "width": image.shape[1], "height": image.shape[0],
+               "count": 1, "compress": "deflate", "predictor": 2}  # fmt: skip
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
+        with rasterio.open(tmp, "w", **profile) as dst:
+            dst.write(image, 1)
+    _atomic_replace(tmp, path)
+
+
+def write_text(path: str | Path, text: str) -> None:
+    """Write a text file atomically."""
+    path = ensure_parent(path)
+    tmp = path.with_name(f".tmp_{path.name}")
+    tmp.write_text(text)
+    _atomic_replace(tmp, path)
+
+
+def write_csv(path: str | Path, header: list[str], rows: list[list[Any]]) -> None:
+    """Write a small CSV (comma-separated, ``repr``-precision floats) atomically."""
+
+    def fmt(v: Any) -> str:
+        if isinstance(v, (float, np.floating)):
+            return repr(round(float(v), 6))
+        return str(v)
+
+    lines = [",".join(header)] + [",".join(fmt(v) for v in row) for row in rows]
+    write_text(path, "\n".join(lines) + "\n")
+
+
+def read_yaml(path: str | Path) -> Any:
+    """Read a YAML file; :class:`InputError` naming the file when missing or malformed."""
+    import yaml
+
+    path = Path(path)
+    try:
+        return yaml.safe_load(path.read_text())
+    except FileNotFoundError as exc:
+        raise InputError(f"{path}: file not found") from exc
+    except yaml.YAMLError as exc:
+        raise InputError(f"{path}: malformed YAML ({exc})") from exc
