@@ -39,6 +39,7 @@ stereo:
   block_size: 5
   lr_max_diff_px: 1.0
   min_valid_share: 0.02
+  tile_size_px: 1200
   noba_std: false
 grid:
   gsd_m: 1.0

@@ -140,6 +140,11 @@ properties:
         maximum: 1
         default: 0.02
         description: a pair DSM covering less than this share of its overlap is dropped from the merge (flagged)
+      tile_size_px:
+        type: integer
+        minimum: 200
+        default: 1200
+        description: stereo tiles of image A are at most this many pixels on a side (local affine epipolar rectification)
       noba_std:
         type: boolean
         default: false
