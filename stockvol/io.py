@@ -413,3 +413,122 @@ def read_yaml(path: str | Path) -> Any:
         raise InputError(f"{path}: file not found") from exc
     except yaml.YAMLError as exc:
         raise InputError(f"{path}: malformed YAML ({exc})") from exc
+
+
+# --- time series: align, volume, validate, plots ---
+
+
+def write_volumes_csv(path: str | Path, rows: Any) -> None:
+    """Write ``volumes.csv`` from :class:`stockvol.volume.VolumeRow` rows (``VOLUME_COLUMNS`` order)."""
+    import csv
+    import io as _io
+
+    from stockvol.volume import VOLUME_COLUMNS
+
+    def fmt(v: Any) -> str:
+        if isinstance(v, (float, np.floating)):
+            return "" if not np.isfinite(v) else repr(round(float(v), 4))
+        return str(v)
+
+    buf = _io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(VOLUME_COLUMNS)
+    writer.writerows([fmt(v) for v in r.values()] for r in rows)
+    path = ensure_parent(path)
+    tmp = path.with_name(f".tmp_{path.name}")
+    tmp.write_text(buf.getvalue())
+    _atomic_replace(tmp, path)
+
+
+def read_table_csv(path: str | Path, required: tuple[str, ...]) -> dict[str, list[str]]:
+    """Read a small CSV as ``{column: [str values]}``; :class:`InputError` naming the file when it is
+    missing, empty or lacks a ``required`` column."""
+    import csv
+
+    path = Path(path)
+    try:
+        with path.open(newline="") as f:
+            reader = csv.DictReader(f)
+            if reader.fieldnames is None:
+                raise InputError(f"{path}: empty CSV")
+            names = [n.strip() for n in reader.fieldnames]
+            missing = [c for c in required if c not in names]
+            if missing:
+                raise InputError(f"{path}: missing column(s) {', '.join(missing)} (has {', '.join(names)})")
+            cols: dict[str, list[str]] = {n: [] for n in names}
+            for row in reader:
+                for k, v in row.items():
+                    if k is not None:
+                        cols[k.strip()].append((v or "").strip())
+    except FileNotFoundError as exc:
+        raise InputError(f"{path}: file not found") from exc
+    return cols
+
+
+def _floats(path: Path, name: str, values: list[str]) -> NDArrayf:
+    try:
+        return np.array([float(v) if v not in ("", "nan", "NaN", "None") else np.nan for v in values])
+    except ValueError as exc:
+        raise InputError(f"{path}: column {name} is not numeric ({exc})") from exc
+
+
+def _iso_dates(path: Path, values: list[str]) -> list[str]:
+    out = []
+    for k, v in enumerate(values):
+        try:
+            out.append(str(np.datetime64(v[:10], "D")))
+        except ValueError as exc:
+            raise InputError(f"{path}: row {k + 2}: bad date {v!r} (expected YYYY-MM-DD)") from exc
+    return out
+
+
+def read_volumes_csv(path: str | Path) -> tuple[list[str], NDArrayf, list[str]]:
+    """Read ``volumes.csv``: ``(dates, volume_m3, flags)``."""
+    path = Path(path)
+    cols = read_table_csv(path, ("date", "volume_m3"))
+    return _iso_dates(path, cols["date"]), _floats(path, "volume_m3", cols["volume_m3"]), cols.get("flags", [])
+
+
+def read_measurements_csv(path: str | Path) -> tuple[list[str], NDArrayf]:
+    """Read the on-site stock weights (``date,tonnes``): ``(dates, tonnes)``."""
+    path = Path(path)
+    cols = read_table_csv(path, ("date", "tonnes"))
+    if not cols["date"]:
+        raise InputError(f"{path}: no measurements")
+    return _iso_dates(path, cols["date"]), _floats(path, "tonnes", cols["tonnes"])
+
+
+def write_geojson(path: str | Path, collection: dict[str, Any]) -> None:
+    """Write a GeoJSON FeatureCollection atomically (RFC 7946: lon/lat WGS84, no ``crs`` member)."""
+    path = ensure_parent(path)
+    tmp = path.with_name(f".tmp_{path.name}")
+    tmp.write_text(json.dumps(collection, default=_json_default, allow_nan=False) + "\n")
+    _atomic_replace(tmp, path)
+
+
+def write_netcdf(path: str | Path, dataset: Any) -> None:
+    """Write an ``xarray.Dataset`` as compressed NetCDF4 atomically (CF grid mapping from rioxarray)."""
+    path = ensure_parent(path)
+    tmp = path.with_name(f".tmp_{path.name}")
+    enc = {name: {"zlib": True, "complevel": 4} for name, var in dataset.data_vars.items() if var.ndim >= 2}
+    dataset.to_netcdf(tmp, engine="netcdf4", encoding=enc)
+    _atomic_replace(tmp, path)
+
+
+def read_netcdf(path: str | Path) -> Any:
+    """Open a NetCDF series fully into memory (``xarray.Dataset``)."""
+    import xarray as xr
+
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: file not found")
+    with xr.open_dataset(path, engine="netcdf4") as ds:
+        return ds.load()
+
+
+def write_figure(path: str | Path, fig: Any, dpi: int = 110) -> None:
+    """Save a matplotlib Figure as PNG atomically."""
+    path = ensure_parent(path)
+    tmp = path.with_name(f".tmp_{path.name}")
+    fig.savefig(tmp, dpi=dpi, format="png")
+    _atomic_replace(tmp, path)

@@ -14,11 +14,14 @@ Heights are metres on the site grid (NaN = void); volumes are m^3, areas m^2.
   morphological ground filter (Zhang et al. 2003) and ``"csf"`` = cloth simulation filter (Zhang et
   al. 2016, PyPI ``cloth-simulation-filter``), both for non-planar sites: their ground cells are
   interpolated under the piles by a harmonic (Laplace) fill on a coarse grid, exact for planes.
-* **Piles and volume** (:func:`measure_volume`): the paper's 3-30 m band inside the mask *finds* the
-  piles (seeds, opened to drop thin objects such as crane booms, small components removed); each seed
+* **Piles and volume** (:func:`measure_volume`): the paper's 3-30 m band *finds* the piles: its
+  connected components (opened to drop thin objects such as crane booms; small ones removed) with at
+  least ``min_mask_share`` of their cells in the dynamic mask are piles, whole -- a pile whose middle
+  did not change over the series is not cut to its changing ends; each
   is grown to its toe through the cells whose height above the DTM exceeds ``toe_tol_m`` (at most
   ``toe_max_m`` away), never into cells above 30 m (machinery) or next to them; holes enclosed by a
-  pile (voids, machinery) are filled by interpolating the pile's heights.  ``volume_m3`` integrates the
+  pile (voids, machinery) and machinery crossing a pile (a crane boom, closed over) are filled by
+  interpolating the pile's heights.  ``volume_m3`` integrates the
   full height above the DTM over the grown piles; ``volume_strict_m3`` is the paper's strict clipping
   (sum of the nDSM cells within 3-30 m inside the mask), which drops the toes.
 * **Uncertainty** (documented in :func:`volume_uncertainty`): random height noise over the piles'
@@ -29,7 +32,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 from typing import Any
 
 import cv2
@@ -39,6 +42,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from stockvol._typing import NDArrayb, NDArrayf, NDArrayi
+from stockvol.grid import Grid
 
 log = logging.getLogger(__name__)
 
@@ -61,14 +65,22 @@ class DateQA:
     n_pairs: int = 0
     ba_rms_px: float = float("nan")
     inter_pair_std_m: float = float("nan")
+    flags: tuple[str, ...] = ()
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> DateQA:
-        """Tolerant reader: missing keys keep their defaults."""
-        return cls(int(d.get("n_scenes", 0) or 0), int(d.get("n_pairs", 0) or 0),
-                   float(d.get("ba_rms_px", math.nan) if d.get("ba_rms_px") is not None else math.nan),
-                   float(d.get("inter_pair_std_m", math.nan) if d.get("inter_pair_std_m") is not None
-                         else math.nan))  # fmt: skip
+        """Tolerant reader: missing keys (or JSON nulls) keep their defaults; ``flag``/``flags`` are kept."""
+
+        def num(key: str) -> float:
+            v = d.get(key)
+            return float(v) if v is not None else math.nan
+
+        raw = d.get("flags") or []
+        flags = [raw] if isinstance(raw, str) else list(raw)
+        if d.get("flag"):
+            flags.append(str(d["flag"]))
+        return cls(int(d.get("n_scenes") or 0), int(d.get("n_pairs") or 0), num("ba_rms_px"), num("inter_pair_std_m"),
+                   tuple(f for f in flags if f))  # fmt: skip
 
 
 # --- dynamic mask -----------------------------------------------------------------------------------
@@ -150,7 +162,7 @@ def dynamic_mask(
     gsd_m: float = 1.0,
     threshold_m: float | None = None,
     min_coverage_pct: float = 50.0,
-    open_m: float = 2.0,
+    open_m: float = 1.0,
     close_m: float = 5.0,
     min_area_m2: float = 200.0,
     dilate_m: float = 5.0,
@@ -497,7 +509,9 @@ def measure_volume(
     toe_max_m: float = 10.0,
     seed_open_m: float = 1.0,
     min_pile_area_m2: float = 50.0,
+    min_mask_share: float = 0.2,
     machinery_buffer_m: float = 1.0,
+    bridge_m: float = 4.0,
     ring_m: float = 5.0,
     noise_m: float | None = None,
     corr_length_m: float = 3.0,
@@ -515,7 +529,9 @@ def measure_volume(
     :param toe_max_m: maximum growth distance from the band, metres.
     :param seed_open_m: opening radius applied to the band (drops booms and thin structures), metres.
     :param min_pile_area_m2: smaller seed components are dropped.
+    :param min_mask_share: a band component is a pile when at least this share of it is in the mask.
     :param machinery_buffer_m: cells this close to a > ``max_height_m`` cell count as machinery.
+    :param bridge_m: machinery up to this wide crossing a pile is bridged (its cells interpolated), metres.
     :param ring_m: width of the ground ring around each pile that measures its DTM error, metres.
     :param noise_m: per-cell height noise (1 sigma) for the uncertainty; ``None`` = robust std of the
         heights above the DTM on the ground cells.
@@ -525,22 +541,28 @@ def measure_volume(
     valid = np.isfinite(dsm)
     hgt = np.where(valid, dsm - dtm, np.nan).astype(np.float32)
     cell = gsd_m * gsd_m
-    band = valid & mask & (hgt >= min_height_m) & (hgt <= max_height_m)
+    in_band = valid & (hgt >= min_height_m) & (hgt <= max_height_m)
+    band = in_band & mask
     volume_strict = float(np.sum(hgt[band], dtype=np.float64) * cell)
 
     high = valid & (hgt > max_height_m)
     buf = int(round(machinery_buffer_m / gsd_m))
     machinery = cv2.dilate(high.astype(np.uint8), _disk(buf)).astype(bool) if buf > 0 else high
-    seeds = cv2.morphologyEx((band & ~machinery).astype(np.uint8), cv2.MORPH_OPEN,
+    seeds = cv2.morphologyEx((in_band & ~machinery).astype(np.uint8), cv2.MORPH_OPEN,
                              _disk(round(seed_open_m / gsd_m))).astype(bool)  # fmt: skip
     lab, n = ndi.label(seeds, structure=np.ones((3, 3)))
-    if n:
-        keep = np.bincount(lab.ravel()) * cell >= min_pile_area_m2
+    if n:  # a pile = a band component large enough and dynamic enough (its share inside the mask)
+        size = np.bincount(lab.ravel(), minlength=n + 1)
+        inside = np.bincount(lab.ravel(), weights=mask.ravel().astype(np.float64), minlength=n + 1)
+        keep = (size * cell >= min_pile_area_m2) & (inside >= min_mask_share * np.maximum(size, 1))
         keep[0] = False
         seeds = keep[lab]
     allowed = valid & (hgt > toe_tol_m) & ~machinery
     grown = _geodesic_grow(seeds, allowed, int(math.ceil(toe_max_m / gsd_m)))
-    region = ndi.binary_fill_holes(grown)
+    # machinery crossing a pile (a boom) cuts it: bridge the cut where the pile closes over it
+    bridge_px = buf + int(math.ceil(bridge_m / (2 * gsd_m)))
+    closed = cv2.morphologyEx(grown.astype(np.uint8), cv2.MORPH_CLOSE, _disk(bridge_px)).astype(bool)
+    region = ndi.binary_fill_holes(grown | (closed & machinery))
     bad = region & (~valid | machinery)  # enclosed voids and machinery: interpolate the pile's heights
     heights = np.where(region, np.nan_to_num(hgt, nan=0.0), 0.0).astype(np.float32)
     if bad.any():
@@ -616,3 +638,244 @@ def volume_uncertainty(piles: list[Pile] | tuple[Pile, ...], area_m2: float, noi
             s_dtm = math.sqrt(p.dtm_bias_m**2 + (p.ring_std_m if np.isfinite(p.ring_std_m) else noise) ** 2 / n_eff)
         sys_sum += p.area_m2 * s_dtm
     return float(math.sqrt(rand**2 + sys_sum**2))
+
+
+# --- the series -------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class VolumeRow:
+    """One row of ``volumes.csv`` (:data:`VOLUME_COLUMNS` order); volumes m^3, areas m^2."""
+
+    date: str
+    volume_m3: float
+    uncertainty_m3: float
+    area_m2: float
+    n_scenes: int
+    n_pairs: int
+    coverage_pct: float
+    ba_rms_px: float
+    inter_pair_std_m: float
+    shift_x_m: float
+    shift_y_m: float
+    shift_z_m: float
+    flags: tuple[str, ...]
+    volume_strict_m3: float
+    n_piles: int
+    noise_m: float
+
+    def values(self) -> list[Any]:
+        return [";".join(self.flags) if k == "flags" else getattr(self, k) for k in VOLUME_COLUMNS]
+
+
+VOLUME_COLUMNS = ("date", "volume_m3", "uncertainty_m3", "area_m2", "n_scenes", "n_pairs", "coverage_pct", "ba_rms_px",
+                  "inter_pair_std_m", "shift_x_m", "shift_y_m", "shift_z_m", "flags", "volume_strict_m3", "n_piles",
+                  "noise_m")  # fmt: skip
+
+
+@dataclass(frozen=True)
+class SeriesResult:
+    """Volumes of a whole series.
+
+    :ivar dates: ``(T,)`` ISO dates. :ivar rows: the table. :ivar mask: the dynamic mask.
+    :ivar volumes: per-date :class:`DateVolume` (piles carry stable ``track_id``).
+    """
+
+    dates: tuple[str, ...]
+    rows: tuple[VolumeRow, ...]
+    mask: DynamicMask
+    volumes: tuple[DateVolume, ...]
+
+
+def track_piles(label_maps: list[NDArrayi], min_overlap: float = 0.3) -> list[dict[int, int]]:
+    """Stable pile ids across dates by footprint overlap.
+
+    Each date's pile is matched, greedily by overlap area, to the track whose last seen footprint it
+    overlaps most (overlap >= ``min_overlap`` x the smaller area); unmatched piles start new tracks.
+    A split keeps the id on its largest overlap; a merge takes the id of its largest parent.
+
+    :param label_maps: ``(H, W)`` int label rasters (0 = background), one per date.
+    :returns: per date, ``{label: track_id}`` (ids from 1).
+    """
+    if not label_maps:
+        return []
+    last = np.zeros(label_maps[0].shape, np.int32)  # last seen footprint of every track
+    next_id = 1
+    out: list[dict[int, int]] = []
+    for lab in label_maps:
+        n = int(lab.max())
+        mapping: dict[int, int] = {}
+        both = (lab > 0) & (last > 0)
+        if n and both.any():
+            code = lab[both].astype(np.int64) * (int(last.max()) + 1) + last[both]
+            pairs, counts = np.unique(code, return_counts=True)
+            cur, trk = pairs // (int(last.max()) + 1), pairs % (int(last.max()) + 1)
+            area_cur = np.bincount(lab.ravel(), minlength=n + 1)
+            area_trk = np.bincount(last.ravel())
+            used: set[int] = set()
+            for k in np.argsort(-counts):
+                c, t = int(cur[k]), int(trk[k])
+                if c in mapping or t in used:
+                    continue
+                if counts[k] >= min_overlap * min(area_cur[c], area_trk[t]):
+                    mapping[c] = t
+                    used.add(t)
+        for c in range(1, n + 1):
+            if c not in mapping:
+                mapping[c] = next_id
+                next_id += 1
+            else:
+                next_id = max(next_id, mapping[c] + 1)
+        if n:
+            lut = np.zeros(n + 1, np.int32)
+            for c, t in mapping.items():
+                lut[c] = t
+            cur_tracks = lut[lab]
+            # tracks seen now replace their old footprint
+            seen = np.unique(cur_tracks[cur_tracks > 0])
+            last[np.isin(last, seen)] = 0
+            last = np.where(cur_tracks > 0, cur_tracks, last)
+        out.append(mapping)
+    return out
+
+
+def volume_series(
+    dsms: NDArrayf,
+    dates: list[str] | tuple[str, ...],
+    gsd_m: float = 1.0,
+    origin_xy_m: tuple[float, float] = (0.0, 0.0),
+    qa: list[DateQA] | None = None,
+    shifts: list[Any] | None = None,
+    dtm_method: str = "plane",
+    dtm_percentile: float = 25.0,
+    std_threshold_m: float | None = None,
+    min_coverage_pct: float = 50.0,
+    min_height_m: float = 3.0,
+    max_height_m: float = 30.0,
+    toe_tol_m: float = 0.3,
+    toe_max_m: float = 10.0,
+    min_pile_area_m2: float = 50.0,
+    mask_dilate_m: float = 5.0,
+) -> SeriesResult:
+    """Dynamic mask, DTMs, piles and volumes of a series of aligned DSMs.
+
+    A date below ``min_coverage_pct`` valid cells is flagged ``mostly_void`` and left out of the std
+    (its volume is still computed, from what it has); a series with fewer than two usable dates gets
+    the whole-AOI mask and every date is flagged ``whole_aoi_mask``.
+
+    :param dsms: ``(T, H, W)`` aligned DSMs on the site grid, metres, NaN = void.
+    :param dates: ``(T,)`` ISO dates.
+    :param gsd_m: cell size, metres. :param origin_xy_m: UTM top-left corner of the grid.
+    :param qa: per-date :class:`DateQA` (``None`` = unknown).
+    :param shifts: per-date :class:`~stockvol.align.AlignResult` (``None`` = unknown).
+    :param dtm_method: :data:`DTM_METHODS`. :param dtm_percentile: the percentile plane's percentile.
+    :param std_threshold_m: dynamic-mask threshold, metres (``None``: data-driven).
+    :param min_height_m: band lower bound, metres. :param max_height_m: band upper bound, metres.
+    :param toe_tol_m: toe growth tolerance, metres. :param toe_max_m: max toe growth, metres.
+    :param min_pile_area_m2: smallest pile. :param mask_dilate_m: dilation of the dynamic mask, metres.
+    :returns: the :class:`SeriesResult`.
+    """
+    dsms = np.asarray(dsms)
+    if dsms.ndim != 3 or dsms.shape[0] != len(dates):
+        raise ValueError(f"dsms {dsms.shape} does not match {len(dates)} dates")
+    coverage = np.array([100.0 * float(np.isfinite(d).mean()) for d in dsms])
+    dm = dynamic_mask(dsms, coverage, gsd_m, std_threshold_m, min_coverage_pct, dilate_m=mask_dilate_m)
+    vols: list[DateVolume] = []
+    for t, date in enumerate(dates):
+        if not np.isfinite(dsms[t]).any():
+            dtm = np.full(dsms[t].shape, np.nan, np.float32)
+            log.warning("%s: the DSM is entirely void", date)
+        else:
+            dtm = estimate_dtm(dsms[t], gsd_m, dtm_method, dtm_percentile)
+        vols.append(measure_volume(dsms[t], dtm, dm.mask, gsd_m, origin_xy_m, min_height_m, max_height_m,
+                                   toe_tol_m, toe_max_m, min_pile_area_m2=min_pile_area_m2))  # fmt: skip
+    tracks = track_piles([v.labels for v in vols])
+    vols = [replace(v, piles=tuple(replace(p, track_id=tr[p.label]) for p in v.piles)) for v, tr in zip(vols, tracks)]
+    rows = []
+    for t, date in enumerate(dates):
+        q = qa[t] if qa is not None and qa[t] is not None else DateQA()
+        sh = shifts[t] if shifts is not None else None
+        flags = list(q.flags)
+        if coverage[t] < min_coverage_pct:
+            flags.append("mostly_void")
+            log.warning("%s: only %.0f%% of the DSM is valid: flagged, left out of the std", date, coverage[t])
+        if "whole_aoi_fallback" in dm.flags:
+            flags.append("whole_aoi_mask")
+        if sh is not None:
+            flags += [f"align_{f}" for f in sh.flags]
+        v = vols[t]
+        rows.append(VolumeRow(date, v.volume_m3, v.uncertainty_m3, v.area_m2, q.n_scenes, q.n_pairs, float(coverage[t]),
+                              q.ba_rms_px, q.inter_pair_std_m, sh.dx_m if sh else math.nan,
+                              sh.dy_m if sh else math.nan, sh.dz_m if sh else math.nan, tuple(flags),
+                              v.volume_strict_m3, len(v.piles), v.noise_m))  # fmt: skip
+    return SeriesResult(tuple(dates), tuple(rows), dm, tuple(vols))
+
+
+# --- series outputs (in-memory; io.py writes them) --------------------------------------------------
+
+
+def series_dataset(result: SeriesResult, dsms: NDArrayf, grid: Grid) -> Any:
+    """The series as an ``xarray.Dataset`` on ``(time, y, x)`` with its CRS (rioxarray).
+
+    Variables: ``dsm`` (aligned DSMs, m), ``ndsm`` (pile heights above the DTM, m, 0 off piles),
+    ``pile_label`` (per-date labels), ``dynamic_mask`` and ``height_std`` on ``(y, x)``, and the table's
+    ``volume_m3``, ``volume_strict_m3``, ``uncertainty_m3`` on ``time``.  ``x``/``y`` are UTM cell centres.
+    """
+    import rioxarray  # noqa: F401  (registers the .rio accessor)
+    import xarray as xr
+
+    x, y = grid.cell_centers()
+    time = np.array(result.dates, dtype="datetime64[ns]")
+    ds = xr.Dataset(
+        {
+            "dsm": (("time", "y", "x"), np.asarray(dsms, np.float32), {"units": "m", "long_name": "aligned DSM"}),
+            "ndsm": (("time", "y", "x"), np.stack([v.ndsm for v in result.volumes]),
+                     {"units": "m", "long_name": "pile height above the DTM"}),
+            "pile_label": (("time", "y", "x"), np.stack([v.labels for v in result.volumes]).astype(np.int32)),
+            "dynamic_mask": (("y", "x"), result.mask.mask.astype(np.uint8)),
+            "height_std": (("y", "x"), result.mask.std_m, {"units": "m"}),
+            "volume_m3": (("time",), np.array([r.volume_m3 for r in result.rows]), {"units": "m3"}),
+            "volume_strict_m3": (("time",), np.array([r.volume_strict_m3 for r in result.rows]), {"units": "m3"}),
+            "uncertainty_m3": (("time",), np.array([r.uncertainty_m3 for r in result.rows]), {"units": "m3"}),
+        },
+        coords={"time": time, "y": y[:, 0], "x": x[0, :]},
+        attrs={"dynamic_mask_threshold_m": result.mask.threshold_m, "flags": ";".join(result.mask.flags)},
+    )  # fmt: skip
+    return ds.rio.write_crs(f"EPSG:{grid.epsg}")
+
+
+def piles_geojson(result: SeriesResult, grid: Grid) -> dict[str, Any]:
+    """Every date's pile outlines as a GeoJSON FeatureCollection (polygons in lon/lat, WGS84).
+
+    Properties: ``date``, ``pile_id`` (stable track id), ``volume_m3``, ``area_m2``, ``max_height_m``,
+    ``centroid_lon``/``centroid_lat`` (volume-weighted), ``dtm_bias_m``.  Outlines follow the cell edges.
+    """
+    from rasterio.features import shapes
+
+    from stockvol.geo import utm_to_lonlat
+
+    features: list[dict[str, Any]] = []
+    for date, vol in zip(result.dates, result.volumes):
+        by_label = {p.label: p for p in vol.piles}
+        geoms: dict[int, list[Any]] = {}
+        for geom, value in shapes(vol.labels, mask=vol.labels > 0, connectivity=8, transform=grid.transform):
+            geoms.setdefault(int(value), []).append(geom["coordinates"])
+        for label, polys in geoms.items():
+            p = by_label[label]
+            rings_ll = []
+            for poly in polys:
+                rings = []
+                for ring in poly:
+                    xy = np.asarray(ring, np.float64)
+                    lon, lat = utm_to_lonlat(xy[:, 0], xy[:, 1], grid.epsg)
+                    rings.append(np.c_[lon, lat].round(8).tolist())
+                rings_ll.append(rings)
+            clon, clat = utm_to_lonlat(np.array([p.centroid_x_m]), np.array([p.centroid_y_m]), grid.epsg)
+            geometry = ({"type": "Polygon", "coordinates": rings_ll[0]} if len(rings_ll) == 1
+                        else {"type": "MultiPolygon", "coordinates": rings_ll})  # fmt: skip
+            features.append({"type": "Feature", "geometry": geometry, "properties": {
+                "date": date, "pile_id": p.track_id, "volume_m3": round(p.volume_m3, 2), "area_m2": p.area_m2,
+                "max_height_m": round(p.max_height_m, 3), "centroid_lon": float(clon[0]),
+                "centroid_lat": float(clat[0]), "dtm_bias_m": None if not np.isfinite(p.dtm_bias_m)
+                else round(p.dtm_bias_m, 3)}})  # fmt: skip
+    return {"type": "FeatureCollection", "features": features}

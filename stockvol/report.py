@@ -1,0 +1,139 @@
+"""Figures of the time series: V(t), DSM / std / nDSM maps, the dynamic mask, the validation (paper Fig. 4).
+
+Every function builds and returns a :class:`matplotlib.figure.Figure` (no pyplot, no global backend
+state: Agg canvas); :func:`stockvol.io.write_figure` writes it as PNG.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from stockvol._typing import NDArrayf
+from stockvol.grid import Grid
+
+log = logging.getLogger(__name__)
+
+
+def _figure(width_in: float, height_in: float) -> Figure:
+    fig = Figure(figsize=(width_in, height_in), layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _dates(iso: Any) -> NDArrayf:
+    return np.asarray(iso).astype("datetime64[D]")
+
+
+def fig_volume_series(dates: Any, volume_m3: Any, uncertainty_m3: Any | None = None,
+                      volume_strict_m3: Any | None = None, flags: Any | None = None) -> Figure:  # fmt: skip
+    """V(t): volumes (m^3) with the 1-sigma band, the strict volumes, flagged dates circled in red."""
+    fig = _figure(8, 4)
+    ax = fig.add_subplot()
+    t = _dates(dates)
+    v = np.asarray(volume_m3, float)
+    ax.plot(t, v, "o-", color="C0", label="volume (grown to the toes)")
+    if uncertainty_m3 is not None:
+        u = np.asarray(uncertainty_m3, float)
+        ax.fill_between(t, v - u, v + u, color="C0", alpha=0.25, label="±1σ")
+    if volume_strict_m3 is not None:
+        ax.plot(t, np.asarray(volume_strict_m3, float), "s--", color="C1", ms=3, label="strict 3–30 m (paper)")
+    if flags is not None:
+        bad = np.array([bool(f) for f in flags])
+        if bad.any():
+            ax.plot(t[bad], v[bad], "o", mfc="none", mec="red", ms=10, label="flagged")
+    ax.set_ylabel("volume (m³)")
+    ax.set_title("Stockpile volume V(t)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    fig.autofmt_xdate()
+    return fig
+
+
+def _extent(grid: Grid) -> tuple[float, float, float, float]:
+    xmin, ymin, xmax, ymax = grid.bounds
+    return (xmin, xmax, ymin, ymax)
+
+
+def fig_maps(grid: Grid, dsm: NDArrayf, std_m: NDArrayf, ndsm: NDArrayf, title: str = "") -> Figure:
+    """Three maps side by side: a DSM (m), the height std over time (m) and an nDSM (m), UTM axes."""
+    fig = _figure(15, 4.8)
+    ext = _extent(grid)
+    for k, (arr, name, cmap) in enumerate(((dsm, "DSM (m)", "terrain"), (std_m, "height std over time (m)", "magma"),
+                                           (ndsm, "nDSM: pile height (m)", "viridis"))):  # fmt: skip
+        ax = fig.add_subplot(1, 3, k + 1)
+        finite = np.asarray(arr)[np.isfinite(arr)]
+        lo, hi = (np.percentile(finite, [1, 99]) if finite.size else (0, 1))
+        im = ax.imshow(arr, extent=ext, cmap=cmap, vmin=lo, vmax=max(hi, lo + 1e-6), interpolation="nearest")
+        ax.set_title(name)
+        ax.set_xlabel("UTM x (m)")
+        ax.tick_params(labelsize=7)
+        fig.colorbar(im, ax=ax, shrink=0.8)
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def fig_mask(grid: Grid, mask: NDArrayf, std_m: NDArrayf | None = None, threshold_m: float = float("nan")) -> Figure:
+    """The dynamic mask (and the std it came from)."""
+    n = 2 if std_m is not None else 1
+    fig = _figure(6 * n, 5)
+    ext = _extent(grid)
+    if std_m is not None:
+        ax = fig.add_subplot(1, n, 1)
+        finite = std_m[np.isfinite(std_m)]
+        hi = float(np.percentile(finite, 99)) if finite.size else 1.0
+        im = ax.imshow(std_m, extent=ext, cmap="magma", vmin=0, vmax=max(hi, 1e-6), interpolation="nearest")
+        ax.set_title("height std over time (m)")
+        fig.colorbar(im, ax=ax, shrink=0.8)
+    ax = fig.add_subplot(1, n, n)
+    ax.imshow(np.asarray(mask, float), extent=ext, cmap="gray", vmin=0, vmax=1, interpolation="nearest")
+    ax.set_title(f"dynamic mask (std > {threshold_m:.2f} m)" if np.isfinite(threshold_m) else "dynamic mask")
+    return fig
+
+
+def fig_validation(result: Any) -> Figure:
+    """The paper's Fig. 4: S(t), V(t), S against V with the fit, held-out residuals over time.
+
+    :param result: a :class:`stockvol.validate.ValidationResult`.
+    """
+    fig = _figure(12, 8)
+    t = _dates(result.times)
+    s = np.asarray(result.tonnes)
+    v = np.asarray(result.volume_m3)
+    p = np.asarray(result.predicted_t)
+    tr = np.asarray(result.is_train, bool)
+    ax = fig.add_subplot(2, 2, 1)
+    ax.plot(t, s, "-", color="C2", label="measured S")
+    ax.plot(t, p, "--", color="C0", label="a V + b")
+    ax.set_ylabel("stock (t)")
+    ax.set_title("S(t)")
+    ax.legend(fontsize=8)
+    ax = fig.add_subplot(2, 2, 2)
+    ax.plot(t, v, "-", color="C0")
+    ax.set_ylabel("volume (m³)")
+    ax.set_title("V(t)")
+    ax = fig.add_subplot(2, 2, 3)
+    ax.plot(v[tr], s[tr], ".", color="C0", ms=3, label=f"train ({tr.sum()})")
+    ax.plot(v[~tr], s[~tr], ".", color="C3", ms=3, label=f"held out ({(~tr).sum()})")
+    vv = np.linspace(v.min(), v.max(), 2)
+    ax.plot(vv, result.a_t_per_m3 * vv + result.b_t, "k-",
+            label=f"S = {result.a_t_per_m3:.3f} V + {result.b_t:.0f}, R² {result.r2_train:.3f}")  # fmt: skip
+    ax.set_xlabel("volume (m³)")
+    ax.set_ylabel("stock (t)")
+    ax.legend(fontsize=8)
+    ax = fig.add_subplot(2, 2, 4)
+    res = s - p
+    ax.axhline(0, color="k", lw=0.8)
+    ax.plot(t[tr], res[tr], ".", color="C0", ms=3, label="train")
+    ax.plot(t[~tr], res[~tr], ".", color="C3", ms=3, label=f"held out, RMSE {result.rmse_test_t:.0f} t")
+    ax.set_ylabel("S − (aV + b) (t)")
+    ax.set_title("residuals")
+    ax.legend(fontsize=8)
+    for a in fig.axes:
+        a.grid(alpha=0.3)
+    return fig

@@ -1,0 +1,174 @@
+"""Validation of the volume series against on-site stock weights (paper §4, Fig. 4).
+
+Both series (volumes ``V`` in m^3, weights ``S`` in tonnes) are interpolated linearly on a common daily
+grid over their overlap in time, and ``S = a V + b`` is fitted by least squares on a training share of
+the grid samples (chronological: the first ``train_share``; or seeded random).  ``a`` is the best-fitting
+bulk density (t/m^3), ``b`` an offset (t).  R^2 and RMSE are reported on the training and held-out
+samples, with the held-out residuals ``S - (a V + b)``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from stockvol._typing import NDArrayb, NDArrayf
+
+log = logging.getLogger(__name__)
+
+SPLITS = ("chronological", "random")
+
+
+class NoOverlapError(ValueError):
+    """The volume and measurement series do not overlap in time."""
+
+
+@dataclass(frozen=True)
+class ValidationResult:
+    """Fit of the stock weights on the volumes.
+
+    :ivar a_t_per_m3: fitted bulk density, t/m^3. :ivar b_t: offset, tonnes.
+    :ivar r2_train, rmse_train_t: on the training samples. :ivar r2_test, rmse_test_t: on the held-out
+        samples (NaN when there are none).
+    :ivar n_train, n_test: sample counts. :ivar split: ``"chronological"`` or ``"random"``.
+    :ivar train_share: requested training share. :ivar seed: seed of the random split.
+    :ivar start, end: overlap, ISO dates. :ivar step_days: grid step.
+    :ivar times: ISO dates of the grid samples. :ivar volume_m3, tonnes: the interpolated series.
+    :ivar predicted_t: ``a V + b``. :ivar is_train: sample in the training set.
+    """
+
+    a_t_per_m3: float
+    b_t: float
+    r2_train: float
+    rmse_train_t: float
+    r2_test: float
+    rmse_test_t: float
+    n_train: int
+    n_test: int
+    split: str
+    train_share: float
+    seed: int
+    start: str
+    end: str
+    step_days: float
+    times: tuple[str, ...]
+    volume_m3: tuple[float, ...]
+    tonnes: tuple[float, ...]
+    predicted_t: tuple[float, ...]
+    is_train: tuple[bool, ...]
+
+    @property
+    def residuals_test_t(self) -> tuple[float, ...]:
+        """Held-out residuals ``S - (a V + b)``, tonnes."""
+        return tuple(s - p for s, p, tr in zip(self.tonnes, self.predicted_t, self.is_train) if not tr)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["residuals_test_t"] = list(self.residuals_test_t)
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+
+
+def _days(dates: list[str] | tuple[str, ...] | NDArrayf) -> NDArrayf:
+    """ISO dates (or datetimes) -> float days since 1970-01-01."""
+    arr = np.asarray(dates).astype("datetime64[s]")
+    return arr.astype(np.float64) / 86400.0
+
+
+def common_grid(v_dates: Any, volumes_m3: NDArrayf, s_dates: Any, tonnes: NDArrayf,
+                step_days: float = 1.0) -> tuple[NDArrayf, NDArrayf, NDArrayf]:  # fmt: skip
+    """Interpolate both series linearly on a common grid over their overlap.
+
+    :param v_dates: ``(n,)`` ISO dates of the volumes. :param volumes_m3: ``(n,)`` m^3 (NaN dropped).
+    :param s_dates: ``(m,)`` ISO dates of the weights. :param tonnes: ``(m,)`` t (NaN dropped).
+    :param step_days: grid step, days.
+    :returns: ``(t_days, V, S)``: grid (days since 1970), interpolated volumes and weights.
+    :raises NoOverlapError: when the series do not overlap in time.
+    """
+    tv, v = _days(v_dates), np.asarray(volumes_m3, np.float64)
+    ts, s = _days(s_dates), np.asarray(tonnes, np.float64)
+    okv, oks = np.isfinite(v) & np.isfinite(tv), np.isfinite(s) & np.isfinite(ts)
+    tv, v, ts, s = tv[okv], v[okv], ts[oks], s[oks]
+    if tv.size < 2 or ts.size < 2:
+        raise NoOverlapError(f"need at least two dated values in each series (volumes: {tv.size}, "
+                             f"measurements: {ts.size})")  # fmt: skip
+    ov, os_ = np.argsort(tv), np.argsort(ts)
+    tv, v, ts, s = tv[ov], v[ov], ts[os_], s[os_]
+    start, end = max(tv[0], ts[0]), min(tv[-1], ts[-1])
+    if end <= start:
+        def iso(d: float) -> str:
+            return str(np.datetime64(int(round(d)), "D"))
+
+        raise NoOverlapError(f"the volume series ({iso(tv[0])} .. {iso(tv[-1])}) and the measurements "
+                             f"({iso(ts[0])} .. {iso(ts[-1])}) do not overlap in time")  # fmt: skip
+    grid = np.arange(start, end + 1e-9, step_days)
+    return grid, np.interp(grid, tv, v), np.interp(grid, ts, s)
+
+
+def _r2_rmse(y: NDArrayf, pred: NDArrayf) -> tuple[float, float]:
+    if y.size == 0:
+        return float("nan"), float("nan")
+    res = y - pred
+    ss_tot = float(np.sum((y - y.mean()) ** 2))
+    r2 = 1.0 - float(res @ res) / ss_tot if ss_tot > 0 else float("nan")
+    return r2, float(np.sqrt(np.mean(res**2)))
+
+
+def train_mask(n: int, train_share: float = 0.85, split: str = "chronological", seed: int = 0) -> NDArrayb:
+    """Boolean ``(n,)`` training selection: the first ``round(share n)`` samples, or a seeded random subset."""
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r} (choose from {', '.join(SPLITS)})")
+    if not 0 < train_share <= 1:
+        raise ValueError(f"train_share must be in (0, 1], got {train_share}")
+    k = min(n, max(2, int(round(train_share * n))))
+    mask = np.zeros(n, bool)
+    if split == "chronological":
+        mask[:k] = True
+    else:
+        mask[np.random.default_rng(seed).permutation(n)[:k]] = True
+    return mask
+
+
+def fit_density(
+    v_dates: Any,
+    volumes_m3: NDArrayf,
+    s_dates: Any,
+    tonnes: NDArrayf,
+    train_share: float = 0.85,
+    split: str = "chronological",
+    seed: int = 0,
+    step_days: float = 1.0,
+) -> ValidationResult:
+    """Fit ``S = a V + b`` (see the module docstring).
+
+    :param v_dates: ``(n,)`` ISO dates of the volumes. :param volumes_m3: ``(n,)`` volumes, m^3.
+    :param s_dates: ``(m,)`` ISO dates of the measurements. :param tonnes: ``(m,)`` stock weights, t.
+    :param train_share: share of the grid samples used for the fit.
+    :param split: ``"chronological"`` or ``"random"``. :param seed: seed of the random split.
+    :param step_days: common grid step, days.
+    :returns: the :class:`ValidationResult`.
+
+    >>> r = fit_density(["2020-01-01", "2020-01-11"], [100.0, 200.0], ["2020-01-01", "2020-01-11"], [150.0, 250.0])
+    >>> round(r.a_t_per_m3, 6), round(r.b_t, 6)
+    (1.0, 50.0)
+    """
+    t, v, s = common_grid(v_dates, volumes_m3, s_dates, tonnes, step_days)
+    tr = train_mask(t.size, train_share, split, seed)
+    design = np.c_[v[tr], np.ones(tr.sum())]
+    if np.ptp(v[tr]) == 0:
+        raise ValueError("the volumes are constant over the training samples: the density is not identifiable")
+    a, b = np.linalg.lstsq(design, s[tr], rcond=None)[0]
+    pred = a * v + b
+    r2_tr, rmse_tr = _r2_rmse(s[tr], pred[tr])
+    r2_te, rmse_te = _r2_rmse(s[~tr], pred[~tr])
+    times = tuple(str(np.datetime64(int(round(d * 86400)), "s").astype("datetime64[D]")) for d in t)
+    res = ValidationResult(float(a), float(b), r2_tr, rmse_tr, r2_te, rmse_te, int(tr.sum()), int((~tr).sum()), split,
+                           float(train_share), int(seed), times[0], times[-1], float(step_days), times,
+                           tuple(map(float, v)), tuple(map(float, s)), tuple(map(float, pred)),
+                           tuple(bool(x) for x in tr))  # fmt: skip
+    log.info("S = %.4f t/m3 x V + %.1f t: R2 %.3f (train), %.3f (held out), RMSE %.1f / %.1f t", a, b, r2_tr, r2_te,
+             rmse_tr, rmse_te)  # fmt: skip
+    return res

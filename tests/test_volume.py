@@ -1,0 +1,224 @@
+"""Dynamic mask, DTMs, toe-grown pile volumes, uncertainty, tracking and series outputs vs analytic truth."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from yard_fixtures import BOXES, X0, Y0, Crane, default_piles, grid, noisy, render
+
+from stockvol import io, shapes
+from stockvol.align import AlignResult
+from stockvol.volume import (
+    DateQA,
+    dynamic_mask,
+    estimate_dtm,
+    harmonic_fill,
+    measure_volume,
+    piles_geojson,
+    series_dataset,
+    track_piles,
+    volume_series,
+)
+
+ORIGIN = (X0, Y0)
+
+
+def _truth(piles: list[shapes.Pile]) -> float:
+    return sum(p.volume_m3 for p in piles)
+
+
+def test_analytic_shapes_match_their_rasters() -> None:
+    g = grid(400, 300)
+    piles = default_piles()
+    dsm, ground = render(g, piles, boxes=())
+    assert float((dsm - ground).sum()) == pytest.approx(_truth(piles), rel=2e-3)
+    # the brief's figure: a triangular 10 m windrow at 36 deg loses ~9 % below 3 m
+    w = shapes.Windrow(0, 0, 1e6, 2 * 10 / math.tan(math.radians(36)), 10.0)
+    s = math.tan(math.radians(36))
+    lost = 2 * 0.5 * 3 * (3 / s) / (10 * 10 / s)
+    assert lost == pytest.approx(0.09, abs=0.002)
+    assert w.volume_m3 == pytest.approx(1e6 * 100 / s, rel=1e-4)
+
+
+def test_toes_strict_clipping_loses_them_grown_volume_keeps_them() -> None:
+    g = grid(300, 200)
+    s = math.tan(math.radians(36))
+    pile = shapes.Windrow(X0 + 150, Y0 - 100, 200, 2 * 10 / s, 10.0)  # triangular cross-section
+    dsm, ground = render(g, [pile], boxes=())
+    r = measure_volume(dsm, ground, np.ones(g.shape, bool), g.gsd_m, ORIGIN)
+    assert r.volume_m3 == pytest.approx(pile.volume_m3, rel=0.005)
+    assert r.volume_strict_m3 / pile.volume_m3 == pytest.approx(0.91, abs=0.015)
+    assert len(r.piles) == 1 and r.piles[0].max_height_m == pytest.approx(10.0, abs=0.5)  # sharp ridge, cell-averaged
+    assert r.piles[0].centroid_x_m == pytest.approx(pile.cx_m, abs=0.5)
+    assert r.piles[0].centroid_y_m == pytest.approx(pile.cy_m, abs=0.5)
+
+
+@pytest.mark.parametrize(
+    ("gx", "gy", "method", "tol"),
+    [(0.0, 0.0, "plane", 0.01), (0.03, -0.02, "plane", 0.01), (0.03, -0.02, "morph", 0.02), (0.03, -0.02, "csf", 0.02)],
+)
+def test_volume_with_noise_flat_and_tilted(gx: float, gy: float, method: str, tol: float) -> None:
+    g = grid()
+    piles = default_piles()
+    dsm, ground = render(g, piles, boxes=(), gx=gx, gy=gy)
+    dsm = noisy(dsm, 0.3, np.random.default_rng(5), corr_px=1.0)
+    dtm = estimate_dtm(dsm, g.gsd_m, method)
+    r = measure_volume(dsm, dtm, np.ones(g.shape, bool), g.gsd_m, ORIGIN)
+    assert len(r.piles) == 3
+    assert abs(r.volume_m3 / _truth(piles) - 1) < tol
+    assert abs(r.volume_m3 - _truth(piles)) < 3 * r.uncertainty_m3  # the uncertainty covers the error
+    assert 0.6 * 0.3 < r.noise_m < 1.25 * 0.3  # relative to the DTM, which follows some of the noise
+
+
+def test_percentile_dtm_is_biased_by_noise_and_its_uncertainty_shows_it() -> None:
+    g = grid()
+    piles = default_piles()
+    dsm, ground = render(g, piles, boxes=())
+    dsm = noisy(dsm, 0.3, np.random.default_rng(6))
+    r = measure_volume(dsm, estimate_dtm(dsm, method="percentile"), np.ones(g.shape, bool), g.gsd_m, ORIGIN)
+    err = r.volume_m3 / _truth(piles) - 1
+    assert err > 0.01  # 25th percentile of noisy ground is below the ground
+    assert r.uncertainty_m3 > 0.5 * abs(r.volume_m3 - _truth(piles))
+    assert all(p.dtm_bias_m > 0.1 for p in r.piles)
+
+
+def test_crane_and_voids_do_not_enter_the_volume() -> None:
+    g = grid()
+    piles = default_piles()
+    crane = Crane(X0 + 60, Y0 - 60, X0 + 260, Y0 - 130)  # crosses the first windrow and the ground
+    dsm, ground = render(g, piles, boxes=(), cranes=(crane,))
+    dsm = noisy(dsm, 0.2, np.random.default_rng(7))
+    dsm[105:112, 120:135] = np.nan  # a void on the first windrow
+    dtm = estimate_dtm(dsm, g.gsd_m, "plane")
+    r = measure_volume(dsm, dtm, np.ones(g.shape, bool), g.gsd_m, ORIGIN)
+    assert len(r.piles) == 3
+    assert abs(r.volume_m3 / _truth(piles) - 1) < 0.01
+    assert np.all(r.ndsm[np.isfinite(r.ndsm)] <= 30)
+
+
+def test_harmonic_fill_is_exact_for_planes() -> None:
+    rr, cc = np.mgrid[0:40, 0:50]
+    plane = 3.0 + 0.2 * rr - 0.1 * cc
+    holes = plane.copy()
+    holes[10:30, 5:45] = np.nan
+    assert np.allclose(harmonic_fill(holes), plane, atol=1e-6)
+
+
+def _series(n_dates: int = 4, seed: int = 8):
+    """A yard whose piles grow, shrink, appear; static boxes; one noise realisation per date."""
+    g = grid()
+    rng = np.random.default_rng(seed)
+    heights = [10.0, 8.0, 6.0, 9.0, 7.0]
+    lengths = [160.0, 130.0, 150.0, 110.0, 140.0]
+    dsms, truths, ground = [], [], None
+    for t in range(n_dates):
+        piles = [shapes.Windrow(X0 + 150, Y0 - 110, lengths[t % 5], 30 - t, heights[t % 5]),
+                 shapes.Windrow(X0 + 140, Y0 - 200, 110 - 10 * t, 40, 9.0 - t, azimuth_deg=15)]  # fmt: skip
+        if t % 2 == 1:
+            piles.append(shapes.Cone(X0 + 320, Y0 - 170, 18.0))
+        dsm, ground = render(g, piles)
+        dsms.append(noisy(dsm, 0.25, rng, corr_px=1.0))
+        truths.append(_truth(piles))
+    return g, np.stack(dsms), truths, ground
+
+
+def test_series_volumes_mask_tracks_and_outputs(tmp_path) -> None:
+    g, dsms, truths, _ = _series()
+    dates = ["2020-01-01", "2020-01-15", "2020-02-01", "2020-02-20"]
+    qa = [DateQA(4, 3, 0.3, 0.4)] * 4
+    shifts = [AlignResult.identity()] * 4
+    res = volume_series(dsms, dates, g.gsd_m, ORIGIN, qa=qa, shifts=shifts)
+    for row, truth in zip(res.rows, truths):
+        assert abs(row.volume_m3 / truth - 1) < 0.015, (row.date, row.volume_m3, truth)
+        assert row.volume_strict_m3 < row.volume_m3
+        assert row.flags == ()
+        assert row.n_pairs == 3 and row.coverage_pct == 100.0
+    # static boxes are outside the dynamic mask, the piles inside
+    for b in BOXES:
+        r, c = g.index(np.array(b.cx_m), np.array(b.cy_m))
+        assert not res.mask.mask[int(r), int(c)]
+    r, c = g.index(np.array(X0 + 150), np.array(Y0 - 110))
+    assert res.mask.mask[int(r), int(c)]
+    assert 0.3 < res.mask.threshold_m < 3.0
+    # stable pile ids: the two windrows keep theirs; the cone gets one id and keeps it when it reappears
+    ids = [{round(p.centroid_x_m): p.track_id for p in v.piles} for v in res.volumes]
+    w1 = [next(i for x, i in d.items() if abs(x - (X0 + 150)) < 15) for d in ids]
+    assert len(set(w1)) == 1
+    # outputs
+    fc = piles_geojson(res, g)
+    assert {f["properties"]["date"] for f in fc["features"]} == set(dates)
+    for date, row in zip(dates, res.rows):
+        vol = sum(f["properties"]["volume_m3"] for f in fc["features"] if f["properties"]["date"] == date)
+        assert vol == pytest.approx(row.volume_m3, rel=1e-4)
+    lon, lat = np.array(fc["features"][0]["geometry"]["coordinates"][0]).T
+    assert np.all((lon > 2.9) & (lon < 3.1) & (lat > 36.0) & (lat < 36.2))  # UTM 31N near (3 E, 36.1 N)
+    io.write_geojson(tmp_path / "piles.geojson", fc)
+    assert json.loads((tmp_path / "piles.geojson").read_text())["type"] == "FeatureCollection"
+    io.write_volumes_csv(tmp_path / "volumes.csv", res.rows)
+    d, v, f = io.read_volumes_csv(tmp_path / "volumes.csv")
+    assert d == dates and np.allclose(v, [r.volume_m3 for r in res.rows], rtol=1e-6)
+    ds = series_dataset(res, dsms, g)
+    assert ds["dsm"].dims == ("time", "y", "x") and ds.rio.crs.to_epsg() == g.epsg
+    io.write_netcdf(tmp_path / "series.nc", ds)
+    back = io.read_netcdf(tmp_path / "series.nc")
+    assert back["ndsm"].shape == (4, g.height, g.width)
+    assert np.allclose(back["volume_m3"].values, [r.volume_m3 for r in res.rows])
+
+
+@pytest.mark.allow_warnings
+def test_mostly_void_date_is_flagged_and_left_out_of_the_std() -> None:
+    g, dsms, truths, _ = _series()
+    dsms[2, :, 80:] = np.nan  # 80 % void
+    res = volume_series(dsms, ["2020-01-01", "2020-01-15", "2020-02-01", "2020-02-20"], g.gsd_m, ORIGIN)
+    assert "mostly_void" in res.rows[2].flags
+    assert list(res.mask.used) == [True, True, False, True]
+    # the other dates get exactly what they get when the void date is not there at all
+    without = volume_series(dsms[[0, 1, 3]], ["2020-01-01", "2020-01-15", "2020-02-20"], g.gsd_m, ORIGIN)
+    assert np.array_equal(without.mask.mask, res.mask.mask)
+    for k, row in zip((0, 1, 3), without.rows):
+        assert res.rows[k].volume_m3 == row.volume_m3
+
+
+@pytest.mark.allow_warnings
+def test_single_date_falls_back_to_the_whole_aoi(caplog) -> None:
+    g, dsms, truths, _ = _series(1)
+    res = volume_series(dsms, ["2020-01-01"], g.gsd_m, ORIGIN)
+    assert res.mask.mask.all() and "whole_aoi_fallback" in res.mask.flags
+    assert "whole_aoi_mask" in res.rows[0].flags
+    assert "whole AOI" in caplog.text
+    # the static boxes (6-15 m) then count as piles: the volume is larger than the piles'
+    assert res.rows[0].volume_m3 > truths[0]
+
+
+def test_dynamic_mask_explicit_threshold_and_no_change() -> None:
+    rng = np.random.default_rng(9)
+    dsms = rng.normal(0, 0.2, (5, 100, 120))
+    dm = dynamic_mask(dsms)
+    assert dm.mask.mean() < 0.01  # pure noise: nothing dynamic
+    dsms[2, 30:60, 40:90] += 8.0
+    dm = dynamic_mask(dsms, threshold_m=1.0, dilate_m=0.0)
+    assert dm.threshold_m == 1.0
+    assert dm.mask[30:60, 40:90].mean() > 0.95 and dm.mask.mean() < 0.15
+
+
+def test_track_piles_split_and_new() -> None:
+    a = np.zeros((20, 30), np.int32)
+    a[2:8, 2:20] = 1
+    b = np.zeros_like(a)
+    b[2:8, 2:9] = 1  # split: the larger part keeps the id
+    b[2:8, 10:20] = 2
+    b[12:18, 5:10] = 3  # new pile
+    tr = track_piles([a, b, a])
+    assert tr[0] == {1: 1}
+    assert tr[1][2] == 1 and tr[1][1] != 1 and tr[1][3] not in (1, tr[1][1])
+    assert tr[2] == {1: 1}
+
+
+def test_qa_from_dict_tolerates_missing_and_null() -> None:
+    q = DateQA.from_dict({"n_pairs": 3, "inter_pair_std_m": None, "flag": "no stereo pair"})
+    assert q.n_pairs == 3 and math.isnan(q.inter_pair_std_m) and q.flags == ("no stereo pair",)
+    with pytest.raises(ValueError, match="unknown DTM"):
+        estimate_dtm(np.zeros((4, 4)), method="spline")
