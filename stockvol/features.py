@@ -2,7 +2,11 @@
 
 Pixel convention (as :mod:`stockvol.rpc`): ``(col, row)`` floats with ``(0, 0)`` at the top-left
 **corner** of the top-left pixel.  OpenCV's ``KeyPoint.pt`` puts ``(0, 0)`` at the centre of that
-pixel, so :func:`detect_sift` adds half a pixel.
+pixel (+0.5 px), but its SIFT also reports every keypoint 0.25 px too far right and down: the
+first octave is the image up-sampled x2 by a centre-aligned resize (up-sampled pixel ``i`` is
+input ``i / 2 - 0.25``) and the coordinates are only halved.  Measured on Gaussian blobs of
+several sizes and sub-pixel positions (tests/test_features.py), so :func:`detect_sift` adds
+``0.5 - 0.25 = 0.25`` px.
 
 Matching follows the paper: Lowe's ratio test at 0.6, then RANSAC fundamental-matrix filtering.
 In the default ``"epipolar"`` mode each keypoint is only compared with the keypoints of the other
@@ -28,8 +32,8 @@ from stockvol.rpc import RPCModel
 
 log = logging.getLogger(__name__)
 
-#: OpenCV's keypoint origin is the centre of the top-left pixel; stockvol's is its corner.
-OPENCV_TO_CORNER_PX = 0.5
+#: OpenCV SIFT ``pt`` -> stockvol (col, row): +0.5 (centre -> corner origin) -0.25 (SIFT's x2 octave bias).
+OPENCV_SIFT_TO_CORNER_PX = 0.25
 
 
 @dataclass(frozen=True)
@@ -99,11 +103,16 @@ def polygon_mask(shape: tuple[int, int], polygon_colrow: NDArrayf, margin_px: fl
     :param margin_px: dilation of the mask, pixels.
     :returns: ``(h, w)`` bool.
     """
-    shift = 4
-    # fillPoly addresses pixel centres at integer coordinates: corner -> centre convention.
-    pts = np.round((np.asarray(polygon_colrow, dtype=np.float64) - 0.5) * (1 << shift)).astype(np.int32)
+    poly = np.asarray(polygon_colrow, dtype=np.float64)
+    h, w = shape
     m = np.zeros(shape, dtype=np.uint8)
-    cv2.fillPoly(m, [pts.reshape(-1, 1, 2)], 1, lineType=cv2.LINE_8, shift=shift)
+    c0, r0 = (max(int(np.floor(v.min())), 0) for v in (poly[:, 0], poly[:, 1]))
+    c1, r1 = int(np.ceil(poly[:, 0].max())), int(np.ceil(poly[:, 1].max()))
+    c1, r1 = min(c1, w), min(r1, h)
+    if c1 > c0 and r1 > r0:
+        cc, rr = np.meshgrid(np.arange(c0, c1) + 0.5, np.arange(r0, r1) + 0.5)
+        inside = MplPath(poly).contains_points(np.stack([cc.ravel(), rr.ravel()], axis=1))
+        m[r0:r1, c0:c1] = inside.reshape(cc.shape)
     if margin_px > 0:
         r = int(np.ceil(margin_px))
         m = cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
@@ -160,7 +169,7 @@ def detect_sift(
         log.info("no SIFT keypoint found in the mask (%d pixels)", int(mask_b.sum()))
         empty = np.zeros(0)
         return Keypoints(np.zeros((0, 2)), np.zeros((0, 128), np.float32), empty, empty, empty, image.shape)
-    xy = np.array([k.pt for k in kps], dtype=np.float64) + OPENCV_TO_CORNER_PX
+    xy = np.array([k.pt for k in kps], dtype=np.float64) + OPENCV_SIFT_TO_CORNER_PX
     resp = np.array([k.response for k in kps], dtype=np.float64)
     size = np.array([k.size for k in kps], dtype=np.float64)
     ang = np.array([k.angle for k in kps], dtype=np.float64)
@@ -342,6 +351,30 @@ def _ratio_epipolar(
     return np.stack([q[first][ok], t[first][ok]], axis=1)
 
 
+def _epipolar_offset(
+    kp1: Keypoints, kp2: Keypoints, a: NDArrayf, b: NDArrayf, band_px: float, ratio: float, n: int,
+    min_matches: int = 10,
+) -> NDArrayf | None:
+    """Median ``(dcol, drow)`` offset, pixels, of coarse matches from their predicted segments.
+
+    The ``n`` strongest keypoints of image 1 are matched exhaustively (ratio test); matches lying
+    farther than ``band_px`` from their predicted segment are ignored.
+    """
+    if band_px <= 0 or n <= 0:
+        return None
+    m = _ratio_exhaustive(kp1.descriptors[:n], kp2.descriptors, ratio)
+    if len(m) < min_matches:
+        return None
+    aa, bb, p = a[m[:, 0]], b[m[:, 0]], kp2.xy_colrow[m[:, 1]]
+    ab = bb - aa
+    s = np.clip(np.einsum("ij,ij->i", p - aa, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0.0, 1.0)
+    off = p - (aa + s[:, None] * ab)
+    off = off[np.hypot(off[:, 0], off[:, 1]) <= band_px]
+    if len(off) < min_matches:
+        return None
+    return np.asarray(np.median(off, axis=0))
+
+
 def match_pair(
     kp1: Keypoints,
     kp2: Keypoints,
@@ -353,6 +386,8 @@ def match_pair(
     band_px: float = 20.0,
     ransac_px: float = 1.0,
     ransac_confidence: float = 0.9999,
+    coarse_band_px: float = 150.0,
+    n_coarse: int = 1000,
     min_matches: int = 10,
     seed: int = 0,
     i: int = 0,
@@ -367,7 +402,12 @@ def match_pair(
     :param alt_range: ``(min, max)`` scene heights, metres, bounding the epipolar segments.
     :param mode: ``"epipolar"`` (search along the RPC-predicted epipolar segment) or ``"exhaustive"``.
     :param ratio: Lowe ratio (best / second-best descriptor distance).
-    :param band_px: half-width of the epipolar search band, pixels (covers the RPC pointing errors).
+    :param band_px: half-width of the epipolar search band, pixels, around the segments corrected
+        by the coarse offset (covers the residual RPC errors and relief outside ``alt_range``).
+    :param coarse_band_px: half-width of the band of the first, coarse pass on the ``n_coarse``
+        strongest keypoints, pixels: it must cover the relative pointing error of the input RPCs.
+        Its matches give the median offset between predicted and found positions, applied to the
+        segments before the fine pass.  ``0`` skips the coarse pass.
     :param ransac_px: RANSAC threshold on the distance to the epipolar line, pixels.
     :param min_matches: fewer ratio-test matches than this: no match is returned.
     :param seed: OpenCV RNG seed (deterministic RANSAC).
@@ -381,6 +421,10 @@ def match_pair(
         if rpc1 is None or rpc2 is None or alt_range is None:
             raise ValueError("the epipolar matching mode needs both RPCs and alt_range")
         a, b = epipolar_segments(kp1.xy_colrow, rpc1, rpc2, alt_range)
+        shift = _epipolar_offset(kp1, kp2, a, b, coarse_band_px, ratio, n_coarse)
+        if shift is not None:
+            log.debug("pair (%d, %d): RPC relative offset (%.1f, %.1f) px", i, j, shift[0], shift[1])
+            a, b = a + shift, b + shift
         cand = _ratio_epipolar(kp1, kp2, a, b, band_px, ratio)
     else:
         raise ValueError(f"unknown matching mode {mode!r} (expected 'epipolar' or 'exhaustive')")
@@ -415,6 +459,7 @@ def match_date(
     ransac_px: float = 1.0,
     min_matches: int = 10,
     seed: int = 0,
+    coarse_band_px: float = 150.0,
 ) -> list[PairMatches]:
     """:func:`match_pair` over the selected pairs of one date (same parameters)."""
     out = []
@@ -423,7 +468,7 @@ def match_date(
         out.append(
             match_pair(
                 keypoints[i], keypoints[j], rpcs[i], rpcs[j], alt_range, mode, ratio, band_px, ransac_px,
-                min_matches=min_matches, seed=seed, i=i, j=j,
+                coarse_band_px=coarse_band_px, min_matches=min_matches, seed=seed, i=i, j=j,
             )
         )  # fmt: skip
     return out

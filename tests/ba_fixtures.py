@@ -116,3 +116,57 @@ def make_tracks(date: SyntheticDate, n_points: int = 300, noise_px: float = 0.1,
     tracks = tracks.with_points(xyz).subset_observations(keep)
     alive = np.unique(tid_a[order][keep])
     return tracks.with_points(np.full((tracks.n_tracks, 3), np.nan)), xyz[alive]
+
+
+def terrain_u(e: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """Synthetic relief above the tangent plane, metres: two mounds (so the F-matrix is not degenerate)."""
+    return 18.0 * np.exp(-((e - 40) ** 2 + (n + 20) ** 2) / (2 * 45.0**2)) + 10.0 * np.exp(
+        -((e + 70) ** 2 + (n - 40) ** 2) / (2 * 30.0**2)
+    )
+
+
+def texture(shape_cells: int = 1600, cell_m: float = 0.25, seed: int = 7) -> np.ndarray:
+    """A multi-scale random albedo field on a (shape_cells, shape_cells) grid centred on the site."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    tex = np.zeros((shape_cells, shape_cells), np.float32)
+    for sigma, w in [(1.5, 0.5), (4.0, 1.0), (12.0, 0.8), (40.0, 0.6)]:
+        tex += w * cv2.GaussianBlur(rng.normal(0, 1, tex.shape).astype(np.float32), (0, 0), sigma) * sigma
+    return (tex - tex.mean()) / tex.std()
+
+
+def render(cam: PinholeCamera, width: int, height: int, tex: np.ndarray, cell_m: float = 0.25) -> np.ndarray:
+    """uint16 image of the textured relief seen by ``cam`` (ray casting onto the ENU relief)."""
+    import cv2
+
+    basis = geo.enu_basis(LON0, LAT0)
+    origin = np.array(geo.lonlatalt_to_ecef(LON0, LAT0, 0.0))
+    cc, rr = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+    d = cam.ray_directions(cc.ravel(), rr.ravel()) @ basis.T  # ENU directions
+    c = (cam.center_ecef - origin) @ basis.T
+    u = np.zeros(d.shape[0])
+    for _ in range(8):
+        t = (u - c[2]) / d[:, 2]
+        e, n = c[0] + t * d[:, 0], c[1] + t * d[:, 1]
+        u = terrain_u(e, n)
+    half = tex.shape[0] * cell_m / 2
+    mx = ((e + half) / cell_m - 0.5).reshape(height, width).astype(np.float32)
+    my = ((half - n) / cell_m - 0.5).reshape(height, width).astype(np.float32)
+    alb = cv2.remap(tex, mx, my, cv2.INTER_LINEAR)
+    return np.clip(2000 + 400 * alb, 1, 65535).astype(np.uint16)
+
+
+def true_correspondence(cam_a: PinholeCamera, cam_b: PinholeCamera, xy_a: np.ndarray) -> np.ndarray:
+    """Where the ground seen at ``xy_a`` (col, row) in ``cam_a`` appears in ``cam_b`` (col, row)."""
+    basis = geo.enu_basis(LON0, LAT0)
+    origin = np.array(geo.lonlatalt_to_ecef(LON0, LAT0, 0.0))
+    d = cam_a.ray_directions(xy_a[:, 0], xy_a[:, 1]) @ basis.T
+    c = (cam_a.center_ecef - origin) @ basis.T
+    u = np.zeros(len(xy_a))
+    for _ in range(12):
+        t = (u - c[2]) / d[:, 2]
+        e, n = c[0] + t * d[:, 0], c[1] + t * d[:, 1]
+        u = terrain_u(e, n)
+    col, row = cam_b.project_ecef(enu_to_ecef(e, n, u))
+    return np.stack([col, row], axis=1)
