@@ -364,3 +364,28 @@ class Align3D:
     def apply(self, dsm: NDArrayf) -> NDArrayf:
         """The DSM shifted by the fitted translation (see :func:`apply_shift`)."""
         return apply_shift(dsm, self.result, self.gsd_m)
+
+
+def align_to_reference(ref: NDArrayf, tba: NDArrayf, gsd_m: float = 1.0, is_reference: bool = False,
+                       **params: Any) -> tuple[NDArrayf, AlignResult]:  # fmt: skip
+    """Align one date onto the reference date, never failing the series on a bad date.
+
+    The reference date itself gets the identity; a DSM that cannot be aligned (no valid cell, no
+    overlap) is returned unshifted with the flag ``"align_failed"`` (logged as a warning).
+
+    :param ref: ``(H, W)`` reference DSM, metres. :param tba: ``(H, W)`` DSM of the date.
+    :param gsd_m: cell size, metres. :param is_reference: this date is the reference.
+    :param params: keyword arguments of :func:`align_dsm`.
+    :returns: ``(aligned DSM (H, W) float32, AlignResult)``.
+    """
+    if is_reference:
+        return np.asarray(tba, np.float32), AlignResult.identity()
+    try:
+        if not np.isfinite(tba).any() or not np.isfinite(ref).any():
+            raise ValueError("a DSM is entirely void")
+        res = align_dsm(ref, tba, gsd_m, **params)
+    except ValueError as exc:
+        log.warning("alignment failed (%s): the DSM is kept unshifted", exc)
+        return np.asarray(tba, np.float32), AlignResult(0.0, 0.0, 0.0, float("nan"), float("nan"), 0.0, float("nan"),
+                                                        0, ("align_failed",))  # fmt: skip
+    return apply_shift(tba, res, gsd_m), res

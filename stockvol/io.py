@@ -510,19 +510,23 @@ def write_netcdf(path: str | Path, dataset: Any) -> None:
     """Write an ``xarray.Dataset`` as compressed NetCDF4 atomically (CF grid mapping from rioxarray)."""
     path = ensure_parent(path)
     tmp = path.with_name(f".tmp_{path.name}")
-    enc = {name: {"zlib": True, "complevel": 4} for name, var in dataset.data_vars.items() if var.ndim >= 2}
-    dataset.to_netcdf(tmp, engine="netcdf4", encoding=enc)
+    dataset = dataset.copy()
+    for var in dataset.data_vars.values():  # keep rioxarray's grid_mapping in the encoding
+        if var.ndim >= 2:
+            var.encoding.update(zlib=True, complevel=4)
+    dataset.to_netcdf(tmp, engine="netcdf4")
     _atomic_replace(tmp, path)
 
 
 def read_netcdf(path: str | Path) -> Any:
-    """Open a NetCDF series fully into memory (``xarray.Dataset``)."""
+    """Open a NetCDF series fully into memory (``xarray.Dataset``, with the ``.rio`` accessor)."""
+    import rioxarray  # noqa: F401
     import xarray as xr
 
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: file not found")
-    with xr.open_dataset(path, engine="netcdf4") as ds:
+    with xr.open_dataset(path, engine="netcdf4", decode_coords="all") as ds:
         return ds.load()
 
 

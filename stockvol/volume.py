@@ -3,9 +3,10 @@
 Heights are metres on the site grid (NaN = void); volumes are m^3, areas m^2.
 
 * **Dynamic mask** (:func:`dynamic_mask`): per-cell std of the aligned heights over the dates that are
-  not mostly void.  Default threshold (data-driven): Otsu's threshold of the std histogram, never below
-  3 x the median std of the cells under it (the static noise floor), so a series without change
-  does not split its own noise.  Clean-up: opening, closing, hole filling, removal of small
+  not mostly void.  Default threshold (data-driven): 3 x the static noise floor, the median std of the
+  cells below Otsu's threshold of the std histogram (Otsu separates the static cells from the changing
+  ones; the noise floor of the static ones sets the threshold, so moderate changes are kept and a
+  series without change does not split its own noise).  Clean-up: opening, closing, hole filling, removal of small
   components, then a dilation (``dilate_m``) so the unchanged toes of changing piles stay inside.
   With fewer than two usable dates there is no std: the mask is the whole AOI, flagged.
 * **DTM** (:func:`estimate_dtm`): ``"percentile"`` = the paper's plane at the 25th percentile of the
@@ -192,8 +193,8 @@ def dynamic_mask(
     if threshold_m is None:
         finite = std[np.isfinite(std)][:: max(1, int(np.isfinite(std).sum()) // 500_000)]
         otsu = otsu_threshold(np.clip(finite, 0, np.percentile(finite, 99)))
-        floor = 3.0 * float(np.median(finite[finite < otsu])) if (finite < otsu).any() else otsu
-        threshold_m = max(otsu, floor)
+        static = finite[finite < otsu]
+        threshold_m = 3.0 * float(np.median(static)) if static.size else otsu
     raw = np.nan_to_num(std, nan=0.0) > threshold_m
     m = raw.astype(np.uint8)
     m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disk(round(open_m / gsd_m)))
@@ -879,3 +880,39 @@ def piles_geojson(result: SeriesResult, grid: Grid) -> dict[str, Any]:
                 "centroid_lat": float(clat[0]), "dtm_bias_m": None if not np.isfinite(p.dtm_bias_m)
                 else round(p.dtm_bias_m, 3)}})  # fmt: skip
     return {"type": "FeatureCollection", "features": features}
+
+
+def date_summary(result: SeriesResult, index: int) -> dict[str, Any]:
+    """JSON-able summary of one date: its table row and its piles (UTM centroids)."""
+    row = result.rows[index]
+    out: dict[str, Any] = {k: v for k, v in zip(VOLUME_COLUMNS, row.values())}
+    out["flags"] = list(row.flags)
+    out["piles"] = [{"pile_id": p.track_id, "volume_m3": p.volume_m3, "area_m2": p.area_m2,
+                     "max_height_m": p.max_height_m, "centroid_x_m": p.centroid_x_m, "centroid_y_m": p.centroid_y_m,
+                     "dtm_bias_m": p.dtm_bias_m} for p in result.volumes[index].piles]  # fmt: skip
+    out["mask_threshold_m"] = result.mask.threshold_m
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
+
+
+def series_from_config(dsms: NDArrayf, dates: list[str], grid: Grid, qa: list[DateQA], shifts: list[Any],
+                       cfg: dict[str, Any]) -> SeriesResult:  # fmt: skip
+    """:func:`volume_series` with the workflow's ``volume:`` config section (keys of config.yaml).
+
+    ``std_threshold_m: 0`` means the data-driven default; ``max_void_share`` (0-1) sets the
+    mostly-void limit.  Unknown keys are rejected.
+    """
+    known = {"dtm", "dtm_percentile", "min_height_m", "max_height_m", "toe_tolerance_m", "std_threshold_m",
+             "max_void_share", "toe_max_m", "min_pile_area_m2", "mask_dilate_m"}  # fmt: skip
+    unknown = set(cfg) - known
+    if unknown:
+        raise ValueError(f"unknown volume config key(s): {', '.join(sorted(unknown))}")
+    thr = float(cfg.get("std_threshold_m", 0.0) or 0.0)
+    return volume_series(dsms, dates, grid.gsd_m, (grid.x0_m, grid.y0_m), qa, shifts,
+                         dtm_method=cfg.get("dtm", "plane"), dtm_percentile=float(cfg.get("dtm_percentile", 25.0)),
+                         std_threshold_m=thr if thr > 0 else None,
+                         min_coverage_pct=100.0 * (1.0 - float(cfg.get("max_void_share", 0.5))),
+                         min_height_m=float(cfg.get("min_height_m", 3.0)),
+                         max_height_m=float(cfg.get("max_height_m", 30.0)),
+                         toe_tol_m=float(cfg.get("toe_tolerance_m", 0.3)), toe_max_m=float(cfg.get("toe_max_m", 10.0)),
+                         min_pile_area_m2=float(cfg.get("min_pile_area_m2", 50.0)),
+                         mask_dilate_m=float(cfg.get("mask_dilate_m", 5.0)))  # fmt: skip

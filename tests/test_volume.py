@@ -164,7 +164,7 @@ def test_series_volumes_mask_tracks_and_outputs(tmp_path) -> None:
     assert ds["dsm"].dims == ("time", "y", "x") and ds.rio.crs.to_epsg() == g.epsg
     io.write_netcdf(tmp_path / "series.nc", ds)
     back = io.read_netcdf(tmp_path / "series.nc")
-    assert back["ndsm"].shape == (4, g.height, g.width)
+    assert back["ndsm"].shape == (4, g.height, g.width) and back.rio.crs.to_epsg() == g.epsg
     assert np.allclose(back["volume_m3"].values, [r.volume_m3 for r in res.rows])
 
 

@@ -1,0 +1,30 @@
+"""Snakemake script: dynamic mask, DTMs, piles and volumes of the whole series; table, GeoJSON, NetCDF."""
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from stockvol import io, report
+from stockvol.align import AlignResult
+from stockvol.grid import Grid
+from stockvol.volume import DateQA, date_summary, piles_geojson, series_dataset, series_from_config
+
+logging.basicConfig(filename=snakemake.log[0], level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+log = logging.getLogger("stockvol.workflow.volume")
+
+grid = Grid.from_dict(io.read_json(snakemake.input.grid))
+dates = [Path(p).stem for p in snakemake.input.aligned]
+dsms = np.stack([io.read_raster(p)[0].astype(np.float32) for p in snakemake.input.aligned])
+shifts = [AlignResult.from_dict(io.read_json(p)) for p in snakemake.input.shifts]
+qa = [DateQA.from_dict(io.read_json(p)) for p in snakemake.input.qa]
+res = series_from_config(dsms, dates, grid, qa, shifts, dict(snakemake.params.volume))
+if snakemake.params.strict and any("mostly_void" in r.flags for r in res.rows):
+    raise io.InputError(f"unusable date(s): {', '.join(r.date for r in res.rows if 'mostly_void' in r.flags)}")
+io.write_volumes_csv(snakemake.output.table, res.rows)
+for k, date in enumerate(dates):
+    io.write_json(Path(snakemake.output.per_date) / f"{date}.json", date_summary(res, k))
+io.write_raster(snakemake.output.mask, res.mask.mask.astype(np.uint8), grid, nodata=None)
+io.write_figure(snakemake.output.mask_png, report.fig_mask(grid, res.mask.mask, res.mask.std_m, res.mask.threshold_m))
+io.write_geojson(snakemake.output.piles, piles_geojson(res, grid))
+io.write_netcdf(snakemake.output.series, series_dataset(res, dsms, grid))
