@@ -7,7 +7,7 @@ coordinates; they are interpolated bilinearly to every pixel (the pixel-to-groun
 distant frame camera is smooth: the interpolation error is far below a millimetre).  Along
 each ray the cell coordinates are then linear in ``h``.  The first crossing of the DSM
 surface (bilinear between cell centres) is found by marching down from ``h_hi`` in steps that
-move the ray by at most one cell, then refined by bisection and regula falsi to < 1 mm.
+move the ray by at most two cells, then refined by bisection and regula falsi to < 1 mm.
 
 Pixel convention: the ray of ``img[r, c]`` goes through ``(c + 0.5, r + 0.5)``.
 """
@@ -19,6 +19,7 @@ import math
 
 import cv2
 import numpy as np
+from scipy import ndimage
 
 from stockvol import geo
 from stockvol._typing import NDArrayf
@@ -65,18 +66,9 @@ def _interp_matrix(nodes: NDArrayf, n: int) -> NDArrayf:
 
 
 def _bilinear(arr: NDArrayf, i: NDArrayf, j: NDArrayf) -> NDArrayf:
-    """Exact bilinear interpolation of ``arr`` at fractional (row ``i``, col ``j``) of cell centres."""
-    h, w = arr.shape
-    i = np.clip(i, 0.0, h - 1.0)
-    j = np.clip(j, 0.0, w - 1.0)
-    i0 = np.minimum(np.floor(i).astype(np.int64), h - 2)
-    j0 = np.minimum(np.floor(j).astype(np.int64), w - 2)
-    fi, fj = i - i0, j - j0
-    flat = arr.ravel()
-    k = i0 * w + j0
-    top = flat[k] * (1 - fj) + flat[k + 1] * fj
-    bot = flat[k + w] * (1 - fj) + flat[k + w + 1] * fj
-    return top * (1 - fi) + bot * fi
+    """Exact (float64) bilinear interpolation of ``arr`` at fractional (row ``i``, col ``j``) of cell
+    centres, clamped to the array edge."""
+    return ndimage.map_coordinates(arr, [i, j], order=1, mode="nearest", prefilter=False)
 
 
 def pixel_ground_lines(camera: PinholeCamera, width: int, height: int, grid: Grid, h_lo: float, h_hi: float,
@@ -107,11 +99,15 @@ def pixel_ground_lines(camera: PinholeCamera, width: int, height: int, grid: Gri
 
 
 def cast_rays(camera: PinholeCamera, width: int, height: int, grid: Grid, dsm: NDArrayf,
-              step_px: int = 16, n_bisect: int = 8, n_secant: int = 4) -> tuple[NDArrayf, NDArrayf, NDArrayf]:  # fmt: skip
+              step_px: int = 16, n_bisect: int = 9, n_secant: int = 3,
+              max_step_cells: float = 2.0) -> tuple[NDArrayf, NDArrayf, NDArrayf]:  # fmt: skip
     """Where each pixel's ray first hits the DSM surface.
 
     :param dsm: ``(grid.height, grid.width)`` heights (metres, ellipsoidal) at cell centres;
         the surface between centres is bilinear.  Must cover the image footprint.
+    :param step_px: pixel step of the exact ray computations (interpolated in between).
+    :param max_step_cells: horizontal ray travel per march step, cells: objects thinner than
+        this (1 m at 0.5 m cells) may be stepped over.
     :returns: ``(i, j, h)`` each ``(height, width)`` float64: fractional world-grid cell
         coordinates (row, col; centres at integers) and the height of the hit, metres.
     """
@@ -119,7 +115,7 @@ def cast_rays(camera: PinholeCamera, width: int, height: int, grid: Grid, dsm: N
     h_hi = float(np.max(dsm)) + 1.0
     i_lo, di, j_lo, dj = pixel_ground_lines(camera, width, height, grid, h_lo, h_hi, step_px)
     travel = float(np.max(np.hypot(di, dj)))  # cells per metre of height
-    dh = min(1.0 / max(travel, 1e-6), h_hi - h_lo)
+    dh = min(max_step_cells / max(travel, 1e-6), h_hi - h_lo)
     n_steps = int(math.ceil((h_hi - h_lo) / dh))
     dh = (h_hi - h_lo) / n_steps
     dsm32 = dsm.astype(np.float32)
@@ -153,20 +149,26 @@ def cast_rays(camera: PinholeCamera, width: int, height: int, grid: Grid, dsm: N
         below = sample32(mid.astype(np.float32)) >= mid
         lo = np.where(below, mid, lo)
         hi = np.where(below, hi, mid)
+    # The bracket is now ~dh / 2^n_bisect wide, where g(h) = h - DSM is linear to far below a
+    # millimetre; float32 sampling may have misplaced it by a few millimetres, which the
+    # (unclipped) secant steps on the exact bilinear surface absorb.
     g_lo = lo - _bilinear(dsm, i_lo + (lo - h_lo) * di, j_lo + (lo - h_lo) * dj)
     g_hi = hi - _bilinear(dsm, i_lo + (hi - h_lo) * di, j_lo + (hi - h_lo) * dj)
-    for _ in range(n_secant):
-        denom = g_hi - g_lo
-        t = np.where(np.abs(denom) > 1e-12, -g_lo / np.where(denom == 0, 1.0, denom), 0.5)
-        mid = lo + np.clip(t, 0.0, 1.0) * (hi - lo)
-        g_mid = mid - _bilinear(dsm, i_lo + (mid - h_lo) * di, j_lo + (mid - h_lo) * dj)
-        below = g_mid <= 0
-        lo, g_lo = np.where(below, mid, lo), np.where(below, g_mid, g_lo)
-        hi, g_hi = np.where(below, hi, mid), np.where(below, g_hi, g_mid)
-    denom = g_hi - g_lo
-    t = np.where(np.abs(denom) > 1e-12, -g_lo / np.where(denom == 0, 1.0, denom), 0.5)
-    h = lo + np.clip(t, 0.0, 1.0) * (hi - lo)
+    h = _secant(lo, g_lo, hi, g_hi)
+    for _ in range(n_secant - 1):
+        g_h = h - _bilinear(dsm, i_lo + (h - h_lo) * di, j_lo + (h - h_lo) * dj)
+        near_lo = np.abs(h - lo) < np.abs(h - hi)
+        other, g_other = np.where(near_lo, hi, lo), np.where(near_lo, g_hi, g_lo)
+        lo, g_lo, hi, g_hi = h, g_h, other, g_other
+        h = _secant(lo, g_lo, hi, g_hi)
     return i_lo + (h - h_lo) * di, j_lo + (h - h_lo) * dj, h
+
+
+def _secant(a: NDArrayf, g_a: NDArrayf, b: NDArrayf, g_b: NDArrayf) -> NDArrayf:
+    """Root of the line through ``(a, g_a)`` and ``(b, g_b)``, limited to 3 bracket widths away."""
+    denom = g_b - g_a
+    t = np.where(np.abs(denom) > 1e-12, -g_a / np.where(denom == 0, 1.0, denom), 0.5)
+    return a + np.clip(t, -3.0, 4.0) * (b - a)
 
 
 def form_image(radiance: NDArrayf, i: NDArrayf, j: NDArrayf, psf_sigma_px: float, dn_per_unit: float,

@@ -271,6 +271,17 @@ class SiteLayout:
         b = self.aoi_bounds
         return (0.5 * (b[0] + b[2]), 0.5 * (b[1] + b[3]))
 
+    def ground_grid(self, grid: Grid) -> NDArrayf:
+        """:meth:`ground` at every cell centre of ``grid``, ``(H, W)`` (separable: fast)."""
+        cx, cy = self.center
+        dx = grid.x0_m + (np.arange(grid.width) + 0.5) * grid.gsd_m - cx
+        dy = grid.y0_m - (np.arange(grid.height) + 0.5) * grid.gsd_m - cy
+        g = self.ground_alt_m + self.tilt_x * dx[None, :] + self.tilt_y * dy[:, None]
+        if self.undulation_m:
+            k = 2.0 * math.pi / self.undulation_wavelength_m
+            g = g + self.undulation_m * np.sin(k * dx + 0.7)[None, :] * np.cos(0.8 * k * dy - 0.3)[:, None]
+        return np.broadcast_to(g, grid.shape).astype(np.float64)
+
     def ground(self, x_m: NDArrayf, y_m: NDArrayf) -> NDArrayf:
         """Ground height above the ellipsoid, metres, at UTM ``(x_m, y_m)``."""
         cx, cy = self.center
@@ -523,8 +534,8 @@ def fractal_noise(shape: tuple[int, int], scales_cells: tuple[float, ...], weigh
     """
     out = np.zeros(shape, np.float32)
     for scale, w in zip(scales_cells, weights):
-        if scale <= 1.0:
-            out += w * rng.standard_normal(shape, dtype=np.float32)
+        if scale <= 1.0:  # white noise (uniform: cheaper, unit variance after scaling)
+            out += (w * math.sqrt(12.0)) * (rng.random(shape, dtype=np.float32) - np.float32(0.5))
             continue
         small = rng.standard_normal((int(shape[0] / scale) + 3, int(shape[1] / scale) + 3), dtype=np.float32)
         big = cv2.resize(small, (int(small.shape[1] * scale), int(small.shape[0] * scale)), interpolation=cv2.INTER_CUBIC)
@@ -570,9 +581,7 @@ def build_world(
     :param ground_alb: the static ground albedo on ``grid`` (:func:`ground_albedo`).
     :param rng: the date's generator (coal texture changes with every re-stacking).
     """
-    xx_c, yy_c = grid.cell_centers()
-    ground = layout.ground(xx_c, yy_c)
-    del xx_c, yy_c
+    ground = layout.ground_grid(grid)
     hmax = np.zeros(grid.shape, np.float64)
     owner = np.full(grid.shape, -1, np.int32)
     material = np.zeros(grid.shape, np.int8)
