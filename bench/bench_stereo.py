@@ -26,6 +26,8 @@ import cv2
 import numpy as np
 
 from stockvol import dsm, io, pairs, stereo
+from stockvol._typing import NDArrayf
+from stockvol.grid import Grid
 
 log = logging.getLogger("bench.stereo")
 REPO = Path(__file__).resolve().parents[1]
@@ -52,32 +54,73 @@ def bench_pleiades(shared: Path) -> dict[str, float]:
             "offset_m": off, "valid_ratio_vs_s2p": float(np.isfinite(out).sum() / np.isfinite(ref).sum())}  # fmt: skip
 
 
-def bench_site(site: Path, date: str, rpc_dir: Path | None, truth: Path | None) -> dict[str, object]:
+def truth_on_grid(truth_path: Path, grid: Grid) -> NDArrayf:
+    """The true DSM averaged over the cells of ``grid`` (mean of the truth cells centred in each)."""
+    t, tgrid = io.read_raster(truth_path)
+    if tgrid.epsg != grid.epsg:
+        raise ValueError(f"{truth_path}: EPSG {tgrid.epsg} differs from the site grid's {grid.epsg}")
+    xx, yy = tgrid.cell_centers()
+    out, _ = stereo.rasterize_points(xx.ravel(), yy.ravel(), np.asarray(t, float).ravel(), grid)
+    return out
+
+
+def accuracy(dsm_m: NDArrayf, truth_m: NDArrayf, ground_m: NDArrayf, pile_min_m: float = 3.0) -> dict[str, float]:
+    """Median ``|dh|`` overall and on the piles (truth > ``pile_min_m`` above ground), flat NMAD."""
+    dh = dsm_m - truth_m
+    piles = (truth_m - ground_m) > pile_min_m
+    flat = np.abs(truth_m - ground_m) < 0.05
+    out = {"median_abs_dh_m": float(np.nanmedian(np.abs(dh))), "median_dh_m": float(np.nanmedian(dh))}
+    pd = dh[piles & np.isfinite(dh)]
+    out["piles_median_abs_dh_m"] = float(np.median(np.abs(pd))) if pd.size else float("nan")
+    out["piles_coverage"] = float(np.isfinite(dh[piles]).mean()) if piles.any() else float("nan")
+    fd = dh[flat & np.isfinite(dh)]
+    out["flat_nmad_m"] = float(1.4826 * np.median(np.abs(fd - np.median(fd)))) if fd.size else float("nan")
+    return out
+
+
+def bench_site(site: Path, date: str, rpcs: str, rpc_dir: Path | None, truth: Path | None,
+               alt_margins_m: tuple[float, float], kwargs: dict[str, object]) -> dict[str, object]:  # fmt: skip
+    """One date of a simulated site.  ``rpcs``: ``delivered``, ``ideal`` (the truth's ``rpc_true``,
+    measurement only) or ``dir`` (``rpc_dir/<scene>.rpc``, e.g. refined)."""
     from stockvol.grid import grid_for_aoi
+    from stockvol.rpc import RPCModel
     from stockvol.scenes import build_inventory, list_candidates
 
     aoi = io.read_aoi(site / "aoi.geojson")
     ground = float(aoi.ground_alt_m or 0.0)
     inv = build_inventory(date, list_candidates(site).dates[date], aoi, ground)
+    true_rpcs = {}
+    if rpcs == "ideal":
+        cams = io.read_json(site / "truth" / "cameras" / f"{date}.json")
+        true_rpcs = {c["id"]: RPCModel.from_dict(c["rpc_true"]) for c in cams["scenes"]}
     images, scenes = {}, []
     for s in inv.scenes:
-        rpc_path = rpc_dir / f"{s.scene_id}.rpc" if rpc_dir else s.rpc_path
+        if rpcs == "ideal":
+            rpc = true_rpcs[s.scene_id]
+        else:
+            rpc = io.read_rpc(rpc_dir / f"{s.scene_id}.rpc" if rpcs == "dir" else s.rpc_path)
         images[s.scene_id] = io.read_image(s.image)
-        scenes.append(pairs.Scene(s.scene_id, io.read_rpc(rpc_path), s.width, s.height))
+        scenes.append(pairs.Scene(s.scene_id, rpc, s.width, s.height))
     grid = grid_for_aoi(aoi.lonlat, 1.0)
-    alts = (ground - 20.0, ground + 60.0)
+    alts = (ground + alt_margins_m[0], ground + alt_margins_m[1])
     t0 = time.perf_counter()
-    res = dsm.stereo_date(images, scenes, aoi.lonlat, ground, alts, grid)
+    res = dsm.stereo_date(images, scenes, aoi.lonlat, ground, alts, grid, **kwargs)
     t1 = time.perf_counter()
     out: dict[str, object] = {
-        "n_scenes": len(scenes), "n_pairs": len(res.pair_dsms), "date_s": t1 - t0,
-        "pair_s": {k: v.seconds for k, v in res.pair_infos.items()}, "date_info": res.info.to_dict(),
+        "rpcs": rpcs, "n_scenes": len(scenes), "n_pairs": len(res.pair_dsms), "date_s": t1 - t0,
+        "pair_s": {k: round(v.seconds, 2) for k, v in res.pair_infos.items()},
+        "pair_valid_fraction": {k: round(v.valid_fraction, 3) for k, v in res.pair_infos.items()},
+        "pair_row_offsets_px": {k: [round(t.row_offset_px, 2) for t in v.tiles] for k, v in res.pair_infos.items()},
+        "pair_disp_ranges_px": {k: [[round(x, 1) for x in t.disp_range_px] for t in v.tiles]
+                                for k, v in res.pair_infos.items()},
+        "date_info": res.info.to_dict(),
     }  # fmt: skip
     if truth is not None and res.filled is not None:
-        t, tgrid = io.read_raster(truth)
-        if tgrid == grid:
-            dh = res.filled - t
-            out["median_abs_dh_vs_truth_m"] = float(np.nanmedian(np.abs(dh)))
+        t = truth_on_grid(truth, grid)
+        g = truth_on_grid(truth.parent.parent / "ground" / truth.name, grid)
+        out["merged_vs_truth"] = accuracy(res.merged.mean, t, g)
+        out["filled_vs_truth"] = accuracy(res.filled, t, g)
+        out["pairs_vs_truth"] = {k: accuracy(v, t, g) for k, v in res.pair_dsms.items()}
     return out
 
 
@@ -86,14 +129,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--shared", type=Path, default=REPO.parent / "shared" / "data")
     p.add_argument("--site", type=Path)
     p.add_argument("--date")
+    p.add_argument("--rpcs", choices=("delivered", "ideal", "dir"), default="delivered",
+                   help="delivered RPCs, ideal ones (truth cameras' rpc_true, measurement only) or --rpc-dir")
     p.add_argument("--rpc-dir", type=Path)
     p.add_argument("--truth", type=Path)
+    p.add_argument("--alt-margins", type=float, nargs=2, default=(-20.0, 60.0),
+                   help="scene heights relative to the AOI ground height, metres")
+    p.add_argument("--no-pleiades", action="store_true")
+    p.add_argument("--tile-size", type=int, default=1200)
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     cv2.setNumThreads(2)
-    result: dict[str, object] = {"pleiades": bench_pleiades(args.shared)}
+    result: dict[str, object] = {} if args.no_pleiades else {"pleiades": bench_pleiades(args.shared)}
     if args.site:
-        result["site"] = bench_site(args.site, args.date, args.rpc_dir, args.truth)
+        rpcs = "dir" if args.rpc_dir else args.rpcs
+        result["site"] = bench_site(args.site, args.date, rpcs, args.rpc_dir, args.truth, tuple(args.alt_margins),
+                                    {"tile_size_px": args.tile_size})  # fmt: skip
     result["peak_rss_gb"] = peak_rss_gb()
     sys.stdout.write(json.dumps(result, indent=2) + "\n")
     return 0

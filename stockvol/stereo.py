@@ -291,18 +291,27 @@ def sift_matches(
 
 
 def rectified_sift(
-    left: NDArrayf, right: NDArrayf, valid_left: NDArrayb, valid_right: NDArrayb, max_row_err_px: float = 4.0
-) -> tuple[NDArrayf, NDArrayf]:
-    """SIFT matches between rectified images whose rows agree within ``max_row_err_px``.
+    left: NDArrayf, right: NDArrayf, valid_left: NDArrayb, valid_right: NDArrayb,
+    origin_left: tuple[float, float] = (0.0, 0.0), origin_right: tuple[float, float] = (0.0, 0.0),
+    max_row_err_px: float = 1.5,
+) -> tuple[NDArrayf, NDArrayf]:  # fmt: skip
+    """SIFT matches between rectified images, kept when their row offset is the consensus one.
 
-    :returns: ``(disp_px (n,), dv_px (n,))``: ``x_left - x_right`` and ``y_right - y_left``.
+    The two images may be different windows of the rectified frame (``origin_*`` = rectified
+    ``(u, v)`` of their top-left corners).  The consensus row offset is the median of all the
+    matches' ``v_right - v_left``; matches farther than ``max_row_err_px`` from it are dropped.
+
+    :returns: ``(disp_px (n,), dv_px (n,))``: ``u_right - u_left`` and ``v_right - v_left``,
+        rectified pixels.
     """
     pa, pb = sift_matches(left, right, valid_left, valid_right)
     if len(pa) == 0:
         return np.zeros(0), np.zeros(0)
+    pa = pa + np.asarray(origin_left, float)
+    pb = pb + np.asarray(origin_right, float)
     dv = pb[:, 1] - pa[:, 1]
     keep = np.abs(dv - np.median(dv)) <= max_row_err_px
-    return pa[keep, 0] - pb[keep, 0], dv[keep]
+    return pb[keep, 0] - pa[keep, 0], dv[keep]
 
 
 # --------------------------------------------------------------------------- rays and triangulation
@@ -416,6 +425,7 @@ class TileInfo:
     :ivar disp_range_px: search range used, ``u_b - u_a`` rectified pixels (margins included).
     :ivar row_rms_px: affine rectification row error on RPC correspondences, pixels.
     :ivar row_offset_px: SIFT row correction applied to B, pixels.
+    :ivar n_sift: SIFT matches consistent with the row offset (0 without SIFT correction).
     :ivar n_matched: pixels surviving the left-right check and speckle filter.
     :ivar n_points: triangulated points kept (ray miss and height range filters).
     """
@@ -424,6 +434,7 @@ class TileInfo:
     disp_range_px: tuple[float, float]
     row_rms_px: float
     row_offset_px: float
+    n_sift: int
     n_matched: int
     n_points: int
 
@@ -475,21 +486,67 @@ def split_roi(roi: tuple[float, float, float, float], tile_size_px: int) -> list
     return [(int(xs[i]), int(ys[j]), int(xs[i + 1] - xs[i]), int(ys[j + 1] - ys[j])) for j in range(ny) for i in range(nx)]
 
 
-def _tile_points(
-    img_a: NDArrayf, img_b: NDArrayf, rpc_a: RPCModel, rpc_b: RPCModel, roi: tuple[int, int, int, int],
-    alt_range_m: tuple[float, float], params: SGBMParams, margin_px: int, disp_margin_px: float,
-    sift_correction: bool, ray_step_px: float, max_ray_miss_m: float, origin_ecef: NDArrayf,
-) -> tuple[NDArrayf, NDArrayf, TileInfo]:  # fmt: skip
-    """Match and triangulate one tile; returns ``(xyz_ecef (n, 3), miss_m (n,), info)``."""
-    rect = rectify_affine(rpc_a, rpc_b, roi, alt_range_m)
+def _frame(rect: Rectification, roi: tuple[int, int, int, int], margin_px: int) -> tuple[int, int, int, int]:
+    """``(u0, v0, width, height)`` rectified frame (integer) around tile ``roi`` of A plus ``margin_px``."""
     c0, r0, w, h = roi
     corners = np.array([[c0, r0], [c0 + w, r0], [c0, r0 + h], [c0 + w, r0 + h]], float)
     uv = _apply(rect.h_a, corners)
     u0, v0 = math.floor(uv[:, 0].min()) - margin_px, math.floor(uv[:, 1].min()) - margin_px
-    wu = math.ceil(uv[:, 0].max()) + margin_px - u0
-    hv = math.ceil(uv[:, 1].max()) + margin_px - v0
-    dmin = rect.disp_range_px[0] - disp_margin_px
-    dmax = rect.disp_range_px[1] + disp_margin_px
+    return u0, v0, math.ceil(uv[:, 0].max()) + margin_px - u0, math.ceil(uv[:, 1].max()) + margin_px - v0
+
+
+def search_range(
+    rpc_range_px: tuple[float, float], sift_disp_px: NDArrayf, tol_px: float = 1.0, percentiles: tuple[float, float] = (1.0, 99.0)
+) -> tuple[float, float]:  # fmt: skip
+    """Disparity search range (``u_b - u_a``, no margin) from the RPC range and SIFT disparities.
+
+    When the SIFT disparities lie inside the RPC-derived range (within ``tol_px``), the RPCs are
+    trusted and their range is returned.  Otherwise the RPCs carry a relative pointing error
+    that shifts every disparity by an unknown bias: the returned range covers the observed
+    disparities and every position of a window of the RPC range's width that contains them
+    (the heights of the SIFT points are unknown; at most twice the RPC width).
+
+    >>> search_range((-10.0, 10.0), np.array([30.0, 31.0, 32.0]), percentiles=(0, 100))
+    (12.0, 50.0)
+    """
+    lo, hi = float(rpc_range_px[0]), float(rpc_range_px[1])
+    if len(sift_disp_px) == 0:
+        return lo, hi
+    p_lo, p_hi = (float(v) for v in np.percentile(sift_disp_px, percentiles))
+    if p_lo >= lo - tol_px and p_hi <= hi + tol_px:
+        return lo, hi
+    width = hi - lo
+    return min(p_lo, p_hi - width), max(p_hi, p_lo + width)
+
+
+def _tile_points(
+    img_a: NDArrayf, img_b: NDArrayf, rpc_a: RPCModel, rpc_b: RPCModel, roi: tuple[int, int, int, int],
+    alt_range_m: tuple[float, float], params: SGBMParams, margin_px: int, disp_margin_px: float,
+    sift_correction: bool, max_offset_px: int, ray_step_px: float, max_ray_miss_m: float, origin_ecef: NDArrayf,
+) -> tuple[NDArrayf, NDArrayf, TileInfo]:  # fmt: skip
+    """Match and triangulate one tile; returns ``(xyz_ecef (n, 3), miss_m (n,), info)``."""
+    rect = rectify_affine(rpc_a, rpc_b, roi, alt_range_m)
+    c0, r0, w, h = roi
+    u0, v0, wu, hv = _frame(rect, roi, margin_px)
+    drange = rect.disp_range_px
+    n_sift = 0
+    if sift_correction:
+        # A on its frame, B on the frame widened by max_offset_px (pointing errors of tens of px)
+        la, va = warp(img_a, rect.h_a, (u0, v0), (hv, wu))
+        ob = (u0 + math.floor(drange[0]) - max_offset_px, v0 - max_offset_px)
+        sb = (hv + 2 * max_offset_px, wu + math.ceil(drange[1]) - math.floor(drange[0]) + 2 * max_offset_px)
+        lb, vb = warp(img_b, rect.h_b, ob, sb)
+        disp_s, dv = rectified_sift(to_uint8(la, va), to_uint8(lb, vb), va, vb, (u0, v0), ob)
+        n_sift = len(dv)
+        if n_sift >= 10:
+            off = float(np.median(dv))
+            rect = with_row_offset(rect, off)
+            drange = search_range(rect.disp_range_px, disp_s)
+            log.debug("tile %s: SIFT row offset %.2f px, disparity %s -> %s (%d matches)", roi, off,
+                      rect.disp_range_px, drange, n_sift)  # fmt: skip
+        else:
+            log.debug("tile %s: %d SIFT matches, RPC geometry kept", roi, n_sift)
+    dmin, dmax = drange[0] - disp_margin_px, drange[1] + disp_margin_px
     # SGBM disparity d' = (u_a - u_b) - min_d >= 0 where min_d = -dmax; B warped with u' = u_b - dmax
     num = int(16 * math.ceil((dmax - dmin) / 16))
     shift = -dmax  # u_b -> u_b + shift  puts every d' in [0, num)
@@ -501,19 +558,8 @@ def _tile_points(
     la, va = warp(img_a, rect.h_a, origin, shape)
     lb, vb = warp(img_b, hb, origin, shape)
     a8, b8 = to_uint8(la, va), to_uint8(lb, vb)
-    if sift_correction:
-        _, dv = rectified_sift(a8, b8, va, vb)
-        if len(dv) >= 10:
-            off = float(np.median(dv))
-            log.debug("tile %s: SIFT row offset %.3f px (%d matches)", roi, off, len(dv))
-            rect = with_row_offset(rect, off)
-            hb = rect.h_b.copy()
-            hb[0, 2] += shift
-            lb, vb = warp(img_b, hb, origin, shape)
-            b8 = to_uint8(lb, vb)
     disp = match_rectified(a8, b8, va, vb, num, params)
     # keep the tile's core only (the margin and the padding are context for the matcher)
-    core = np.zeros(disp.shape, bool)
     ii, jj = np.mgrid[0:shape[0], 0:shape[1]]
     uc, vc = origin[0] + jj + 0.5, origin[1] + ii + 0.5
     inv_a = np.linalg.inv(rect.h_a)
@@ -525,18 +571,28 @@ def _tile_points(
     ub = uc[core] - disp[core] - shift
     inv_b = np.linalg.inv(rect.h_b)
     pb = _apply(inv_b, np.stack([ub, vc[core]], -1))
-    info_rng = (dmin, dmax)
+    # heights reachable by the searched range (the RPC range maps onto alt_range_m)
+    slope = rect.disp_per_m if abs(rect.disp_per_m) > 1e-9 else 1e-9
+    ext_px = max(rect.disp_range_px[0] - dmin, dmax - rect.disp_range_px[1], 0.0)
+    ext_m = ext_px / abs(slope) + 1.0
+    alt_ok = (float(min(alt_range_m)) - ext_m, float(max(alt_range_m)) + ext_m)
+
+    def info(n_points: int) -> TileInfo:
+        return TileInfo(roi, (dmin, dmax), rect.row_rms_px, rect.row_offset_px, n_sift, n_matched, n_points)
+
     if n_matched == 0:
-        return np.zeros((0, 3)), np.zeros(0), TileInfo(roi, info_rng, rect.row_rms_px, rect.row_offset_px, 0, 0)
-    ray_alts = (float(min(alt_range_m)) - 50.0, float(max(alt_range_m)) + 50.0)
+        return np.zeros((0, 3)), np.zeros(0), info(0)
+    ray_alts = (alt_ok[0] - 10.0, alt_ok[1] + 10.0)
     ga = RayGrid.build(rpc_a, (pa[:, 0].min(), pa[:, 1].min(), pa[:, 0].max(), pa[:, 1].max()), ray_alts,
                        ray_step_px, origin_ecef)  # fmt: skip
     gb = RayGrid.build(rpc_b, (pb[:, 0].min(), pb[:, 1].min(), pb[:, 0].max(), pb[:, 1].max()), ray_alts,
                        ray_step_px, origin_ecef)  # fmt: skip
     xyz, miss = triangulate_pixels(ga, gb, pa, pb)
-    keep = miss <= max_ray_miss_m
-    return xyz[keep], miss[keep], TileInfo(roi, info_rng, rect.row_rms_px, rect.row_offset_px, n_matched,
-                                           int(keep.sum()))  # fmt: skip
+    # the miss distance is systematic (the row offset applied to B when the RPCs are biased)
+    keep = np.abs(miss - float(np.median(miss))) <= max_ray_miss_m
+    alt = geo.ecef_to_lonlatalt(xyz[:, 0], xyz[:, 1], xyz[:, 2])[2]
+    keep &= (alt >= alt_ok[0]) & (alt <= alt_ok[1])
+    return xyz[keep], miss[keep], info(int(keep.sum()))
 
 
 def pair_dsm(
@@ -553,6 +609,7 @@ def pair_dsm(
     disp_margin_px: float = 4.0,
     alt_margin_m: float = 10.0,
     sift_correction: bool = True,
+    max_offset_px: int = 100,
     ray_step_px: float = 32.0,
     max_ray_miss_m: float = 2.0,
     min_valid_fraction: float = 0.05,
@@ -570,10 +627,16 @@ def pair_dsm(
     :param tile_size_px: the ROI is processed in tiles of at most this size (affine model validity).
     :param margin_px: context added around each tile for matching, rectified pixels.
     :param disp_margin_px: margin added on both sides of the RPC-derived disparity range, pixels.
-    :param sift_correction: estimate and remove the residual row offset (relative pointing error)
-        with SIFT on the rectified images; negligible with refined RPCs.
+    :param sift_correction: per tile, estimate and remove the residual row offset (relative
+        pointing error) with SIFT matches on the rectified images, and shift/widen the disparity
+        range when the matches fall outside the RPC-derived one (:func:`search_range`); with
+        refined RPCs the offset is negligible and the RPC range is kept.
+    :param max_offset_px: largest relative pointing error (rows and disparity) the SIFT search
+        window allows, rectified pixels.
     :param ray_step_px: spacing of the exact-ray grid that is interpolated bilinearly, pixels.
-    :param max_ray_miss_m: reject points whose two rays pass farther apart than this, metres.
+    :param max_ray_miss_m: reject points whose ray miss distance differs from the tile's median
+        by more than this, metres (the median itself is the pointing error left after the row
+        correction: tens of metres with delivered RPCs).
     :param min_valid_fraction: below this fraction of valid cells over the ROI footprint the
         result is flagged ``"few_matches"`` (the merge drops it).
     :returns: ``(dsm (grid.height, grid.width) float64, NaN = no data; info)``.
@@ -592,7 +655,7 @@ def pair_dsm(
     xyz_all, miss_all, tiles = [], [], []
     for tile in split_roi((c0, r0, w, h), tile_size_px):
         xyz, miss, info = _tile_points(img_a, img_b, rpc_a, rpc_b, tile, alts, params, margin_px, disp_margin_px,
-                                       sift_correction, ray_step_px, max_ray_miss_m, origin)  # fmt: skip
+                                       sift_correction, max_offset_px, ray_step_px, max_ray_miss_m, origin)  # fmt: skip
         xyz_all.append(xyz)
         miss_all.append(miss)
         tiles.append(info)
@@ -600,7 +663,7 @@ def pair_dsm(
     xyz = np.concatenate(xyz_all)
     miss = np.concatenate(miss_all)
     lon, lat, alt = geo.ecef_to_lonlatalt(xyz[:, 0], xyz[:, 1], xyz[:, 2])
-    inside = (alt >= alts[0]) & (alt <= alts[1])
+    inside = np.isfinite(alt)  # the tiles filtered the heights by their searched range
     x_m, y_m = geo.lonlat_to_utm(lon[inside], lat[inside], grid.epsg)
     dsm, _ = rasterize_points(x_m, y_m, alt[inside], grid)
     n_valid = int(np.isfinite(dsm).sum())
