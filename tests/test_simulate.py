@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from stockvol import geo, io
-from stockvol.camera import triangulate_rpc
+from stockvol.camera import euler_to_matrix, triangulate_rpc
 from stockvol.simulate import config_from_dict, load_config, plan_site, run_simulation, simulate_date
 from stockvol.simulate.config import ConfigError
 from stockvol.simulate.render import _bilinear, cast_rays
@@ -116,8 +116,8 @@ def test_rpc_fits_true_and_perturbed_cameras(plan, sim0):
         c_rd, r_rd = sc.rpc.projection(lon, lat, alt)
         assert np.max(np.hypot(c_d - c_rd, r_d - r_rd)) <= 0.01
         assert sc.rpc_fit_err_px <= 0.01
-        # the attitude error moves the ground footprint by metres (10-30 m by default)
-        assert 9.0 < sc.geolocation_error_m < 32.0
+        # the attitude error moves the ground footprint by metres (10-30 m bias + 1-3 m per scene)
+        assert 6.0 < sc.geolocation_error_m < 34.0
         assert 5.0 < sc.incidence_deg < 35.0
 
 
@@ -136,10 +136,27 @@ def test_triangulation_true_vs_delivered(plan, sim0):
     xyz_t, _ = triangulate_rpc([sa.rpc_true, sb.rpc_true], cols, rows, plan.alt_range_m)
     xyz_d, _ = triangulate_rpc([sa.rpc, sb.rpc], cols, rows, plan.alt_range_m)
     assert np.linalg.norm(xyz_t - truth) <= 0.05
-    assert np.linalg.norm(xyz_d - truth) > 2.0
-    # pairs of one date disagree in height by metres before any correction
-    _, _, alt_d = geo.ecef_to_lonlatalt(*xyz_d[0])
-    assert abs(float(alt_d) - float(alt[0])) > 0.5 or np.linalg.norm(xyz_d - truth) > 5.0
+    assert np.linalg.norm(xyz_d - truth) > 5.0  # the pass-wide bias: absolute error of metres
+
+
+def test_pairs_disagree_in_height_by_metres(plan):
+    """Uncorrected, the stereo heights of a ground point from different pairs differ by metres."""
+    dp = plan.dates[0]
+    lon, lat = geo.utm_to_lonlat(*plan.layout.center, plan.epsg)
+    heights = []
+    for n in dp.coverage.good_pairs:
+        p = dp.coverage.pairs[n]
+        a, b = dp.scenes[p.i], dp.scenes[p.j]
+        cols, rows = np.zeros((1, 2)), np.zeros((1, 2))
+        for k, sc in enumerate((a, b)):
+            c, r = sc.camera.project(lon, lat, 30.0)
+            cols[0, k], rows[0, k] = c, r
+        xyz, _ = triangulate_rpc([a.rpc, b.rpc], cols, rows, plan.alt_range_m)
+        heights.append(float(geo.ecef_to_lonlatalt(*xyz[0])[2]))
+    assert np.ptp(heights) > 1.0
+    # the stored Euler angles reproduce the delivered camera
+    sc = dp.scenes[0]
+    assert np.allclose(sc.delivered_camera.R, sc.camera.R @ euler_to_matrix(*sc.euler_rad))
 
 
 def test_coverage_requirements(plan, cfg):

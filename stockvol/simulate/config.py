@@ -71,7 +71,8 @@ class SensorConfig:
     pass_duration_s: float = 40.0  #: time between the first and last scene, seconds
     target_spread_m: float = 600.0  #: along-track spread of the scene aim points, metres
     target_jitter_m: float = 150.0  #: random cross-track shift of the aim points, metres
-    geolocation_error_m: tuple[float, float] = (10.0, 30.0)  #: range of the attitude error on ground
+    geolocation_error_m: tuple[float, float] = (10.0, 30.0)  #: pass-wide attitude bias, ground metres
+    relative_error_m: tuple[float, float] = (1.0, 3.0)  #: extra per-scene attitude error, ground metres
     rpc_alt_margin_m: tuple[float, float] = (-50.0, 100.0)  #: RPC height range about the ground
     min_convergence_deg: float = 5.0  #: pair requirement: minimum convergence angle
     max_convergence_deg: float = 35.0  #: pair requirement: maximum convergence angle

@@ -156,22 +156,23 @@ def footprint_lonlat(camera: PinholeCamera, width: int, height: int, alt_range: 
     return np.concatenate(lons), np.concatenate(lats)
 
 
-def _perturbation(camera: PinholeCamera, target_ecef: NDArrayf, err_range_m: tuple[float, float],
-                  rng: np.random.Generator) -> tuple[float, float, float]:  # fmt: skip
-    """Euler angles of a random attitude error moving the aim point by ``U(err_range_m)`` metres."""
-    los = target_ecef - camera.center_ecef
-    rng_m = float(np.linalg.norm(los))
-    los = los / rng_m
+def _random_rotation(los: NDArrayf, range_m: float, err_range_m: tuple[float, float],
+                     rng: np.random.Generator) -> NDArrayf:  # fmt: skip
+    """A random small rotation moving a point ``range_m`` away along ``los`` by ``U(err_range_m)`` metres.
+
+    Its axis is random perpendicular to the line of sight, plus a roll about the boresight of
+    half that size (which rotates the image).
+    """
     a = rng.standard_normal(3)
     a -= np.dot(a, los) * los
     a /= np.linalg.norm(a)
-    mag = float(rng.uniform(*err_range_m)) / rng_m
-    roll = float(rng.normal(0.0, 0.5 * mag))  # about the boresight: rotates the image
-    w = a * mag + los * roll
+    mag = float(rng.uniform(*err_range_m)) / range_m
+    w = a * mag + los * float(rng.normal(0.0, 0.5 * mag))
     theta = float(np.linalg.norm(w))
+    if theta == 0.0:
+        return np.eye(3)
     kx = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]]) / theta
-    rot = np.eye(3) + math.sin(theta) * kx + (1 - math.cos(theta)) * kx @ kx
-    return matrix_to_euler(rot)
+    return np.eye(3) + math.sin(theta) * kx + (1 - math.cos(theta)) * kx @ kx
 
 
 def _scene_angles(camera: PinholeCamera, target_ecef: NDArrayf, lon: float, lat: float) -> tuple[float, float, float]:
@@ -200,7 +201,9 @@ def plan_pass(
 
     Scene ``k`` is taken at ``t_k = -T/2 + k T / (n - 1)`` seconds from the closest approach
     (``T = pass_duration_s``); the sub-satellite point moves along ``track_azimuth_deg`` at
-    ``ground_speed_m_s``, ``cross_track_offset_m`` to the side of the AOI centre.  Aim points
+    ``ground_speed_m_s``, ``cross_track_offset_m`` to the side of the AOI centre.  The
+    attitude error of scene ``k`` is ``R_pert = R_rel,k R_bias``: a bias common to the pass
+    (moving the ground by ``geolocation_error_m``) and a per-scene part (``relative_error_m``).  Aim points
     cycle through ``ceil(n / 2)`` along-track positions spread over ``target_spread_m``, so that
     scenes ``k`` and ``k + ceil(n/2)`` see the same area from directions a half-pass apart.
 
@@ -222,6 +225,7 @@ def plan_pass(
     det_id = int(rng.integers(1, 4))
     f_px = cfg.orbit_alt_m / cfg.gsd_m
     scenes = []
+    common: NDArrayf | None = None
     for k in range(n):
         t_s = -cfg.pass_duration_s / 2 + k * cfg.pass_duration_s / max(n - 1, 1)
         when = acquired + dt.timedelta(seconds=t_s)
@@ -236,7 +240,11 @@ def plan_pass(
         tlon, tlat = geo.utm_to_lonlat(tx, ty, epsg)
         t_ecef = np.array(geo.lonlatalt_to_ecef(tlon, tlat, ground_alt_m), dtype=np.float64)
         cam = look_at_camera(c_ecef, t_ecef, flight_ecef, f_px, cfg.width_px, cfg.height_px)
-        euler = _perturbation(cam, t_ecef, cfg.geolocation_error_m, rng)
+        los = t_ecef - c_ecef
+        range_m = float(np.linalg.norm(los))
+        if common is None:  # the pass-wide attitude bias (absolute geolocation error)
+            common = _random_rotation(los / range_m, range_m, cfg.geolocation_error_m, rng)
+        euler = matrix_to_euler(_random_rotation(los / range_m, range_m, cfg.relative_error_m, rng) @ common)
         cam_d = cam.rotated_about_center(euler_to_matrix(*euler))
         lon_f, lat_f = footprint_lonlat(cam, cfg.width_px, cfg.height_px, alt_range_m)
         lon_g, lat_g = footprint_lonlat(cam_d, cfg.width_px, cfg.height_px, alt_range_m)
