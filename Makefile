@@ -4,6 +4,9 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 SITE ?= small
 JOBS ?= 2
+# OpenBLAS threads fight the 2 Snakemake jobs for 2 cores (10x slower small solves): one thread each.
+export OPENBLAS_NUM_THREADS ?= 1
+export OMP_NUM_THREADS ?= 1
 
 .PHONY: demo test lint clean
 
