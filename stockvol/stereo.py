@@ -217,6 +217,9 @@ class SGBMParams:
     :ivar speckle_range_px: max disparity variation inside a blob, pixels.
     :ivar lr_max_diff_px: left-right consistency tolerance, pixels.
     :ivar mode: OpenCV mode (``cv2.STEREO_SGBM_MODE_*``).
+    :ivar refine_iters: Gauss-Newton iterations of :func:`refine_disparity` after the left-right
+        check (0 = keep SGBM's 1/16 px parabolic sub-pixel values).
+    :ivar refine_window_px: window of the refinement, pixels.
     """
 
     block_size: int = 5
@@ -227,6 +230,9 @@ class SGBMParams:
     speckle_range_px: int = 2
     lr_max_diff_px: float = 1.0
     mode: int = cv2.STEREO_SGBM_MODE_SGBM_3WAY
+    refine_iters: int = 3
+    refine_window_px: int = 5
+    refine_smooth_px: int = 15
 
 
 def _sgbm(left: NDArrayf, right: NDArrayf, num_disp: int, params: SGBMParams) -> NDArrayf:
@@ -265,6 +271,70 @@ def match_rectified(
     ok &= valid_left & valid_right[np.arange(rows)[:, None], jr] & (jj >= 0)
     out = np.where(ok, d_lr, np.nan).astype(np.float32)
     return out
+
+
+def refine_disparity(
+    left: NDArrayf, right: NDArrayf, disp: NDArrayf, valid_right: NDArrayb, window_px: int = 5, n_iter: int = 3,
+    max_change_px: float = 1.0, smooth_px: int = 0,
+) -> NDArrayf:  # fmt: skip
+    """Gradient-based sub-pixel refinement of disparities (1-D Lucas-Kanade with a brightness offset).
+
+    SGBM's parabolic sub-pixel fit is biased towards integer disparities ("pixel locking", up to
+    ~0.2 px); on flat ground every pixel has the same fractional disparity, so the bias does not
+    average out (0.7 m on a 10 degree pair).  Here, at every pixel, ``d`` minimises
+    ``sum_w (left(x) - right(x - d) - b)^2`` over a ``window_px`` square window (Gauss-Newton,
+    each window pixel sampled at its own current disparity, bicubic), starting from SGBM's value.
+
+    :param left: float rectified left image ``(rows, cols)``.
+    :param right: float rectified right image, same shape and radiometry.
+    :param disp: ``(rows, cols)`` disparities, ``left(x) ~ right(x - d)``, NaN = none.
+    :param valid_right: valid pixels of ``right``.
+    :param max_change_px: pixels moved farther than this from SGBM's value are rejected (NaN).
+    :returns: refined float32 disparities, NaN where ``disp`` is NaN or the refinement failed.
+    """
+    rows, cols = disp.shape
+    ok = np.isfinite(disp)
+    if not ok.any():
+        return disp.astype(np.float32)
+    d0 = np.where(ok, disp, 0.0).astype(np.float32)
+    d = d0.copy()
+    left32 = left.astype(np.float32)
+    right32 = right.astype(np.float32)
+    grad = cv2.Sobel(right32, cv2.CV_32F, 1, 0, ksize=1, scale=0.5)  # central difference, per pixel
+    jj = np.broadcast_to(np.arange(cols, dtype=np.float32)[None, :], (rows, cols))
+    ii = np.broadcast_to(np.arange(rows, dtype=np.float32)[:, None], (rows, cols))
+    win = (int(window_px), int(window_px))
+
+    def box(x: NDArrayf) -> NDArrayf:
+        return cv2.boxFilter(x, cv2.CV_32F, win, normalize=False, borderType=cv2.BORDER_CONSTANT)
+
+    for _ in range(n_iter):
+        mx = np.ascontiguousarray(jj - d)
+        r_w = cv2.remap(right32, mx, np.ascontiguousarray(ii), cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+        g_w = cv2.remap(grad, mx, np.ascontiguousarray(ii), cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+        inside = cv2.remap(valid_right.astype(np.uint8), mx, np.ascontiguousarray(ii), cv2.INTER_NEAREST,
+                           borderMode=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)  # fmt: skip
+        w = (ok & inside).astype(np.float32)
+        e = (left32 - r_w) * w
+        g = g_w * w
+        # residual e ~ -delta g + b: 2 x 2 normal equations per pixel from window sums
+        sgg, sg, s1, seg, se = box(g * g), box(g), box(w), box(e * g), box(e)
+        det = sgg * s1 - sg * sg
+        good = det > 1e-6 * np.maximum(sgg * s1, 1e-12)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            delta = np.where(good, -(s1 * seg - sg * se) / np.where(good, det, 1.0), 0.0)
+        d = d + np.clip(delta, -0.5, 0.5).astype(np.float32)
+    keep = ok & (np.abs(d - d0) <= max_change_px)
+    if smooth_px > 1:
+        # keep SGBM's regularised shape, take the smoothed correction (the bias) from the refinement
+        corr = np.where(keep, d - d0, 0.0).astype(np.float32)
+        k = (int(smooth_px), int(smooth_px))
+        num = cv2.boxFilter(corr, cv2.CV_32F, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+        den = cv2.boxFilter(keep.astype(np.float32), cv2.CV_32F, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+        d = d0 + num / np.maximum(den, 1.0)
+        keep = ok  # pixels whose own refinement failed take their neighbours' correction
+    out = np.where(keep, d, np.nan)
+    return out.astype(np.float32)
 
 
 # --------------------------------------------------------------------------- SIFT helpers
@@ -559,6 +629,9 @@ def _tile_points(
     lb, vb = warp(img_b, hb, origin, shape)
     a8, b8 = to_uint8(la, va), to_uint8(lb, vb)
     disp = match_rectified(a8, b8, va, vb, num, params)
+    if params.refine_iters > 0:
+        disp = refine_disparity(la, lb, disp, vb, params.refine_window_px, params.refine_iters,
+                                smooth_px=params.refine_smooth_px)
     # keep the tile's core only (the margin and the padding are context for the matcher)
     ii, jj = np.mgrid[0:shape[0], 0:shape[1]]
     uc, vc = origin[0] + jj + 0.5, origin[1] + ii + 0.5
