@@ -13,15 +13,21 @@ Method (slope-free, so flat yards do not defeat it the way they defeat Nuth-KÃ¤Ã
 1. both DSMs are high-pass filtered (height minus a void-aware Gaussian blur of ``highpass_sigma_m``):
    this removes the vertical offset and any regional tilt and keeps the structures that carry the
    horizontal position (buildings, piles, berms, rails);
-2. the integer shift is the peak of the exact *masked* NCC (Padfield 2012) of the two high-passed
-   DSMs over every shift within ``max_shift_m``, computed with FFTs (voids weigh nothing);
+2. integer shift: for every shift within ``max_shift_m``, the share of the structured reference cells
+   (strongest 10 % gradients) whose high-passed height the shifted tba matches within
+   ``consensus_tol_m`` (a consensus: the cells that changed disagree at every shift, so they cannot
+   pull the peak as they pull a plain correlation); ties are broken by the NCC; a DSM with too few
+   structured cells falls back to the peak of the exact *masked* NCC (Padfield 2012, FFTs, voids
+   weigh nothing);
 3. sub-pixel: Gauss-Newton (Lucas-Kanade) refinement from that peak on the lightly smoothed high-passed
    DSMs, minimising their squared difference over the stable cells, i.e. climbing to the local NCC
    maximum (equal amplitudes); the reported ``ncc`` is the masked NCC at the final shift;
 4. robustness to change: cells whose height difference after alignment departs from the median by more
-   than ``max(change_k * 1.4826 * MAD, min_change_m)`` are declared *changed* and excluded; steps 3-4
+   than ``max(change_k * 1.4826 * MAD, min_change_m)`` are *changed* when they form blobs (a 5 x 5
+   opening keeps the thin lines along static edges, which carry the sub-pixel signal); changed cells
+   and tall thin objects (high-pass above ``max_highpass_m``: cranes, booms) are excluded; steps 3-4
    are repeated ``n_robust_iter`` times;
-5. ``dz_m`` is the median height difference ``ref - shifted tba`` over the stable cells.
+5. ``dz_m`` is the median height difference ``ref - shifted tba`` over the stable, agreeing cells.
 """
 
 from __future__ import annotations
@@ -193,29 +199,30 @@ def _bilinear(img: NDArrayf, rows: NDArrayf, cols: NDArrayf) -> NDArrayf:
 
 
 def _lucas_kanade(ref: NDArrayf, ref_ok: NDArrayb, tba: NDArrayf, tba_ok: NDArrayf, dr: float, dc: float,
-                  n_iter: int = 10, tol_px: float = 2e-3, max_samples: int = 60_000,
-                  seed: int = 0) -> tuple[float, float]:  # fmt: skip
+                  grads: tuple[NDArrayf, NDArrayf, NDArrayf, NDArrayf], n_iter: int = 10, tol_px: float = 2e-3,
+                  max_samples: int = 60_000) -> tuple[float, float]:  # fmt: skip
     """Sub-pixel refinement of the shift ``(dr, dc)`` of ``tba`` onto ``ref`` by Gauss-Newton.
 
-    Minimises ``sum (ref(p) - tba(p - d))**2`` over valid cells (a local NCC maximum for images of equal
-    amplitude), linearised with the symmetric gradient ``(grad ref + grad moved tba) / 2`` (less biased by
-    noise than either alone).  Works on the cells of the strongest gradients (top half, at most ``max_samples``,
-    seeded subsample), bilinear sampling of the (smoothed) images.  Steps are clipped to 1 px.
+    Minimises ``sum (ref(p) - tba(p - d))**2`` over the ``ref_ok`` cells (a local NCC maximum for images
+    of equal amplitude), linearised with the symmetric gradient ``(grad ref + grad moved tba) / 2``
+    (less biased by noise than either alone).  Works on the cells of the strongest gradients (top
+    half, at most ``max_samples`` by a regular stride), bilinear sampling of the (smoothed) images.
+    Steps are clipped to 1 px.
+
+    :param grads: ``(d ref/d row, d ref/d col, d tba/d row, d tba/d col)``, each ``(H, W)``.
     """
-    g_r, g_c = np.gradient(ref)
+    g_r, g_c, t_r, t_c = grads
     mag = np.abs(g_r) + np.abs(g_c)
     ok = ref_ok & np.isfinite(mag)
     if ok.sum() < 16:
         return dr, dc
     thr = np.median(mag[ok][:: max(1, int(ok.sum()) // 100_000)])
     rows, cols = np.nonzero(ok & (mag >= thr))
-    if rows.size > max_samples:
-        pick = np.random.default_rng(seed).choice(rows.size, max_samples, replace=False)
-        rows, cols = rows[pick], cols[pick]
+    step = max(1, rows.size // max_samples)
+    rows, cols = rows[::step], cols[::step]
     gr, gc = g_r[rows, cols].astype(np.float64), g_c[rows, cols].astype(np.float64)
     rv = ref[rows, cols].astype(np.float64)
     rows_f, cols_f = rows.astype(np.float64), cols.astype(np.float64)
-    t_r, t_c = np.gradient(tba)
     for _ in range(n_iter):
         moved = _bilinear(tba, rows_f - dr, cols_f - dc)
         w = _bilinear(tba_ok, rows_f - dr, cols_f - dc)
@@ -230,12 +237,50 @@ def _lucas_kanade(ref: NDArrayf, ref_ok: NDArrayb, tba: NDArrayf, tba_ok: NDArra
         normal = np.array([[a_r @ a_r, a_r @ a_c], [a_r @ a_c, a_c @ a_c]])
         if np.linalg.cond(normal) > 1e8:
             break
-        step = np.clip(np.linalg.solve(normal, np.array([a_r @ res, a_c @ res])), -1.0, 1.0)
+        stp = np.clip(np.linalg.solve(normal, np.array([a_r @ res, a_c @ res])), -1.0, 1.0)
         # ref(p) ~ tba(p - d - s) ~ tba(p - d) - grad . s  =>  s = -(G^T G)^-1 G^T (ref - moved)
-        dr, dc = dr - float(step[0]), dc - float(step[1])
-        if np.hypot(*step) < tol_px:
+        dr, dc = dr - float(stp[0]), dc - float(stp[1])
+        if np.hypot(*stp) < tol_px:
             break
     return dr, dc
+
+
+def consensus_surface(ref: NDArrayf, ref_ok: NDArrayb, tba: NDArrayf, tba_ok: NDArrayb, max_shift_px: int,
+                      tol_m: float = 1.0, max_samples: int = 15_000) -> NDArrayf:  # fmt: skip
+    """Share of the structured reference cells that agree with the tba at every integer shift.
+
+    ``score[dr + M, dc + M]`` = share of the sampled cells ``p`` (the 10 % strongest gradients of
+    ``ref``) where ``|ref(p) - tba(p - (dr, dc))| < tol_m``.  Cells that changed between the dates
+    disagree at every shift, so unlike a correlation they cannot pull the peak.
+
+    :param ref: ``(H, W)`` high-passed reference heights, metres. :param tba: same for the tba.
+    :returns: ``(2M+1, 2M+1)`` scores in [0, 1] (NaN where fewer than 16 cells overlap).
+    """
+    h, w = ref.shape
+    g_r, g_c = np.gradient(ref)
+    mag = np.abs(g_r) + np.abs(g_c)
+    okm = ref_ok & np.isfinite(mag)
+    m = int(max_shift_px)
+    inner = np.zeros_like(okm)
+    inner[m : h - m, m : w - m] = True
+    okm &= inner
+    score = np.full((2 * m + 1, 2 * m + 1), np.nan)
+    if okm.sum() < 16:
+        return score
+    thr = np.percentile(mag[okm][:: max(1, int(okm.sum()) // 100_000)], 90)
+    rows, cols = np.nonzero(okm & (mag >= thr))
+    step = max(1, rows.size // max_samples)
+    rows, cols = rows[::step], cols[::step]
+    rv = ref[rows, cols]
+    for i, dr in enumerate(range(-m, m + 1)):
+        rr = rows - dr
+        for j, dc in enumerate(range(-m, m + 1)):
+            cc = cols - dc
+            valid = tba_ok[rr, cc]
+            n = int(valid.sum())
+            if n >= 16:
+                score[i, j] = float(np.count_nonzero(valid & (np.abs(rv - tba[rr, cc]) < tol_m))) / n
+    return score
 
 
 def align_dsm(
@@ -247,6 +292,8 @@ def align_dsm(
     change_k: float = 3.0,
     min_change_m: float = 1.0,
     n_robust_iter: int = 2,
+    consensus_tol_m: float = 1.0,
+    max_highpass_m: float = 20.0,
 ) -> AlignResult:
     """Find the 3-D translation registering ``tba`` to ``ref`` (see the module docstring).
 
@@ -258,6 +305,9 @@ def align_dsm(
     :param change_k: changed cells depart from the median difference by > ``change_k`` robust stds.
     :param min_change_m: ... and by more than this, metres (floor of the change threshold).
     :param n_robust_iter: number of change-exclusion / sub-pixel refinement rounds.
+    :param consensus_tol_m: high-passed heights closer than this agree (integer search), metres.
+    :param max_highpass_m: cells whose high-passed height exceeds this in either DSM (cranes, booms) are
+        ignored, metres.
     :returns: the :class:`AlignResult` (shift applied to ``tba`` to match ``ref``).
 
     >>> yy, xx = np.mgrid[0:80, 0:80].astype(float)
@@ -275,21 +325,42 @@ def align_dsm(
     tba_hp, tba_ok = highpass(tba, sigma_px)
     flags: list[str] = []
 
-    surf = masked_ncc_surface(ref_hp, ref_ok.astype(np.float32), tba_hp, tba_ok.astype(np.float32), m)
-    if not np.isfinite(surf).any():
-        raise ValueError("no overlap between the DSMs within the search window")
-    ncc_before = float(surf[m, m])
-    ir, ic = np.unravel_index(np.nanargmax(surf), surf.shape)
+    tba_okf = tba_ok.astype(np.float32)
+    ncc_before = _ncc_at(ref_hp, ref_ok, tba_hp, tba_okf, 0.0, 0.0)
+    cons = consensus_surface(ref_hp, ref_ok, tba_hp, tba_ok, m, consensus_tol_m)
+    if np.isfinite(cons).any():
+        best = np.nanmax(cons)
+        tied = np.argwhere(cons >= best - 1e-9)
+        if len(tied) > 1:  # ties broken by the NCC
+            nccs = [_ncc_at(ref_hp, ref_ok, tba_hp, tba_okf, float(i - m), float(j - m)) for i, j in tied[:25]]
+            ir, ic = tied[int(np.nanargmax(nccs))] if np.isfinite(nccs).any() else tied[0]
+        else:
+            ir, ic = tied[0]
+    else:  # too few structured cells: the plain masked NCC (FFT)
+        surf = masked_ncc_surface(ref_hp, ref_ok.astype(np.float32), tba_hp, tba_okf, m)
+        if not np.isfinite(surf).any():
+            raise ValueError("no overlap between the DSMs within the search window")
+        ir, ic = np.unravel_index(np.nanargmax(surf), surf.shape)
     if ir in (0, 2 * m) or ic in (0, 2 * m):
         flags.append("at_search_edge")
     dr, dc = float(ir - m), float(ic - m)
-    stable = ref_ok.copy()
-    tba_okf = tba_ok.astype(np.float32)
+    # tall thin objects (cranes, booms: high-pass above max_highpass_m in either DSM) are ignored
+    tall = (np.abs(ref_hp) > max_highpass_m) | (np.abs(shift_image(tba_hp, dr, dc, cv2.INTER_NEAREST)) > max_highpass_m)
+    tall = cv2.dilate(tall.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))).astype(bool)
+    # changed areas = disagreement blobs; the thin disagreement lines along static edges (the sub-pixel
+    # residual of the integer shift, the very signal of the refinement) are opened away
+    moved_hp = shift_image(tba_hp, dr, dc, cv2.INTER_NEAREST)
+    disagree = (np.abs(ref_hp - moved_hp) >= consensus_tol_m).astype(np.uint8)
+    changed = cv2.morphologyEx(disagree, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
+    stable = ref_ok & np.isfinite(moved_hp) & ~changed.astype(bool) & ~tall
+    if stable.sum() < 16:
+        stable = ref_ok.copy()
     ref_s = cv2.GaussianBlur(ref_hp, (0, 0), 1.0)
     tba_s = cv2.GaussianBlur(tba_hp, (0, 0), 1.0)
+    grads = (*np.gradient(ref_s), *np.gradient(tba_s))
     dz, mad = 0.0, float("nan")
     for _ in range(max(1, n_robust_iter)):
-        dr, dc = _lucas_kanade(ref_s, stable, tba_s, tba_okf, dr, dc)
+        dr, dc = _lucas_kanade(ref_s, stable, tba_s, tba_okf, dr, dc, grads)
         diff = ref - shift_image(tba, dr, dc)
         both = np.isfinite(diff)
         sel = both & stable if (both & stable).sum() > 100 else both
@@ -298,12 +369,14 @@ def align_dsm(
             raise ValueError("no commonly valid cells after the shift")
         med = float(np.median(d_sub))
         mad = 1.4826 * float(np.median(np.abs(d_sub - med)))
-        stable = both & (np.abs(diff - med) <= max(change_k * mad, min_change_m))
+        disagree = (np.abs(diff - med) > max(change_k * mad, min_change_m)).astype(np.uint8)
+        changed = cv2.morphologyEx(disagree, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
+        stable = both & ~changed.astype(bool) & ~tall
         if stable.sum() < 16:
             stable = both
-        d_sub = diff[stable][:: max(1, int(stable.sum()) // 200_000)]
-        dz = float(np.median(d_sub))
-        mad = 1.4826 * float(np.median(np.abs(d_sub - dz)))
+        d_sub = diff[stable & (disagree == 0)][:: max(1, int(stable.sum()) // 200_000)]
+        dz = float(np.median(d_sub)) if d_sub.size else med
+        mad = 1.4826 * float(np.median(np.abs(d_sub - dz))) if d_sub.size else mad
     ncc = _ncc_at(ref_hp, stable, tba_hp, tba_okf, dr, dc)
     stable_fraction = float(stable.sum() / max(int(both.sum()), 1))
     if not np.isfinite(ncc) or ncc < 0.3:
@@ -344,10 +417,12 @@ class Align3D:
     """
 
     def __init__(self, gsd_m: float = 1.0, max_shift_m: float = 15.0, highpass_sigma_m: float = 5.0,
-                 change_k: float = 3.0, min_change_m: float = 1.0, n_robust_iter: int = 2) -> None:  # fmt: skip
+                 change_k: float = 3.0, min_change_m: float = 1.0, n_robust_iter: int = 2,
+                 consensus_tol_m: float = 1.0, max_highpass_m: float = 20.0) -> None:  # fmt: skip
         self.gsd_m = gsd_m
         self.params = dict(max_shift_m=max_shift_m, highpass_sigma_m=highpass_sigma_m, change_k=change_k,
-                           min_change_m=min_change_m, n_robust_iter=n_robust_iter)  # fmt: skip
+                           min_change_m=min_change_m, n_robust_iter=n_robust_iter,
+                           consensus_tol_m=consensus_tol_m, max_highpass_m=max_highpass_m)  # fmt: skip
         self._result: AlignResult | None = None
 
     def fit(self, ref: NDArrayf, tba: NDArrayf) -> Align3D:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from yard_fixtures import X0, Y0, grid, noisy, render
+from yard_fixtures import X0, Y0, Crane, grid, noisy, render
 
 from stockvol import shapes
 from stockvol.align import Align3D, AlignResult, align_dsm, apply_shift, shift_image
@@ -13,7 +13,7 @@ SHIFT = (2.3, -1.7, 0.8)  # the tba surface is the reference moved +2.3 m east, 
 
 
 def _pair(gx: float, gy: float, seed: int = 0, sigma_m: float = 0.25):
-    """Reference and to-be-aligned DSMs of a yard whose piles changed between the dates."""
+    """Reference and to-be-aligned DSMs of a yard whose piles changed, and whose crane moved, between the dates."""
     g = grid()
     rng = np.random.default_rng(seed)
     before = [shapes.Windrow(X0 + 150, Y0 - 110, 160, 30, 10.0), shapes.Cone(X0 + 320, Y0 - 170, 18.0),
@@ -21,8 +21,8 @@ def _pair(gx: float, gy: float, seed: int = 0, sigma_m: float = 0.25):
     after = [shapes.Windrow(X0 + 150, Y0 - 110, 160, 30, 7.0),  # lowered
              shapes.Windrow(X0 + 140, Y0 - 200, 110, 40, 9.0, azimuth_deg=15),  # cone removed, new cone below
              shapes.Cone(X0 + 300, Y0 - 100, 14.0)]  # fmt: skip
-    ref, _ = render(g, before, gx=gx, gy=gy)
-    tba, _ = render(g, after, gx=gx, gy=gy, offset_m=SHIFT[:2])
+    ref, _ = render(g, before, gx=gx, gy=gy, cranes=(Crane(X0 + 40, Y0 - 150, X0 + 200, Y0 - 60),))
+    tba, _ = render(g, after, gx=gx, gy=gy, offset_m=SHIFT[:2], cranes=(Crane(X0 + 250, Y0 - 280, X0 + 380, Y0 - 200),))
     return g, noisy(ref, sigma_m, rng), noisy(tba + SHIFT[2], sigma_m, rng)
 
 
@@ -34,7 +34,7 @@ def test_recovers_injected_shift(gx: float, gy: float) -> None:
     assert res.dx_m == pytest.approx(-SHIFT[0], abs=0.1)
     assert res.dy_m == pytest.approx(-SHIFT[1], abs=0.1)
     assert res.dz_m == pytest.approx(-SHIFT[2], abs=0.05)
-    assert res.ncc > res.ncc_before and res.ncc > 0.5
+    assert res.ncc > res.ncc_before + 0.2 and res.ncc > 0.4
     assert 0.6 < res.stable_fraction < 0.98  # the changed piles were excluded
     assert res.flags == ()
 

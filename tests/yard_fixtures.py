@@ -56,9 +56,12 @@ def render(g: Grid, piles: list[shapes.Pile], boxes: tuple[Box, ...] = BOXES, cr
     fine = Grid(g.epsg, g.x0_m - offset_m[0], g.y0_m - offset_m[1], g.gsd_m / ss, g.width * ss, g.height * ss)
     dsm, ground = shapes.render(fine, piles, z0_m, gx, gy, origin_xy_m=(X0, Y0))
     x, y = fine.cell_centers()
-    for b in boxes:
-        inside = (np.abs(x - b.cx_m) < b.half_x_m) & (np.abs(y - b.cy_m) < b.half_y_m)
-        dsm = np.where(inside, np.maximum(dsm, ground + b.height_m), dsm)
+    half = fine.gsd_m / 2
+    for b in boxes:  # exact area coverage of each cell by the box footprint (no aliasing of its edges)
+        fx = np.clip(np.minimum(x + half, b.cx_m + b.half_x_m) - np.maximum(x - half, b.cx_m - b.half_x_m), 0, None)
+        fy = np.clip(np.minimum(y + half, b.cy_m + b.half_y_m) - np.maximum(y - half, b.cy_m - b.half_y_m), 0, None)
+        cover = fx * fy / fine.gsd_m**2
+        dsm = np.where(cover > 0, (1 - cover) * dsm + cover * np.maximum(dsm, ground + b.height_m), dsm)
     for c in cranes:
         d = np.array([c.x1_m - c.x0_m, c.y1_m - c.y0_m])
         length = float(np.hypot(*d))

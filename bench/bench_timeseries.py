@@ -1,0 +1,121 @@
+"""Benchmark: the time-series stage for the paper's series, 43 dates of a 1.6 km^2 site at 1 m.
+
+Synthetic yard, 1600 x 1000 cells: 18 windrows / cones that grow, shrink, appear and vanish, static
+boxes, a crane, noise 0.25 m (correlated over ~1 m), one random 3-D shift per date (up to 3 m / 1 m).
+Timed: alignment of the 42 dates onto the first (fit + apply; two dates at a time, as two Snakemake
+jobs on 2 cores), then the series (dynamic mask, 43 DTMs, piles, volumes, tracks), the pile GeoJSON
+and the NetCDF Dataset written to a temporary folder.  Also prints the accuracy against the truth.
+
+    .venv/bin/python bench/bench_timeseries.py [--dates 43] [--dtm plane]
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from yard_fixtures import Box, Crane, X0, Y0, noisy, render  # noqa: E402
+
+from stockvol import io, shapes  # noqa: E402
+from stockvol.align import align_to_reference  # noqa: E402
+from stockvol.grid import Grid  # noqa: E402
+from stockvol.volume import piles_geojson, series_dataset, volume_series  # noqa: E402
+
+log = logging.getLogger("bench_timeseries")
+
+
+def site(n_dates: int, seed: int = 0):
+    """Per-date DSMs (shifted, noisy), their truth volumes and the injected shifts."""
+    rng = np.random.default_rng(seed)
+    g = Grid(32631, X0, Y0, 1.0, 1600, 1000)
+    boxes = tuple(Box(X0 + 100 + 300 * i, Y0 - 60, 12, 8, 9.0) for i in range(5)) + tuple(
+        Box(X0 + 60 + 290 * i, Y0 - 950, 8 + i, 5, 6.0 + i) for i in range(6)) + tuple(
+        Box(X0 + 1560, Y0 - 150 - 160 * i, 6, 10 + i, 11.0) for i in range(5))  # buildings, silos, bunkers
+    slots = [(X0 + 150 + 260 * (k % 6), Y0 - 250 - 280 * (k // 6)) for k in range(18)]
+    dsms, truths, shifts = [], [], []
+    for t in range(n_dates):
+        piles: list[shapes.Pile] = []
+        for k, (cx, cy) in enumerate(slots):
+            phase = np.sin(2 * np.pi * (t / 17.0 + k / 7.0))
+            if phase < -0.8:  # the pile is gone on this date
+                continue
+            if k % 3 == 2:
+                piles.append(shapes.Cone(cx, cy, 14 + 6 * phase, top_height_m=None))
+            else:
+                piles.append(shapes.Windrow(cx, cy, 150 + 40 * phase, 38 + 6 * phase, 9 + 3 * phase,
+                                            azimuth_deg=10 * (k % 4)))  # fmt: skip
+        crane = Crane(X0 + 200 + 20 * t, Y0 - 200, X0 + 320 + 20 * t, Y0 - 260)
+        dx, dy, dz = rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(-1, 1)
+        if t == 0:
+            dx = dy = dz = 0.0
+        dsm, _ = render(g, piles, boxes=boxes, cranes=(crane,), offset_m=(dx, dy), supersample=2)
+        dsms.append(noisy(dsm + dz, 0.25, rng, corr_px=1.0).astype(np.float32))
+        truths.append(sum(p.volume_m3 for p in piles))
+        shifts.append((dx, dy, dz))
+    return g, dsms, np.array(truths), np.array(shifts)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dates", type=int, default=43)
+    ap.add_argument("--dtm", default="plane")
+    ap.add_argument("--workers", type=int, default=2, help="dates aligned concurrently (Snakemake jobs)")
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
+    t0 = time.perf_counter()
+    g, dsms, truths, injected = site(args.dates)
+    sys.stderr.write(f"site built in {time.perf_counter() - t0:.1f} s (not timed)\n")
+
+    t0 = time.perf_counter()
+    with ThreadPoolExecutor(args.workers) as pool:
+        out = list(pool.map(lambda k: align_to_reference(dsms[0], dsms[k], g.gsd_m, is_reference=k == 0,
+                                                         max_shift_m=10.0), range(len(dsms))))  # fmt: skip
+    t_align = time.perf_counter() - t0
+    aligned = np.stack([a for a, _ in out])
+    res_shift = [r for _, r in out]
+    t0 = time.perf_counter()
+    res = volume_series(aligned, [str(np.datetime64("2020-01-02") + 8 * k) for k in range(len(dsms))], g.gsd_m,
+                        (g.x0_m, g.y0_m), shifts=res_shift, dtm_method=args.dtm)  # fmt: skip
+    t_volume = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        io.write_geojson(Path(tmp) / "piles.geojson", piles_geojson(res, g))
+        io.write_netcdf(Path(tmp) / "series.nc", series_dataset(res, aligned, g))
+        nc_mb = os.path.getsize(Path(tmp) / "series.nc") / 1e6
+    t_out = time.perf_counter() - t0
+
+    err_xy = np.hypot([r.dx_m for r in res_shift] + injected[:, 0], [r.dy_m for r in res_shift] + injected[:, 1])
+    err_z = np.abs(np.array([r.dz_m for r in res_shift]) + injected[:, 2])
+    vol = np.array([r.volume_m3 for r in res.rows])
+    strict = np.array([r.volume_strict_m3 for r in res.rows])
+    rel = np.abs(vol / truths - 1) * 100
+    unc = np.array([r.uncertainty_m3 for r in res.rows])
+    lines = [
+        f"dates {len(dsms)}, grid {g.width} x {g.height} at {g.gsd_m} m, dtm {args.dtm}, workers {args.workers}",
+        f"align (fit+apply, {len(dsms) - 1} dates): {t_align:.1f} s",
+        f"series (mask, DTMs, piles, volumes, tracks): {t_volume:.1f} s",
+        f"GeoJSON + NetCDF ({nc_mb:.0f} MB): {t_out:.1f} s",
+        f"TOTAL: {t_align + t_volume + t_out:.1f} s",
+        f"shift error: horizontal median {np.median(err_xy):.3f} m / max {err_xy.max():.3f} m, "
+        f"vertical median {np.median(err_z):.3f} m / max {err_z.max():.3f} m",
+        f"volume error vs truth: median {np.median(rel):.2f} %, max {rel.max():.2f} %; "
+        f"strict 3-30 m clipping: median {np.median(np.abs(strict / truths - 1) * 100):.1f} % low",
+        f"uncertainty: median {np.median(unc / vol) * 100:.2f} % of V; |error| <= 2 sigma on "
+        f"{np.mean(np.abs(vol - truths) <= 2 * unc) * 100:.0f} % of the dates",
+        f"dynamic mask: threshold {res.mask.threshold_m:.2f} m, {res.mask.mask.mean() * 100:.0f} % of the AOI",
+    ]
+    sys.stdout.write("\n".join(lines) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
