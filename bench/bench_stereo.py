@@ -137,6 +137,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="scene heights relative to the AOI ground height, metres")
     p.add_argument("--no-pleiades", action="store_true")
     p.add_argument("--tile-size", type=int, default=1200)
+    p.add_argument("--workers", type=int, default=2, help="pairs processed concurrently (threads)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     cv2.setNumThreads(2)
@@ -144,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.site:
         rpcs = "dir" if args.rpc_dir else args.rpcs
         result["site"] = bench_site(args.site, args.date, rpcs, args.rpc_dir, args.truth, tuple(args.alt_margins),
-                                    {"tile_size_px": args.tile_size})  # fmt: skip
+                                    {"tile_size_px": args.tile_size, "n_workers": args.workers})  # fmt: skip
     result["peak_rss_gb"] = peak_rss_gb()
     sys.stdout.write(json.dumps(result, indent=2) + "\n")
     return 0

@@ -13,6 +13,7 @@ bordering the holes) fills the rest of every hole up to ``max_hole_area_m2``.  L
 
 from __future__ import annotations
 
+import concurrent.futures
 import logging
 from dataclasses import dataclass
 from typing import Any
@@ -272,7 +273,7 @@ class DateStereoResult:
 def stereo_date(
     images: dict[str, NDArrayf], scenes: list[pairs.Scene], aoi_lonlat: NDArrayf, ground_alt_m: float,
     alt_range_m: tuple[float, float], grid: Grid, max_hole_area_m2: float = 400.0, min_angle_deg: float = 5.0,
-    max_angle_deg: float = 35.0, min_overlap_m: float = 200.0, **stereo_kwargs: Any,
+    max_angle_deg: float = 35.0, min_overlap_m: float = 200.0, n_workers: int = 1, **stereo_kwargs: Any,
 ) -> DateStereoResult:  # fmt: skip
     """Pair selection, every pair DSM and the merge of one date, in memory (bench and tests).
 
@@ -283,20 +284,28 @@ def stereo_date(
     :param alt_range_m: scene heights bounding the disparity search, metres (ellipsoid).
     :param grid: the site :class:`~stockvol.grid.Grid`.
     :param min_angle_deg, max_angle_deg, min_overlap_m: pair selection thresholds (degrees, metres).
+    :param n_workers: pairs processed concurrently (threads).
     :param stereo_kwargs: passed to :func:`stockvol.stereo.pair_dsm`.
     """
     sel = pairs.select_pairs(scenes, aoi_lonlat, ground_alt_m, min_angle_deg, max_angle_deg, min_overlap_m)
     by_name = {s.name: s for s in scenes}
-    dsms, infos = {}, {}
-    for p in sel.kept:
+
+    def one(p: pairs.PairCandidate) -> tuple[NDArrayf, stereo.PairDSMInfo] | None:
         sa, sb = by_name[p.a], by_name[p.b]
         roi = pairs.roi_in_image(sa.rpc, np.array(p.polygon_lonlat), alt_range_m, sa.width, sa.height)
         try:
-            d, i = stereo.pair_dsm(images[p.a], images[p.b], sa.rpc, sb.rpc, roi, alt_range_m, grid, **stereo_kwargs)
+            return stereo.pair_dsm(images[p.a], images[p.b], sa.rpc, sb.rpc, roi, alt_range_m, grid, **stereo_kwargs)
         except stereo.StereoError as exc:
             log.warning("pair %s: %s", p.name, exc)
-            continue
-        dsms[p.name], infos[p.name] = d, i
+            return None
+
+    # OpenCV and the large numpy operations release the GIL: threads share the images
+    with concurrent.futures.ThreadPoolExecutor(max(int(n_workers), 1)) as pool:
+        results = list(pool.map(one, sel.kept))
+    dsms, infos = {}, {}
+    for p, r in zip(sel.kept, results):
+        if r is not None:
+            dsms[p.name], infos[p.name] = r
     names = list(dsms)
     merged, filled, info = date_dsm([dsms[n] for n in names], [infos[n].flags for n in names], grid.gsd_m,
                                     max_hole_area_m2)  # fmt: skip

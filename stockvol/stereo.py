@@ -360,12 +360,24 @@ def sift_matches(
     return pa, pb
 
 
+def _shrink(img: NDArrayf, valid: NDArrayb, factor: int) -> tuple[NDArrayf, NDArrayb]:
+    """``img`` reduced by an integer ``factor`` (area mean) and its valid mask (all valid pixels)."""
+    h, w = img.shape[0] // factor, img.shape[1] // factor
+    small = cv2.resize(img[: h * factor, : w * factor], (w, h), interpolation=cv2.INTER_AREA)
+    v = cv2.resize(valid[: h * factor, : w * factor].astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)
+    return small, v >= 1.0
+
+
 def rectified_sift(
     left: NDArrayf, right: NDArrayf, valid_left: NDArrayb, valid_right: NDArrayb,
     origin_left: tuple[float, float] = (0.0, 0.0), origin_right: tuple[float, float] = (0.0, 0.0),
-    max_row_err_px: float = 1.5,
+    max_row_err_px: float = 1.5, downsample: int = 2, max_features: int = 2000,
 ) -> tuple[NDArrayf, NDArrayf]:  # fmt: skip
     """SIFT matches between rectified images, kept when their row offset is the consensus one.
+
+    The images are reduced by ``downsample`` first (OpenCV's SIFT doubles its input: at full
+    resolution the scale space costs 4 times more for keypoints the median does not need); the
+    consensus offset is a median over hundreds of matches, precise to a few hundredths of a pixel.
 
     The two images may be different windows of the rectified frame (``origin_*`` = rectified
     ``(u, v)`` of their top-left corners).  The consensus row offset is the median of all the
@@ -374,7 +386,12 @@ def rectified_sift(
     :returns: ``(disp_px (n,), dv_px (n,))``: ``u_right - u_left`` and ``v_right - v_left``,
         rectified pixels.
     """
-    pa, pb = sift_matches(left, right, valid_left, valid_right)
+    if downsample > 1:
+        (sl, svl), (sr, svr) = _shrink(left, valid_left, downsample), _shrink(right, valid_right, downsample)
+        pa, pb = sift_matches(sl, sr, svl, svr, max_features=max_features)
+        pa, pb = pa * downsample, pb * downsample  # corner convention: coordinates scale exactly
+    else:
+        pa, pb = sift_matches(left, right, valid_left, valid_right, max_features=max_features)
     if len(pa) == 0:
         return np.zeros(0), np.zeros(0)
     pa = pa + np.asarray(origin_left, float)
@@ -443,10 +460,34 @@ class RayGrid:
         return out[0], out[1]
 
 
+def intersect_two_rays(p_a: NDArrayf, d_a: NDArrayf, p_b: NDArrayf, d_b: NDArrayf) -> tuple[NDArrayf, NDArrayf]:
+    """Closed-form least-squares intersection of two rays per point (the middle of their common
+    perpendicular); the same result as :func:`stockvol.camera.intersect_rays` with ``m = 2``.
+
+    :param p_a: ``(n, 3)`` a point of each ray A (any Cartesian frame, metres); ``d_a`` its direction.
+    :param p_b: ``(n, 3)`` a point of each ray B; ``d_b`` its direction.
+    :returns: ``(xyz (n, 3), dist (n,))``: the points, and the RMS distance from them to the two
+        rays (half the rays' closest distance), metres.
+    """
+    w = p_a - p_b
+    a = np.einsum("ij,ij->i", d_a, d_a)
+    b = np.einsum("ij,ij->i", d_a, d_b)
+    c = np.einsum("ij,ij->i", d_b, d_b)
+    d = np.einsum("ij,ij->i", d_a, w)
+    e = np.einsum("ij,ij->i", d_b, w)
+    den = a * c - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (b * e - c * d) / den
+        t = (a * e - b * d) / den
+    qa = p_a + s[:, None] * d_a
+    qb = p_b + t[:, None] * d_b
+    return 0.5 * (qa + qb), 0.5 * np.linalg.norm(qa - qb, axis=1)
+
+
 def triangulate_pixels(
     rays_a: RayGrid, rays_b: RayGrid, pts_a: NDArrayf, pts_b: NDArrayf, chunk: int = 500_000
 ) -> tuple[NDArrayf, NDArrayf]:
-    """Intersect the rays of matched pixels (least squares, :func:`stockvol.camera.intersect_rays`).
+    """Intersect the rays of matched pixels (least squares, :func:`intersect_two_rays`).
 
     :param pts_a: ``(n, 2)`` ``(col, row)`` in image A.
     :param pts_b: ``(n, 2)`` ``(col, row)`` in image B.
@@ -461,7 +502,7 @@ def triangulate_pixels(
         e = min(s + chunk, n)
         a0, a1 = rays_a.rays(pts_a[s:e, 0], pts_a[s:e, 1])
         b0, b1 = rays_b.rays(pts_b[s:e, 0], pts_b[s:e, 1])
-        x, d = intersect_rays(np.stack([a0, b0], 1), np.stack([a1 - a0, b1 - b0], 1))
+        x, d = intersect_two_rays(a0, a1 - a0, b0, b1 - b0)
         xyz[s:e], dist[s:e] = x + rays_a.origin_ecef, d
     return xyz, dist
 
