@@ -16,5 +16,7 @@ rule align:
         "benchmarks/align/{date}.tsv"
     resources:
         mem_mb=2000,
+    conda:
+        "../envs/stockvol.yaml"
     script:
         "../workflow/scripts/align.py"

@@ -20,5 +20,7 @@ rule bundle:
     threads: 2
     resources:
         mem_mb=3000,
+    conda:
+        "../envs/stockvol.yaml"
     script:
         "../workflow/scripts/bundle.py"

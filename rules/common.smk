@@ -33,6 +33,10 @@ def get_final_output():
     return out
 
 
+def get_site_dir(wildcards):
+    return str(SITE)
+
+
 def get_scene_image(wildcards):
     return str(SCENES[wildcards.date][wildcards.scene].image)
 

@@ -20,6 +20,8 @@ rule merge:
         "benchmarks/merge/{date}.tsv"
     resources:
         mem_mb=2000,
+    conda:
+        "../envs/stockvol.yaml"
     script:
         "../workflow/scripts/merge.py"
 
@@ -38,6 +40,8 @@ rule merge_noba:
         merge=config["merge"],
     log:
         "logs/merge_noba/{date}.log",
+    conda:
+        "../envs/stockvol.yaml"
     script:
         "../workflow/scripts/merge.py"
 
@@ -53,5 +57,7 @@ rule qa:
         qa="results/qa/{date}.json",
     log:
         "logs/qa/{date}.log",
+    conda:
+        "../envs/stockvol.yaml"
     script:
         "../workflow/scripts/qa.py"

@@ -9,10 +9,12 @@ rule inventory:
     output:
         inventory="results/inventory/{date}.json",
     params:
-        site_dir=str(SITE),
+        site_dir=get_site_dir,
         ground_alt_m=config["ground_alt_m"],
     log:
         "logs/inventory/{date}.log",
+    conda:
+        "../envs/stockvol.yaml"
     script:
         "../workflow/scripts/inventory.py"
 
@@ -27,5 +29,7 @@ rule grid:
         margin_m=config["grid"]["margin_m"],
     log:
         "logs/grid/site.log",
+    conda:
+        "../envs/stockvol.yaml"
     script:
         "../workflow/scripts/grid.py"

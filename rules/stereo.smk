@@ -14,6 +14,8 @@ checkpoint pairs:
         ground_alt_m=config["ground_alt_m"],
     log:
         "logs/pairs/{date}.log",
+    conda:
+        "../envs/stockvol.yaml"
     script:
         "../workflow/scripts/pairs.py"
 
@@ -39,6 +41,8 @@ rule stereo:
     threads: 2
     resources:
         mem_mb=4000,
+    conda:
+        "../envs/stockvol.yaml"
     script:
         "../workflow/scripts/stereo.py"
 
@@ -64,5 +68,7 @@ rule stereo_noba:
     threads: 2
     resources:
         mem_mb=4000,
+    conda:
+        "../envs/stockvol.yaml"
     script:
         "../workflow/scripts/stereo.py"

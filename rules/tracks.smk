@@ -18,6 +18,8 @@ rule features:
     threads: 1
     resources:
         mem_mb=2000,
+    conda:
+        "../envs/stockvol.yaml"
     script:
         "../workflow/scripts/features.py"
 
@@ -42,5 +44,7 @@ rule tracks:
     threads: 2
     resources:
         mem_mb=3000,
+    conda:
+        "../envs/stockvol.yaml"
     script:
         "../workflow/scripts/tracks.py"

@@ -23,6 +23,8 @@ rule volume:
         "benchmarks/volume/series.tsv"
     resources:
         mem_mb=4000,
+    conda:
+        "../envs/stockvol.yaml"
     script:
         "../workflow/scripts/volume.py"
 
@@ -39,6 +41,8 @@ rule validate:
         seed=config["seed"],
     log:
         "logs/validate/series.log",
+    conda:
+        "../envs/stockvol.yaml"
     script:
         "../workflow/scripts/validate.py"
 
@@ -52,6 +56,8 @@ rule plots:
         maps=directory("results/plots/maps"),
     log:
         "logs/plots/series.log",
+    conda:
+        "../envs/stockvol.yaml"
     script:
         "../workflow/scripts/plots.py"
 
@@ -65,5 +71,7 @@ rule provenance:
         config="results/provenance/config.yaml",
     log:
         "logs/provenance/series.log",
+    conda:
+        "../envs/stockvol.yaml"
     script:
         "../workflow/scripts/provenance.py"
