@@ -179,43 +179,46 @@ class _Problem:
         y, _ = self.rotated_points(angles, xyz)
         return (self.project(y) - self.obs).ravel()
 
-    def jacobian(self, params: NDArrayf) -> scipy.sparse.csr_matrix:
+    def blocks(self, params: NDArrayf) -> tuple[NDArrayf, NDArrayf]:
+        """Per-observation Jacobian blocks: ``(j_angle, j_point)``, each ``(n_obs, 2, 3)``.
+
+        ``j_angle`` is zero for observations of fixed cameras.  ``d(col,row)/dY`` comes from
+        central differences of the RPC projection along the ECEF axes (1 m steps).
+        """
         angles, xyz = self.unpack(params)
         y, d = self.rotated_points(angles, xyz)
         n = y.shape[0]
-        # d(col,row)/dY by central differences along the ECEF axes: (n, 2, 3)
         jy = np.empty((n, 2, 3))
         for c in range(3):
             step = np.zeros(3)
             step[c] = _JAC_STEP_M
             jy[:, :, c] = (self.project(y + step) - self.project(y - step)) / (2 * _JAC_STEP_M)
         rots = np.stack([camera.euler_to_matrix(*a) for a in angles])
-        j_point = np.einsum("nkj,nji->nki", jy, rots[self.image_index])  # (n, 2, 3)
-        rows_l, cols_l, vals_l = [], [], []
-        obs_rows = np.arange(n)[:, None, None] * 2 + np.arange(2)[None, :, None]  # (n, 2, 1)
+        j_point = np.einsum("nkj,nji->nki", jy, rots[self.image_index])
+        j_ang = np.zeros((n, 2, 3))
+        for m in np.flatnonzero(self.free_cam >= 0):
+            om = self.image_index == m
+            derivs = _euler_derivatives(*angles[m])
+            for c in range(3):
+                j_ang[om, :, c] = np.einsum("nkj,nj->nk", jy[om], d[om] @ derivs[c].T)
+        return j_ang, j_point
+
+    def jacobian(self, params: NDArrayf) -> scipy.sparse.csr_matrix:
+        """Sparse ``(2 n_obs, 3 n_free + 3 n_tracks)`` Jacobian of :meth:`residuals`."""
+        j_ang, j_point = self.blocks(params)
+        n = j_ang.shape[0]
+        obs_rows = np.broadcast_to(np.arange(n)[:, None, None] * 2 + np.arange(2)[None, :, None], (n, 2, 3))
         base = 3 * self.n_free
-        pcols = base + 3 * self.track_id[:, None, None] + np.arange(3)[None, None, :]
-        rows_l.append(np.broadcast_to(obs_rows, (n, 2, 3)).ravel())
-        cols_l.append(np.broadcast_to(pcols, (n, 2, 3)).ravel())
-        vals_l.append(j_point.ravel())
+        pcols = np.broadcast_to(base + 3 * self.track_id[:, None, None] + np.arange(3)[None, None, :], (n, 2, 3))
         fc = self.free_cam[self.image_index]
         sel = fc >= 0
-        if np.any(sel):
-            j_ang = np.empty((n, 2, 3))
-            for m in np.flatnonzero(self.free_cam >= 0):
-                om = self.image_index == m
-                derivs = _euler_derivatives(*angles[m])
-                for c in range(3):
-                    dy = d[om] @ derivs[c].T  # dY/dangle (n_m, 3)
-                    j_ang[om, :, c] = np.einsum("nkj,nj->nk", jy[om], dy)
-            acols = 3 * fc[:, None, None] + np.arange(3)[None, None, :]
-            rows_l.append(np.broadcast_to(obs_rows, (n, 2, 3))[sel].ravel())
-            cols_l.append(np.broadcast_to(acols, (n, 2, 3))[sel].ravel())
-            vals_l.append(j_ang[sel].ravel())
+        acols = np.broadcast_to(3 * fc[:, None, None] + np.arange(3)[None, None, :], (n, 2, 3))
         return scipy.sparse.csr_matrix(
-            (np.concatenate(vals_l), (np.concatenate(rows_l), np.concatenate(cols_l))),
+            (np.concatenate([j_point.ravel(), j_ang[sel].ravel()]),
+             (np.concatenate([obs_rows.ravel(), obs_rows[sel].ravel()]),
+              np.concatenate([pcols.ravel(), acols[sel].ravel()]))),
             shape=(2 * n, base + 3 * self.n_tracks),
-        )
+        )  # fmt: skip
 
     def sparsity(self) -> scipy.sparse.csr_matrix:
         """The Jacobian's sparsity pattern (for reference and tests)."""
@@ -240,9 +243,141 @@ def solve(
     res = least_squares(
         problem.residuals, params0, jac=problem.jacobian, method="trf", tr_solver="lsmr",
         loss=loss, f_scale=f_scale_px, x_scale="jac", max_nfev=max_nfev, xtol=xtol, ftol=1e-12, gtol=1e-12,
+        tr_options={"atol": 1e-12, "btol": 1e-12},  # precise steps: the rotation about the boresight is weak
     )  # fmt: skip
     log.debug("least_squares: %s (%d evaluations, cost %.4g)", res.message, res.nfev, res.cost)
     return res.x, bool(res.status > 0)
+
+
+def _robust_weights(err_px: NDArrayf, loss: str, f_scale_px: float) -> NDArrayf:
+    """IRLS weights ``rho'(z)`` of scipy's losses on ``z = (err / f_scale)^2`` (per observation)."""
+    z = (err_px / f_scale_px) ** 2
+    if loss == "linear":
+        return np.ones_like(z)
+    if loss == "soft_l1":
+        return 1.0 / np.sqrt(1.0 + z)
+    if loss == "huber":
+        return np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(z, 1.0)))
+    if loss == "cauchy":
+        return 1.0 / (1.0 + z)
+    if loss == "arctan":
+        return 1.0 / (1.0 + z**2)
+    raise ValueError(f"unknown loss {loss!r}")
+
+
+def _robust_cost(err_px: NDArrayf, loss: str, f_scale_px: float) -> float:
+    z = (err_px / f_scale_px) ** 2
+    rho = {
+        "linear": lambda: z, "soft_l1": lambda: 2.0 * (np.sqrt(1.0 + z) - 1.0),
+        "huber": lambda: np.where(z <= 1.0, z, 2.0 * np.sqrt(np.maximum(z, 1.0)) - 1.0),
+        "cauchy": lambda: np.log1p(z), "arctan": lambda: np.arctan(z),
+    }[loss]()  # fmt: skip
+    return float(0.5 * f_scale_px**2 * np.sum(rho))
+
+
+def solve_schur(
+    problem: _Problem,
+    params0: NDArrayf,
+    loss: str = "soft_l1",
+    f_scale_px: float = 1.0,
+    max_iter: int = 50,
+    rtol: float = 1e-6,
+) -> tuple[NDArrayf, bool]:
+    """Levenberg-Marquardt with the Schur complement on the points (Triggs et al. 2000, §6.1).
+
+    Each iteration eliminates the ``3 x 3`` point blocks and solves the small reduced camera
+    system exactly, so it converges in a few iterations even along the weakly observed
+    rotation about each boresight (where an iterative sparse solver crawls).  The robust loss
+    (one of scipy's, on each observation's error norm) enters by iteratively re-weighted least
+    squares.  Returns ``(params, converged)``.
+    """
+    nf, nt = problem.n_free, problem.n_tracks
+    cam = problem.free_cam[problem.image_index]  # (n,) camera block or -1
+    tid = problem.track_id
+    # pairs of observations of one track (including i == j) for the reduced camera system
+    order = np.argsort(tid, kind="stable")
+    lengths = np.bincount(tid, minlength=nt)
+    start = np.concatenate([[0], np.cumsum(lengths)])[:-1]
+    pi, pj = [], []
+    for length in np.unique(lengths):
+        ks = np.flatnonzero(lengths == length)
+        ii, jj = np.meshgrid(np.arange(length), np.arange(length), indexing="ij")
+        pi.append(order[(start[ks][:, None] + ii.ravel()[None, :]).ravel()])
+        pj.append(order[(start[ks][:, None] + jj.ravel()[None, :]).ravel()])
+    pair_i, pair_j = np.concatenate(pi), np.concatenate(pj)
+    keep = (cam[pair_i] >= 0) & (cam[pair_j] >= 0)
+    pair_i, pair_j = pair_i[keep], pair_j[keep]
+
+    params = params0.copy()
+    res = problem.residuals(params).reshape(-1, 2)
+    cost = _robust_cost(np.hypot(res[:, 0], res[:, 1]), loss, f_scale_px)
+    lam, converged = 1e-3, False
+    for it in range(max_iter):
+        w = _robust_weights(np.hypot(res[:, 0], res[:, 1]), loss, f_scale_px)
+        ja, jp = problem.blocks(params)
+        jaw, jpw = ja * w[:, None, None], jp * w[:, None, None]
+        u_obs = np.einsum("nki,nkj->nij", jaw, ja)
+        v_obs = np.einsum("nki,nkj->nij", jpw, jp)
+        w_obs = np.einsum("nki,nkj->nij", jaw, jp)  # (n, 3 angle, 3 point)
+        ga = np.einsum("nki,nk->ni", jaw, res)
+        gp = np.einsum("nki,nk->ni", jpw, res)
+        v = np.zeros((nt, 3, 3))
+        np.add.at(v, tid, v_obs)
+        g_p = np.zeros((nt, 3))
+        np.add.at(g_p, tid, gp)
+        u = np.zeros((nf, 3, 3))
+        g_a = np.zeros((nf, 3))
+        fsel = cam >= 0
+        np.add.at(u, cam[fsel], u_obs[fsel])
+        np.add.at(g_a, cam[fsel], ga[fsel])
+        while True:
+            vd = v + lam * np.einsum("nii->ni", v)[:, :, None] * np.eye(3) + 1e-12 * np.eye(3)
+            v_inv = np.linalg.inv(vd)
+            ud = u + lam * np.einsum("nii->ni", u)[:, :, None] * np.eye(3)
+            s_mat = np.zeros((3 * nf, 3 * nf))
+            for m in range(nf):
+                s_mat[3 * m : 3 * m + 3, 3 * m : 3 * m + 3] = ud[m]
+            y_obs = np.einsum("nij,njk->nik", w_obs, v_inv[tid])  # W V^-1 (n, 3, 3)
+            blocks = np.einsum("nij,nkj->nik", y_obs[pair_i], w_obs[pair_j])
+            idx_r = 3 * cam[pair_i][:, None, None] + np.arange(3)[None, :, None]
+            idx_c = 3 * cam[pair_j][:, None, None] + np.arange(3)[None, None, :]
+            flat = np.broadcast_to(idx_r * 3 * nf + idx_c, blocks.shape).ravel()
+            s_mat -= np.bincount(flat, weights=blocks.ravel(), minlength=9 * nf * nf).reshape(3 * nf, 3 * nf)
+            b = g_a.ravel().copy()
+            vg = np.einsum("nij,nj->ni", v_inv, g_p)  # V^-1 g_p per track
+            yb = np.einsum("nij,nj->ni", w_obs, vg[tid])
+            b_sub = np.zeros((nf, 3))
+            np.add.at(b_sub, cam[fsel], yb[fsel])
+            b -= b_sub.ravel()
+            try:
+                da = -np.linalg.solve(s_mat, b) if nf else np.zeros(0)
+            except np.linalg.LinAlgError:
+                lam *= 10.0
+                continue
+            # back-substitution: dp_k = -V_k^-1 (g_p_k + sum_i W_i^T da_cam(i))
+            wt_da = np.zeros((res.shape[0], 3))
+            wt_da[fsel] = np.einsum("nij,ni->nj", w_obs[fsel], da.reshape(-1, 3)[cam[fsel]])
+            acc = g_p.copy()
+            np.add.at(acc, tid, wt_da)
+            dp = -np.einsum("nij,nj->ni", v_inv, acc)
+            step = np.concatenate([da, dp.ravel()])
+            new_params = params + step
+            new_res = problem.residuals(new_params).reshape(-1, 2)
+            new_cost = _robust_cost(np.hypot(new_res[:, 0], new_res[:, 1]), loss, f_scale_px)
+            if new_cost <= cost:
+                break
+            lam *= 4.0
+            if lam > 1e12:
+                log.debug("solve_schur: damping exhausted at iteration %d", it)
+                return params, converged
+        rel = (cost - new_cost) / max(cost, 1e-300)
+        params, res, cost = new_params, new_res, new_cost
+        lam = max(lam / 3.0, 1e-9)
+        log.debug("solve_schur: iteration %d cost %.6g (rel. decrease %.2e, damping %.1e)", it, cost, rel, lam)
+        if rel < rtol:
+            converged = True
+            break
+    return params, converged
 
 
 # ------------------------------------------------------------------------------ reports
@@ -376,9 +511,11 @@ def adjust_date(
     loss: Literal["linear", "soft_l1", "huber", "cauchy", "arctan"] = "soft_l1",
     f_scale_px: float = 1.0,
     outlier_px: float = 2.0,
-    max_nfev: int = 100,
+    max_nfev: int = 50,
     alt_margin_m: float = 50.0,
     fit_tol_px: float = 0.01,
+    solver: Literal["schur", "scipy"] = "schur",
+    rtol: float = 1e-6,
 ) -> BundleResult:
     """Bundle-adjust the RPCs of one date and fit refined RPCs; never raises on bad geometry.
 
@@ -392,9 +529,13 @@ def adjust_date(
     :param loss: robust loss of :func:`scipy.optimize.least_squares`.
     :param f_scale_px: scale of the robust loss, pixels.
     :param outlier_px: after the first solve, observations with a larger error are rejected, pixels.
-    :param max_nfev: maximum function evaluations per solve.
+    :param max_nfev: maximum iterations (``schur``) or function evaluations (``scipy``) per solve.
     :param alt_margin_m: margin added to the tie points' height range for the refined RPCs' volume, m.
     :param fit_tol_px: refined RPC fit error above which the scene is flagged, pixels.
+    :param solver: ``"schur"`` (:func:`solve_schur`, default: a few exact reduced-camera-system
+        iterations) or ``"scipy"`` (:func:`solve`: ``scipy.optimize.least_squares``, TRF + LSMR with
+        the sparse Jacobian; same minimum, but hundreds of evaluations on SkySat-size dates).
+    :param rtol: ``schur`` stops when the relative cost decrease falls below this.
     :returns: the refined RPCs, angles and report.
     """
     t0 = time.perf_counter()
@@ -437,7 +578,12 @@ def adjust_date(
     prob = make_problem(tracks, tracks.xyz_ecef)
     p0 = np.zeros(3 * len(free_ids) + 3 * tracks.n_tracks)
     err0_all = _obs_errors_px(prob, p0)
-    p1, _ = solve(prob, p0, loss, f_scale_px, max_nfev)
+    def run_solver(pr: _Problem, x0: NDArrayf) -> tuple[NDArrayf, bool]:
+        if solver == "schur":
+            return solve_schur(pr, x0, loss, f_scale_px, max_nfev, rtol)
+        return solve(pr, x0, loss, f_scale_px, max_nfev)
+
+    p1, _ = run_solver(prob, p0)
     err1 = _obs_errors_px(prob, p1)
     inlier = err1 <= outlier_px
     n_out = int((~inlier).sum())
@@ -449,7 +595,7 @@ def adjust_date(
         return _kept(date, scene_ids, rpcs, centers, tracks, [FLAG_TOO_MANY_OUTLIERS], t0, scene_flags, err0_all)
     prob2 = make_problem(tr2, tr2.xyz_ecef)
     p2_0 = np.concatenate([p1[: 3 * len(free_ids)], np.zeros(3 * tr2.n_tracks)])
-    p2, converged = solve(prob2, p2_0, loss, f_scale_px, max_nfev)
+    p2, converged = run_solver(prob2, p2_0)
     angles, xyz = prob2.unpack(p2)
     err_after = _obs_errors_px(prob2, p2)
     # "Before" on the same observations: input RPCs (identity rotations), initial tie points.

@@ -96,23 +96,20 @@ def stretch_to_uint8(
 
 
 def polygon_mask(shape: tuple[int, int], polygon_colrow: NDArrayf, margin_px: float = 0.0) -> NDArrayb:
-    """Boolean mask of the pixels whose centre lies inside a polygon (optionally dilated).
+    """Boolean mask of the pixels whose centre lies inside a polygon (to within a pixel; optionally dilated).
 
     :param shape: ``(height, width)`` of the image.
     :param polygon_colrow: ``(n, 2)`` vertices ``(col, row)``, pixels, top-left-corner convention.
     :param margin_px: dilation of the mask, pixels.
     :returns: ``(h, w)`` bool.
     """
-    poly = np.asarray(polygon_colrow, dtype=np.float64)
-    h, w = shape
+    # cv2.fillPoly addresses pixel centres at integer coordinates: corner -> centre convention.
+    # Sub-pixel vertices (4 fractional bits); pixels whose centre is within ~half a pixel of the
+    # boundary may be included.
+    shift = 4
+    pts = np.round((np.asarray(polygon_colrow, dtype=np.float64) - 0.5) * (1 << shift)).astype(np.int32)
     m = np.zeros(shape, dtype=np.uint8)
-    c0, r0 = (max(int(np.floor(v.min())), 0) for v in (poly[:, 0], poly[:, 1]))
-    c1, r1 = int(np.ceil(poly[:, 0].max())), int(np.ceil(poly[:, 1].max()))
-    c1, r1 = min(c1, w), min(r1, h)
-    if c1 > c0 and r1 > r0:
-        cc, rr = np.meshgrid(np.arange(c0, c1) + 0.5, np.arange(r0, r1) + 0.5)
-        inside = MplPath(poly).contains_points(np.stack([cc.ravel(), rr.ravel()], axis=1))
-        m[r0:r1, c0:c1] = inside.reshape(cc.shape)
+    cv2.fillPoly(m, [pts.reshape(-1, 1, 2)], 1, lineType=cv2.LINE_8, shift=shift)
     if margin_px > 0:
         r = int(np.ceil(margin_px))
         m = cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
@@ -162,7 +159,8 @@ def detect_sift(
     else:
         mask_b = polygon_mask(image.shape, np.asarray(mask, dtype=np.float64))
     img8 = stretch_to_uint8(image, mask_b & (image > 0), low_pct, high_pct)
-    sift = cv2.SIFT_create(contrastThreshold=contrast_threshold)
+    # OpenCV keeps its nfeatures best before splitting orientations and discarding borders: ask for more.
+    sift = cv2.SIFT_create(nfeatures=3 * max_keypoints, contrastThreshold=contrast_threshold)
     kps, desc = sift.detectAndCompute(img8, mask_b.astype(np.uint8) * 255)
     n = len(kps)
     if n == 0:
@@ -293,20 +291,35 @@ def _ratio_exhaustive(d1: NDArrayf, d2: NDArrayf, ratio: float) -> NDArrayi:
     return np.array(out, dtype=np.int64).reshape(-1, 2)
 
 
+def ray_ends_lonlat(kp_xy: NDArrayf, rpc: RPCModel, alt_range: tuple[float, float]) -> NDArrayf:
+    """Localise keypoints at the two heights of ``alt_range``: ``(2, n, 2)`` lon/lat degrees."""
+    out = []
+    for alt in alt_range:
+        lon, lat = rpc.localization(kp_xy[:, 0], kp_xy[:, 1], np.full(len(kp_xy), float(alt)))
+        out.append(np.stack([lon, lat], axis=1))
+    return np.stack(out)
+
+
 def epipolar_segments(
-    kp_xy: NDArrayf, rpc_src: RPCModel, rpc_dst: RPCModel, alt_range: tuple[float, float]
+    kp_xy: NDArrayf,
+    rpc_src: RPCModel,
+    rpc_dst: RPCModel,
+    alt_range: tuple[float, float],
+    ends_lonlat: NDArrayf | None = None,
 ) -> tuple[NDArrayf, NDArrayf]:
     """Project the rays of keypoints of one image, between two heights, into another image.
 
     :param kp_xy: ``(n, 2)`` ``(col, row)`` in the source image.
     :param alt_range: ``(min, max)`` scene heights, metres.
+    :param ends_lonlat: the keypoints localised at both heights (:func:`ray_ends_lonlat`), if known.
     :returns: ``(a, b)`` ``(n, 2)`` ``(col, row)`` segment ends in the destination image.
     """
+    if ends_lonlat is None:
+        ends_lonlat = ray_ends_lonlat(kp_xy, rpc_src, alt_range)
     ends = []
-    for alt in alt_range:
+    for k, alt in enumerate(alt_range):
         h = np.full(len(kp_xy), float(alt))
-        lon, lat = rpc_src.localization(kp_xy[:, 0], kp_xy[:, 1], h)
-        ends.append(np.stack(rpc_dst.projection(lon, lat, h), axis=1))
+        ends.append(np.stack(rpc_dst.projection(ends_lonlat[k, :, 0], ends_lonlat[k, :, 1], h), axis=1))
     return ends[0], ends[1]
 
 
@@ -387,7 +400,8 @@ def match_pair(
     ransac_px: float = 1.0,
     ransac_confidence: float = 0.9999,
     coarse_band_px: float = 150.0,
-    n_coarse: int = 1000,
+    n_coarse: int = 300,
+    ends_lonlat: NDArrayf | None = None,
     min_matches: int = 10,
     seed: int = 0,
     i: int = 0,
@@ -411,6 +425,7 @@ def match_pair(
     :param ransac_px: RANSAC threshold on the distance to the epipolar line, pixels.
     :param min_matches: fewer ratio-test matches than this: no match is returned.
     :param seed: OpenCV RNG seed (deterministic RANSAC).
+    :param ends_lonlat: ``kp1`` localised at both heights (:func:`ray_ends_lonlat`), to reuse.
     :returns: the inlier matches.
     """
     if len(kp1) < 2 or len(kp2) < 2:
@@ -420,7 +435,7 @@ def match_pair(
     elif mode == "epipolar":
         if rpc1 is None or rpc2 is None or alt_range is None:
             raise ValueError("the epipolar matching mode needs both RPCs and alt_range")
-        a, b = epipolar_segments(kp1.xy_colrow, rpc1, rpc2, alt_range)
+        a, b = epipolar_segments(kp1.xy_colrow, rpc1, rpc2, alt_range, ends_lonlat)
         shift = _epipolar_offset(kp1, kp2, a, b, coarse_band_px, ratio, n_coarse)
         if shift is not None:
             log.debug("pair (%d, %d): RPC relative offset (%.1f, %.1f) px", i, j, shift[0], shift[1])
@@ -463,12 +478,43 @@ def match_date(
 ) -> list[PairMatches]:
     """:func:`match_pair` over the selected pairs of one date (same parameters)."""
     out = []
+    ends: dict[int, NDArrayf] = {}
     for p in pairs:
         i, j = (p.i, p.j) if isinstance(p, PairInfo) else (int(p[0]), int(p[1]))
+        if mode == "epipolar" and i not in ends:
+            ends[i] = ray_ends_lonlat(keypoints[i].xy_colrow, rpcs[i], alt_range)
         out.append(
             match_pair(
                 keypoints[i], keypoints[j], rpcs[i], rpcs[j], alt_range, mode, ratio, band_px, ransac_px,
-                coarse_band_px=coarse_band_px, min_matches=min_matches, seed=seed, i=i, j=j,
+                coarse_band_px=coarse_band_px, min_matches=min_matches, seed=seed, i=i, j=j, ends_lonlat=ends.get(i),
             )
         )  # fmt: skip
     return out
+
+
+def aoi_mask(
+    rpc: RPCModel, shape: tuple[int, int], aoi_lonlat: NDArrayf, alt_m: float, margin_px: float = 50.0
+) -> NDArrayb:
+    """The AOI polygon (lon/lat ``(n, 2)``) projected into a scene at ``alt_m``, dilated by ``margin_px``.
+
+    The margin covers the scene's relief and the RPC pointing error (tens of pixels for SkySat).
+
+    :param shape: ``(height, width)`` of the scene, pixels.
+    :returns: ``(h, w)`` bool mask.
+    """
+    return polygon_mask(shape, aoi_pixel_polygon(rpc, aoi_lonlat, alt_m), margin_px)
+
+
+def detect_in_aoi(
+    image: NDArrayf,
+    rpc: RPCModel,
+    aoi_lonlat: NDArrayf,
+    alt_m: float,
+    max_keypoints: int = 8000,
+    margin_px: float = 50.0,
+) -> Keypoints:
+    """:func:`detect_sift` restricted to the AOI footprint (:func:`aoi_mask`)."""
+    mask = aoi_mask(rpc, np.shape(image), aoi_lonlat, alt_m, margin_px)
+    if not np.any(mask):
+        log.warning("%s: the AOI does not project into the image; no keypoint", rpc.source)
+    return detect_sift(image, mask=mask, max_keypoints=max_keypoints)

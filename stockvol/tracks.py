@@ -204,3 +204,97 @@ def initialise_points(
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = mean / n[:, None]
     return tracks.with_points(mean)
+
+
+@dataclass(frozen=True)
+class DateMatchStats:
+    """What matching and tracking found for one date (JSON-able with :meth:`to_dict`).
+
+    :ivar scene_ids: the scenes, in index order.
+    :ivar n_keypoints: keypoints per scene.
+    :ivar pairs: per selected pair: indices, overlap (m²), convergence (deg), matches.
+    :ivar n_tracks: tracks kept.
+    :ivar n_obs: observations in the kept tracks.
+    :ivar track_length_counts: ``{length: number of tracks}``.
+    :ivar tracks_per_scene: tracks each scene takes part in.
+    :ivar time_s: wall time, seconds.
+    """
+
+    scene_ids: tuple[str, ...]
+    n_keypoints: tuple[int, ...]
+    pairs: tuple[dict[str, float | int], ...]
+    n_tracks: int
+    n_obs: int
+    track_length_counts: dict[int, int]
+    tracks_per_scene: tuple[int, ...]
+    time_s: float
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "scene_ids": list(self.scene_ids), "n_keypoints": list(self.n_keypoints), "pairs": list(self.pairs),
+            "n_tracks": self.n_tracks, "n_obs": self.n_obs, "tracks_per_scene": list(self.tracks_per_scene),
+            "track_length_counts": {str(k): v for k, v in self.track_length_counts.items()}, "time_s": self.time_s,
+        }  # fmt: skip
+
+
+def tracks_for_date(
+    keypoints: list[Keypoints],
+    rpcs: list[RPCModel],
+    scene_ids: list[str],
+    alt_range: tuple[float, float],
+    epipolar: bool = True,
+    ratio: float = 0.6,
+    band_px: float = 20.0,
+    coarse_band_px: float = 150.0,
+    ransac_px: float = 1.0,
+    min_convergence_deg: float = 0.0,
+    max_convergence_deg: float = 90.0,
+    min_matches: int = 10,
+    seed: int = 0,
+) -> tuple[Tracks, DateMatchStats]:
+    """Pair selection, matching, union-find tracks and tie-point initialisation of one date.
+
+    :param keypoints: per-scene keypoints (already restricted to the AOI).
+    :param rpcs: per-scene input RPCs.
+    :param scene_ids: per-scene identifiers.
+    :param alt_range: ``(min, max)`` scene heights above the ellipsoid, metres: bounds of the
+        epipolar segments and the heights at which RPC rays are sampled.
+    :param epipolar: search along the RPC-predicted epipolar band (else exhaustive matching).
+    :param ratio: Lowe ratio.
+    :param band_px: epipolar band half-width, pixels.
+    :param coarse_band_px: band of the coarse offset pass, pixels (see :func:`features.match_pair`).
+    :param ransac_px: RANSAC fundamental-matrix threshold, pixels.
+    :param min_convergence_deg: minimum convergence angle of a matched pair, degrees.
+    :param max_convergence_deg: maximum convergence angle of a matched pair, degrees.
+    :param min_matches: minimum ratio-test matches for a pair to be kept.
+    :param seed: RANSAC seed.
+    :returns: the initialised tracks and the statistics.
+    """
+    import time
+
+    from stockvol import features
+
+    t0 = time.perf_counter()
+    shapes = [k.image_shape for k in keypoints]
+    pairs = features.select_pairs(rpcs, shapes, alt_m=float(np.mean(alt_range)),
+                                  min_angle_deg=min_convergence_deg, max_angle_deg=max_convergence_deg)  # fmt: skip
+    matches = features.match_date(
+        keypoints, rpcs, pairs, alt_range, mode="epipolar" if epipolar else "exhaustive", ratio=ratio,
+        band_px=band_px, ransac_px=ransac_px, min_matches=min_matches, seed=seed, coarse_band_px=coarse_band_px,
+    )  # fmt: skip
+    tracks = build_tracks(matches, keypoints, scene_ids=scene_ids)
+    tracks = initialise_points(tracks, rpcs, alt_range, matches)
+    lengths, counts = np.unique(tracks.track_lengths(), return_counts=True)
+    pair_stats = tuple(
+        {"i": p.i, "j": p.j, "scenes": f"{scene_ids[p.i]}__{scene_ids[p.j]}", "overlap_m2": p.overlap_m2,
+         "convergence_deg": p.convergence_deg, "n_candidates": m.n_candidates, "n_matches": int(len(m.idx))}
+        for p, m in zip(pairs, matches)
+    )  # fmt: skip
+    stats = DateMatchStats(
+        tuple(scene_ids), tuple(len(k) for k in keypoints), pair_stats, tracks.n_tracks, tracks.n_obs,
+        {int(a): int(b) for a, b in zip(lengths, counts)}, tuple(int(v) for v in tracks.tracks_per_image()),
+        time.perf_counter() - t0,
+    )  # fmt: skip
+    log.info("%d pairs matched, %d tracks, %d observations (%.1f s)", len(pairs), tracks.n_tracks, tracks.n_obs,
+             stats.time_s)  # fmt: skip
+    return tracks, stats

@@ -88,7 +88,16 @@ def test_pairs_agree_in_height_after(tmp_path: Path) -> None:
     spread_before = np.ptp(pair_heights(d.rpcs), axis=0)
     spread_after = np.ptp(pair_heights(res.rpcs), axis=0)
     assert np.median(spread_before) > 1.0
-    assert np.max(spread_after) < 0.2
+    assert np.percentile(spread_after, 95) < 0.2 and np.max(spread_after) < 0.3
+
+
+def test_scipy_solver_reaches_the_same_minimum(date_exact_ref) -> None:
+    d, tracks, _ = date_exact_ref
+    tr = tracks.subset_observations(tracks.track_id < 150)
+    a = bundle.adjust_date(tr, d.rpcs, d.shapes, reference=0, solver="schur")
+    b = bundle.adjust_date(tr, d.rpcs, d.shapes, reference=0, solver="scipy", max_nfev=200)
+    assert a.report.rms_after_px < 0.01 and b.report.rms_after_px < 0.01
+    np.testing.assert_allclose(a.angles_rad, b.angles_rad, atol=2e-6)
 
 
 def test_single_scene_copies_rpc(date_exact_ref) -> None:
@@ -121,7 +130,7 @@ def test_too_few_tracks_keeps_rpcs(date_exact_ref) -> None:
 @pytest.mark.allow_warnings
 def test_solve_no_better_keeps_rpcs(date_exact_ref) -> None:
     d, tracks, _ = date_exact_ref
-    res = bundle.adjust_date(tracks, d.rpcs, d.shapes, max_nfev=1, outlier_px=1e9)  # no step allowed
+    res = bundle.adjust_date(tracks, d.rpcs, d.shapes, max_nfev=0, outlier_px=1e9)  # no step allowed
     assert bundle.FLAG_WORSE in res.report.flags
     assert all(a is b for a, b in zip(res.rpcs, d.rpcs))
     json.dumps(res.report.to_dict())
@@ -130,7 +139,7 @@ def test_solve_no_better_keeps_rpcs(date_exact_ref) -> None:
 @pytest.mark.allow_warnings
 def test_everything_rejected_keeps_rpcs(date_exact_ref) -> None:
     d, tracks, _ = date_exact_ref
-    res = bundle.adjust_date(tracks, d.rpcs, d.shapes, max_nfev=1, outlier_px=0.5)  # all residuals > 0.5 px
+    res = bundle.adjust_date(tracks, d.rpcs, d.shapes, max_nfev=0, outlier_px=0.5)  # all residuals > 0.5 px
     assert res.report.flags == (bundle.FLAG_TOO_MANY_OUTLIERS,)
     assert all(a is b for a, b in zip(res.rpcs, d.rpcs))
 

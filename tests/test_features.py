@@ -40,7 +40,8 @@ def test_mask_and_cap(scenes) -> None:
     assert np.all((kp.xy_colrow >= [99.0, 49.0]) & (kp.xy_colrow <= [401.0, 301.0]))
     assert np.all(np.diff(kp.response) <= 0)  # strongest first
     m = features.polygon_mask(imgs[0].shape, poly)
-    assert m[50, 100] and m[299, 399] and not m[49, 100] and not m[50, 400]
+    assert m[51, 101] and m[298, 398] and not m[48, 100] and not m[50, 401]
+    assert abs(int(m.sum()) - 300 * 250) < 2 * (300 + 250)
 
 
 def test_stretch_is_robust() -> None:

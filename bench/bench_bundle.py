@@ -1,0 +1,168 @@
+"""Benchmark and acceptance check of keypoints + matching + tracks + bundle adjustment on a simulated date.
+
+Usage::
+
+    .venv/bin/python bench/bench_bundle.py SITE_DIR [DATE] [--json OUT.json]
+
+``SITE_DIR`` is a ``stockvol simulate`` output (e.g. of ``config/sim/skysat.yaml``).  The
+pipeline part (timed, peak memory) uses only the delivered images, RPCs and AOI.  The truth
+(``truth/cameras/<date>.json``, ``truth/dsm/<date>.tif``) is read afterwards, only to measure:
+
+* reprojection RMS before / after (from the report);
+* recovered rotations relative to the reference camera vs the injected ones.  The simulator's
+  delivered RPC is ``true_cam(R_pert (X - C) + C)``, so the correction restoring camera ``m``
+  is ``R_pert_m^T``.  With the reference held fixed the adjusted world is the true one rotated
+  about ``C_ref``: ``X' = R_pert_ref^T (X - C_ref) + C_ref``, and camera ``m`` needs
+  ``R_m (X' - C_m) = R_pert_m^T (X - C_m)``, i.e. ``R_m = R_pert_m^T R_pert_ref`` *plus* the
+  small rotation absorbing the translation ``(I - R_pert_ref^T)(C_ref - C_m)`` (metres for a
+  100 km baseline: tens of microradians).  Two references are reported: ``naive`` =
+  ``R_pert_m^T R_pert_ref``, and ``exact`` = the rotation about ``C_m`` that best maps true
+  DSM points (through ``X'``) onto their true pixels with the delivered RPC (3-parameter fit);
+* height agreement of stereo pairs: true DSM points are projected with the true cameras and
+  triangulated with each pair of RPCs (input, then refined); the spread across pairs per
+  point is reported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import resource
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+from scipy.optimize import least_squares
+
+from stockvol import bundle, camera, features, geo, io
+from stockvol.camera import PinholeCamera
+from stockvol.tracks import tracks_for_date
+
+log = logging.getLogger("bench_bundle")
+
+
+def run_pipeline(date_dir: Path, aoi_path: Path, height_range_m: tuple[float, float] = (-20.0, 60.0),
+                 max_keypoints: int = 8000) -> dict:
+    aoi = io.read_aoi(aoi_path)
+    ground = aoi.ground_alt_m or 0.0
+    tifs = sorted(date_dir.glob("*.tif"))
+    ids = [t.name.replace("_basic_panchromatic_dn.tif", "") for t in tifs]
+    rpcs = [io.read_rpc(t.with_name(t.stem + "_RPC.TXT")) for t in tifs]
+    t0 = time.perf_counter()
+    kps = []
+    for t, rpc in zip(tifs, rpcs):
+        img = io.read_image(t)
+        kps.append(features.detect_in_aoi(img, rpc, aoi.lonlat, ground, max_keypoints=max_keypoints))
+    t_kp = time.perf_counter() - t0
+    alt_range = (ground + height_range_m[0], ground + height_range_m[1])
+    tracks, stats = tracks_for_date(kps, rpcs, ids, alt_range)
+    t_tr = time.perf_counter() - t0 - t_kp
+    res = bundle.adjust_date(tracks, rpcs, [k.image_shape for k in kps], ids, date=date_dir.name)
+    t_ba = time.perf_counter() - t0 - t_kp - t_tr
+    return {"ids": ids, "rpcs": rpcs, "result": res, "stats": stats, "alt_range": alt_range,
+            "time_s": {"keypoints": t_kp, "matching_tracks": t_tr, "bundle": t_ba, "total": t_kp + t_tr + t_ba}}
+
+
+def rotation_angle_urad(r: np.ndarray) -> float:
+    """Angle of a rotation matrix, microradians (stable for tiny angles)."""
+    skew = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) / 2
+    return float(np.arcsin(min(np.linalg.norm(skew), 1.0)) * 1e6)
+
+
+def evaluate(site: Path, date: str, out: dict, n_points: int = 3000) -> dict:
+    truth = io.read_json(site / "truth" / "cameras" / f"{date}.json")
+    by_id = {s["id"]: s for s in truth["scenes"]}
+    res = out["result"]
+    scenes = [by_id[i] for i in out["ids"]]
+    cams = [PinholeCamera(np.array(s["K"]), np.array(s["R"]), np.array(s["center_ecef"])) for s in scenes]
+    ref = out["ids"].index(res.report.reference) if res.report.reference else 0
+    corr_true = [np.array(s["R_pert"]).T for s in scenes]
+    # True DSM points.
+    dsm, grid = io.read_raster(site / "truth" / "dsm" / f"{date}.tif")
+    rng = np.random.default_rng(0)
+    rr, cc = rng.integers(0, grid.height, n_points), rng.integers(0, grid.width, n_points)
+    z = dsm[rr, cc]
+    ok = np.isfinite(z)
+    x = grid.x0_m + (cc[ok] + 0.5) * grid.gsd_m
+    y = grid.y0_m - (rr[ok] + 0.5) * grid.gsd_m
+    lon, lat = geo.utm_to_lonlat(x, y, grid.epsg)
+    xyz = np.stack(geo.lonlatalt_to_ecef(lon, lat, z[ok]), axis=1)
+    pix = [c.project_ecef(xyz) for c in cams]
+    inside = [(p[0] > 0) & (p[0] < s["width"]) & (p[1] > 0) & (p[1] < s["height"]) for p, s in zip(pix, scenes)]
+    pairs = [(p["i"], p["j"]) for p in truth["pairs"] if p.get("good", True)]
+    c_ref = np.array(scenes[ref]["center_ecef"])
+    xyz_ref_gauge = (xyz - c_ref) @ np.array(scenes[ref]["R_pert"]) + c_ref  # R_pert_ref^T (X - C_ref) + C_ref
+    rot_err, rot_err_naive = [], []
+    for m in range(len(scenes)):
+        if m == ref:
+            continue
+        naive = corr_true[m] @ corr_true[ref].T
+        sel = inside[m]
+        target = np.stack([pix[m][0][sel], pix[m][1][sel]], axis=1)
+        c_m = res.centers_ecef[m]
+
+        def resid(a: np.ndarray) -> np.ndarray:
+            y = (xyz_ref_gauge[sel] - c_m) @ camera.euler_to_matrix(*a).T + c_m
+            return (np.stack(bundle.project_ecef(out["rpcs"][m], y), axis=1) - target).ravel()
+
+        exact = camera.euler_to_matrix(*least_squares(resid, np.array(camera.matrix_to_euler(naive)),
+                                                      x_scale=1e-5, xtol=1e-14).x)
+        got = camera.euler_to_matrix(*res.angles_rad[m])
+        rot_err.append(rotation_angle_urad(got.T @ exact))
+        rot_err_naive.append(rotation_angle_urad(got.T @ naive))
+
+    def heights(rpcs: list) -> np.ndarray:
+        h = np.full((len(pairs), len(xyz)), np.nan)
+        for k, (i, j) in enumerate(pairs):
+            sel = inside[i] & inside[j]
+            if not np.any(sel):
+                continue
+            pts, _ = camera.triangulate_rpc([rpcs[i], rpcs[j]], np.stack([pix[i][0][sel], pix[j][0][sel]], 1),
+                                            np.stack([pix[i][1][sel], pix[j][1][sel]], 1), out["alt_range"])
+            h[k, sel] = geo.ecef_to_lonlatalt(*pts.T)[2]
+        return h
+
+    def spread(h: np.ndarray) -> dict:
+        n = np.sum(np.isfinite(h), axis=0)
+        s = (np.nanmax(h[:, n >= 2], axis=0) - np.nanmin(h[:, n >= 2], axis=0))
+        return {"median_m": float(np.median(s)), "p95_m": float(np.percentile(s, 95)), "max_m": float(s.max()),
+                "n_points": int(s.size)}
+
+    hb, ha = heights(out["rpcs"]), heights(res.rpcs)
+    return {"rotation_error_urad": rot_err, "rotation_error_vs_naive_urad": rot_err_naive,
+            "height_spread_before": spread(hb), "height_spread_after": spread(ha),
+            "height_error_after_median_m": float(np.nanmedian(np.abs(ha - z[ok][None, :]))),
+            "n_pairs_checked": len(pairs)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("site", type=Path)
+    p.add_argument("date", nargs="?")
+    p.add_argument("--json", type=Path)
+    p.add_argument("--threads", type=int, default=2)
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    cv2.setNumThreads(args.threads)
+    date = args.date or sorted(d.name for d in args.site.iterdir() if d.is_dir() and d.name[:2] == "20")[0]
+    out = run_pipeline(args.site / date, args.site / "aoi.geojson")
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    acc = evaluate(args.site, date, out)
+    rep = out["result"].report
+    summary = {"site": str(args.site), "date": date, "time_s": out["time_s"], "peak_rss_mb": peak_mb,
+               "n_scenes": rep.n_scenes, "n_tracks": rep.n_tracks, "n_obs": rep.n_obs, "n_outliers": rep.n_outliers,
+               "rms_before_px": rep.rms_before_px, "rms_after_px": rep.rms_after_px, "flags": list(rep.flags),
+               "n_keypoints": list(out["stats"].n_keypoints),
+               "pairs": [(q["scenes"], q["n_matches"]) for q in out["stats"].pairs], **acc}
+    text = json.dumps(summary, indent=1, default=float)
+    log.info("summary:\n%s", text)
+    if args.json:
+        args.json.write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
