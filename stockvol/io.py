@@ -513,7 +513,7 @@ def write_netcdf(path: str | Path, dataset: Any) -> None:
     dataset = dataset.copy()
     for var in dataset.data_vars.values():  # keep rioxarray's grid_mapping in the encoding
         if var.ndim >= 2:
-            var.encoding.update(zlib=True, complevel=4)
+            var.encoding.update(zlib=True, complevel=1, shuffle=True)
     dataset.to_netcdf(tmp, engine="netcdf4")
     _atomic_replace(tmp, path)
 

@@ -199,7 +199,7 @@ def dynamic_mask(
     m = raw.astype(np.uint8)
     m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disk(round(open_m / gsd_m)))
     m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _disk(round(close_m / gsd_m)))
-    filled = ndi.binary_fill_holes(m.astype(bool))
+    filled = fill_holes(m.astype(bool))
     lab, n = ndi.label(filled)
     if n:
         areas = np.bincount(lab.ravel()) * gsd_m**2
@@ -222,8 +222,9 @@ def _plane_fit(dsm: NDArrayf, sel: NDArrayb, max_samples: int = 200_000) -> NDAr
     rows, cols = rows[::step], cols[::step]
     design = np.c_[np.ones(rows.size), cols, rows].astype(np.float64)
     k = np.linalg.lstsq(design, dsm[rows, cols].astype(np.float64), rcond=None)[0]
-    rr, cc = np.mgrid[0 : dsm.shape[0], 0 : dsm.shape[1]]
-    return (k[0] + k[1] * cc + k[2] * rr).astype(np.float32)
+    cc = np.arange(dsm.shape[1], dtype=np.float32)[None, :]
+    rr = np.arange(dsm.shape[0], dtype=np.float32)[:, None]
+    return (np.float32(k[0]) + np.float32(k[1]) * cc + np.float32(k[2]) * rr).astype(np.float32)
 
 
 def dtm_percentile(dsm: NDArrayf, percentile: float = 25.0) -> NDArrayf:
@@ -253,9 +254,14 @@ def dtm_plane(dsm: NDArrayf, percentile: float = 25.0, n_iter: int = 6, tol_min_
         sel = np.abs(r) <= tol
         if sel.sum() < 3:
             break
-        plane = _plane_fit(dsm, sel)
+        new = _plane_fit(dsm, sel)
+        change = float(np.abs(new - plane).max())
+        plane = new
         res = (dsm - plane)[sel][:: max(1, int(sel.sum()) // 200_000)]
-        tol = max(tol_k * 1.4826 * float(np.median(np.abs(res - np.median(res)))), tol_min_m)
+        new_tol = max(tol_k * 1.4826 * float(np.median(np.abs(res - np.median(res)))), tol_min_m)
+        if change < 1e-3 and abs(new_tol - tol) < 1e-3:
+            break
+        tol = new_tol
     return plane
 
 
@@ -467,6 +473,18 @@ class DateVolume:
     piles: tuple[Pile, ...]
 
 
+def fill_holes(region: NDArrayb) -> NDArrayb:
+    """``region`` plus the background components (4-connected) that do not touch the border."""
+    lab, n = ndi.label(~region)
+    if n == 0:
+        return region.copy()
+    border = np.unique(np.r_[lab[0, :], lab[-1, :], lab[:, 0], lab[:, -1]])
+    hole = np.ones(n + 1, bool)
+    hole[border] = False
+    hole[0] = False
+    return region | hole[lab]
+
+
 def _geodesic_grow(seed: NDArrayb, allowed: NDArrayb, n_steps: int) -> NDArrayb:
     """Dilate ``seed`` (8-connected) at most ``n_steps`` times, staying inside ``allowed``."""
     grown = seed.astype(np.uint8)
@@ -563,7 +581,7 @@ def measure_volume(
     # machinery crossing a pile (a boom) cuts it: bridge the cut where the pile closes over it
     bridge_px = buf + int(math.ceil(bridge_m / (2 * gsd_m)))
     closed = cv2.morphologyEx(grown.astype(np.uint8), cv2.MORPH_CLOSE, _disk(bridge_px)).astype(bool)
-    region = ndi.binary_fill_holes(grown | (closed & machinery))
+    region = fill_holes(grown | (closed & machinery))
     bad = region & (~valid | machinery)  # enclosed voids and machinery: interpolate the pile's heights
     heights = np.where(region, np.nan_to_num(hgt, nan=0.0), 0.0).astype(np.float32)
     if bad.any():
@@ -584,19 +602,24 @@ def measure_volume(
         idx = np.arange(1, n + 1)
         vol = ndi.sum_labels(heights, labels, idx) * cell
         area = ndi.sum_labels(np.ones_like(heights), labels, idx) * cell
-        hmax = ndi.maximum(heights, labels, idx)
-        rows, cols = np.mgrid[0 : dsm.shape[0], 0 : dsm.shape[1]]
+        hmax = np.zeros(n + 1, np.float32)
+        np.maximum.at(hmax, labels[region], heights[region])
+        hmax = hmax[1:]
+        cols = np.arange(dsm.shape[1], dtype=np.float32)[None, :] + 0.5
+        rows = np.arange(dsm.shape[0], dtype=np.float32)[:, None] + 0.5
         w_sum = np.maximum(ndi.sum_labels(heights, labels, idx), 1e-9)
-        cx = origin_xy_m[0] + (ndi.sum_labels(heights * (cols + 0.5), labels, idx) / w_sum) * gsd_m
-        cy = origin_xy_m[1] - (ndi.sum_labels(heights * (rows + 0.5), labels, idx) / w_sum) * gsd_m
-        # ground ring of each pile: nearest-label map restricted to ring_m around the piles
-        dist, (ir, ic) = ndi.distance_transform_edt(labels == 0, return_indices=True)
-        near = labels[ir, ic]
-        ring = ground & (dist <= ring_m / gsd_m) & (near > 0)
-        ring_h = np.where(ring, hgt, np.nan)
+        cx = origin_xy_m[0] + (ndi.sum_labels(heights * cols, labels, idx) / w_sum) * gsd_m
+        cy = origin_xy_m[1] - (ndi.sum_labels(heights * rows, labels, idx) / w_sum) * gsd_m
+        # ground ring of each pile: the ground cells within ring_m of it (label spread by a dilation)
+        near = cv2.dilate(labels.astype(np.float32), _disk(max(1, round(ring_m / gsd_m)))).astype(np.int64)
+        ring = ground & (near > 0)
+        ring_lab, ring_h = near[ring], hgt[ring].astype(np.float64)
+        order = np.argsort(ring_lab, kind="stable")
+        ring_lab, ring_h = ring_lab[order], ring_h[order]
+        starts = np.searchsorted(ring_lab, idx, "left")
+        ends = np.searchsorted(ring_lab, idx, "right")
         for k, lbl in enumerate(idx):
-            sel = near[ring] == lbl
-            vals = ring_h[ring][sel]
+            vals = ring_h[starts[k] : ends[k]]
             if vals.size:
                 med = float(np.median(vals))
                 rstd = 1.4826 * float(np.median(np.abs(vals - med)))
@@ -757,6 +780,7 @@ def volume_series(
     toe_max_m: float = 10.0,
     min_pile_area_m2: float = 50.0,
     mask_dilate_m: float = 5.0,
+    workers: int = 1,
 ) -> SeriesResult:
     """Dynamic mask, DTMs, piles and volumes of a series of aligned DSMs.
 
@@ -774,6 +798,7 @@ def volume_series(
     :param min_height_m: band lower bound, metres. :param max_height_m: band upper bound, metres.
     :param toe_tol_m: toe growth tolerance, metres. :param toe_max_m: max toe growth, metres.
     :param min_pile_area_m2: smallest pile. :param mask_dilate_m: dilation of the dynamic mask, metres.
+    :param workers: dates processed concurrently (threads; the kernels release the GIL).
     :returns: the :class:`SeriesResult`.
     """
     dsms = np.asarray(dsms)
@@ -781,15 +806,23 @@ def volume_series(
         raise ValueError(f"dsms {dsms.shape} does not match {len(dates)} dates")
     coverage = np.array([100.0 * float(np.isfinite(d).mean()) for d in dsms])
     dm = dynamic_mask(dsms, coverage, gsd_m, std_threshold_m, min_coverage_pct, dilate_m=mask_dilate_m)
-    vols: list[DateVolume] = []
-    for t, date in enumerate(dates):
+
+    def one(t: int) -> DateVolume:
         if not np.isfinite(dsms[t]).any():
             dtm = np.full(dsms[t].shape, np.nan, np.float32)
-            log.warning("%s: the DSM is entirely void", date)
+            log.warning("%s: the DSM is entirely void", dates[t])
         else:
             dtm = estimate_dtm(dsms[t], gsd_m, dtm_method, dtm_percentile)
-        vols.append(measure_volume(dsms[t], dtm, dm.mask, gsd_m, origin_xy_m, min_height_m, max_height_m,
-                                   toe_tol_m, toe_max_m, min_pile_area_m2=min_pile_area_m2))  # fmt: skip
+        return measure_volume(dsms[t], dtm, dm.mask, gsd_m, origin_xy_m, min_height_m, max_height_m, toe_tol_m,
+                              toe_max_m, min_pile_area_m2=min_pile_area_m2)  # fmt: skip
+
+    if workers > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(workers) as pool:
+            vols = list(pool.map(one, range(len(dates))))
+    else:
+        vols = [one(t) for t in range(len(dates))]
     tracks = track_piles([v.labels for v in vols])
     vols = [replace(v, piles=tuple(replace(p, track_id=tr[p.label]) for p in v.piles)) for v, tr in zip(vols, tracks)]
     rows = []
@@ -832,7 +865,8 @@ def series_dataset(result: SeriesResult, dsms: NDArrayf, grid: Grid) -> Any:
             "dsm": (("time", "y", "x"), np.asarray(dsms, np.float32), {"units": "m", "long_name": "aligned DSM"}),
             "ndsm": (("time", "y", "x"), np.stack([v.ndsm for v in result.volumes]),
                      {"units": "m", "long_name": "pile height above the DTM"}),
-            "pile_label": (("time", "y", "x"), np.stack([v.labels for v in result.volumes]).astype(np.int32)),
+            "pile_label": (("time", "y", "x"), np.stack([v.labels for v in result.volumes]).astype(
+                np.int16 if max(int(v.labels.max()) for v in result.volumes) < 32767 else np.int32)),
             "dynamic_mask": (("y", "x"), result.mask.mask.astype(np.uint8)),
             "height_std": (("y", "x"), result.mask.std_m, {"units": "m"}),
             "volume_m3": (("time",), np.array([r.volume_m3 for r in result.rows]), {"units": "m3"}),
@@ -895,7 +929,7 @@ def date_summary(result: SeriesResult, index: int) -> dict[str, Any]:
 
 
 def series_from_config(dsms: NDArrayf, dates: list[str], grid: Grid, qa: list[DateQA], shifts: list[Any],
-                       cfg: dict[str, Any]) -> SeriesResult:  # fmt: skip
+                       cfg: dict[str, Any], workers: int = 1) -> SeriesResult:  # fmt: skip
     """:func:`volume_series` with the workflow's ``volume:`` config section (keys of config.yaml).
 
     ``std_threshold_m: 0`` means the data-driven default; ``max_void_share`` (0-1) sets the
@@ -915,4 +949,4 @@ def series_from_config(dsms: NDArrayf, dates: list[str], grid: Grid, qa: list[Da
                          max_height_m=float(cfg.get("max_height_m", 30.0)),
                          toe_tol_m=float(cfg.get("toe_tolerance_m", 0.3)), toe_max_m=float(cfg.get("toe_max_m", 10.0)),
                          min_pile_area_m2=float(cfg.get("min_pile_area_m2", 50.0)),
-                         mask_dilate_m=float(cfg.get("mask_dilate_m", 5.0)))  # fmt: skip
+                         mask_dilate_m=float(cfg.get("mask_dilate_m", 5.0)), workers=workers)  # fmt: skip

@@ -24,6 +24,7 @@ def _run(name: str, tmp: Path, **kw) -> None:
     smk = SimpleNamespace(log=[str(tmp / f"{name}.log")], **{k: _Files(**v) if isinstance(v, dict) and k != "params"
                                                               else v for k, v in kw.items()})  # fmt: skip
     smk.params = SimpleNamespace(**kw.get("params", {}))
+    smk.threads = 2
     runpy.run_path(str(SCRIPTS / f"{name}.py"), init_globals={"snakemake": smk})
 
 

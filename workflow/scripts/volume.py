@@ -18,7 +18,7 @@ dates = [Path(p).stem for p in snakemake.input.aligned]
 dsms = np.stack([io.read_raster(p)[0].astype(np.float32) for p in snakemake.input.aligned])
 shifts = [AlignResult.from_dict(io.read_json(p)) for p in snakemake.input.shifts]
 qa = [DateQA.from_dict(io.read_json(p)) for p in snakemake.input.qa]
-res = series_from_config(dsms, dates, grid, qa, shifts, dict(snakemake.params.volume))
+res = series_from_config(dsms, dates, grid, qa, shifts, dict(snakemake.params.volume), workers=snakemake.threads)
 if snakemake.params.strict and any("mostly_void" in r.flags for r in res.rows):
     raise io.InputError(f"unusable date(s): {', '.join(r.date for r in res.rows if 'mostly_void' in r.flags)}")
 io.write_volumes_csv(snakemake.output.table, res.rows)
