@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 
 from stockvol import dsm, io, pairs, stereo
-from stockvol._typing import NDArrayf
+from stockvol._typing import NDArrayb, NDArrayf
 from stockvol.grid import Grid
 
 log = logging.getLogger("bench.stereo")
@@ -64,12 +64,33 @@ def truth_on_grid(truth_path: Path, grid: Grid) -> NDArrayf:
     return out
 
 
-def accuracy(dsm_m: NDArrayf, truth_m: NDArrayf, ground_m: NDArrayf, pile_min_m: float = 3.0) -> dict[str, float]:
-    """Median ``|dh|`` overall and on the piles (truth > ``pile_min_m`` above ground), flat NMAD."""
+def pile_mask(preset: str, date: str, grid: Grid, pile_min_m: float = 3.0) -> NDArrayb:
+    """Cells of ``grid`` that are stockpile more than ``pile_min_m`` high with nothing on top
+    (no machine boom, structure), from the simulator's world re-built from the preset (truth)."""
+    from stockvol.simulate import load_config, plan_site, static_ground_albedo
+    from stockvol.simulate.world import build_world
+
+    plan = plan_site(load_config(preset))
+    k = [d.date.isoformat() for d in plan.dates].index(date)
+    world = build_world(plan.layout, plan.dates[k].state, plan.world_grid, static_ground_albedo(plan),
+                        np.random.default_rng(0))  # fmt: skip
+    pure = (world.pile_h > pile_min_m) & (np.abs(world.dsm - world.ground - world.pile_h) < 0.05)
+    xx, yy = world.grid.cell_centers()
+    frac, _ = stereo.rasterize_points(xx.ravel(), yy.ravel(), pure.ravel().astype(float), grid)
+    return np.nan_to_num(frac) >= 1.0
+
+
+def accuracy(dsm_m: NDArrayf, truth_m: NDArrayf, ground_m: NDArrayf, pile_min_m: float = 3.0,
+             piles_mask: NDArrayb | None = None) -> dict[str, float]:  # fmt: skip
+    """Median ``|dh|`` overall and on the piles (truth > ``pile_min_m`` above ground, or the true
+    pile cells when ``piles_mask`` is given), NMAD on the flat ground."""
     dh = dsm_m - truth_m
     piles = (truth_m - ground_m) > pile_min_m
     flat = np.abs(truth_m - ground_m) < 0.05
     out = {"median_abs_dh_m": float(np.nanmedian(np.abs(dh))), "median_dh_m": float(np.nanmedian(dh))}
+    if piles_mask is not None:
+        pd = dh[piles_mask & np.isfinite(dh)]
+        out["true_piles_median_abs_dh_m"] = float(np.median(np.abs(pd))) if pd.size else float("nan")
     pd = dh[piles & np.isfinite(dh)]
     out["piles_median_abs_dh_m"] = float(np.median(np.abs(pd))) if pd.size else float("nan")
     out["piles_coverage"] = float(np.isfinite(dh[piles]).mean()) if piles.any() else float("nan")
@@ -79,7 +100,8 @@ def accuracy(dsm_m: NDArrayf, truth_m: NDArrayf, ground_m: NDArrayf, pile_min_m:
 
 
 def bench_site(site: Path, date: str, rpcs: str, rpc_dir: Path | None, truth: Path | None,
-               alt_margins_m: tuple[float, float], kwargs: dict[str, object]) -> dict[str, object]:  # fmt: skip
+               alt_margins_m: tuple[float, float], kwargs: dict[str, object], preset: str | None = None,
+               ) -> dict[str, object]:  # fmt: skip
     """One date of a simulated site.  ``rpcs``: ``delivered``, ``ideal`` (the truth's ``rpc_true``,
     measurement only) or ``dir`` (``rpc_dir/<scene>.rpc``, e.g. refined)."""
     from stockvol.grid import grid_for_aoi
@@ -118,9 +140,10 @@ def bench_site(site: Path, date: str, rpcs: str, rpc_dir: Path | None, truth: Pa
     if truth is not None and res.filled is not None:
         t = truth_on_grid(truth, grid)
         g = truth_on_grid(truth.parent.parent / "ground" / truth.name, grid)
-        out["merged_vs_truth"] = accuracy(res.merged.mean, t, g)
-        out["filled_vs_truth"] = accuracy(res.filled, t, g)
-        out["pairs_vs_truth"] = {k: accuracy(v, t, g) for k, v in res.pair_dsms.items()}
+        pm = pile_mask(preset, date, grid) if preset else None
+        out["merged_vs_truth"] = accuracy(res.merged.mean, t, g, piles_mask=pm)
+        out["filled_vs_truth"] = accuracy(res.filled, t, g, piles_mask=pm)
+        out["pairs_vs_truth"] = {k: accuracy(v, t, g, piles_mask=pm) for k, v in res.pair_dsms.items()}
     return out
 
 
@@ -136,6 +159,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--alt-margins", type=float, nargs=2, default=(-20.0, 60.0),
                    help="scene heights relative to the AOI ground height, metres")
     p.add_argument("--no-pleiades", action="store_true")
+    p.add_argument("--preset", help="simulator preset of SITE (true pile cells for the accuracy)")
+    p.add_argument("--min-overlap", type=float, default=200.0, help="pair selection, metres")
     p.add_argument("--tile-size", type=int, default=1200)
     p.add_argument("--workers", type=int, default=2, help="pairs processed concurrently (threads)")
     args = p.parse_args(argv)
@@ -145,7 +170,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.site:
         rpcs = "dir" if args.rpc_dir else args.rpcs
         result["site"] = bench_site(args.site, args.date, rpcs, args.rpc_dir, args.truth, tuple(args.alt_margins),
-                                    {"tile_size_px": args.tile_size, "n_workers": args.workers})  # fmt: skip
+                                    {"tile_size_px": args.tile_size, "n_workers": args.workers,
+                                     "min_overlap_m": args.min_overlap}, args.preset)  # fmt: skip
     result["peak_rss_gb"] = peak_rss_gb()
     sys.stdout.write(json.dumps(result, indent=2) + "\n")
     return 0

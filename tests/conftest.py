@@ -30,3 +30,14 @@ def _fail_on_unexpected_warning(caplog: pytest.LogCaptureFixture, request: pytes
     bad = [r for r in caplog.get_records("call") if r.levelno >= logging.WARNING]
     if bad:
         pytest.fail("unexpected warning logged: " + "; ".join(r.getMessage() for r in bad[:3]))
+
+
+# --- stereo: the tiny simulated site (truth for accuracy tests) ---
+@pytest.fixture(scope="session")
+def tiny_site(tmp_path_factory: pytest.TempPathFactory):
+    """The ``tiny`` simulator preset written to a temporary directory: ``(site_dir, SitePlan)``."""
+    from stockvol.simulate import load_config, run_simulation
+
+    out = tmp_path_factory.mktemp("sim_tiny")
+    plan = run_simulation(load_config("tiny"), out)
+    return out, plan

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import sim_truth
 from stockvol import dsm
 
 
@@ -124,3 +125,44 @@ def test_stereo_date_without_passing_pair(pleiades_date):
     res = dsm.stereo_date(imgs, scenes, aoi, 2320.0, (2260.0, 2390.0), grid, min_angle_deg=20.0)
     assert res.selection.flag and res.pair_dsms == {}
     assert res.filled is None and res.info.flag == "no pair DSM for this date"
+
+
+# --------------------------------------------------------------------------- simulated site (tiny preset)
+@pytest.fixture(scope="module")
+def tiny_merged(tiny_site):
+    """One date of the tiny site, stereo + merge with ideal RPCs (fitted to the true cameras)
+    and with the delivered ones."""
+    site, plan = tiny_site
+    date = plan.dates[0].date.isoformat()
+    out = {}
+    for ideal in (True, False):
+        images, scenes, aoi, ground, grid = sim_truth.load_date(site, date, ideal=ideal)
+        out[ideal] = dsm.stereo_date(images, scenes, aoi, ground, (ground - 10.0, ground + 20.0), grid,
+                                     min_overlap_m=100.0, n_workers=2)  # fmt: skip
+    return out, sim_truth.truth_rasters(site, plan, date, grid)
+
+
+def test_sim_merged_dsm_with_ideal_rpcs_matches_truth(tiny_merged):
+    res, (truth, ground, piles) = tiny_merged
+    r = res[True]
+    assert r.info.flag == "" and len(r.info.used) == len(r.pair_dsms) >= 3 and not r.info.dropped
+    dh = r.merged.mean - truth
+    assert piles.sum() > 500
+    assert np.isfinite(dh[piles]).mean() > 0.95
+    assert float(np.nanmedian(np.abs(dh[piles]))) <= 0.5
+    flat = np.abs(truth - ground) < 0.05
+    assert abs(float(np.nanmedian(dh[flat]))) < 0.15
+    assert r.info.inter_pair_std_m <= 0.3 and r.info.n_overlap_cells > 0.5 * np.isfinite(truth).sum()
+    # hole filling keeps the accuracy
+    dhf = r.filled - truth
+    assert np.isfinite(r.filled).sum() >= np.isfinite(r.merged.mean).sum()
+    assert float(np.nanmedian(np.abs(dhf[piles]))) <= 0.5
+
+
+def test_sim_merged_dsm_with_delivered_rpcs_disagrees_by_metres(tiny_merged):
+    """Without bundle adjustment every pair still matches, but the pairs are misregistered."""
+    res, _ = tiny_merged
+    r = res[False]
+    assert r.info.flag == "" and not r.info.dropped
+    assert all(i.valid_fraction > 0.7 for i in r.pair_infos.values())
+    assert r.info.inter_pair_std_m >= 1.0

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import json
 
+import cv2
 import numpy as np
 import pytest
 
+import sim_truth
 from stockvol import geo, io, stereo
-from stockvol.camera import triangulate_rpc
+from stockvol.camera import intersect_rays, triangulate_rpc
 from stockvol.grid import Grid
 
 ROI_DEFAULT = (150, 150, 700, 700)
@@ -134,3 +136,98 @@ def test_roi_outside_image_raises(pleiades):
     _, grid = p["ref"]
     with pytest.raises(stereo.StereoError, match="no usable part"):
         stereo.pair_dsm(p["img_a"], p["img_b"], p["rpc_a"], p["rpc_b"], (2000, 2000, 100, 100), (2270.0, 2380.0), grid)
+
+
+# --------------------------------------------------------------------------- simulated site
+def test_search_range_trusts_consistent_rpcs_and_shifts_biased_ones():
+    assert stereo.search_range((-10.0, 10.0), np.array([-4.0, -3.0, 2.0])) == (-10.0, 10.0)
+    assert stereo.search_range((-10.0, 10.0), np.zeros(0)) == (-10.0, 10.0)
+    lo, hi = stereo.search_range((-10.0, 10.0), np.linspace(30.0, 32.0, 50))
+    assert lo <= 30.0 - 0.0 and hi >= 32.0 and hi - lo <= 2 * 20.0
+    assert lo <= 32.0 - 20.0 and hi >= 30.0 + 20.0  # any 20 px window holding the matches fits
+
+
+def test_intersect_two_rays_equals_least_squares():
+    rng = np.random.default_rng(3)
+    pa, da, pb, db = (rng.normal(size=(50, 3)) * 100 for _ in range(4))
+    x1, d1 = stereo.intersect_two_rays(pa, da, pb, db)
+    x2, d2 = intersect_rays(np.stack([pa, pb], 1), np.stack([da, db], 1))
+    assert np.allclose(x1, x2, atol=1e-6) and np.allclose(d1, d2, atol=1e-9)
+
+
+def test_refinement_removes_pixel_locking():
+    """A constant fractional shift: SGBM's parabola locks towards integers, the refinement does not."""
+    rng = np.random.default_rng(5)
+    base = cv2.GaussianBlur((rng.random((160, 420)) * 200).astype(np.float32), (0, 0), 1.0)
+    true_d = 7.3
+    xs = np.arange(base.shape[1], dtype=np.float32)[None, :].repeat(base.shape[0], 0)
+    ys = np.arange(base.shape[0], dtype=np.float32)[:, None].repeat(base.shape[1], 1)
+    right = cv2.remap(base, xs + true_d, ys, cv2.INTER_CUBIC)  # left(x) = right(x - d)
+    valid = np.ones(base.shape, bool)
+    l8, r8 = stereo.to_uint8(base, valid), stereo.to_uint8(right, valid)
+    raw = stereo.match_rectified(l8, r8, valid, valid, 32, stereo.SGBMParams())
+    ref = stereo.refine_disparity(base, right, raw, valid, smooth_px=15)
+    core = (slice(20, -20), slice(60, -60))
+    err_raw = abs(float(np.nanmedian(raw[core])) - true_d)
+    err_ref = abs(float(np.nanmedian(ref[core])) - true_d)
+    assert err_ref < 0.03, f"refined bias {err_ref:.3f} px (SGBM {err_raw:.3f} px)"
+    assert np.isfinite(ref[core]).mean() >= np.isfinite(raw[core]).mean() - 1e-9
+
+
+@pytest.fixture(scope="module")
+def tiny_date(tiny_site):
+    site, plan = tiny_site
+    date = plan.dates[0].date.isoformat()
+    return site, plan, date
+
+
+def _first_pair(scenes, aoi, ground, alts):
+    from stockvol import pairs
+
+    sel = pairs.select_pairs(scenes, aoi, ground, min_overlap_m=100.0)
+    assert len(sel.kept) >= 2
+    p = sel.kept[0]
+    sa, sb = ({s.name: s for s in scenes}[n] for n in (p.a, p.b))
+    roi = pairs.roi_in_image(sa.rpc, np.array(p.polygon_lonlat), alts, sa.width, sa.height)
+    return sa, sb, roi
+
+
+def test_sim_pair_with_delivered_rpcs_finds_the_row_offset(tiny_date):
+    """Delivered RPCs (attitude errors of 10-30 m): the rectified rows are off by many pixels and
+    the disparities are outside the RPC-derived range; the per-tile SIFT estimate recovers both."""
+    site, plan, date = tiny_date
+    images, scenes, aoi, ground, grid = sim_truth.load_date(site, date, ideal=False)
+    _, ideal, _, _, _ = sim_truth.load_date(site, date, ideal=True)
+    alts = (ground - 10.0, ground + 20.0)
+    sa, sb, roi = _first_pair(scenes, aoi, ground, alts)
+    dsm, info = stereo.pair_dsm(images[sa.name], images[sb.name], sa.rpc, sb.rpc, roi, alts, grid)
+    assert info.flags == () and info.valid_fraction > 0.8
+    # the row offset that the true geometry implies in the delivered rectification of the tile
+    ia, ib = ({s.name: s.rpc for s in ideal}[n] for n in (sa.name, sb.name))
+    tile = info.tiles[0]
+    rect = stereo.rectify_affine(sa.rpc, sb.rpc, tile.roi_a, info.alt_range_m)
+    pa, pb, _ = stereo.rpc_correspondences(ia, ib, tile.roi_a, (ground, ground + 5.0))
+    dv_true = float(np.median(stereo._apply(rect.h_b, pb)[:, 1] - stereo._apply(rect.h_a, pa)[:, 1]))
+    assert abs(dv_true) > 2.0  # the case that used to fail: several pixels
+    assert tile.row_offset_px == pytest.approx(dv_true, abs=0.15)
+    # heights are biased (no bundle adjustment) but the shape is right: flat ground stays flat
+    t, g, _ = sim_truth.truth_rasters(site, plan, date, grid)
+    dh = dsm - t
+    flat = np.abs(t - g) < 0.05
+    off = np.nanmedian(dh[flat])
+    assert np.nanmedian(np.abs(dh[flat] - off)) < 0.5
+
+
+def test_sim_pair_with_ideal_rpcs_is_accurate(tiny_date):
+    site, plan, date = tiny_date
+    images, scenes, aoi, ground, grid = sim_truth.load_date(site, date, ideal=True)
+    alts = (ground - 10.0, ground + 20.0)
+    sa, sb, roi = _first_pair(scenes, aoi, ground, alts)
+    dsm, info = stereo.pair_dsm(images[sa.name], images[sb.name], sa.rpc, sb.rpc, roi, alts, grid)
+    assert info.flags == () and info.valid_fraction > 0.8
+    assert all(abs(t.row_offset_px) < 0.1 for t in info.tiles)  # refined geometry: nothing to correct
+    assert info.median_ray_miss_m < 0.05
+    t, g, piles = sim_truth.truth_rasters(site, plan, date, grid)
+    dh = dsm - t
+    assert abs(float(np.nanmedian(dh))) < 0.2  # no vertical bias (pixel locking removed)
+    assert float(np.nanmedian(np.abs(dh[piles]))) < 0.5
