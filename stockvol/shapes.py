@@ -37,6 +37,11 @@ class Windrow:
     slope_deg: float = 36.0
     azimuth_deg: float = 0.0
 
+    @property
+    def radius_m(self) -> float:
+        """Radius of a circle about the centre containing the footprint."""
+        return math.hypot(self.length_m, self.width_m) / 2
+
     def heights(self, x_m: NDArrayf, y_m: NDArrayf) -> NDArrayf:
         a = math.radians(self.azimuth_deg)
         u = (x_m - self.cx_m) * math.cos(a) + (y_m - self.cy_m) * math.sin(a)
@@ -107,6 +112,12 @@ def render(grid: Grid, piles: list[Pile] | tuple[Pile, ...], z0_m: float = 0.0, 
     ox, oy = (grid.x0_m, grid.y0_m) if origin_xy_m is None else origin_xy_m
     ground = z0_m + gx * (x - ox) + gy * (y - oy)
     h = np.zeros(grid.shape)
-    for p in piles:
-        h = np.maximum(h, p.heights(x, y))
+    for p in piles:  # evaluated on the cells of the footprint's bounding square only
+        r_m = p.radius_m + grid.gsd_m
+        r0, c0 = grid.index(np.array(p.cx_m - r_m), np.array(p.cy_m + r_m))
+        r1, c1 = grid.index(np.array(p.cx_m + r_m), np.array(p.cy_m - r_m))
+        rs = slice(max(int(r0), 0), min(int(r1) + 1, grid.height))
+        cs = slice(max(int(c0), 0), min(int(c1) + 1, grid.width))
+        if rs.start < rs.stop and cs.start < cs.stop:
+            h[rs, cs] = np.maximum(h[rs, cs], p.heights(x[rs, cs], y[rs, cs]))
     return ground + h, ground

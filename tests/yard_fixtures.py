@@ -57,11 +57,17 @@ def render(g: Grid, piles: list[shapes.Pile], boxes: tuple[Box, ...] = BOXES, cr
     dsm, ground = shapes.render(fine, piles, z0_m, gx, gy, origin_xy_m=(X0, Y0))
     x, y = fine.cell_centers()
     half = fine.gsd_m / 2
+    xs, ys = x[0, :], y[:, 0]
     for b in boxes:  # exact area coverage of each cell by the box footprint (no aliasing of its edges)
-        fx = np.clip(np.minimum(x + half, b.cx_m + b.half_x_m) - np.maximum(x - half, b.cx_m - b.half_x_m), 0, None)
-        fy = np.clip(np.minimum(y + half, b.cy_m + b.half_y_m) - np.maximum(y - half, b.cy_m - b.half_y_m), 0, None)
-        cover = fx * fy / fine.gsd_m**2
-        dsm = np.where(cover > 0, (1 - cover) * dsm + cover * np.maximum(dsm, ground + b.height_m), dsm)
+        fx = np.clip(np.minimum(xs + half, b.cx_m + b.half_x_m) - np.maximum(xs - half, b.cx_m - b.half_x_m), 0, None)
+        fy = np.clip(np.minimum(ys + half, b.cy_m + b.half_y_m) - np.maximum(ys - half, b.cy_m - b.half_y_m), 0, None)
+        cols, rows = np.nonzero(fx)[0], np.nonzero(fy)[0]
+        if cols.size == 0 or rows.size == 0:
+            continue
+        rs, cs = slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1)
+        cover = np.outer(fy[rs], fx[cs]) / fine.gsd_m**2
+        sub = dsm[rs, cs]
+        dsm[rs, cs] = (1 - cover) * sub + cover * np.maximum(sub, ground[rs, cs] + b.height_m)
     for c in cranes:
         d = np.array([c.x1_m - c.x0_m, c.y1_m - c.y0_m])
         length = float(np.hypot(*d))
