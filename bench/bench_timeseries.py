@@ -75,23 +75,30 @@ def main() -> int:
     g, dsms, truths, injected = site(args.dates)
     sys.stderr.write(f"site built in {time.perf_counter() - t0:.1f} s (not timed)\n")
 
+    load0 = os.getloadavg()[0]
+    c0 = time.process_time()
     t0 = time.perf_counter()
     with ThreadPoolExecutor(args.workers) as pool:
         out = list(pool.map(lambda k: align_to_reference(dsms[0], dsms[k], g.gsd_m, is_reference=k == 0,
                                                          max_shift_m=10.0), range(len(dsms))))  # fmt: skip
     t_align = time.perf_counter() - t0
+    c_align = time.process_time() - c0
+    c0 = time.process_time()
     aligned = np.stack([a for a, _ in out])
     res_shift = [r for _, r in out]
     t0 = time.perf_counter()
     res = volume_series(aligned, [str(np.datetime64("2020-01-02") + 8 * k) for k in range(len(dsms))], g.gsd_m,
-                        (g.x0_m, g.y0_m), shifts=res_shift, dtm_method=args.dtm)  # fmt: skip
+                        (g.x0_m, g.y0_m), shifts=res_shift, dtm_method=args.dtm, workers=args.workers)  # fmt: skip
     t_volume = time.perf_counter() - t0
+    c_volume = time.process_time() - c0
+    c0 = time.process_time()
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         io.write_geojson(Path(tmp) / "piles.geojson", piles_geojson(res, g))
         io.write_netcdf(Path(tmp) / "series.nc", series_dataset(res, aligned, g))
         nc_mb = os.path.getsize(Path(tmp) / "series.nc") / 1e6
     t_out = time.perf_counter() - t0
+    c_out = time.process_time() - c0
 
     err_xy = np.hypot([r.dx_m for r in res_shift] + injected[:, 0], [r.dy_m for r in res_shift] + injected[:, 1])
     err_z = np.abs(np.array([r.dz_m for r in res_shift]) + injected[:, 2])
@@ -101,10 +108,12 @@ def main() -> int:
     unc = np.array([r.uncertainty_m3 for r in res.rows])
     lines = [
         f"dates {len(dsms)}, grid {g.width} x {g.height} at {g.gsd_m} m, dtm {args.dtm}, workers {args.workers}",
-        f"align (fit+apply, {len(dsms) - 1} dates): {t_align:.1f} s",
-        f"series (mask, DTMs, piles, volumes, tracks): {t_volume:.1f} s",
-        f"GeoJSON + NetCDF ({nc_mb:.0f} MB): {t_out:.1f} s",
-        f"TOTAL: {t_align + t_volume + t_out:.1f} s",
+        f"align (fit+apply, {len(dsms) - 1} dates): {t_align:.1f} s wall, {c_align:.1f} s CPU",
+        f"series (mask, DTMs, piles, volumes, tracks; {args.workers} threads): {t_volume:.1f} s wall, "
+        f"{c_volume:.1f} s CPU",
+        f"GeoJSON + NetCDF ({nc_mb:.0f} MB): {t_out:.1f} s wall, {c_out:.1f} s CPU",
+        f"TOTAL: {t_align + t_volume + t_out:.1f} s wall, {c_align + c_volume + c_out:.1f} s CPU "
+        f"(1-min load average of the machine: {load0:.1f} before, {os.getloadavg()[0]:.1f} after)",
         f"shift error: horizontal median {np.median(err_xy):.3f} m / max {err_xy.max():.3f} m, "
         f"vertical median {np.median(err_z):.3f} m / max {err_z.max():.3f} m",
         f"volume error vs truth: median {np.median(rel):.2f} %, max {rel.max():.2f} %; "

@@ -507,13 +507,22 @@ def write_geojson(path: str | Path, collection: dict[str, Any]) -> None:
 
 
 def write_netcdf(path: str | Path, dataset: Any) -> None:
-    """Write an ``xarray.Dataset`` as compressed NetCDF4 atomically (CF grid mapping from rioxarray)."""
+    """Write an ``xarray.Dataset`` as compressed NetCDF4 atomically (CF grid mapping from rioxarray).
+
+    Height cubes (3-D float variables in metres) are CF-packed as int16 centimetres about their median
+    (``scale_factor`` 0.01, range +-327 m): half the size, and readers unpack them transparently.
+    """
     path = ensure_parent(path)
     tmp = path.with_name(f".tmp_{path.name}")
     dataset = dataset.copy()
     for var in dataset.data_vars.values():  # keep rioxarray's grid_mapping in the encoding
         if var.ndim >= 2:
             var.encoding.update(zlib=True, complevel=1, shuffle=True)
+        if var.ndim == 3 and var.dtype.kind == "f" and var.attrs.get("units") == "m":
+            # CF packing: int16 centimetres about the median (+-327 m), NaN -> _FillValue
+            finite = var.values[np.isfinite(var.values)]
+            offset = float(np.round(np.median(finite[:: max(1, finite.size // 100_000)]), 2)) if finite.size else 0.0
+            var.encoding.update(dtype="int16", scale_factor=0.01, add_offset=offset, _FillValue=np.int16(-32768))
     dataset.to_netcdf(tmp, engine="netcdf4")
     _atomic_replace(tmp, path)
 
