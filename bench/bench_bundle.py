@@ -27,10 +27,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import logging
 import resource
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -39,31 +42,35 @@ from scipy.optimize import least_squares
 
 from stockvol import bundle, camera, features, geo, io
 from stockvol.camera import PinholeCamera
-from stockvol.tracks import tracks_for_date
+from stockvol.tracks import initialise_points, tracks_for_date
 
 log = logging.getLogger("bench_bundle")
 
 
 def run_pipeline(date_dir: Path, aoi_path: Path, height_range_m: tuple[float, float] = (-20.0, 60.0),
-                 max_keypoints: int = 8000) -> dict:
+                 max_keypoints: int = 8000, threads: int = 2) -> dict:
     aoi = io.read_aoi(aoi_path)
     ground = aoi.ground_alt_m or 0.0
     tifs = sorted(date_dir.glob("*.tif"))
     ids = [t.name.replace("_basic_panchromatic_dn.tif", "") for t in tifs]
     rpcs = [io.read_rpc(t.with_name(t.stem + "_RPC.TXT")) for t in tifs]
-    t0 = time.perf_counter()
-    kps = []
-    for t, rpc in zip(tifs, rpcs):
-        img = io.read_image(t)
-        kps.append(features.detect_in_aoi(img, rpc, aoi.lonlat, ground, max_keypoints=max_keypoints))
-    t_kp = time.perf_counter() - t0
+    t0, c0 = time.perf_counter(), time.process_time()
+
+    def detect(k: int) -> features.Keypoints:
+        return features.detect_in_aoi(io.read_image(tifs[k]), rpcs[k], aoi.lonlat, ground, max_keypoints=max_keypoints)
+
+    # two scenes at a time, as Snakemake runs the per-scene rule on 2 cores
+    with ThreadPoolExecutor(threads) as pool:
+        kps = list(pool.map(detect, range(len(tifs))))
+    t_kp, c_kp = time.perf_counter() - t0, time.process_time() - c0
     alt_range = (ground + height_range_m[0], ground + height_range_m[1])
     tracks, stats = tracks_for_date(kps, rpcs, ids, alt_range)
-    t_tr = time.perf_counter() - t0 - t_kp
+    t_tr, c_tr = time.perf_counter() - t0 - t_kp, time.process_time() - c0 - c_kp
     res = bundle.adjust_date(tracks, rpcs, [k.image_shape for k in kps], ids, date=date_dir.name)
-    t_ba = time.perf_counter() - t0 - t_kp - t_tr
+    t_ba, c_ba = time.perf_counter() - t0 - t_kp - t_tr, time.process_time() - c0 - c_kp - c_tr
     return {"ids": ids, "rpcs": rpcs, "result": res, "stats": stats, "alt_range": alt_range,
-            "time_s": {"keypoints": t_kp, "matching_tracks": t_tr, "bundle": t_ba, "total": t_kp + t_tr + t_ba}}
+            "time_s": {"keypoints": t_kp, "matching_tracks": t_tr, "bundle": t_ba, "total": t_kp + t_tr + t_ba},
+            "cpu_s": {"keypoints": c_kp, "matching_tracks": c_tr, "bundle": c_ba, "total": c_kp + c_tr + c_ba}}
 
 
 def rotation_angle_urad(r: np.ndarray) -> float:
@@ -131,8 +138,38 @@ def evaluate(site: Path, date: str, out: dict, n_points: int = 3000) -> dict:
         return {"median_m": float(np.median(s)), "p95_m": float(np.percentile(s, 95)), "max_m": float(s.max()),
                 "n_points": int(s.size)}
 
+    # The same tracks with exact observations (true projections of each track's true point):
+    # the minimum a perfect matcher would give; the gap to it is due to keypoint noise.
+    tr = res.tracks
+    a_mat, b_vec = np.zeros((tr.n_tracks, 3, 3)), np.zeros((tr.n_tracks, 3))
+    for m, cam in enumerate(cams):
+        sel = tr.image_index == m
+        d = cam.ray_directions(tr.col[sel], tr.row[sel])
+        proj = np.eye(3) - d[:, :, None] * d[:, None, :]
+        np.add.at(a_mat, tr.track_id[sel], proj)
+        np.add.at(b_vec, tr.track_id[sel], proj @ cam.center_ecef)
+    x_true = np.linalg.solve(a_mat, b_vec[..., None])[..., 0]
+    col, row = tr.col.copy(), tr.row.copy()
+    for m, cam in enumerate(cams):
+        sel = tr.image_index == m
+        col[sel], row[sel] = cam.project_ecef(x_true[tr.track_id[sel]])
+    exact_tracks = initialise_points(replace(tr, col=col, row=row), out["rpcs"], out["alt_range"])
+    res0 = bundle.adjust_date(exact_tracks, out["rpcs"], list(tr.image_shapes), out["ids"], reference=ref)
+    rot_err_noiseless = [rotation_angle_urad(camera.euler_to_matrix(*res.angles_rad[m]).T
+                                             @ camera.euler_to_matrix(*res0.angles_rad[m]))
+                         for m in range(len(scenes)) if m != ref]  # fmt: skip
+    # slide of the adjusted tie points along the reference rays w.r.t. the rigidly rotated truth
+    x_gauge = (x_true - c_ref) @ np.array(scenes[ref]["R_pert"]) + c_ref
+    ray = (x_gauge - c_ref) / np.linalg.norm(x_gauge - c_ref, axis=1, keepdims=True)
+
+    def slide(points: np.ndarray) -> float:
+        return float(np.mean(np.einsum("ni,ni->n", points - x_gauge, ray)))
+
     hb, ha = heights(out["rpcs"]), heights(res.rpcs)
     return {"rotation_error_urad": rot_err, "rotation_error_vs_naive_urad": rot_err_naive,
+            "rotation_error_vs_noiseless_optimum_urad": rot_err_noiseless,
+            "rms_after_noiseless_px": res0.report.rms_after_px,
+            "slide_along_ref_rays_m": slide(res.tracks.xyz_ecef), "slide_noiseless_m": slide(res0.tracks.xyz_ecef),
             "height_spread_before": spread(hb), "height_spread_after": spread(ha),
             "height_error_after_median_m": float(np.nanmedian(np.abs(ha - z[ok][None, :]))),
             "n_pairs_checked": len(pairs)}
@@ -148,11 +185,12 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     cv2.setNumThreads(args.threads)
     date = args.date or sorted(d.name for d in args.site.iterdir() if d.is_dir() and d.name[:2] == "20")[0]
-    out = run_pipeline(args.site / date, args.site / "aoi.geojson")
+    out = run_pipeline(args.site / date, args.site / "aoi.geojson", threads=args.threads)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     acc = evaluate(args.site, date, out)
     rep = out["result"].report
-    summary = {"site": str(args.site), "date": date, "time_s": out["time_s"], "peak_rss_mb": peak_mb,
+    summary = {"site": str(args.site), "date": date, "time_s": out["time_s"], "cpu_s": out["cpu_s"],
+               "load_avg_1min": os.getloadavg()[0], "peak_rss_mb": peak_mb,
                "n_scenes": rep.n_scenes, "n_tracks": rep.n_tracks, "n_obs": rep.n_obs, "n_outliers": rep.n_outliers,
                "rms_before_px": rep.rms_before_px, "rms_after_px": rep.rms_after_px, "flags": list(rep.flags),
                "n_keypoints": list(out["stats"].n_keypoints),

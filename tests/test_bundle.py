@@ -165,3 +165,26 @@ def test_refit_rotated_skysat_rpc(shared_data: Path, name: str) -> None:
     # the correction itself is large: ~ 500 km x 75 urad / 0.7 m
     c0, r0 = rpc.projection(lon, lat, h)
     assert np.median(np.hypot(c_true - c0, r_true - r0)) > 20.0
+
+
+@pytest.mark.parametrize("name", SKYSAT)
+def test_sat_bundleadjust_correction_is_a_rotation_about_the_centre(shared_data: Path, name: str) -> None:
+    """The reference implementation's .rpc_adj equals .rpc composed with a rotation about C (eq. 1)."""
+    from scipy.optimize import least_squares
+
+    rpc = io.read_rpc(shared_data / "skysat_rpc" / f"{name}.rpc")
+    adj = io.read_rpc(shared_data / "skysat_rpc" / f"{name}.rpc_adj")
+    center = camera.approximate_rpc(rpc, 3199, 1349).center_ecef
+    c, r, h = (v.ravel() for v in np.meshgrid(np.linspace(0, 3199, 15), np.linspace(0, 1349, 8),
+                                              rpc.alt_off + np.array([-100.0, 0.0, 100.0])))  # fmt: skip
+    lon, lat = rpc.localization(c, r, h)
+    c_adj, r_adj = adj.projection(lon, lat, h)
+    shift_px = np.hypot(c_adj - c, r_adj - r)
+    assert 0.05 < np.median(shift_px) < 0.5  # sat-bundleadjust moved these two scenes by ~0.2 px
+
+    def resid(a: np.ndarray) -> np.ndarray:
+        cc, rr = bundle.corrected_projection(rpc, camera.euler_to_matrix(*a), center)(lon, lat, h)
+        return np.concatenate([cc - c_adj, rr - r_adj])
+
+    fit = least_squares(resid, np.zeros(3), x_scale=1e-6)
+    assert np.max(np.hypot(*fit.fun.reshape(2, -1))) < 0.05
