@@ -29,15 +29,36 @@ def _bin(name: str) -> str:
     return str(local) if local.exists() else name
 
 
-def run_workflow(site_dir: Path, workdir: Path, jobs: int, extra: list[str] | None = None) -> int:
+def snakemake_command(
+    site_dir: Path,
+    workdir: Path,
+    jobs: int = 2,
+    site: str | None = None,
+    extra: list[str] | None = None,
+    configfiles: list[str] | None = None,
+) -> list[str]:
+    """The ``snakemake`` command line running the workflow on ``site_dir`` in ``workdir``.
+
+    :param site: a name in ``config/sites/`` whose overrides are layered on ``config/config.yaml``.
+    :param configfiles: more YAML overrides, layered last (Snakemake takes one ``--configfile`` list).
+    """
+    configs = [str(REPO / "config" / "config.yaml")]
+    if site and (REPO / "config" / "sites" / f"{site}.yaml").exists():
+        configs.append(str(REPO / "config" / "sites" / f"{site}.yaml"))
+    configs += list(configfiles or [])
+    return [
+        _bin("snakemake"), "--snakefile", str(REPO / "Snakefile"), "--directory", str(workdir),
+        "--configfile", *configs, "--config", f"site_dir={Path(site_dir).resolve()}",
+        "--cores", str(jobs), "--jobs", str(jobs), "--quiet", "rules",
+    ] + list(extra or [])  # fmt: skip
+
+
+def run_workflow(
+    site_dir: Path, workdir: Path, jobs: int, site: str | None = None, extra: list[str] | None = None
+) -> int:
     """Run the Snakefile on ``site_dir`` with ``workdir`` as Snakemake's working directory."""
     workdir.mkdir(parents=True, exist_ok=True)
-    cmd = [
-        _bin("snakemake"), "--snakefile", str(REPO / "Snakefile"), "--directory", str(workdir),
-        "--configfile", str(REPO / "config" / "config.yaml"), "--config", f"site_dir={site_dir.resolve()}",
-        "--cores", str(jobs), "--jobs", str(jobs), "--rerun-triggers", "mtime", "params", "input",
-        "--quiet", "rules",
-    ] + list(extra or [])  # fmt: skip
+    cmd = snakemake_command(site_dir, workdir, jobs, site, extra)
     log.info("running: %s", " ".join(cmd))
     return subprocess.call(cmd, cwd=REPO)
 
@@ -75,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
         rc = subprocess.call([_bin("stockvol"), "simulate", str(preset), str(site_dir)], env=os.environ.copy())
         if rc:
             return rc
-    rc = run_workflow(site_dir, out / "run", args.jobs, args.snakemake_args)
+    rc = run_workflow(site_dir, out / "run", args.jobs, args.site, args.snakemake_args)
     if rc:
         log.error("the workflow failed (exit %d); see %s", rc, out / "run" / "logs")
         return rc
