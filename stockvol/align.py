@@ -200,7 +200,7 @@ def _bilinear(img: NDArrayf, rows: NDArrayf, cols: NDArrayf) -> NDArrayf:
 
 def _lucas_kanade(ref: NDArrayf, ref_ok: NDArrayb, tba: NDArrayf, tba_ok: NDArrayf, dr: float, dc: float,
                   grads: tuple[NDArrayf, NDArrayf, NDArrayf, NDArrayf], n_iter: int = 8, tol_px: float = 5e-3,
-                  max_samples: int = 60_000) -> tuple[float, float]:  # fmt: skip
+                  max_samples: int = 20_000) -> tuple[float, float]:  # fmt: skip
     """Sub-pixel refinement of the shift ``(dr, dc)`` of ``tba`` onto ``ref`` by Gauss-Newton.
 
     Minimises ``sum (ref(p) - tba(p - d))**2`` over the ``ref_ok`` cells (a local NCC maximum for images
@@ -234,10 +234,13 @@ def _lucas_kanade(ref: NDArrayf, ref_ok: NDArrayb, tba: NDArrayf, tba_ok: NDArra
         res = rv[use] - moved[use]
         good = np.isfinite(a_r) & np.isfinite(a_c)
         a_r, a_c, res = a_r[good], a_c[good], res[good]
-        normal = np.array([[a_r @ a_r, a_r @ a_c], [a_r @ a_c, a_c @ a_c]])
-        if np.linalg.cond(normal) > 1e8:
+        # plain sums, not BLAS dots: on these short vectors BLAS threading costs more than the maths
+        s_rr, s_rc, s_cc = float((a_r * a_r).sum()), float((a_r * a_c).sum()), float((a_c * a_c).sum())
+        det = s_rr * s_cc - s_rc * s_rc
+        if det <= 1e-12 * max(s_rr * s_cc, 1e-30):
             break
-        stp = np.clip(np.linalg.solve(normal, np.array([a_r @ res, a_c @ res])), -1.0, 1.0)
+        b_r, b_c = float((a_r * res).sum()), float((a_c * res).sum())
+        stp = np.clip(np.array([s_cc * b_r - s_rc * b_c, s_rr * b_c - s_rc * b_r]) / det, -1.0, 1.0)
         # ref(p) ~ tba(p - d - s) ~ tba(p - d) - grad . s  =>  s = -(G^T G)^-1 G^T (ref - moved)
         dr, dc = dr - float(stp[0]), dc - float(stp[1])
         if np.hypot(*stp) < tol_px:
@@ -246,7 +249,7 @@ def _lucas_kanade(ref: NDArrayf, ref_ok: NDArrayb, tba: NDArrayf, tba_ok: NDArra
 
 
 def consensus_surface(ref: NDArrayf, ref_ok: NDArrayb, tba: NDArrayf, tba_ok: NDArrayb, max_shift_px: int,
-                      tol_m: float = 1.0, max_samples: int = 15_000) -> NDArrayf:  # fmt: skip
+                      tol_m: float = 1.0, max_samples: int = 10_000) -> NDArrayf:  # fmt: skip
     """Share of the structured reference cells that agree with the tba at every integer shift.
 
     ``score[dr + M, dc + M]`` = share of the sampled cells ``p`` (the 10 % strongest gradients of
