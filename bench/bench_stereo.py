@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import logging
 import resource
 import sys
@@ -125,11 +126,12 @@ def bench_site(site: Path, date: str, rpcs: str, rpc_dir: Path | None, truth: Pa
         scenes.append(pairs.Scene(s.scene_id, rpc, s.width, s.height))
     grid = grid_for_aoi(aoi.lonlat, 1.0)
     alts = (ground + alt_margins_m[0], ground + alt_margins_m[1])
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = dsm.stereo_date(images, scenes, aoi.lonlat, ground, alts, grid, **kwargs)
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     out: dict[str, object] = {
         "rpcs": rpcs, "n_scenes": len(scenes), "n_pairs": len(res.pair_dsms), "date_s": t1 - t0,
+        "date_cpu_s": c1 - c0, "load_average_1min": os.getloadavg()[0], "peak_rss_after_date_gb": peak_rss_gb(),
         "pair_s": {k: round(v.seconds, 2) for k, v in res.pair_infos.items()},
         "pair_valid_fraction": {k: round(v.valid_fraction, 3) for k, v in res.pair_infos.items()},
         "pair_row_offsets_px": {k: [round(t.row_offset_px, 2) for t in v.tiles] for k, v in res.pair_infos.items()},

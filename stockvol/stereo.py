@@ -30,6 +30,7 @@ above the WGS84 ellipsoid.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import time
@@ -37,6 +38,8 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+import pyproj
+import scipy.ndimage
 
 from stockvol import geo
 from stockvol._typing import NDArrayb, NDArrayf, NDArrayi
@@ -109,7 +112,8 @@ def _affine(m23: NDArrayf) -> NDArrayf:
 
 def _apply(h: NDArrayf, pts: NDArrayf) -> NDArrayf:
     """Apply a ``(3, 3)`` affine map to ``(n, 2)`` points."""
-    return pts @ h[:2, :2].T + h[:2, 2]
+    x, y = pts[:, 0], pts[:, 1]
+    return np.stack([h[0, 0] * x + h[0, 1] * y + h[0, 2], h[1, 0] * x + h[1, 1] * y + h[1, 2]], -1)
 
 
 def rectify_affine(
@@ -438,25 +442,32 @@ class RayGrid:
         return cls(cols, rows, pts[0] - origin, pts[1] - origin, origin)
 
     def rays(self, col: NDArrayf, row: NDArrayf) -> tuple[NDArrayf, NDArrayf]:
-        """``(p0, p1)`` ``(n, 3)`` points (local frame) of the rays through ``(col, row)``, bilinear."""
-        fc = np.interp(col, self.cols, np.arange(len(self.cols)), left=np.nan, right=np.nan)
-        fr = np.interp(row, self.rows, np.arange(len(self.rows)), left=np.nan, right=np.nan)
-        # allow slight extrapolation: clamp to the grid cells, keep the linear weights
-        fc = np.where(np.isnan(fc), (np.asarray(col) - self.cols[0]) / max(self.cols[1] - self.cols[0], 1e-9)
-                      if len(self.cols) > 1 else 0.0, fc)  # fmt: skip
-        fr = np.where(np.isnan(fr), (np.asarray(row) - self.rows[0]) / max(self.rows[1] - self.rows[0], 1e-9)
-                      if len(self.rows) > 1 else 0.0, fr)  # fmt: skip
-        ic = np.clip(np.floor(fc).astype(np.int64), 0, max(len(self.cols) - 2, 0))
-        ir = np.clip(np.floor(fr).astype(np.int64), 0, max(len(self.rows) - 2, 0))
-        wc = (fc - ic)[:, None]
-        wr = (fr - ir)[:, None]
-        ic1 = np.minimum(ic + 1, len(self.cols) - 1)
-        ir1 = np.minimum(ir + 1, len(self.rows) - 1)
+        """``(p0, p1)`` ``(n, 3)`` points (local frame) of the rays through ``(col, row)``, bilinear.
+
+        Points slightly outside the grid are extrapolated linearly from its border cells (the grid
+        is built over the points' bounding box, so this only concerns rounding).
+        """
+        fc = (np.asarray(col, np.float64) - self.cols[0]) / (self.cols[1] - self.cols[0]) if len(self.cols) > 1 \
+            else np.zeros(np.shape(col))
+        fr = (np.asarray(row, np.float64) - self.rows[0]) / (self.rows[1] - self.rows[0]) if len(self.rows) > 1 \
+            else np.zeros(np.shape(row))
+        nr, nc = len(self.rows), len(self.cols)
+        ic = np.clip(np.floor(fc).astype(np.int64), 0, max(nc - 2, 0))
+        ir = np.clip(np.floor(fr).astype(np.int64), 0, max(nr - 2, 0))
+        wc = fc - ic
+        wr = fr - ir
+        dc, dr = (1 if nc > 1 else 0), (nc if nr > 1 else 0)
+        k = ir * nc + ic
         out = []
         for p in (self.p0, self.p1):
-            top = p[ir, ic] * (1 - wc) + p[ir, ic1] * wc
-            bot = p[ir1, ic] * (1 - wc) + p[ir1, ic1] * wc
-            out.append(top * (1 - wr) + bot * wr)
+            xyz = np.empty((len(k), 3))
+            for j in range(3):  # explicit gathers: much faster than (n, 3) fancy indexing
+                f = np.ascontiguousarray(p[..., j]).ravel()
+                f00, f01, f10, f11 = f[k], f[k + dc], f[k + dr], f[k + dr + dc]
+                top = f00 + wc * (f01 - f00)
+                bot = f10 + wc * (f11 - f10)
+                xyz[:, j] = top + wr * (bot - top)
+            out.append(xyz)
         return out[0], out[1]
 
 
@@ -470,18 +481,19 @@ def intersect_two_rays(p_a: NDArrayf, d_a: NDArrayf, p_b: NDArrayf, d_b: NDArray
         rays (half the rays' closest distance), metres.
     """
     w = p_a - p_b
-    a = np.einsum("ij,ij->i", d_a, d_a)
-    b = np.einsum("ij,ij->i", d_a, d_b)
-    c = np.einsum("ij,ij->i", d_b, d_b)
-    d = np.einsum("ij,ij->i", d_a, w)
-    e = np.einsum("ij,ij->i", d_b, w)
+
+    def dot(u: NDArrayf, v: NDArrayf) -> NDArrayf:
+        return u[:, 0] * v[:, 0] + u[:, 1] * v[:, 1] + u[:, 2] * v[:, 2]
+
+    a, b, c, d, e = dot(d_a, d_a), dot(d_a, d_b), dot(d_b, d_b), dot(d_a, w), dot(d_b, w)
     den = a * c - b * b
     with np.errstate(divide="ignore", invalid="ignore"):
         s = (b * e - c * d) / den
         t = (a * e - b * d) / den
     qa = p_a + s[:, None] * d_a
     qb = p_b + t[:, None] * d_b
-    return 0.5 * (qa + qb), 0.5 * np.linalg.norm(qa - qb, axis=1)
+    diff = qa - qb
+    return 0.5 * (qa + qb), 0.5 * np.sqrt(dot(diff, diff))
 
 
 def triangulate_pixels(
@@ -505,6 +517,30 @@ def triangulate_pixels(
         x, d = intersect_two_rays(a0, a1 - a0, b0, b1 - b0)
         xyz[s:e], dist[s:e] = x + rays_a.origin_ecef, d
     return xyz, dist
+
+
+@functools.lru_cache(maxsize=8)
+def _ecef_to_utm_transformer(epsg: int) -> pyproj.Transformer | None:
+    """One pipeline ECEF -> (UTM easting, northing, ellipsoidal height) for WGS84 UTM codes."""
+    if not (32601 <= epsg <= 32660 or 32701 <= epsg <= 32760):
+        return None
+    zone, south = epsg % 100, " +south" if epsg >= 32701 else ""
+    return pyproj.Transformer.from_pipeline(
+        f"+proj=pipeline +step +inv +proj=cart +ellps=WGS84 +step +proj=utm +zone={zone}{south} +ellps=WGS84"
+    )
+
+
+def ecef_to_utm(xyz_ecef: NDArrayf, epsg: int) -> tuple[NDArrayf, NDArrayf, NDArrayf]:
+    """ECEF metres ``(n, 3)`` to UTM ``(easting, northing)`` in ``EPSG:epsg`` and height above the
+    ellipsoid, metres (one pyproj pipeline for WGS84 UTM zones, else via lon/lat)."""
+    tr = _ecef_to_utm_transformer(int(epsg))
+    x, y, z = (np.ascontiguousarray(xyz_ecef[:, k], dtype=np.float64) for k in range(3))
+    if tr is None:
+        lon, lat, alt = geo.ecef_to_lonlatalt(x, y, z)
+        e, n = geo.lonlat_to_utm(lon, lat, epsg)
+        return np.asarray(e), np.asarray(n), np.asarray(alt)
+    e, n, alt = tr.transform(x, y, z)
+    return np.asarray(e), np.asarray(n), np.asarray(alt)
 
 
 # --------------------------------------------------------------------------- rasterisation
@@ -630,6 +666,15 @@ def search_range(
     return min(p_lo, p_hi - width), max(p_hi, p_lo + width)
 
 
+def _approx_height(xyz_ecef: NDArrayf, origin_ecef: NDArrayf) -> NDArrayf:
+    """Ellipsoidal heights of ECEF points near ``origin_ecef`` from the local vertical and the
+    sphere curvature correction (error ~1 cm over 2 km), metres."""
+    lon, lat, alt0 = (float(v) for v in geo.ecef_to_lonlatalt(*np.asarray(origin_ecef, float)))
+    d = [xyz_ecef[:, k] - origin_ecef[k] for k in range(3)]
+    east, north, up = (b[0] * d[0] + b[1] * d[1] + b[2] * d[2] for b in geo.enu_basis(lon, lat))
+    return alt0 + up + (east**2 + north**2) / (2.0 * 6371000.0)
+
+
 def _tile_points(
     img_a: NDArrayf, img_b: NDArrayf, rpc_a: RPCModel, rpc_b: RPCModel, roi: tuple[int, int, int, int],
     alt_range_m: tuple[float, float], params: SGBMParams, margin_px: int, disp_margin_px: float,
@@ -704,7 +749,7 @@ def _tile_points(
     xyz, miss = triangulate_pixels(ga, gb, pa, pb)
     # the miss distance is systematic (the row offset applied to B when the RPCs are biased)
     keep = np.abs(miss - float(np.median(miss))) <= max_ray_miss_m
-    alt = geo.ecef_to_lonlatalt(xyz[:, 0], xyz[:, 1], xyz[:, 2])[2]
+    alt = _approx_height(xyz, origin_ecef)  # a filter with metres of margin: cm accuracy is plenty
     keep &= (alt >= alt_ok[0]) & (alt <= alt_ok[1])
     return xyz[keep], miss[keep], info(int(keep.sum()))
 
@@ -776,10 +821,9 @@ def pair_dsm(
         log.debug("tile %s: %d matched, %d points", tile, info.n_matched, info.n_points)
     xyz = np.concatenate(xyz_all)
     miss = np.concatenate(miss_all)
-    lon, lat, alt = geo.ecef_to_lonlatalt(xyz[:, 0], xyz[:, 1], xyz[:, 2])
+    x_m, y_m, alt = ecef_to_utm(xyz, grid.epsg)
     inside = np.isfinite(alt)  # the tiles filtered the heights by their searched range
-    x_m, y_m = geo.lonlat_to_utm(lon[inside], lat[inside], grid.epsg)
-    dsm, _ = rasterize_points(x_m, y_m, alt[inside], grid)
+    dsm, _ = rasterize_points(x_m[inside], y_m[inside], alt[inside], grid)
     n_valid = int(np.isfinite(dsm).sum())
     # footprint of the ROI on the grid (at the mean height) to normalise the valid count
     area_cells = _roi_area_cells(rpc_a, (c0, r0, w, h), float(np.mean(alts)), grid)

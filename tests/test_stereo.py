@@ -231,3 +231,14 @@ def test_sim_pair_with_ideal_rpcs_is_accurate(tiny_date):
     dh = dsm - t
     assert abs(float(np.nanmedian(dh))) < 0.2  # no vertical bias (pixel locking removed)
     assert float(np.nanmedian(np.abs(dh[piles]))) < 0.5
+
+
+def test_ecef_to_utm_pipeline_matches_geo():
+    rng = np.random.default_rng(2)
+    lon, lat, alt = 32.0 + rng.uniform(0, 0.02, 100), -28.8 + rng.uniform(0, 0.02, 100), rng.uniform(0, 100, 100)
+    xyz = np.stack(geo.lonlatalt_to_ecef(lon, lat, alt), -1)
+    e, n, h = stereo.ecef_to_utm(xyz, 32736)
+    e2, n2 = geo.lonlat_to_utm(lon, lat, 32736)
+    assert np.abs(e - e2).max() < 1e-4 and np.abs(n - n2).max() < 1e-4 and np.abs(h - alt).max() < 1e-4
+    h_approx = stereo._approx_height(xyz, xyz[0])
+    assert np.abs(h_approx - alt).max() < 0.05
