@@ -374,7 +374,8 @@ def solve_schur(
         params, res, cost = new_params, new_res, new_cost
         lam = max(lam / 3.0, 1e-9)
         log.debug("solve_schur: iteration %d cost %.6g (rel. decrease %.2e, damping %.1e)", it, cost, rel, lam)
-        if rel < rtol:
+        tiny_step = (da.size == 0 or np.max(np.abs(da)) < 1e-11) and np.max(np.abs(dp)) < 1e-5
+        if rel < rtol or tiny_step:  # relative cost decrease, or steps below 1e-11 rad and 10 um
             converged = True
             break
     return params, converged

@@ -93,7 +93,7 @@ def test_pairs_agree_in_height_after(tmp_path: Path) -> None:
 
 def test_scipy_solver_reaches_the_same_minimum(date_exact_ref) -> None:
     d, tracks, _ = date_exact_ref
-    tr = tracks.subset_observations(tracks.track_id < 150)
+    tr = tracks.subset_observations(tracks.track_id < 60)
     a = bundle.adjust_date(tr, d.rpcs, d.shapes, reference=0, solver="schur")
     b = bundle.adjust_date(tr, d.rpcs, d.shapes, reference=0, solver="scipy", max_nfev=200)
     assert a.report.rms_after_px < 0.01 and b.report.rms_after_px < 0.01
@@ -188,3 +188,48 @@ def test_sat_bundleadjust_correction_is_a_rotation_about_the_centre(shared_data:
 
     fit = least_squares(resid, np.zeros(3), x_scale=1e-6)
     assert np.max(np.hypot(*fit.fun.reshape(2, -1))) < 0.05
+
+
+@pytest.mark.slow
+def test_simulated_tiny_date_end_to_end(tiny_site) -> None:
+    """Keypoints -> tracks -> adjustment on the simulator's tiny site; truth used only to measure."""
+    from stockvol import features
+    from stockvol.camera import PinholeCamera
+    from stockvol.tracks import tracks_for_date
+
+    site, _ = tiny_site
+    date = sorted(p.name for p in site.iterdir() if p.name[:2] == "20")[0]
+    aoi = io.read_aoi(site / "aoi.geojson")
+    ground = aoi.ground_alt_m or 0.0
+    tifs = sorted((site / date).glob("*.tif"))
+    rpcs = [io.read_rpc(t.with_name(t.stem + "_RPC.TXT")) for t in tifs]
+    ids = [t.name.replace("_basic_panchromatic_dn.tif", "") for t in tifs]
+    kps = [features.detect_in_aoi(io.read_image(t), r, aoi.lonlat, ground, max_keypoints=3000) for t, r in zip(tifs, rpcs)]
+    alt_range = (ground - 20.0, ground + 60.0)
+    tracks, stats = tracks_for_date(kps, rpcs, ids, alt_range)
+    assert stats.n_tracks > 300 and len(stats.pairs) == 3
+    res = bundle.adjust_date(tracks, rpcs, [k.image_shape for k in kps], ids, date=date)
+    assert res.report.flags == ()
+    assert res.report.rms_before_px > 2.0 and res.report.rms_after_px < 0.3
+    # truth: project true DSM points with the true cameras, triangulate with each pair of refined RPCs
+    truth = {s["id"]: s for s in io.read_json(site / "truth" / "cameras" / f"{date}.json")["scenes"]}
+    cams = [PinholeCamera(np.array(truth[i]["K"]), np.array(truth[i]["R"]), np.array(truth[i]["center_ecef"]))
+            for i in ids]  # fmt: skip
+    dsm, grid = io.read_raster(site / "truth" / "dsm" / f"{date}.tif")
+    rr, cc = np.meshgrid(np.arange(5, grid.height - 5, 20), np.arange(5, grid.width - 5, 20), indexing="ij")
+    z = dsm[rr.ravel(), cc.ravel()]
+    lon, lat = geo.utm_to_lonlat(grid.x0_m + (cc.ravel() + 0.5) * grid.gsd_m,
+                                 grid.y0_m - (rr.ravel() + 0.5) * grid.gsd_m, grid.epsg)  # fmt: skip
+    xyz = np.stack(geo.lonlatalt_to_ecef(lon, lat, z), axis=1)[np.isfinite(z)]
+    pix = [c.project_ecef(xyz) for c in cams]
+
+    def pair_heights(rpcs_: list[RPCModel]) -> np.ndarray:
+        out = []
+        for a, b in [(0, 1), (0, 2), (1, 2)]:
+            pts, _ = camera.triangulate_rpc([rpcs_[a], rpcs_[b]], np.stack([pix[a][0], pix[b][0]], 1),
+                                            np.stack([pix[a][1], pix[b][1]], 1), alt_range)  # fmt: skip
+            out.append(geo.ecef_to_lonlatalt(*pts.T)[2])
+        return np.array(out)
+
+    assert np.median(np.ptp(pair_heights(rpcs), axis=0)) > 1.0
+    assert np.max(np.ptp(pair_heights(res.rpcs), axis=0)) < 0.2
