@@ -11,7 +11,11 @@ convention), ``C_m`` the perspective centre of its projective approximation
 reference camera is held fixed.  Tie points are parametrised as offsets (metres, ECEF axes) from
 their initial triangulation, which keeps the problem well conditioned.  The Jacobian is sparse
 (each residual depends on the 3 angles of its camera and the 3 coordinates of its point) and is
-computed analytically from the RPC's local derivative.
+computed analytically from the RPC's local derivative.  The default solver
+(:func:`solve_schur`) is Levenberg-Marquardt on the reduced camera system (points eliminated by
+the Schur complement), with the robust loss by re-weighting; :func:`solve` is the same problem
+through ``scipy.optimize.least_squares`` (TRF, LSMR, sparse Jacobian), kept as an option: on a
+SkySat date (57 k observations) it needs hundreds of evaluations where the Schur solver needs ~15.
 
 Each refined RPC is a new RPC00B fitted to the corrected projection ``X -> P_m(R_m (X - C_m) + C_m)``
 over the scene's lon/lat/height volume, so any RPC tool can use it.
@@ -558,6 +562,8 @@ def adjust_date(
     if reference is None:
         ref = int(np.argmax(per_track))
     else:
+        if isinstance(reference, str) and reference not in scene_ids:
+            raise ValueError(f"date {date}: reference scene {reference!r} is not one of the date's scenes")
         ref = scene_ids.index(reference) if isinstance(reference, str) else int(reference)
     comp = _scene_components(tracks)
     linked = (comp == comp[ref]) & (per_track > 0)
