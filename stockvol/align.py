@@ -200,7 +200,7 @@ def _bilinear(img: NDArrayf, rows: NDArrayf, cols: NDArrayf) -> NDArrayf:
 
 def _lucas_kanade(ref: NDArrayf, ref_ok: NDArrayb, tba: NDArrayf, tba_ok: NDArrayf, dr: float, dc: float,
                   grads: tuple[NDArrayf, NDArrayf, NDArrayf, NDArrayf], n_iter: int = 8, tol_px: float = 5e-3,
-                  max_samples: int = 20_000) -> tuple[float, float]:  # fmt: skip
+                  max_samples: int = 40_000) -> tuple[float, float]:  # fmt: skip
     """Sub-pixel refinement of the shift ``(dr, dc)`` of ``tba`` onto ``ref`` by Gauss-Newton.
 
     Minimises ``sum (ref(p) - tba(p - d))**2`` over the ``ref_ok`` cells (a local NCC maximum for images

@@ -215,18 +215,6 @@ def dynamic_mask(
 # --- DTM --------------------------------------------------------------------------------------------
 
 
-def _plane_fit(dsm: NDArrayf, sel: NDArrayb, max_samples: int = 200_000) -> NDArrayf:
-    """Least-squares plane ``a + b col + c row`` through ``dsm[sel]``; returns its ``(H, W)`` heights."""
-    rows, cols = np.nonzero(sel)
-    step = max(1, rows.size // max_samples)
-    rows, cols = rows[::step], cols[::step]
-    design = np.c_[np.ones(rows.size), cols, rows].astype(np.float64)
-    k = np.linalg.lstsq(design, dsm[rows, cols].astype(np.float64), rcond=None)[0]
-    cc = np.arange(dsm.shape[1], dtype=np.float32)[None, :]
-    rr = np.arange(dsm.shape[0], dtype=np.float32)[:, None]
-    return (np.float32(k[0]) + np.float32(k[1]) * cc + np.float32(k[2]) * rr).astype(np.float32)
-
-
 def dtm_percentile(dsm: NDArrayf, percentile: float = 25.0) -> NDArrayf:
     """The paper's flat-site DTM: a horizontal plane at the ``percentile`` of the valid heights.
 
@@ -236,33 +224,44 @@ def dtm_percentile(dsm: NDArrayf, percentile: float = 25.0) -> NDArrayf:
     return np.full(dsm.shape, np.nanpercentile(dsm, percentile), np.float32)
 
 
-def dtm_plane(dsm: NDArrayf, percentile: float = 25.0, n_iter: int = 6, tol_min_m: float = 0.3,
-              tol_k: float = 3.0) -> NDArrayf:  # fmt: skip
+def dtm_plane(dsm: NDArrayf, percentile: float = 25.0, n_iter: int = 8, tol_min_m: float = 0.3,
+              tol_k: float = 3.0, max_samples: int = 100_000) -> NDArrayf:  # fmt: skip
     """Robust plane through the ground cells, iterated from the percentile plane.
 
     Each round keeps the cells within ``max(tol_k * robust std, tol_min_m)`` of the current plane
     (the first round: within 1 m) and refits the plane to them.  With noise the ground cells are
-    symmetric about the true plane, so unlike the percentile plane this is unbiased.
+    symmetric about the true plane, so unlike the percentile plane this is unbiased.  The rounds run
+    on a regular subsample of at most ``max_samples`` cells.
 
     :param dsm: ``(H, W)`` heights, metres. :returns: ``(H, W)`` float32 plane heights.
     """
-    valid = np.isfinite(dsm)
-    plane = dtm_percentile(dsm, percentile)
+    h, w = dsm.shape
+    step = max(1, int(math.sqrt(h * w / max_samples)))
+    rr, cc = np.mgrid[0:h:step, 0:w:step]
+    z = dsm[::step, ::step].astype(np.float64).ravel()
+    rr, cc = rr.ravel().astype(np.float64), cc.ravel().astype(np.float64)
+    ok = np.isfinite(z)
+    z, rr, cc = z[ok], rr[ok], cc[ok]
+    if z.size < 3:
+        return dtm_percentile(dsm, percentile)
+    k = np.array([np.percentile(z, percentile), 0.0, 0.0])
     tol = 1.0
     for _ in range(n_iter):
-        r = np.where(valid, dsm - plane, np.inf)
-        sel = np.abs(r) <= tol
+        res = z - (k[0] + k[1] * cc + k[2] * rr)
+        sel = np.abs(res) <= tol
         if sel.sum() < 3:
             break
-        new = _plane_fit(dsm, sel)
-        change = float(np.abs(new - plane).max())
-        plane = new
-        res = (dsm - plane)[sel][:: max(1, int(sel.sum()) // 200_000)]
+        design = np.c_[np.ones(int(sel.sum())), cc[sel], rr[sel]]
+        new = np.linalg.lstsq(design, z[sel], rcond=None)[0]
+        res = z[sel] - design @ new
         new_tol = max(tol_k * 1.4826 * float(np.median(np.abs(res - np.median(res)))), tol_min_m)
-        if change < 1e-3 and abs(new_tol - tol) < 1e-3:
+        converged = np.allclose(new, k, atol=1e-4) and abs(new_tol - tol) < 1e-3
+        k, tol = new, new_tol
+        if converged:
             break
-        tol = new_tol
-    return plane
+    cols = np.arange(w, dtype=np.float32)[None, :]
+    rows = np.arange(h, dtype=np.float32)[:, None]
+    return (np.float32(k[0]) + np.float32(k[1]) * cols + np.float32(k[2]) * rows).astype(np.float32)
 
 
 def harmonic_fill(coarse: NDArrayf) -> NDArrayf:
@@ -600,16 +599,18 @@ def measure_volume(
     piles: list[Pile] = []
     if n:
         idx = np.arange(1, n + 1)
-        vol = ndi.sum_labels(heights, labels, idx) * cell
-        area = ndi.sum_labels(np.ones_like(heights), labels, idx) * cell
-        hmax = np.zeros(n + 1, np.float32)
-        np.maximum.at(hmax, labels[region], heights[region])
+        r_idx, c_idx = np.nonzero(region)
+        lab_r = labels[r_idx, c_idx]
+        h_r = heights[r_idx, c_idx].astype(np.float64)
+        w_sum = np.bincount(lab_r, h_r, n + 1)[1:]
+        vol = w_sum * cell
+        area = np.bincount(lab_r, minlength=n + 1)[1:] * cell
+        hmax = np.zeros(n + 1, np.float64)
+        np.maximum.at(hmax, lab_r, h_r)
         hmax = hmax[1:]
-        cols = np.arange(dsm.shape[1], dtype=np.float32)[None, :] + 0.5
-        rows = np.arange(dsm.shape[0], dtype=np.float32)[:, None] + 0.5
-        w_sum = np.maximum(ndi.sum_labels(heights, labels, idx), 1e-9)
-        cx = origin_xy_m[0] + (ndi.sum_labels(heights * cols, labels, idx) / w_sum) * gsd_m
-        cy = origin_xy_m[1] - (ndi.sum_labels(heights * rows, labels, idx) / w_sum) * gsd_m
+        w_sum = np.maximum(w_sum, 1e-9)
+        cx = origin_xy_m[0] + (np.bincount(lab_r, h_r * (c_idx + 0.5), n + 1)[1:] / w_sum) * gsd_m
+        cy = origin_xy_m[1] - (np.bincount(lab_r, h_r * (r_idx + 0.5), n + 1)[1:] / w_sum) * gsd_m
         # ground ring of each pile: the ground cells within ring_m of it (label spread by a dilation)
         near = cv2.dilate(labels.astype(np.float32), _disk(max(1, round(ring_m / gsd_m)))).astype(np.int64)
         ring = ground & (near > 0)
