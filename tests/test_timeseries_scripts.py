@@ -44,8 +44,10 @@ def test_scripts_end_to_end(tmp_path: Path) -> None:
     for date in dates:
         _run("align", tmp_path, input={"dsm": str(tmp_path / "merged" / f"{date}.tif"),
                                        "reference": str(tmp_path / "merged" / f"{dates[0]}.tif")},
-             output={"dsm": str(tmp_path / "aligned" / f"{date}.tif"), "shift": str(tmp_path / "aligned" / f"{date}.json")},
-             params={"align": {"reference_date": "", "max_shift_m": 10.0}}, wildcards=SimpleNamespace(date=date))  # fmt: skip
+             output={"dsm": str(tmp_path / "aligned" / f"{date}.tif"),
+                     "shift": str(tmp_path / "aligned" / f"{date}.json")},
+             params={"align": {"reference_date": "", "max_shift_m": 10.0}},
+             wildcards=SimpleNamespace(date=date))  # fmt: skip
     sh = io.read_json(tmp_path / "aligned" / f"{dates[2]}.json")
     assert sh["dx_m"] == pytest.approx(-1.4, abs=0.1) and sh["dz_m"] == pytest.approx(-0.6, abs=0.05)
     res = tmp_path / "results"
@@ -53,10 +55,12 @@ def test_scripts_end_to_end(tmp_path: Path) -> None:
          input={"aligned": [str(tmp_path / "aligned" / f"{d}.tif") for d in dates],
                 "shifts": [str(tmp_path / "aligned" / f"{d}.json") for d in dates],
                 "qa": [str(tmp_path / "qa" / f"{d}.json") for d in dates], "grid": str(tmp_path / "grid.json")},
-         output={"table": str(res / "volumes.csv"), "per_date": str(res / "volume"), "mask": str(res / "mask.tif"),
-                 "mask_png": str(res / "mask.png"), "piles": str(res / "piles.geojson"), "series": str(res / "series.nc")},
+         output={"table": str(res / "volumes.csv"), "per_date": str(res / "volume"),
+                 "mask": str(res / "mask.tif"), "mask_png": str(res / "mask.png"),
+                 "piles": str(res / "piles.geojson"), "series": str(res / "series.nc")},
          params={"volume": {"dtm": "plane", "dtm_percentile": 25.0, "min_height_m": 3.0, "max_height_m": 30.0,
-                            "toe_tolerance_m": 0.3, "std_threshold_m": 0.0, "max_void_share": 0.5}, "strict": False})  # fmt: skip
+                            "toe_tolerance_m": 0.3, "std_threshold_m": 0.0, "max_void_share": 0.5},
+                 "strict": False})  # fmt: skip
     d, v, flags = io.read_volumes_csv(res / "volumes.csv")
     assert d == dates and flags == ["", "", ""]
     assert np.allclose(v, truths, rtol=0.02)

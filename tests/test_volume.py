@@ -18,6 +18,7 @@ from stockvol.volume import (
     harmonic_fill,
     measure_volume,
     piles_geojson,
+    series_from_config,
     series_dataset,
     track_piles,
     volume_series,
@@ -222,3 +223,24 @@ def test_qa_from_dict_tolerates_missing_and_null() -> None:
     assert q.n_pairs == 3 and math.isnan(q.inter_pair_std_m) and q.flags == ("no stereo pair",)
     with pytest.raises(ValueError, match="unknown DTM"):
         estimate_dtm(np.zeros((4, 4)), method="spline")
+
+
+@pytest.mark.parametrize("dtm", ["csf", "morph"])
+def test_tilted_series_with_a_ground_filter(dtm: str) -> None:
+    """A tilted site (3 % / 2 %): the per-date ground filter DTM keeps every date within 2 %."""
+    g = grid()
+    rng = np.random.default_rng(10)
+    dsms, truths = [], []
+    for t in range(3):
+        piles = [shapes.Windrow(X0 + 150, Y0 - 110, 160 - 25 * t, 30, 10.0 - t),
+                 shapes.Cone(X0 + 320, Y0 - 170, 14.0 + 2 * t)]  # fmt: skip
+        dsm, _ = render(g, piles, gx=0.03, gy=-0.02)
+        dsms.append(noisy(dsm, 0.25, rng))
+        truths.append(_truth(piles))
+    cfg = {"dtm": dtm, "std_threshold_m": 0.0, "max_void_share": 0.5}
+    res = series_from_config(np.stack(dsms), ["2021-05-01", "2021-05-09", "2021-05-17"], g, [DateQA()] * 3,
+                             [AlignResult.identity()] * 3, cfg)  # fmt: skip
+    for row, truth in zip(res.rows, truths):
+        assert abs(row.volume_m3 / truth - 1) < 0.02, (row.date, row.volume_m3, truth)
+    with pytest.raises(ValueError, match="unknown volume config key"):
+        series_from_config(np.stack(dsms), ["a", "b", "c"], g, [DateQA()] * 3, [None] * 3, {"dtm_method": "plane"})
