@@ -10,14 +10,19 @@ Paper section 3.2.  The pair ``(A, B)`` is processed on the region of interest o
    rotated so its epipolar lines are horizontal (unit scale); B gets the affine map that puts
    every correspondence on the same row and makes the two images coincide at the reference
    height.  The disparity ``u_b - u_a`` is then a function of the height, and its range over
-   the given height range bounds the search (never unbounded).  An optional SIFT estimate of
-   the residual row offset (the relative pointing error, which refined RPCs remove) shifts B.
+   the given height range bounds the search (never unbounded).  Per tile, SIFT matches between
+   the rectified A tile and a B window widened by ``max_offset_px`` measure the residual row
+   offset (the relative pointing error, which refined RPCs remove: tens of pixels with the
+   delivered ones), which shifts B, and check the disparity range: when the matches fall
+   outside the RPC-derived range it is moved to hold them (:func:`search_range`, at most twice
+   as wide).
 2. **Matching** (:func:`match_rectified`): OpenCV semi-global matching on the rectified pair,
    in both directions (the right-to-left map by flipping both images), left-right
-   consistency check, speckle filtering; sub-pixel disparities (SGBM's 1/16 px).
-3. **Triangulation** (:func:`triangulate_disparity`): both pixels of every match are mapped
+   consistency check, speckle filtering; sub-pixel disparities refined by a gradient-based
+   1-D Lucas-Kanade step (:func:`refine_disparity`) that removes SGBM's pixel-locking bias.
+3. **Triangulation** (:func:`triangulate_pixels`): both pixels of every match are mapped
    back to the original images and the two RPC rays are intersected
-   (:func:`stockvol.camera.intersect_rays`).  The rays are evaluated exactly on a coarse grid
+   (:func:`intersect_two_rays`, closed form).  The rays are evaluated exactly on a coarse grid
    of each image and interpolated bilinearly (:class:`RayGrid`; error measured at the
    millimetre level in the tests), because RPC localization is the bottleneck.
 4. **Rasterisation** (:func:`rasterize_points`) on the site-wide :class:`~stockvol.grid.Grid`:
@@ -643,7 +648,8 @@ def _frame(rect: Rectification, roi: tuple[int, int, int, int], margin_px: int) 
 
 
 def search_range(
-    rpc_range_px: tuple[float, float], sift_disp_px: NDArrayf, tol_px: float = 1.0, percentiles: tuple[float, float] = (1.0, 99.0)
+    rpc_range_px: tuple[float, float], sift_disp_px: NDArrayf, tol_px: float = 1.0,
+    percentiles: tuple[float, float] = (1.0, 99.0),
 ) -> tuple[float, float]:  # fmt: skip
     """Disparity search range (``u_b - u_a``, no margin) from the RPC range and SIFT disparities.
 

@@ -14,7 +14,9 @@ from stockvol.scenes import build_inventory, list_candidates
 from stockvol.simulate.world import build_world
 
 
-def ideal_rpc(scene_truth: dict, delivered: RPCModel, width: int, height: int, alt_range_m: tuple[float, float]) -> RPCModel:
+def ideal_rpc(
+    scene_truth: dict, delivered: RPCModel, width: int, height: int, alt_range_m: tuple[float, float]
+) -> RPCModel:
     """An RPC fitted to the TRUE pinhole camera over the scene's footprint (the ideal refined RPC)."""
     cam = PinholeCamera(np.array(scene_truth["K"]), np.array(scene_truth["R"]), np.array(scene_truth["center_ecef"]))
     cc, rr = np.meshgrid([0.0, width], [0.0, height])
