@@ -18,9 +18,13 @@ Heights are metres on the site grid (NaN = void); volumes are m^3, areas m^2.
 * **Piles and volume** (:func:`measure_volume`): the paper's 3-30 m band *finds* the piles: its
   connected components (opened to drop thin objects such as crane booms; small ones removed) with at
   least ``min_mask_share`` of their cells in the dynamic mask are piles, whole -- a pile whose middle
-  did not change over the series is not cut to its changing ends; each
+  did not change over the series is not cut to its changing ends; so are (``static_piles``) the
+  components outside the mask, since a pile left untouched all series long is still stock; every pile
+  must be pile-shaped -- a toe band around it at least ``min_toe_width_m`` wide on average, as on
+  flanks at the angle of repose, where buildings, bunkers and machine parts have vertical walls; each
   is grown to its toe through the cells whose height above the DTM exceeds ``toe_tol_m`` (at most
-  ``toe_max_m`` away), never into cells above 30 m (machinery) or next to them; holes enclosed by a
+  ``toe_max_m`` away), never into machinery (cells above 30 m, or thin objects standing out of
+  an opening of ``thin_width_m``: booms, jibs) or next to it; holes enclosed by a
   pile (voids, machinery) and machinery crossing a pile (a crane boom, closed over) are filled by
   interpolating the pile's heights.  ``volume_m3`` integrates the
   full height above the DTM over the grown piles; ``volume_strict_m3`` is the paper's strict clipping
@@ -434,6 +438,7 @@ class Pile:
     :ivar max_height_m: highest cell above the DTM. :ivar centroid_x_m, centroid_y_m: volume-weighted
         centroid, UTM metres (cell centres). :ivar dtm_bias_m: median height above the DTM of the ground
         ring around the pile (its local DTM error). :ivar track_id: id stable across dates (0 = untracked).
+    :ivar dynamic: found through the dynamic mask (``False``: a static, pile-shaped component).
     """
 
     label: int
@@ -446,6 +451,7 @@ class Pile:
     ring_std_m: float
     ring_n: int
     track_id: int = 0
+    dynamic: bool = True
 
 
 @dataclass(frozen=True)
@@ -528,7 +534,11 @@ def measure_volume(
     seed_open_m: float = 1.0,
     min_pile_area_m2: float = 50.0,
     min_mask_share: float = 0.2,
+    static_piles: bool = True,
+    min_toe_width_m: float = 2.0,
     machinery_buffer_m: float = 1.0,
+    thin_width_m: float = 4.0,
+    thin_excess_m: float = 3.0,
     bridge_m: float = 4.0,
     ring_m: float = 5.0,
     noise_m: float | None = None,
@@ -547,7 +557,14 @@ def measure_volume(
     :param toe_max_m: maximum growth distance from the band, metres.
     :param seed_open_m: opening radius applied to the band (drops booms and thin structures), metres.
     :param min_pile_area_m2: smaller seed components are dropped.
-    :param min_mask_share: a band component is a pile when at least this share of it is in the mask.
+    :param min_mask_share: a band component is a (dynamic) pile when at least this share of it is in the mask.
+    :param static_piles: also keep the components outside the mask (untouched piles); ``False`` = the
+        paper's mask-only selection.
+    :param min_toe_width_m: every pile must be pile-shaped: mean width of its toe band (area of the
+        cells grown around the band over the band's perimeter) at least this, metres (0: no test).
+    :param thin_width_m: objects narrower than this standing ``thin_excess_m`` above their
+        surroundings (opening residual: booms, jibs, conveyor galleries) count as machinery, metres.
+    :param thin_excess_m: see ``thin_width_m``, metres.
     :param machinery_buffer_m: cells this close to a > ``max_height_m`` cell count as machinery.
     :param bridge_m: machinery up to this wide crossing a pile is bridged (its cells interpolated), metres.
     :param ring_m: width of the ground ring around each pile that measures its DTM error, metres.
@@ -564,19 +581,39 @@ def measure_volume(
     volume_strict = float(np.sum(hgt[band], dtype=np.float64) * cell)
 
     high = valid & (hgt > max_height_m)
+    if thin_width_m > 0:  # thin objects standing above their surroundings (booms, jibs, galleries)
+        h0 = np.nan_to_num(hgt, nan=0.0).astype(np.float32)
+        opened = cv2.morphologyEx(h0, cv2.MORPH_OPEN, _disk(max(1, int(math.ceil(thin_width_m / (2 * gsd_m))))))
+        high |= valid & (h0 - opened > thin_excess_m)
     buf = int(round(machinery_buffer_m / gsd_m))
     machinery = cv2.dilate(high.astype(np.uint8), _disk(buf)).astype(bool) if buf > 0 else high
     seeds = cv2.morphologyEx((in_band & ~machinery).astype(np.uint8), cv2.MORPH_OPEN,
                              _disk(round(seed_open_m / gsd_m))).astype(bool)  # fmt: skip
     lab, n = ndi.label(seeds, structure=np.ones((3, 3)))
-    if n:  # a pile = a band component large enough and dynamic enough (its share inside the mask)
+    dynamic = np.zeros(n + 1, bool)
+    if n:  # candidate piles: band components large enough; dynamic = enough of it inside the mask
         size = np.bincount(lab.ravel(), minlength=n + 1)
         inside = np.bincount(lab.ravel(), weights=mask.ravel().astype(np.float64), minlength=n + 1)
-        keep = (size * cell >= min_pile_area_m2) & (inside >= min_mask_share * np.maximum(size, 1))
-        keep[0] = False
-        seeds = keep[lab]
+        big = size * cell >= min_pile_area_m2
+        dynamic = big & (inside >= min_mask_share * np.maximum(size, 1))
+        big[0] = dynamic[0] = False
+        seeds = (big if static_piles else dynamic)[lab]
     allowed = valid & (hgt > toe_tol_m) & ~machinery
     grown = _geodesic_grow(seeds, allowed, int(math.ceil(toe_max_m / gsd_m)))
+    if n and min_toe_width_m > 0:
+        # a pile is pile-shaped: its toe band (the cells grown around the 3-30 m band) is wide, as on
+        # slopes at the angle of repose (3 m / tan 36 deg = 4 m); the vertical walls of buildings,
+        # bunkers and machine parts have none
+        glab, gn = ndi.label(grown, structure=np.ones((3, 3)))
+        perim = seeds & ~cv2.erode(seeds.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        toe_area = np.bincount(glab[grown & ~seeds], minlength=gn + 1) * cell
+        perim_m = np.bincount(glab[perim], minlength=gn + 1) * gsd_m
+        dyn_g = np.bincount(glab[seeds], weights=dynamic[lab[seeds]].astype(np.float64), minlength=gn + 1) > 0
+        toe_width = toe_area / np.maximum(perim_m, 1e-9)
+        keep_g = (dyn_g | static_piles) & (toe_width >= min_toe_width_m)
+        keep_g[0] = False
+        grown &= keep_g[glab]
+        seeds &= grown
     # machinery crossing a pile (a boom) cuts it: bridge the cut where the pile closes over it
     bridge_px = buf + int(math.ceil(bridge_m / (2 * gsd_m)))
     closed = cv2.morphologyEx(grown.astype(np.uint8), cv2.MORPH_CLOSE, _disk(bridge_px)).astype(bool)
@@ -587,8 +624,10 @@ def measure_volume(
         heights = _fill_by_interpolation(heights, region & ~bad, bad)
         heights[~region] = 0.0
     heights = np.clip(heights, 0.0, None)
+    seed_dyn = seeds & dynamic[lab] if lab.size else seeds
     labels, n = ndi.label(region, structure=np.ones((3, 3)))
     labels = labels.astype(np.int32)
+    is_dynamic = np.bincount(labels[seed_dyn], minlength=n + 1) > 0
 
     # ground cells and noise
     ground = valid & ~region & ~machinery & (np.abs(hgt) < 2.0)
@@ -627,7 +666,7 @@ def measure_volume(
             else:
                 med, rstd = float("nan"), float("nan")
             piles.append(Pile(int(lbl), float(vol[k]), float(area[k]), float(hmax[k]), float(cx[k]), float(cy[k]),
-                              med, rstd, int(vals.size)))  # fmt: skip
+                              med, rstd, int(vals.size), dynamic=bool(is_dynamic[lbl])))  # fmt: skip
     volume = float(np.sum(heights, dtype=np.float64) * cell)
     area_total = float(region.sum() * cell)
     unc = volume_uncertainty(piles, area_total, float(noise_m), gsd_m, corr_length_m)
@@ -781,6 +820,8 @@ def volume_series(
     toe_max_m: float = 10.0,
     min_pile_area_m2: float = 50.0,
     mask_dilate_m: float = 5.0,
+    static_piles: bool = True,
+    min_toe_width_m: float = 2.0,
     workers: int = 1,
 ) -> SeriesResult:
     """Dynamic mask, DTMs, piles and volumes of a series of aligned DSMs.
@@ -799,6 +840,8 @@ def volume_series(
     :param min_height_m: band lower bound, metres. :param max_height_m: band upper bound, metres.
     :param toe_tol_m: toe growth tolerance, metres. :param toe_max_m: max toe growth, metres.
     :param min_pile_area_m2: smallest pile. :param mask_dilate_m: dilation of the dynamic mask, metres.
+    :param static_piles: keep the pile-shaped components outside the mask (see :func:`measure_volume`).
+    :param min_toe_width_m: pile-shape test, metres (0 = off: the paper's selection).
     :param workers: dates processed concurrently (threads; the kernels release the GIL).
     :returns: the :class:`SeriesResult`.
     """
@@ -815,7 +858,8 @@ def volume_series(
         else:
             dtm = estimate_dtm(dsms[t], gsd_m, dtm_method, dtm_percentile)
         return measure_volume(dsms[t], dtm, dm.mask, gsd_m, origin_xy_m, min_height_m, max_height_m, toe_tol_m,
-                              toe_max_m, min_pile_area_m2=min_pile_area_m2)  # fmt: skip
+                              toe_max_m, min_pile_area_m2=min_pile_area_m2, static_piles=static_piles,
+                              min_toe_width_m=min_toe_width_m)  # fmt: skip
 
     if workers > 1:
         from concurrent.futures import ThreadPoolExecutor
@@ -912,7 +956,7 @@ def piles_geojson(result: SeriesResult, grid: Grid) -> dict[str, Any]:
             features.append({"type": "Feature", "geometry": geometry, "properties": {
                 "date": date, "pile_id": p.track_id, "volume_m3": round(p.volume_m3, 2), "area_m2": p.area_m2,
                 "max_height_m": round(p.max_height_m, 3), "centroid_lon": float(clon[0]),
-                "centroid_lat": float(clat[0]), "dtm_bias_m": None if not np.isfinite(p.dtm_bias_m)
+                "centroid_lat": float(clat[0]), "dynamic": p.dynamic, "dtm_bias_m": None if not np.isfinite(p.dtm_bias_m)
                 else round(p.dtm_bias_m, 3)}})  # fmt: skip
     return {"type": "FeatureCollection", "features": features}
 
@@ -924,7 +968,7 @@ def date_summary(result: SeriesResult, index: int) -> dict[str, Any]:
     out["flags"] = list(row.flags)
     out["piles"] = [{"pile_id": p.track_id, "volume_m3": p.volume_m3, "area_m2": p.area_m2,
                      "max_height_m": p.max_height_m, "centroid_x_m": p.centroid_x_m, "centroid_y_m": p.centroid_y_m,
-                     "dtm_bias_m": p.dtm_bias_m} for p in result.volumes[index].piles]  # fmt: skip
+                     "dtm_bias_m": p.dtm_bias_m, "dynamic": p.dynamic} for p in result.volumes[index].piles]  # fmt: skip
     out["mask_threshold_m"] = result.mask.threshold_m
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
 
@@ -937,7 +981,8 @@ def series_from_config(dsms: NDArrayf, dates: list[str], grid: Grid, qa: list[Da
     mostly-void limit.  Unknown keys are rejected.
     """
     known = {"dtm", "dtm_percentile", "min_height_m", "max_height_m", "toe_tolerance_m", "std_threshold_m",
-             "max_void_share", "toe_max_m", "min_pile_area_m2", "mask_dilate_m"}  # fmt: skip
+             "max_void_share", "toe_max_m", "min_pile_area_m2", "mask_dilate_m", "static_piles",
+             "min_toe_width_m"}  # fmt: skip
     unknown = set(cfg) - known
     if unknown:
         raise ValueError(f"unknown volume config key(s): {', '.join(sorted(unknown))}")
@@ -950,4 +995,6 @@ def series_from_config(dsms: NDArrayf, dates: list[str], grid: Grid, qa: list[Da
                          max_height_m=float(cfg.get("max_height_m", 30.0)),
                          toe_tol_m=float(cfg.get("toe_tolerance_m", 0.3)), toe_max_m=float(cfg.get("toe_max_m", 10.0)),
                          min_pile_area_m2=float(cfg.get("min_pile_area_m2", 50.0)),
-                         mask_dilate_m=float(cfg.get("mask_dilate_m", 5.0)), workers=workers)  # fmt: skip
+                         mask_dilate_m=float(cfg.get("mask_dilate_m", 5.0)),
+                         static_piles=bool(cfg.get("static_piles", True)),
+                         min_toe_width_m=float(cfg.get("min_toe_width_m", 2.0)), workers=workers)  # fmt: skip

@@ -190,8 +190,10 @@ def test_single_date_falls_back_to_the_whole_aoi(caplog) -> None:
     assert res.mask.mask.all() and "whole_aoi_fallback" in res.mask.flags
     assert "whole_aoi_mask" in res.rows[0].flags
     assert "whole AOI" in caplog.text
-    # the static boxes (6-15 m) then count as piles: the volume is larger than the piles'
-    assert res.rows[0].volume_m3 > truths[0]
+    # the static boxes (6-15 m, vertical walls) are still not piles: they have no toes
+    assert abs(res.rows[0].volume_m3 / truths[0] - 1) < 0.015
+    paper = volume_series(dsms, ["2020-01-01"], g.gsd_m, ORIGIN, min_toe_width_m=0.0)
+    assert paper.rows[0].volume_m3 > truths[0] + 0.5 * sum(b.half_x_m * b.half_y_m * 4 * b.height_m for b in BOXES)
 
 
 def test_dynamic_mask_explicit_threshold_and_no_change() -> None:
