@@ -8,7 +8,11 @@ with ``P_m`` the input RPC projection (lon/lat/alt -> (col, row) pixels, top-lef
 convention), ``C_m`` the perspective centre of its projective approximation
 (:func:`stockvol.camera.approximate_rpc`), ``R_m`` a rotation given by three Euler angles
 (paper eq. 2, :func:`stockvol.camera.euler_to_matrix`) and ``X_k`` the tie points, ECEF.  One
-reference camera is held fixed.  Tie points are parametrised as offsets (metres, ECEF axes) from
+reference camera is held fixed.  That leaves one near-gauge freedom: the tie-point cloud can slide
+along the reference camera's rays while the other cameras rotate to follow (on a small site the
+reprojection errors barely change, and noise drives the cloud hundreds of metres off); a weak prior
+(:func:`gauge_prior`, ``gauge_sigma_m``) keeps the cloud's mean depth along those rays at its
+initial triangulation with the input RPCs, within their geolocation error.  Tie points are parametrised as offsets (metres, ECEF axes) from
 their initial triangulation, which keeps the problem well conditioned.  The Jacobian is sparse
 (each residual depends on the 3 angles of its camera and the 3 coordinates of its point) and is
 computed analytically from the RPC's local derivative.  The default solver
@@ -149,10 +153,32 @@ class _Problem:
     obs: NDArrayf  # (n_obs, 2) col, row
     xyz0: NDArrayf  # (n_tracks, 3) ECEF initial points
     n_free: int
+    # gauge prior (see :func:`gauge_prior`): r = gauge_r0 + sum_k gauge_u_k . dX_k, cost 0.5 r^2
+    gauge_u: NDArrayf | None = None  # (n_tracks, 3) whitened weights, 1/m; None: no prior
+    gauge_r0: float = 0.0  # value of r at params = 0 (xyz0 may differ from the prior's anchor)
 
     @property
     def n_tracks(self) -> int:
         return int(self.xyz0.shape[0])
+
+    def prior_residual(self, params: NDArrayf) -> float:
+        """The whitened gauge-prior residual (0 without a prior)."""
+        if self.gauge_u is None:
+            return 0.0
+        return float(self.gauge_r0 + np.sum(self.gauge_u * params[3 * self.n_free :].reshape(-1, 3)))
+
+    def residuals_with_prior(self, params: NDArrayf) -> NDArrayf:
+        """:meth:`residuals` (pixels) followed by the gauge-prior residual when there is one."""
+        r = self.residuals(params)
+        return r if self.gauge_u is None else np.append(r, self.prior_residual(params))
+
+    def jacobian_with_prior(self, params: NDArrayf) -> scipy.sparse.csr_matrix:
+        """Jacobian of :meth:`residuals_with_prior`: the prior adds one dense row over the points."""
+        j = self.jacobian(params)
+        if self.gauge_u is None:
+            return j
+        row = np.concatenate([np.zeros(3 * self.n_free), self.gauge_u.ravel()])
+        return scipy.sparse.vstack([j, scipy.sparse.csr_matrix(row[None, :])], format="csr")
 
     def unpack(self, params: NDArrayf) -> tuple[NDArrayf, NDArrayf]:
         """``params -> (angles (M, 3) rad, points (n_tracks, 3) ECEF)``."""
@@ -230,6 +256,37 @@ class _Problem:
         return (j != 0).astype(np.int8)
 
 
+def gauge_prior(
+    xyz0_ecef: NDArrayf, anchor_ecef: NDArrayf, reference_center_ecef: NDArrayf, sigma_m: float
+) -> tuple[NDArrayf, float]:
+    """Weak prior pinning the tie points' mean depth along the reference camera's rays.
+
+    With the reference camera fixed and the others free to rotate, the tie-point cloud can
+    slide along the reference camera's rays (every point ``X_k`` by ``s d_k``, ``d_k`` the unit
+    ray from ``C_ref`` to ``X_k``) while the other cameras rotate to follow: for a small site seen
+    from ~500 km the reprojection errors hardly change, so keypoint noise can drive the cloud
+    hundreds of metres off (the paper fixes a reference camera "to avoid large drifts in object
+    space"; this closes the drift it leaves).  The prior is on that one mode only: the mean slide
+    ``s = mean_k d_k . (X_k - A_k)`` away from the tie points' initial triangulation ``A`` with the
+    delivered RPCs, whose geolocation error it is, ``s ~ N(0, sigma_m^2)``.  Its whitened residual
+    ``r = s / sigma_m`` enters the cost as ``r^2 / 2``, beside the reprojection errors in pixels
+    (unit weight: one sigma of slide costs as much as a 1 px residual).  The prior is linear in the
+    points: ``r = r0 + sum_k u_k . (X_k - X0_k)``.
+
+    :param xyz0_ecef: ``(n, 3)`` tie points from which the problem's offsets are counted, ECEF m.
+    :param anchor_ecef: ``(n, 3)`` initial triangulation of the same tracks, ECEF metres.
+    :param reference_center_ecef: ``(3,)`` centre ``C_ref`` of the reference camera, ECEF metres.
+    :param sigma_m: standard deviation of the mean slide, metres (the RPCs' geolocation error).
+    :returns: ``(u, r0)``: ``(n, 3)`` weights, 1/m, and the residual at the offsets' origin.
+    """
+    if not sigma_m > 0 or not np.isfinite(sigma_m):
+        raise ValueError(f"gauge prior sigma must be a positive number of metres, got {sigma_m}")
+    d = anchor_ecef - np.asarray(reference_center_ecef, dtype=np.float64)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    u = d / (len(d) * sigma_m)
+    return u, float(np.sum(u * (xyz0_ecef - anchor_ecef)))
+
+
 def _obs_errors_px(problem: _Problem, params: NDArrayf) -> NDArrayf:
     """``(n_obs,)`` reprojection error norms, pixels."""
     return np.hypot(*problem.residuals(params).reshape(-1, 2).T)
@@ -243,9 +300,13 @@ def solve(
     max_nfev: int = 100,
     xtol: float = 1e-10,
 ) -> tuple[NDArrayf, bool]:
-    """One robust sparse least-squares solve (scipy TRF + LSMR); returns ``(params, converged)``."""
+    """One robust sparse least-squares solve (scipy TRF + LSMR); returns ``(params, converged)``.
+
+    The gauge prior, when the problem has one, is one more residual (its robust loss is the
+    same, but it stays in the quadratic part: its value is a fraction of a sigma).
+    """
     res = least_squares(
-        problem.residuals, params0, jac=problem.jacobian, method="trf", tr_solver="lsmr",
+        problem.residuals_with_prior, params0, jac=problem.jacobian_with_prior, method="trf", tr_solver="lsmr",
         loss=loss, f_scale=f_scale_px, x_scale="jac", max_nfev=max_nfev, xtol=xtol, ftol=1e-12, gtol=1e-12,
         tr_options={"atol": 1e-12, "btol": 1e-12},  # precise steps: the rotation about the boresight is weak
     )  # fmt: skip
@@ -293,7 +354,9 @@ def solve_schur(
     system exactly, so it converges in a few iterations even along the weakly observed
     rotation about each boresight (where an iterative sparse solver crawls).  The robust loss
     (one of scipy's, on each observation's error norm) enters by iteratively re-weighted least
-    squares.  Returns ``(params, converged)``.
+    squares.  The gauge prior (:func:`gauge_prior`), which couples all the points, is a rank-one
+    term of the point block, inverted by the Sherman-Morrison formula (the reduced system gets a
+    rank-one update).  Returns ``(params, converged)``.
     """
     nf, nt = problem.n_free, problem.n_tracks
     cam = problem.free_cam[problem.image_index]  # (n,) camera block or -1
@@ -314,7 +377,8 @@ def solve_schur(
 
     params = params0.copy()
     res = problem.residuals(params).reshape(-1, 2)
-    cost = _robust_cost(np.hypot(res[:, 0], res[:, 1]), loss, f_scale_px)
+    gu = problem.gauge_u  # (nt, 3) or None: rank-one prior term u u^T, handled by Sherman-Morrison
+    cost = _robust_cost(np.hypot(res[:, 0], res[:, 1]), loss, f_scale_px) + 0.5 * problem.prior_residual(params) ** 2
     lam, converged = 1e-3, False
     for it in range(max_iter):
         w = _robust_weights(np.hypot(res[:, 0], res[:, 1]), loss, f_scale_px)
@@ -329,6 +393,8 @@ def solve_schur(
         np.add.at(v, tid, v_obs)
         g_p = np.zeros((nt, 3))
         np.add.at(g_p, tid, gp)
+        if gu is not None:
+            g_p += gu * problem.prior_residual(params)
         u = np.zeros((nf, 3, 3))
         g_a = np.zeros((nf, 3))
         fsel = cam >= 0
@@ -353,6 +419,15 @@ def solve_schur(
             b_sub = np.zeros((nf, 3))
             np.add.at(b_sub, cam[fsel], yb[fsel])
             b -= b_sub.ravel()
+            if gu is not None:
+                # (V + u u^T)^-1 = V^-1 - z z^T / beta with z = V^-1 u, beta = 1 + u^T z
+                z = np.einsum("nij,nj->ni", v_inv, gu)
+                beta = 1.0 + float(np.sum(gu * z))
+                wz = np.zeros((nf, 3))
+                np.add.at(wz, cam[fsel], np.einsum("nij,nj->ni", w_obs[fsel], z[tid[fsel]]))
+                wz = wz.ravel()
+                s_mat += np.outer(wz, wz) / beta
+                b += wz * (float(np.sum(z * g_p)) / beta)
             try:
                 da = -np.linalg.solve(s_mat, b) if nf else np.zeros(0)
             except np.linalg.LinAlgError:
@@ -364,10 +439,13 @@ def solve_schur(
             acc = g_p.copy()
             np.add.at(acc, tid, wt_da)
             dp = -np.einsum("nij,nj->ni", v_inv, acc)
+            if gu is not None:
+                dp += z * (float(np.sum(z * acc)) / beta)
             step = np.concatenate([da, dp.ravel()])
             new_params = params + step
             new_res = problem.residuals(new_params).reshape(-1, 2)
-            new_cost = _robust_cost(np.hypot(new_res[:, 0], new_res[:, 1]), loss, f_scale_px)
+            new_cost = (_robust_cost(np.hypot(new_res[:, 0], new_res[:, 1]), loss, f_scale_px)
+                        + 0.5 * problem.prior_residual(new_params) ** 2)
             if new_cost <= cost:
                 break
             lam *= 4.0
@@ -429,6 +507,9 @@ class BundleReport:
     :ivar time_s: wall time of the adjustment, seconds.
     :ivar cameras: one :class:`CameraReport` per scene, in input order.
     :ivar flags: date-level flags (``single_scene``, ``too_few_tracks``, ``solve_worse_than_start``, ...).
+    :ivar slide_m: mean shift of the adjusted tie points along the reference camera's rays from
+        their initial triangulation, metres (positive away from the camera; NaN if not adjusted).
+    :ivar height_shift_m: median height change of the tie points by the adjustment, metres.
     """
 
     date: str
@@ -442,6 +523,8 @@ class BundleReport:
     time_s: float
     cameras: tuple[CameraReport, ...]
     flags: tuple[str, ...] = ()
+    slide_m: float = float("nan")
+    height_shift_m: float = float("nan")
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -521,6 +604,7 @@ def adjust_date(
     fit_tol_px: float = 0.01,
     solver: Literal["schur", "scipy"] = "schur",
     rtol: float = 1e-6,
+    gauge_sigma_m: float | None = 30.0,
 ) -> BundleResult:
     """Bundle-adjust the RPCs of one date and fit refined RPCs; never raises on bad geometry.
 
@@ -541,6 +625,10 @@ def adjust_date(
         iterations) or ``"scipy"`` (:func:`solve`: ``scipy.optimize.least_squares``, TRF + LSMR with
         the sparse Jacobian; same minimum, but hundreds of evaluations on SkySat-size dates).
     :param rtol: ``schur`` stops when the relative cost decrease falls below this.
+    :param gauge_sigma_m: standard deviation, metres, of the weak prior keeping the tie points'
+        mean depth along the reference camera's rays at their initial triangulation with the
+        input RPCs (:func:`gauge_prior`; the input RPCs' geolocation accuracy).  ``None``: no
+        prior (the cloud may then slide along those rays).
     :returns: the refined RPCs, angles and report.
     """
     t0 = time.perf_counter()
@@ -578,11 +666,12 @@ def adjust_date(
     free_ids = [m for m in range(n_scenes) if linked[m] and m != ref]
     free_cam[free_ids] = np.arange(len(free_ids))
 
-    def make_problem(tr: Tracks, xyz0: NDArrayf) -> _Problem:
+    def make_problem(tr: Tracks, xyz0: NDArrayf, anchor: NDArrayf) -> _Problem:
+        gu, r0 = (None, 0.0) if gauge_sigma_m is None else gauge_prior(xyz0, anchor, centers[ref], gauge_sigma_m)
         return _Problem(rpcs, centers, free_cam, tr.image_index, tr.track_id,
-                        np.stack([tr.col, tr.row], axis=1), xyz0, len(free_ids))  # fmt: skip
+                        np.stack([tr.col, tr.row], axis=1), xyz0, len(free_ids), gu, r0)  # fmt: skip
 
-    prob = make_problem(tracks, tracks.xyz_ecef)
+    prob = make_problem(tracks, tracks.xyz_ecef, tracks.xyz_ecef)
     p0 = np.zeros(3 * len(free_ids) + 3 * tracks.n_tracks)
     err0_all = _obs_errors_px(prob, p0)
     def run_solver(pr: _Problem, x0: NDArrayf) -> tuple[NDArrayf, bool]:
@@ -600,7 +689,8 @@ def adjust_date(
     lost = [m for m in free_ids + [ref] if not np.any(tr2.image_index == m)]
     if tr2.n_tracks < min_tracks or lost:
         return _kept(date, scene_ids, rpcs, centers, tracks, [FLAG_TOO_MANY_OUTLIERS], t0, scene_flags, err0_all)
-    prob2 = make_problem(tr2, tr2.xyz_ecef)
+    anchor2 = tracks.subset_observations(inlier).xyz_ecef
+    prob2 = make_problem(tr2, tr2.xyz_ecef, anchor2)
     p2_0 = np.concatenate([p1[: 3 * len(free_ids)], np.zeros(3 * tr2.n_tracks)])
     p2, converged = run_solver(prob2, p2_0)
     angles, xyz = prob2.unpack(p2)
@@ -636,10 +726,14 @@ def adjust_date(
                 log.warning("date %s: scene %s refined RPC fit error %.3g px", date, sid, fit_err)
         cams.append(CameraReport(sid, int(sel_b.sum()), rb, mb, ra, ma, tuple(float(a * 1e6) for a in angles[m]),
                                  float(fit_err), adjusted, tuple(fl)))  # fmt: skip
+    ray = anchor2 - centers[ref]
+    slide_m = float(np.mean(np.einsum("ni,ni->n", xyz - anchor2, ray / np.linalg.norm(ray, axis=1, keepdims=True))))
+    height_shift_m = float(np.median(tie_alt - geo.ecef_to_lonlatalt(*anchor2.T)[2]))
     report = BundleReport(date, n_scenes, tr2.n_tracks, tr2.n_obs, n_out, scene_ids[ref], rms_b, rms_a,
-                          time.perf_counter() - t0, tuple(cams), tuple(flags))  # fmt: skip
-    log.info("date %s: %d scenes, %d tracks, %d obs, %d outliers, RMS %.3f -> %.3f px (%.1f s)",
-             date, n_scenes, tr2.n_tracks, tr2.n_obs, n_out, rms_b, rms_a, report.time_s)  # fmt: skip
+                          time.perf_counter() - t0, tuple(cams), tuple(flags), slide_m, height_shift_m)  # fmt: skip
+    log.info("date %s: %d scenes, %d tracks, %d obs, %d outliers, RMS %.3f -> %.3f px, tie points slid %.2f m "
+             "along the reference rays, height shift %.2f m (%.1f s)", date, n_scenes, tr2.n_tracks, tr2.n_obs,
+             n_out, rms_b, rms_a, slide_m, height_shift_m, report.time_s)  # fmt: skip
     return BundleResult(out_rpcs, angles, centers, tr2.with_points(xyz), report, rotations)
 
 

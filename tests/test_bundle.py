@@ -48,7 +48,9 @@ def test_jacobian_matches_finite_differences(date_exact_ref) -> None:
 
 def test_recovers_injected_rotations(date_exact_ref) -> None:
     d, tracks, xyz_true = date_exact_ref
-    res = bundle.adjust_date(tracks, d.rpcs, d.shapes, date="2020-04-13", reference=0)
+    # exact reference and noiseless observations: the unconstrained minimum is the truth (the gauge
+    # prior would pull the tie points' depth towards their triangulation with the perturbed RPCs)
+    res = bundle.adjust_date(tracks, d.rpcs, d.shapes, date="2020-04-13", reference=0, gauge_sigma_m=None)
     rep = res.report
     assert rep.flags == ()
     assert rep.rms_before_px > 2.0
@@ -94,10 +96,59 @@ def test_pairs_agree_in_height_after(tmp_path: Path) -> None:
 def test_scipy_solver_reaches_the_same_minimum(date_exact_ref) -> None:
     d, tracks, _ = date_exact_ref
     tr = tracks.subset_observations(tracks.track_id < 60)
-    a = bundle.adjust_date(tr, d.rpcs, d.shapes, reference=0, solver="schur")
-    b = bundle.adjust_date(tr, d.rpcs, d.shapes, reference=0, solver="scipy", max_nfev=200)
+    a = bundle.adjust_date(tr, d.rpcs, d.shapes, reference=0, solver="schur", gauge_sigma_m=None)
+    b = bundle.adjust_date(tr, d.rpcs, d.shapes, reference=0, solver="scipy", max_nfev=200, gauge_sigma_m=None)
     assert a.report.rms_after_px < 0.01 and b.report.rms_after_px < 0.01
     np.testing.assert_allclose(a.angles_rad, b.angles_rad, atol=2e-6)
+
+
+@pytest.fixture(scope="module")
+def small_site_noisy():
+    """3 cameras on a 200 m site, 0.3 px noise: the tie points can slide along the reference rays."""
+    d = make_date(3, sigma_urad=30.0, seed=0)
+    tracks, xyz = make_tracks(d, 300, noise_px=0.3, extent_m=100.0, seed=0)
+    return d, initialise_points(tracks, d.rpcs, d.alt_range), xyz
+
+
+def test_gauge_prior_stops_the_slide_along_the_reference_rays(small_site_noisy) -> None:
+    d, tracks, xyz_true = small_site_noisy
+    h_true = geo.ecef_to_lonlatalt(*xyz_true.T)[2]
+    h_init = geo.ecef_to_lonlatalt(*tracks.xyz_ecef.T)[2]
+    assert abs(np.median(h_init - h_true)) < 15.0  # the perturbed RPCs' geolocation error
+
+    def height_error_m(res: bundle.BundleResult) -> float:
+        assert res.tracks.n_tracks == tracks.n_tracks  # no track lost: same order as the truth
+        return float(np.median(geo.ecef_to_lonlatalt(*res.tracks.xyz_ecef.T)[2] - h_true))
+
+    free = bundle.adjust_date(tracks, d.rpcs, d.shapes, reference=0, gauge_sigma_m=None)
+    assert abs(free.report.slide_m) > 300.0 and abs(height_error_m(free)) > 300.0  # the near-gauge drift
+    pinned = [bundle.adjust_date(tracks, d.rpcs, d.shapes, reference=0, gauge_sigma_m=30.0, solver=solver,
+                                 max_nfev=200) for solver in ("schur", "scipy")]  # fmt: skip
+    for res in pinned:
+        assert res.report.flags == ()
+        assert abs(res.report.slide_m) < 1.0
+        assert abs(height_error_m(res)) < 15.0
+        # same reprojection quality: the prior only picks a point along an almost flat valley
+        assert res.report.rms_after_px < free.report.rms_after_px + 0.005
+    # both solvers reach the same tie points (the angles about the boresights of these 600 x 400 px
+    # images are only weakly determined by 0.3 px noise: tens of microradians)
+    np.testing.assert_allclose(pinned[0].tracks.xyz_ecef, pinned[1].tracks.xyz_ecef, atol=0.5)
+    np.testing.assert_allclose(pinned[0].angles_rad, pinned[1].angles_rad, atol=3e-5)
+    json.dumps(pinned[0].report.to_dict())
+
+
+def test_gauge_prior_residual_and_jacobian() -> None:
+    rng = np.random.default_rng(0)
+    anchor = rng.normal(0, 100.0, (5, 3)) + np.array([5e6, 3e6, -3e6])
+    xyz0 = anchor + rng.normal(0, 2.0, (5, 3))
+    c_ref = np.array([5.3e6, 3.2e6, -3.2e6])
+    u, r0 = bundle.gauge_prior(xyz0, anchor, c_ref, sigma_m=30.0)
+    ray = (anchor - c_ref) / np.linalg.norm(anchor - c_ref, axis=1, keepdims=True)
+    dx = rng.normal(0, 5.0, (5, 3))
+    slide = np.mean(np.sum((xyz0 + dx - anchor) * ray, axis=1))
+    assert r0 + np.sum(u * dx) == pytest.approx(slide / 30.0, rel=1e-6)
+    with pytest.raises(ValueError, match="sigma"):
+        bundle.gauge_prior(xyz0, anchor, c_ref, sigma_m=0.0)
 
 
 def test_single_scene_copies_rpc(date_exact_ref) -> None:
