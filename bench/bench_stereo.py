@@ -5,10 +5,13 @@ Usage (from the repository root)::
     .venv/bin/python bench/bench_stereo.py                 # the real Pléiades pair only
     .venv/bin/python bench/bench_stereo.py --site SITE_DIR --date YYYY-MM-DD [--truth TRUTH_DSM.tif]
 
-``SITE_DIR`` is a simulated site (``stockvol simulate config/sim/skysat.yaml OUT`` writes
-``OUT/site``); the date's scenes are read with :mod:`stockvol.scenes`, the grid is built from the
-AOI, and the whole date is run in memory with :func:`stockvol.dsm.stereo_date` using the
-delivered RPCs found in the site (pass ``--rpc-dir`` to use refined ones).  OpenCV is limited
+``SITE_DIR`` is a simulated site (``stockvol simulate config/sim/skysat.yaml OUT`` writes it to
+``OUT``); the date's scenes are read with :mod:`stockvol.scenes`, the grid is built from the AOI,
+and the whole date is run in memory with :func:`stockvol.dsm.stereo_date` (pairs on ``--workers``
+threads) with ``--rpcs``: ``delivered`` (the site's), ``ideal`` (the truth's ``rpc_true``, for
+measurement), ``refined`` (bundle stage run first, untimed) or ``--rpc-dir``.  With ``--truth``
+the pair and merged DSMs are compared with the true DSM (``--preset``: on the true pile cells
+too).  OpenCV is limited
 to 2 threads.  Peak memory is the process's maximum resident set size.
 """
 
@@ -104,7 +107,8 @@ def bench_site(site: Path, date: str, rpcs: str, rpc_dir: Path | None, truth: Pa
                alt_margins_m: tuple[float, float], kwargs: dict[str, object], preset: str | None = None,
                ) -> dict[str, object]:  # fmt: skip
     """One date of a simulated site.  ``rpcs``: ``delivered``, ``ideal`` (the truth's ``rpc_true``,
-    measurement only) or ``dir`` (``rpc_dir/<scene>.rpc``, e.g. refined)."""
+    measurement only), ``refined`` (the bundle stage on the delivered data, run first, not timed)
+    or ``dir`` (``rpc_dir/<scene>.rpc``)."""
     from stockvol.grid import grid_for_aoi
     from stockvol.rpc import RPCModel
     from stockvol.scenes import build_inventory, list_candidates
@@ -113,12 +117,18 @@ def bench_site(site: Path, date: str, rpcs: str, rpc_dir: Path | None, truth: Pa
     ground = float(aoi.ground_alt_m or 0.0)
     inv = build_inventory(date, list_candidates(site).dates[date], aoi, ground)
     true_rpcs = {}
+    if rpcs == "refined":  # the bundle stage on the delivered data (bench/bench_bundle.py's pipeline)
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        import bench_bundle
+
+        ba = bench_bundle.run_pipeline(site / date, site / "aoi.geojson")
+        true_rpcs = dict(zip(ba["ids"], ba["result"].rpcs))
     if rpcs == "ideal":
         cams = io.read_json(site / "truth" / "cameras" / f"{date}.json")
         true_rpcs = {c["id"]: RPCModel.from_dict(c["rpc_true"]) for c in cams["scenes"]}
     images, scenes = {}, []
     for s in inv.scenes:
-        if rpcs == "ideal":
+        if rpcs in ("ideal", "refined"):
             rpc = true_rpcs[s.scene_id]
         else:
             rpc = io.read_rpc(rpc_dir / f"{s.scene_id}.rpc" if rpcs == "dir" else s.rpc_path)
@@ -154,8 +164,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--shared", type=Path, default=REPO.parent / "shared" / "data")
     p.add_argument("--site", type=Path)
     p.add_argument("--date")
-    p.add_argument("--rpcs", choices=("delivered", "ideal", "dir"), default="delivered",
-                   help="delivered RPCs, ideal ones (truth cameras' rpc_true, measurement only) or --rpc-dir")
+    p.add_argument("--rpcs", choices=("delivered", "ideal", "refined", "dir"), default="delivered",
+                   help="delivered RPCs, ideal ones (truth cameras' rpc_true, measurement only), refined by the "
+                        "bundle stage run first (not timed), or --rpc-dir")
     p.add_argument("--rpc-dir", type=Path)
     p.add_argument("--truth", type=Path)
     p.add_argument("--alt-margins", type=float, nargs=2, default=(-20.0, 60.0),
