@@ -49,6 +49,7 @@ _JAC_STEP_M = 1.0
 
 # Flags that can appear in a :class:`BundleReport` / :class:`CameraReport`.
 FLAG_SINGLE_SCENE = "single_scene"
+FLAG_NO_SCENE = "no_scene"
 FLAG_TOO_FEW_TRACKS = "too_few_tracks"
 FLAG_TOO_MANY_OUTLIERS = "too_few_tracks_after_outlier_rejection"
 FLAG_WORSE = "solve_worse_than_start"
@@ -506,7 +507,8 @@ class BundleReport:
     :ivar rms_after_px: global RMS after, pixels.
     :ivar time_s: wall time of the adjustment, seconds.
     :ivar cameras: one :class:`CameraReport` per scene, in input order.
-    :ivar flags: date-level flags (``single_scene``, ``too_few_tracks``, ``solve_worse_than_start``, ...).
+    :ivar flags: date-level flags (``no_scene``, ``single_scene``, ``too_few_tracks``,
+        ``solve_worse_than_start``, ...).
     :ivar slide_m: mean shift of the adjusted tie points along the reference camera's rays from
         their initial triangulation, metres (positive away from the camera; NaN if not adjusted).
     :ivar height_shift_m: median height change of the tie points by the adjustment, metres.
@@ -636,6 +638,8 @@ def adjust_date(
     scene_ids = [str(i) for i in range(n_scenes)] if scene_ids is None else list(scene_ids)
     if len(scene_ids) != n_scenes or len(shapes) != n_scenes:
         raise ValueError(f"date {date}: {n_scenes} RPCs, {len(scene_ids)} scene ids, {len(shapes)} shapes")
+    if n_scenes == 0:
+        return _kept(date, [], [], np.zeros((0, 3)), tracks, [FLAG_NO_SCENE], t0)
     centers = np.stack([camera.approximate_rpc(r, s[1], s[0]).center_ecef for r, s in zip(rpcs, shapes)])
     if n_scenes < 2:
         return _kept(date, scene_ids, rpcs, centers, tracks, [FLAG_SINGLE_SCENE], t0)

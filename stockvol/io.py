@@ -360,6 +360,25 @@ def read_tracks(path: str | Path) -> Any:
     )  # fmt: skip
 
 
+def write_failed_keypoints(path: str | Path, reason: str) -> None:
+    """Write an empty keypoints file for a scene that could not be read, recording ``reason``.
+
+    :func:`read_keypoints` reads it as zero keypoints of shape ``(0, 0)``;
+    :func:`keypoints_failure` returns the reason.
+    """
+    _write_npz(path, {
+        "xy_colrow": np.zeros((0, 2)), "descriptors": np.zeros((0, 128), np.uint8), "response": np.zeros(0),
+        "size_px": np.zeros(0), "angle_deg": np.zeros(0), "image_shape": np.zeros(2, dtype=np.int64),
+        "failure": np.asarray(str(reason)),
+    })  # fmt: skip
+
+
+def keypoints_failure(path: str | Path) -> str:
+    """The reason recorded by :func:`write_failed_keypoints`, ``""`` for a regular keypoints file."""
+    z = _read_npz(path, ("xy_colrow",))
+    return str(z["failure"]) if "failure" in z else ""
+
+
 # --- simulate ---
 def write_image_uint16(path: str | Path, image: np.ndarray) -> None:
     """Write a scene image as a plain (non-georeferenced) uint16 GeoTIFF, deflate, atomically.

@@ -276,12 +276,16 @@ def tracks_for_date(
 
     t0 = time.perf_counter()
     shapes = [k.image_shape for k in keypoints]
-    pairs = features.select_pairs(rpcs, shapes, alt_m=float(np.mean(alt_range)),
-                                  min_angle_deg=min_convergence_deg, max_angle_deg=max_convergence_deg)  # fmt: skip
-    matches = features.match_date(
-        keypoints, rpcs, pairs, alt_range, mode="epipolar" if epipolar else "exhaustive", ratio=ratio,
-        band_px=band_px, ransac_px=ransac_px, min_matches=min_matches, seed=seed, coarse_band_px=coarse_band_px,
-    )  # fmt: skip
+    if not len(keypoints) == len(rpcs) == len(scene_ids):
+        raise ValueError(f"{len(keypoints)} keypoint sets, {len(rpcs)} RPCs, {len(scene_ids)} scene ids")
+    pairs, matches = [], []
+    if len(keypoints) >= 2:  # fewer: no pair, empty tracks
+        pairs = features.select_pairs(rpcs, shapes, alt_m=float(np.mean(alt_range)),
+                                      min_angle_deg=min_convergence_deg, max_angle_deg=max_convergence_deg)  # fmt: skip
+        matches = features.match_date(
+            keypoints, rpcs, pairs, alt_range, mode="epipolar" if epipolar else "exhaustive", ratio=ratio,
+            band_px=band_px, ransac_px=ransac_px, min_matches=min_matches, seed=seed, coarse_band_px=coarse_band_px,
+        )  # fmt: skip
     tracks = build_tracks(matches, keypoints, scene_ids=scene_ids)
     tracks = initialise_points(tracks, rpcs, alt_range, matches)
     lengths, counts = np.unique(tracks.track_lengths(), return_counts=True)

@@ -284,3 +284,12 @@ def test_simulated_tiny_date_end_to_end(tiny_site) -> None:
 
     assert np.median(np.ptp(pair_heights(rpcs), axis=0)) > 1.0
     assert np.max(np.ptp(pair_heights(res.rpcs), axis=0)) < 0.2
+
+
+@pytest.mark.allow_warnings
+def test_date_without_scene_is_flagged() -> None:
+    from stockvol.tracks import _empty_tracks
+
+    res = bundle.adjust_date(_empty_tracks(0), [], [], [], date="2020-01-01")
+    assert res.report.flags == (bundle.FLAG_NO_SCENE,) and res.report.n_scenes == 0 and res.rpcs == []
+    json.dumps(res.report.to_dict())

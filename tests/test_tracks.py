@@ -85,3 +85,25 @@ def test_read_tracks_missing_array(tmp_path) -> None:
     np.savez(tmp_path / "t.npz", track_id=np.zeros(3, dtype=np.int64))
     with pytest.raises(io.InputError, match="t.npz: missing arrays"):
         io.read_tracks(tmp_path / "t.npz")
+
+
+@pytest.mark.parametrize("n_scenes", [0, 1])
+def test_date_with_fewer_than_two_scenes_gives_empty_tracks(n_scenes: int, tmp_path) -> None:
+    from stockvol.tracks import tracks_for_date
+
+    d = make_date(1)
+    kps = [_kps(5)][:n_scenes]
+    tracks, stats = tracks_for_date(kps, d.rpcs[:n_scenes], ["a"][:n_scenes], d.alt_range)
+    assert tracks.n_tracks == 0 and tracks.n_obs == 0 and tracks.n_images == n_scenes
+    assert stats.pairs == () and stats.n_tracks == 0
+    io.write_tracks(tmp_path / "t.npz", tracks)
+    back = io.read_tracks(tmp_path / "t.npz")
+    assert back.n_tracks == 0 and back.scene_ids == tracks.scene_ids
+
+
+def test_failed_keypoints_file_records_the_reason(tmp_path) -> None:
+    io.write_failed_keypoints(tmp_path / "bad.npz", "x.tif: truncated file")
+    assert io.keypoints_failure(tmp_path / "bad.npz") == "x.tif: truncated file"
+    assert len(io.read_keypoints(tmp_path / "bad.npz")) == 0
+    io.write_keypoints(tmp_path / "good.npz", _kps(4))
+    assert io.keypoints_failure(tmp_path / "good.npz") == ""

@@ -99,6 +99,11 @@ properties:
         minimum: 1
         default: 30
         description: fewer tracks than this and the date keeps its delivered RPCs (flagged), count
+      gauge_sigma_m:
+        type: number
+        exclusiveMinimum: 0
+        default: 30.0
+        description: sigma of the weak prior keeping the tie points' mean depth along the reference camera's rays at their triangulation with the delivered RPCs (their geolocation accuracy), metres
   pairs:
     type: object
     additionalProperties: false

@@ -1,4 +1,9 @@
-"""Snakemake script: date-wise bundle adjustment; a refined .rpc per scene and the report (paper 3.1)."""
+"""Snakemake script: date-wise bundle adjustment; a refined .rpc per scene and the report (paper 3.1).
+
+Valid scenes of the inventory that took no part in the tracks (their keypoints could not be
+computed) get their delivered RPC copied, and are listed under ``left_out`` in the report.
+A date with no or one scene gives a flagged report and an empty or copied ``rpc_dir``.
+"""
 
 import logging
 from pathlib import Path
@@ -11,15 +16,28 @@ logging.basicConfig(filename=snakemake.log[0], level=logging.INFO, format="%(asc
 log = logging.getLogger("stockvol.workflow.bundle")
 
 tracks = io.read_tracks(snakemake.input.tracks)
-rpc_of = {s.scene_id: s.rpc_path for s in Inventory.from_dict(io.read_json(snakemake.input.inventory)).scenes}
+inventory = Inventory.from_dict(io.read_json(snakemake.input.inventory))
+rpc_of = {s.scene_id: s.rpc_path for s in inventory.scenes}
+missing = [s for s in tracks.scene_ids if s not in rpc_of]
+if missing:
+    raise io.InputError(f"{snakemake.input.tracks}: scenes {missing} are not valid scenes of {snakemake.input.inventory}")
 rpcs = [io.read_rpc(rpc_of[s]) for s in tracks.scene_ids]
 b = snakemake.params.bundle
 result = adjust_date(
     tracks, rpcs, list(tracks.image_shapes), list(tracks.scene_ids), date=snakemake.wildcards.date,
     reference=b.get("reference") or None, min_tracks=b.get("min_tracks", 30),
     f_scale_px=b.get("loss_scale_px", 1.0), outlier_px=b.get("outlier_px", 2.0),
+    gauge_sigma_m=b.get("gauge_sigma_m", 30.0),
 )
 out = Path(snakemake.output.rpc_dir)
+out.mkdir(parents=True, exist_ok=True)
 for scene, rpc in zip(tracks.scene_ids, result.rpcs):
     io.write_rpc(out / f"{scene}.rpc", rpc)
-io.write_json(snakemake.output.report, result.report.to_dict())
+left_out = []
+for scene in sorted(set(rpc_of) - set(tracks.scene_ids)):
+    log.warning("%s: valid scene without keypoints, delivered RPC copied unadjusted", scene)
+    io.write_rpc(out / f"{scene}.rpc", io.read_rpc(rpc_of[scene]))
+    left_out.append({"scene": scene, "reason": "no keypoints (see logs/features)"})
+report = result.report.to_dict()
+report["left_out"] = left_out
+io.write_json(snakemake.output.report, report)

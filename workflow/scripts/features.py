@@ -1,4 +1,8 @@
-"""Snakemake script: SIFT keypoints of one scene inside the AOI footprint (paper 3.1)."""
+"""Snakemake script: SIFT keypoints of one scene inside the AOI footprint (paper 3.1).
+
+A scene whose image or RPC cannot be read does not fail the job: an empty keypoints file
+recording the reason is written (the tracks stage leaves the scene out) and the error logged.
+"""
 
 import logging
 
@@ -7,14 +11,19 @@ from stockvol import features, io
 logging.basicConfig(filename=snakemake.log[0], level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 log = logging.getLogger("stockvol.workflow.features")
 
-image = io.read_image(snakemake.input.image)
-rpc = io.read_rpc(snakemake.input.rpc)
-aoi = io.read_aoi(snakemake.input.aoi)
-alt_m = aoi.ground_alt_m if aoi.ground_alt_m is not None else snakemake.params.ground_alt_m
-kp = features.detect_in_aoi(
-    image, rpc, aoi.lonlat, alt_m,
-    max_keypoints=snakemake.params.max_keypoints,
-    margin_px=snakemake.params.get("aoi_margin_px", 50.0),
-)
-log.info("%s: %d keypoints", snakemake.input.image, len(kp))
-io.write_keypoints(snakemake.output.features, kp)
+try:
+    image = io.read_image(snakemake.input.image)
+    rpc = io.read_rpc(snakemake.input.rpc)
+except io.InputError as exc:
+    log.error("%s: scene left out of the tracks and the bundle adjustment: %s", snakemake.input.image, exc)
+    io.write_failed_keypoints(snakemake.output.features, str(exc))
+else:
+    aoi = io.read_aoi(snakemake.input.aoi)
+    alt_m = aoi.ground_alt_m if aoi.ground_alt_m is not None else snakemake.params.ground_alt_m
+    kp = features.detect_in_aoi(
+        image, rpc, aoi.lonlat, alt_m,
+        max_keypoints=snakemake.params.max_keypoints,
+        margin_px=snakemake.params.get("aoi_margin_px", 50.0),
+    )
+    log.info("%s: %d keypoints", snakemake.input.image, len(kp))
+    io.write_keypoints(snakemake.output.features, kp)

@@ -1,4 +1,8 @@
-"""Snakemake script: pairwise matches, union-find tracks and initial tie points of one date (paper 3.1)."""
+"""Snakemake script: pairwise matches, union-find tracks and initial tie points of one date (paper 3.1).
+
+Only the scenes listed as valid in the date's inventory and whose keypoints could be computed
+take part; with fewer than two, the tracks are empty (the bundle stage flags the date).
+"""
 
 import logging
 from pathlib import Path
@@ -10,12 +14,26 @@ from stockvol.tracks import tracks_for_date
 logging.basicConfig(filename=snakemake.log[0], level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 log = logging.getLogger("stockvol.workflow.tracks")
 
-valid = {s.scene_id for s in Inventory.from_dict(io.read_json(snakemake.input.inventory)).scenes}
-items = [(Path(f).stem, f, r) for f, r in zip(snakemake.input.features, snakemake.input.rpcs) if Path(f).stem in valid]
+inventory = Inventory.from_dict(io.read_json(snakemake.input.inventory))
+rpc_of = {s.scene_id: s.rpc_path for s in inventory.scenes}
+for problem in inventory.excluded:
+    log.info("%s: excluded by the inventory (%s)", problem.path, problem.reason)
+items = []
+for f in snakemake.input.features:
+    scene = Path(f).stem
+    if scene not in rpc_of:
+        log.info("%s: not a valid scene of the inventory, left out", scene)
+        continue
+    failure = io.keypoints_failure(f)
+    if failure:
+        log.error("%s: no keypoints (%s), left out", scene, failure)
+        continue
+    items.append((scene, io.read_keypoints(f), io.read_rpc(rpc_of[scene])))
+log.info("%d scenes take part in the tracks: %s", len(items), [s for s, _, _ in items])
 m = snakemake.params.matching
 ground = snakemake.params.ground_alt_m
 tracks, stats = tracks_for_date(
-    [io.read_keypoints(f) for _, f, _ in items], [io.read_rpc(r) for _, _, r in items], [s for s, _, _ in items],
+    [k for _, k, _ in items], [r for _, _, r in items], [s for s, _, _ in items],
     alt_range=(ground + snakemake.params.height_range_m[0], ground + snakemake.params.height_range_m[1]),
     epipolar=m.get("epipolar", True), ratio=m.get("ratio", 0.6), band_px=m.get("epipolar_band_px", 20.0),
     coarse_band_px=m.get("coarse_band_px", 150.0), ransac_px=m.get("ransac_px", 1.0),
