@@ -48,7 +48,7 @@ log = logging.getLogger("bench_bundle")
 
 
 def run_pipeline(date_dir: Path, aoi_path: Path, height_range_m: tuple[float, float] = (-20.0, 60.0),
-                 max_keypoints: int = 8000, threads: int = 2) -> dict:
+                 max_keypoints: int = 8000, threads: int = 2, gauge_sigma_m: float | None = 30.0) -> dict:
     aoi = io.read_aoi(aoi_path)
     ground = aoi.ground_alt_m or 0.0
     tifs = sorted(date_dir.glob("*.tif"))
@@ -66,9 +66,11 @@ def run_pipeline(date_dir: Path, aoi_path: Path, height_range_m: tuple[float, fl
     alt_range = (ground + height_range_m[0], ground + height_range_m[1])
     tracks, stats = tracks_for_date(kps, rpcs, ids, alt_range)
     t_tr, c_tr = time.perf_counter() - t0 - t_kp, time.process_time() - c0 - c_kp
-    res = bundle.adjust_date(tracks, rpcs, [k.image_shape for k in kps], ids, date=date_dir.name)
+    res = bundle.adjust_date(tracks, rpcs, [k.image_shape for k in kps], ids, date=date_dir.name,
+                             gauge_sigma_m=gauge_sigma_m)
     t_ba, c_ba = time.perf_counter() - t0 - t_kp - t_tr, time.process_time() - c0 - c_kp - c_tr
     return {"ids": ids, "rpcs": rpcs, "result": res, "stats": stats, "alt_range": alt_range,
+            "gauge_sigma_m": gauge_sigma_m,
             "time_s": {"keypoints": t_kp, "matching_tracks": t_tr, "bundle": t_ba, "total": t_kp + t_tr + t_ba},
             "cpu_s": {"keypoints": c_kp, "matching_tracks": c_tr, "bundle": c_ba, "total": c_kp + c_tr + c_ba}}
 
@@ -102,23 +104,30 @@ def evaluate(site: Path, date: str, out: dict, n_points: int = 3000) -> dict:
     pairs = [(p["i"], p["j"]) for p in truth["pairs"] if p.get("good", True)]
     c_ref = np.array(scenes[ref]["center_ecef"])
     xyz_ref_gauge = (xyz - c_ref) @ np.array(scenes[ref]["R_pert"]) + c_ref  # R_pert_ref^T (X - C_ref) + C_ref
-    rot_err, rot_err_naive = [], []
-    for m in range(len(scenes)):
-        if m == ref:
-            continue
-        naive = corr_true[m] @ corr_true[ref].T
+    ray_dsm = (xyz_ref_gauge - c_ref) / np.linalg.norm(xyz_ref_gauge - c_ref, axis=1, keepdims=True)
+
+    def exact_rotation(m: int, world: np.ndarray) -> np.ndarray:
+        """Rotation about C_m mapping the ``world`` points onto their true pixels with the delivered RPC."""
         sel = inside[m]
         target = np.stack([pix[m][0][sel], pix[m][1][sel]], axis=1)
         c_m = res.centers_ecef[m]
 
         def resid(a: np.ndarray) -> np.ndarray:
-            y = (xyz_ref_gauge[sel] - c_m) @ camera.euler_to_matrix(*a).T + c_m
+            y = (world[sel] - c_m) @ camera.euler_to_matrix(*a).T + c_m
             return (np.stack(bundle.project_ecef(out["rpcs"][m], y), axis=1) - target).ravel()
 
-        exact = camera.euler_to_matrix(*least_squares(resid, np.array(camera.matrix_to_euler(naive)),
-                                                      x_scale=1e-5, xtol=1e-14).x)
+        naive = corr_true[m] @ corr_true[ref].T
+        return camera.euler_to_matrix(*least_squares(resid, np.array(camera.matrix_to_euler(naive)),
+                                                     x_scale=1e-5, xtol=1e-14).x)
+
+    rot_err, rot_err_naive, exact = [], [], {}
+    for m in range(len(scenes)):
+        if m == ref:
+            continue
+        naive = corr_true[m] @ corr_true[ref].T
+        exact[m] = exact_rotation(m, xyz_ref_gauge)
         got = camera.euler_to_matrix(*res.angles_rad[m])
-        rot_err.append(rotation_angle_urad(got.T @ exact))
+        rot_err.append(rotation_angle_urad(got.T @ exact[m]))
         rot_err_naive.append(rotation_angle_urad(got.T @ naive))
 
     def heights(rpcs: list) -> np.ndarray:
@@ -154,7 +163,8 @@ def evaluate(site: Path, date: str, out: dict, n_points: int = 3000) -> dict:
         sel = tr.image_index == m
         col[sel], row[sel] = cam.project_ecef(x_true[tr.track_id[sel]])
     exact_tracks = initialise_points(replace(tr, col=col, row=row), out["rpcs"], out["alt_range"])
-    res0 = bundle.adjust_date(exact_tracks, out["rpcs"], list(tr.image_shapes), out["ids"], reference=ref)
+    res0 = bundle.adjust_date(exact_tracks, out["rpcs"], list(tr.image_shapes), out["ids"], reference=ref,
+                              gauge_sigma_m=out["gauge_sigma_m"])
     rot_err_noiseless = [rotation_angle_urad(camera.euler_to_matrix(*res.angles_rad[m]).T
                                              @ camera.euler_to_matrix(*res0.angles_rad[m]))
                          for m in range(len(scenes)) if m != ref]  # fmt: skip
@@ -165,11 +175,31 @@ def evaluate(site: Path, date: str, out: dict, n_points: int = 3000) -> dict:
     def slide(points: np.ndarray) -> float:
         return float(np.mean(np.einsum("ni,ni->n", points - x_gauge, ray)))
 
+    # the exact rotations for the world slid as the solution's tie points are: what is left is noise
+    init = initialise_points(tr, out["rpcs"], out["alt_range"]).xyz_ecef  # delivered-RPC triangulation
+    s_sol, s_init = slide(res.tracks.xyz_ecef), slide(init)
+    rot_err_slid, rot_err_noiseless_exact, rot_gauge = [], [], []
+    for m in exact:
+        slid = exact_rotation(m, xyz_ref_gauge + s_sol * ray_dsm)
+        rot_err_slid.append(rotation_angle_urad(camera.euler_to_matrix(*res.angles_rad[m]).T @ slid))
+        rot_err_noiseless_exact.append(rotation_angle_urad(camera.euler_to_matrix(*res0.angles_rad[m]).T @ exact[m]))
+        rot_gauge.append(rotation_angle_urad(slid.T @ exact[m]))
+    h_adj = geo.ecef_to_lonlatalt(*res.tracks.xyz_ecef.T)[2]
+    h_tru = geo.ecef_to_lonlatalt(*x_true.T)[2]
+    h_ini = geo.ecef_to_lonlatalt(*init.T)[2]
     hb, ha = heights(out["rpcs"]), heights(res.rpcs)
     return {"rotation_error_urad": rot_err, "rotation_error_vs_naive_urad": rot_err_naive,
             "rotation_error_vs_noiseless_optimum_urad": rot_err_noiseless,
             "rms_after_noiseless_px": res0.report.rms_after_px,
-            "slide_along_ref_rays_m": slide(res.tracks.xyz_ecef), "slide_noiseless_m": slide(res0.tracks.xyz_ecef),
+            "rotation_error_vs_exact_at_solution_slide_urad": rot_err_slid,
+            "rotation_of_exact_reference_per_slide_urad": rot_gauge,
+            "rotation_error_noiseless_vs_exact_urad": rot_err_noiseless_exact,
+            "slide_along_ref_rays_m": s_sol, "slide_noiseless_m": slide(res0.tracks.xyz_ecef),
+            "slide_initial_triangulation_m": s_init,
+            "tie_height_minus_truth_median_m": float(np.median(h_adj - h_tru)),
+            "tie_height_initial_minus_truth_median_m": float(np.median(h_ini - h_tru)),
+            "height_off_change_m": [float(a.alt_off - b.alt_off) for a, b in zip(res.rpcs, out["rpcs"])],
+            "report_slide_m": res.report.slide_m,
             "height_spread_before": spread(hb), "height_spread_after": spread(ha),
             "height_error_after_median_m": float(np.nanmedian(np.abs(ha - z[ok][None, :]))),
             "n_pairs_checked": len(pairs)}
@@ -181,15 +211,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("date", nargs="?")
     p.add_argument("--json", type=Path)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--gauge-sigma-m", default="30", help="bundle gauge prior sigma, metres, or 'none'")
     args = p.parse_args(argv)
+    sigma = None if args.gauge_sigma_m.lower() == "none" else float(args.gauge_sigma_m)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     cv2.setNumThreads(args.threads)
     date = args.date or sorted(d.name for d in args.site.iterdir() if d.is_dir() and d.name[:2] == "20")[0]
-    out = run_pipeline(args.site / date, args.site / "aoi.geojson", threads=args.threads)
+    out = run_pipeline(args.site / date, args.site / "aoi.geojson", threads=args.threads, gauge_sigma_m=sigma)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     acc = evaluate(args.site, date, out)
     rep = out["result"].report
-    summary = {"site": str(args.site), "date": date, "time_s": out["time_s"], "cpu_s": out["cpu_s"],
+    summary = {"site": str(args.site), "date": date, "gauge_sigma_m": sigma, "time_s": out["time_s"], "cpu_s": out["cpu_s"],
                "load_avg_1min": os.getloadavg()[0], "peak_rss_mb": peak_mb,
                "n_scenes": rep.n_scenes, "n_tracks": rep.n_tracks, "n_obs": rep.n_obs, "n_outliers": rep.n_outliers,
                "rms_before_px": rep.rms_before_px, "rms_after_px": rep.rms_after_px, "flags": list(rep.flags),

@@ -15,8 +15,9 @@ try:
     image = io.read_image(snakemake.input.image)
     rpc = io.read_rpc(snakemake.input.rpc)
 except io.InputError as exc:
-    log.error("%s: scene left out of the tracks and the bundle adjustment: %s", snakemake.input.image, exc)
-    io.write_failed_keypoints(snakemake.output.features, str(exc))
+    reason = str(exc) if str(snakemake.input.image) in str(exc) else f"{snakemake.input.image}: {exc}"
+    log.error("scene left out of the tracks and the bundle adjustment: %s", reason)
+    io.write_failed_keypoints(snakemake.output.features, reason)
 else:
     aoi = io.read_aoi(snakemake.input.aoi)
     alt_m = aoi.ground_alt_m if aoi.ground_alt_m is not None else snakemake.params.ground_alt_m
