@@ -44,7 +44,7 @@ def site(n_dates: int, seed: int = 0):
         Box(X0 + 60 + 290 * i, Y0 - 950, 8 + i, 5, 6.0 + i) for i in range(6)) + tuple(
         Box(X0 + 1560, Y0 - 150 - 160 * i, 6, 10 + i, 11.0) for i in range(5))  # buildings, silos, bunkers
     slots = [(X0 + 150 + 260 * (k % 6), Y0 - 250 - 280 * (k // 6)) for k in range(18)]
-    dsms, truths, shifts = [], [], []
+    dsms, truths, shifts, counts = [], [], [], []
     for t in range(n_dates):
         piles: list[shapes.Pile] = []
         for k, (cx, cy) in enumerate(slots):
@@ -64,7 +64,8 @@ def site(n_dates: int, seed: int = 0):
         dsms.append(noisy(dsm + dz, 0.25, rng, corr_px=1.0).astype(np.float32))
         truths.append(sum(p.volume_m3 for p in piles))
         shifts.append((dx, dy, dz))
-    return g, dsms, np.array(truths), np.array(shifts)
+        counts.append(len(piles))
+    return g, dsms, np.array(truths), np.array(shifts), counts
 
 
 def main() -> int:
@@ -75,7 +76,7 @@ def main() -> int:
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
     t0 = time.perf_counter()
-    g, dsms, truths, injected = site(args.dates)
+    g, dsms, truths, injected, n_true = site(args.dates)
     sys.stderr.write(f"site built in {time.perf_counter() - t0:.1f} s (not timed)\n")
 
     load0 = os.getloadavg()[0]
@@ -125,6 +126,9 @@ def main() -> int:
         f"{np.mean(np.abs(vol - truths) <= 2 * unc) * 100:.0f} % of the dates",
         f"dynamic mask: threshold {res.mask.threshold_m:.2f} m, {res.mask.mask.mean() * 100:.0f} % of the AOI",
     ]
+    for k in np.argsort(-rel)[:3]:
+        lines.append(f"  worst: {res.rows[k].date} V {vol[k]:.0f} vs {truths[k]:.0f} m3 ({rel[k]:.2f} %), "
+                     f"{res.rows[k].n_piles} piles vs {n_true[k]} true")  # fmt: skip
     sys.stdout.write("\n".join(lines) + "\n")
     return 0
 

@@ -43,7 +43,8 @@ def main() -> int:
         dsms.append(shift_image(z1, -dy, dx, 2) + dz + rng.normal(0, args.noise_m, z1.shape))
         shifts.append((dx, dy, dz))
     grid = Grid(g.epsg, g.x0_m, g.y0_m, g.gsd_m * f, w // f, h // f)
-    out = [align_to_reference(dsms[0], z, grid.gsd_m, is_reference=k == 0, max_shift_m=10.0) for k, z in enumerate(dsms)]
+    out = [align_to_reference(dsms[0], z, grid.gsd_m, is_reference=k == 0, max_shift_m=10.0)
+           for k, z in enumerate(dsms)]
     res = volume_series(np.stack([a for a, _ in out]), dates, grid.gsd_m, (grid.x0_m, grid.y0_m),
                         shifts=[r for _, r in out], dtm_method=args.dtm)  # fmt: skip
     lines = [f"{args.site}: {len(dates)} dates, grid {grid.width} x {grid.height} at {grid.gsd_m} m, "
@@ -51,12 +52,14 @@ def main() -> int:
     for (_, r), s, row, vt in zip(out, shifts, res.rows, v_true):
         lines.append(f"{row.date}: shift error ({r.dx_m + s[0]:+.3f}, {r.dy_m + s[1]:+.3f}, {r.dz_m + s[2]:+.3f}) m; "
                      f"V {row.volume_m3:.0f} vs true {vt:.0f} m3 ({100 * (row.volume_m3 / vt - 1):+.2f} %, "
-                     f"1-sigma {100 * row.uncertainty_m3 / vt:.2f} %), strict {100 * (row.volume_strict_m3 / vt - 1):+.1f} %, "
+                     f"1-sigma {100 * row.uncertainty_m3 / vt:.2f} %), "
+                     f"strict {100 * (row.volume_strict_m3 / vt - 1):+.1f} %, "
                      f"{row.n_piles} piles {' '.join(row.flags)}")  # fmt: skip
     m_dates, tonnes = io.read_measurements_csv(args.site / "measurements.csv")
     fit = fit_density(dates, [r.volume_m3 for r in res.rows], m_dates, tonnes)
     true_a = float(site["density_t_m3"])
-    lines.append(f"density a = {fit.a_t_per_m3:.4f} t/m3 vs true {true_a} ({100 * (fit.a_t_per_m3 / true_a - 1):+.1f} %), "
+    lines.append(f"density a = {fit.a_t_per_m3:.4f} t/m3 vs true {true_a} "
+                 f"({100 * (fit.a_t_per_m3 / true_a - 1):+.1f} %), "
                  f"b = {fit.b_t:.0f} t, R2 {fit.r2_train:.3f}")  # fmt: skip
     sys.stdout.write("\n".join(lines) + "\n")
     return 0

@@ -20,8 +20,9 @@ Heights are metres on the site grid (NaN = void); volumes are m^3, areas m^2.
   least ``min_mask_share`` of their cells in the dynamic mask are piles, whole -- a pile whose middle
   did not change over the series is not cut to its changing ends; so are (``static_piles``) the
   components outside the mask, since a pile left untouched all series long is still stock; every pile
-  must be pile-shaped -- a toe band around it at least ``min_toe_width_m`` wide on average, as on
-  flanks at the angle of repose, where buildings, bunkers and machine parts have vertical walls; each
+  must be pile-shaped -- a flank band 1-3 m high around it at least ``min_toe_width_m`` wide on
+  average, as on slopes at the angle of repose, where buildings, bunkers and machine parts have
+  vertical walls; each
   is grown to its toe through the cells whose height above the DTM exceeds ``toe_tol_m`` (at most
   ``toe_max_m`` away), never into machinery (cells above 30 m, or thin objects standing out of
   an opening of ``thin_width_m``: booms, jibs) or next to it; holes enclosed by a
@@ -535,7 +536,8 @@ def measure_volume(
     min_pile_area_m2: float = 50.0,
     min_mask_share: float = 0.2,
     static_piles: bool = True,
-    min_toe_width_m: float = 2.0,
+    min_toe_width_m: float = 1.75,
+    toe_band_min_m: float = 1.0,
     machinery_buffer_m: float = 1.0,
     thin_width_m: float = 4.0,
     thin_excess_m: float = 3.0,
@@ -560,8 +562,10 @@ def measure_volume(
     :param min_mask_share: a band component is a (dynamic) pile when at least this share of it is in the mask.
     :param static_piles: also keep the components outside the mask (untouched piles); ``False`` = the
         paper's mask-only selection.
-    :param min_toe_width_m: every pile must be pile-shaped: mean width of its toe band (area of the
-        cells grown around the band over the band's perimeter) at least this, metres (0: no test).
+    :param min_toe_width_m: every pile must be pile-shaped: mean width of its flank band (area of the
+        grown cells between ``toe_band_min_m`` and ``min_height_m`` high, over the band's perimeter)
+        at least this, metres (0: no test).
+    :param toe_band_min_m: lower height of that flank band (above the ground noise), metres.
     :param thin_width_m: objects narrower than this standing ``thin_excess_m`` above their
         surroundings (opening residual: booms, jibs, conveyor galleries) count as machinery, metres.
     :param thin_excess_m: see ``thin_width_m``, metres.
@@ -600,24 +604,27 @@ def measure_volume(
         seeds = (big if static_piles else dynamic)[lab]
     allowed = valid & (hgt > toe_tol_m) & ~machinery
     grown = _geodesic_grow(seeds, allowed, int(math.ceil(toe_max_m / gsd_m)))
+    # machinery crossing a pile (a boom) cuts it: bridge the cut where the pile closes over it
+    bridge_px = buf + int(math.ceil(bridge_m / (2 * gsd_m)))
+    closed = cv2.morphologyEx(grown.astype(np.uint8), cv2.MORPH_CLOSE, _disk(bridge_px)).astype(bool)
+    region = fill_holes(grown | (closed & machinery))
     if n and min_toe_width_m > 0:
-        # a pile is pile-shaped: its toe band (the cells grown around the 3-30 m band) is wide, as on
-        # slopes at the angle of repose (3 m / tan 36 deg = 4 m); the vertical walls of buildings,
-        # bunkers and machine parts have none
-        glab, gn = ndi.label(grown, structure=np.ones((3, 3)))
-        perim = seeds & ~cv2.erode(seeds.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-        toe_area = np.bincount(glab[grown & ~seeds], minlength=gn + 1) * cell
+        # a pile is pile-shaped: its flank band (the grown cells toe_band_min_m-3 m high) is wide, as on
+        # slopes at the angle of repose ((3 - 1) m / tan 36 deg = 2.75 m), along the boundary of its
+        # body (band + bridged machinery); the vertical walls of buildings, bunkers and machine parts
+        # have none
+        glab, gn = ndi.label(region, structure=np.ones((3, 3)))
+        body = seeds | (closed & machinery & region)
+        perim = body & ~cv2.erode(body.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        flank = grown & ~seeds & (np.nan_to_num(hgt, nan=0.0) >= toe_band_min_m)  # not ground noise
+        toe_area = np.bincount(glab[flank], minlength=gn + 1) * cell
         perim_m = np.bincount(glab[perim], minlength=gn + 1) * gsd_m
         dyn_g = np.bincount(glab[seeds], weights=dynamic[lab[seeds]].astype(np.float64), minlength=gn + 1) > 0
         toe_width = toe_area / np.maximum(perim_m, 1e-9)
         keep_g = (dyn_g | static_piles) & (toe_width >= min_toe_width_m)
         keep_g[0] = False
-        grown &= keep_g[glab]
-        seeds &= grown
-    # machinery crossing a pile (a boom) cuts it: bridge the cut where the pile closes over it
-    bridge_px = buf + int(math.ceil(bridge_m / (2 * gsd_m)))
-    closed = cv2.morphologyEx(grown.astype(np.uint8), cv2.MORPH_CLOSE, _disk(bridge_px)).astype(bool)
-    region = fill_holes(grown | (closed & machinery))
+        region &= keep_g[glab]
+        seeds &= region
     bad = region & (~valid | machinery)  # enclosed voids and machinery: interpolate the pile's heights
     heights = np.where(region, np.nan_to_num(hgt, nan=0.0), 0.0).astype(np.float32)
     if bad.any():
@@ -821,7 +828,7 @@ def volume_series(
     min_pile_area_m2: float = 50.0,
     mask_dilate_m: float = 5.0,
     static_piles: bool = True,
-    min_toe_width_m: float = 2.0,
+    min_toe_width_m: float = 1.75,
     workers: int = 1,
 ) -> SeriesResult:
     """Dynamic mask, DTMs, piles and volumes of a series of aligned DSMs.
@@ -956,7 +963,8 @@ def piles_geojson(result: SeriesResult, grid: Grid) -> dict[str, Any]:
             features.append({"type": "Feature", "geometry": geometry, "properties": {
                 "date": date, "pile_id": p.track_id, "volume_m3": round(p.volume_m3, 2), "area_m2": p.area_m2,
                 "max_height_m": round(p.max_height_m, 3), "centroid_lon": float(clon[0]),
-                "centroid_lat": float(clat[0]), "dynamic": p.dynamic, "dtm_bias_m": None if not np.isfinite(p.dtm_bias_m)
+                "centroid_lat": float(clat[0]), "dynamic": p.dynamic,
+                "dtm_bias_m": None if not np.isfinite(p.dtm_bias_m)
                 else round(p.dtm_bias_m, 3)}})  # fmt: skip
     return {"type": "FeatureCollection", "features": features}
 
@@ -968,7 +976,8 @@ def date_summary(result: SeriesResult, index: int) -> dict[str, Any]:
     out["flags"] = list(row.flags)
     out["piles"] = [{"pile_id": p.track_id, "volume_m3": p.volume_m3, "area_m2": p.area_m2,
                      "max_height_m": p.max_height_m, "centroid_x_m": p.centroid_x_m, "centroid_y_m": p.centroid_y_m,
-                     "dtm_bias_m": p.dtm_bias_m, "dynamic": p.dynamic} for p in result.volumes[index].piles]  # fmt: skip
+                     "dtm_bias_m": p.dtm_bias_m, "dynamic": p.dynamic}
+                    for p in result.volumes[index].piles]  # fmt: skip
     out["mask_threshold_m"] = result.mask.threshold_m
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
 
@@ -997,4 +1006,4 @@ def series_from_config(dsms: NDArrayf, dates: list[str], grid: Grid, qa: list[Da
                          min_pile_area_m2=float(cfg.get("min_pile_area_m2", 50.0)),
                          mask_dilate_m=float(cfg.get("mask_dilate_m", 5.0)),
                          static_piles=bool(cfg.get("static_piles", True)),
-                         min_toe_width_m=float(cfg.get("min_toe_width_m", 2.0)), workers=workers)  # fmt: skip
+                         min_toe_width_m=float(cfg.get("min_toe_width_m", 1.75)), workers=workers)  # fmt: skip
