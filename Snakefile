@@ -1,11 +1,13 @@
 # stockvol: stockpile volumes from SkySat time series (Marí et al. 2021).
 # Thin top level: config validation and helpers in rules/common.smk, one .smk per stage.
+import os
+
 from snakemake.utils import min_version
 
 min_version("8.20")
 
 
-configfile: "config/config.yaml"
+configfile: os.path.join(workflow.basedir, "config", "config.yaml")
 
 
 include: "rules/common.smk"

@@ -20,11 +20,13 @@ seed: 0
 
 features:
   max_keypoints: 8000
+  aoi_margin_px: 50
 matching:
   ratio: 0.6
   ransac_px: 1.0
   epipolar: true
-  epipolar_band_px: 30.0
+  epipolar_band_px: 20.0
+  coarse_band_px: 150.0
   min_convergence_deg: 0.0
 bundle:
   reference: ""
@@ -49,7 +51,7 @@ merge:
   max_hole_area_m2: 400.0
 align:
   reference_date: ""
-  max_shift_m: 10.0
+  max_shift_m: 60.0
 volume:
   dtm: plane
   dtm_percentile: 25.0
@@ -58,6 +60,12 @@ volume:
   toe_tolerance_m: 0.3
   std_threshold_m: 0.0
   max_void_share: 0.5
+  toe_max_m: 10.0
+  min_pile_area_m2: 50.0
+  mask_dilate_m: 5.0
+  static_piles: true
+  min_toe_width_m: 1.75
 validate:
   train_share: 0.85
   split: chronological
+  step_days: 1

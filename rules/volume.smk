@@ -21,6 +21,7 @@ rule volume:
         "logs/volume/series.log",
     benchmark:
         "benchmarks/volume/series.tsv"
+    threads: 2
     resources:
         mem_mb=4000,
     conda:

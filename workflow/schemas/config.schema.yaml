@@ -45,6 +45,11 @@ properties:
         minimum: 100
         default: 8000
         description: SIFT keypoints kept per scene (strongest), count
+      aoi_margin_px:
+        type: number
+        minimum: 0
+        default: 50
+        description: keypoints are searched within the AOI footprint dilated by this, pixels
   matching:
     type: object
     additionalProperties: false
@@ -69,7 +74,12 @@ properties:
         type: number
         exclusiveMinimum: 0
         default: 30.0
-        description: half-width of the epipolar search band, pixels (covers the RPC pointing errors)
+        description: half-width of the fine epipolar search band after the coarse offset, pixels
+      coarse_band_px:
+        type: number
+        minimum: 0
+        default: 150
+        description: band of the coarse pass that estimates the relative RPC offset first, pixels; 0 = no coarse pass
       min_convergence_deg:
         type: number
         minimum: 0
@@ -192,8 +202,8 @@ properties:
       max_shift_m:
         type: number
         exclusiveMinimum: 0
-        default: 10.0
-        description: largest horizontal shift searched, metres
+        default: 60.0
+        description: largest horizontal shift searched, metres (two dates' absolute geolocation errors, ~30 m each)
   volume:
     type: object
     additionalProperties: false
@@ -236,6 +246,30 @@ properties:
         maximum: 1
         default: 0.5
         description: a date whose DSM void share exceeds this is flagged and left out of the std
+      toe_max_m:
+        type: number
+        minimum: 0
+        default: 10.0
+        description: farthest a pile is grown from its 3-30 m core towards its toe, metres
+      min_pile_area_m2:
+        type: number
+        minimum: 0
+        default: 50.0
+        description: smaller components of the height band are not piles, square metres
+      mask_dilate_m:
+        type: number
+        minimum: 0
+        default: 5.0
+        description: dilation of the dynamic mask, metres
+      static_piles:
+        type: boolean
+        default: true
+        description: also count pile-shaped objects that never changed over the series (false = the paper's mask only)
+      min_toe_width_m:
+        type: number
+        minimum: 0
+        default: 1.75
+        description: a pile must have sloped flanks this wide on average in its 1-3 m band (buildings have none), metres; 0 = off
   validate:
     type: object
     additionalProperties: false
@@ -252,4 +286,9 @@ properties:
         enum: [chronological, random]
         default: chronological
         description: how the training samples are chosen (random is seeded)
+      step_days:
+        type: number
+        exclusiveMinimum: 0
+        default: 1
+        description: step of the common time grid on which both series are interpolated, days
 required: [site_dir]
