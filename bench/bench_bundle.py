@@ -178,10 +178,25 @@ def evaluate(site: Path, date: str, out: dict, n_points: int = 3000) -> dict:
     # the exact rotations for the world slid as the solution's tie points are: what is left is noise
     init = initialise_points(tr, out["rpcs"], out["alt_range"]).xyz_ecef  # delivered-RPC triangulation
     s_sol, s_init = slide(res.tracks.xyz_ecef), slide(init)
-    rot_err_slid, rot_err_noiseless_exact, rot_gauge = [], [], []
+    rot_err_slid, rot_err_noiseless_exact, rot_gauge, roll_los, perp_los, roll_px = [], [], [], [], [], []
     for m in exact:
-        slid = exact_rotation(m, xyz_ref_gauge + s_sol * ray_dsm)
-        rot_err_slid.append(rotation_angle_urad(camera.euler_to_matrix(*res.angles_rad[m]).T @ slid))
+        world = xyz_ref_gauge + s_sol * ray_dsm
+        slid = exact_rotation(m, world)
+        got = camera.euler_to_matrix(*res.angles_rad[m])
+        rot_err_slid.append(rotation_angle_urad(got.T @ slid))
+        # split that error into the roll about the line of sight to the AOI and the rest, and give
+        # the roll's largest effect on the camera's pixels of the AOI points
+        r = got.T @ slid
+        w = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) / 2
+        c_m = res.centers_ecef[m]
+        los = world[inside[m]].mean(axis=0) - c_m
+        los /= np.linalg.norm(los)
+        roll_los.append(float(abs(w @ los) * 1e6))
+        perp_los.append(float(np.linalg.norm(w - (w @ los) * los) * 1e6))
+        pts = world[inside[m]] - c_m
+        d_px = np.hypot(*(np.stack(bundle.project_ecef(out["rpcs"][m], pts @ got.T + c_m))
+                          - np.stack(bundle.project_ecef(out["rpcs"][m], pts @ slid.T + c_m))))
+        roll_px.append(float(d_px.max()))
         rot_err_noiseless_exact.append(rotation_angle_urad(camera.euler_to_matrix(*res0.angles_rad[m]).T @ exact[m]))
         rot_gauge.append(rotation_angle_urad(slid.T @ exact[m]))
     h_adj = geo.ecef_to_lonlatalt(*res.tracks.xyz_ecef.T)[2]
@@ -193,6 +208,9 @@ def evaluate(site: Path, date: str, out: dict, n_points: int = 3000) -> dict:
             "rms_after_noiseless_px": res0.report.rms_after_px,
             "rotation_error_vs_exact_at_solution_slide_urad": rot_err_slid,
             "rotation_of_exact_reference_per_slide_urad": rot_gauge,
+            "rotation_error_at_solution_slide_about_los_urad": roll_los,
+            "rotation_error_at_solution_slide_perpendicular_to_los_urad": perp_los,
+            "rotation_error_at_solution_slide_max_image_effect_px": roll_px,
             "rotation_error_noiseless_vs_exact_urad": rot_err_noiseless_exact,
             "slide_along_ref_rays_m": s_sol, "slide_noiseless_m": slide(res0.tracks.xyz_ecef),
             "slide_initial_triangulation_m": s_init,
@@ -221,7 +239,8 @@ def main(argv: list[str] | None = None) -> int:
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     acc = evaluate(args.site, date, out)
     rep = out["result"].report
-    summary = {"site": str(args.site), "date": date, "gauge_sigma_m": sigma, "time_s": out["time_s"], "cpu_s": out["cpu_s"],
+    summary = {"site": str(args.site), "date": date, "gauge_sigma_m": sigma,
+               "time_s": out["time_s"], "cpu_s": out["cpu_s"],
                "load_avg_1min": os.getloadavg()[0], "peak_rss_mb": peak_mb,
                "n_scenes": rep.n_scenes, "n_tracks": rep.n_tracks, "n_obs": rep.n_obs, "n_outliers": rep.n_outliers,
                "rms_before_px": rep.rms_before_px, "rms_after_px": rep.rms_after_px, "flags": list(rep.flags),

@@ -12,8 +12,9 @@ reference camera is held fixed.  That leaves one near-gauge freedom: the tie-poi
 along the reference camera's rays while the other cameras rotate to follow (on a small site the
 reprojection errors barely change, and noise drives the cloud hundreds of metres off); a weak prior
 (:func:`gauge_prior`, ``gauge_sigma_m``) keeps the cloud's mean depth along those rays at its
-initial triangulation with the input RPCs, within their geolocation error.  Tie points are parametrised as offsets (metres, ECEF axes) from
-their initial triangulation, which keeps the problem well conditioned.  The Jacobian is sparse
+initial triangulation with the input RPCs, within their geolocation error.  Tie points are
+parametrised as offsets (metres, ECEF axes) from their initial triangulation, which keeps the
+problem well conditioned.  The Jacobian is sparse
 (each residual depends on the 3 angles of its camera and the 3 coordinates of its point) and is
 computed analytically from the RPC's local derivative.  The default solver
 (:func:`solve_schur`) is Levenberg-Marquardt on the reduced camera system (points eliminated by

@@ -20,7 +20,9 @@ inventory = Inventory.from_dict(io.read_json(snakemake.input.inventory))
 rpc_of = {s.scene_id: s.rpc_path for s in inventory.scenes}
 missing = [s for s in tracks.scene_ids if s not in rpc_of]
 if missing:
-    raise io.InputError(f"{snakemake.input.tracks}: scenes {missing} are not valid scenes of {snakemake.input.inventory}")
+    raise io.InputError(
+        f"{snakemake.input.tracks}: scenes {missing} are not valid scenes of {snakemake.input.inventory}"
+    )
 rpcs = [io.read_rpc(rpc_of[s]) for s in tracks.scene_ids]
 b = snakemake.params.bundle
 result = adjust_date(
