@@ -46,7 +46,7 @@ stereo:
   noba_std: false
 grid:
   gsd_m: 1.0
-  margin_m: 0.0
+  margin_m: 60.0
 merge:
   max_hole_area_m2: 400.0
 align:

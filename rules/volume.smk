@@ -7,6 +7,7 @@ rule volume:
         shifts=get_all_shifts,
         qa=get_all_qa,
         grid="results/site/grid.json",
+        aoi=AOI,
     output:
         table="results/volumes.csv",
         per_date=directory("results/volume"),

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from affine import Affine
 
-from stockvol._typing import NDArrayf
+from stockvol._typing import NDArrayb, NDArrayf
 
 
 @dataclass(frozen=True)
@@ -107,3 +107,23 @@ def grid_for_aoi(aoi_lonlat: NDArrayf, gsd_m: float = 1.0, margin_m: float = 0.0
     return Grid.from_bounds(
         epsg, x.min() - margin_m, y.min() - margin_m, x.max() + margin_m, y.max() + margin_m, gsd_m
     )
+
+
+def aoi_cells(grid: Grid, aoi_lonlat: NDArrayf) -> NDArrayb:
+    """Cells of ``grid`` whose centre lies inside the AOI polygon (``(k, 2)`` lon/lat), bool ``(H, W)``.
+
+    >>> g = Grid(32736, 0.0, 10.0, 1.0, 10, 10)
+    >>> from stockvol import geo
+    >>> lon, lat = geo.utm_to_lonlat(np.array([2.0, 8.0, 8.0, 2.0]), np.array([2.0, 2.0, 8.0, 8.0]), 32736)
+    >>> int(aoi_cells(g, np.stack([lon, lat], axis=1)).sum())
+    36
+    """
+    from rasterio.features import rasterize
+
+    from stockvol import geo
+
+    aoi = np.asarray(aoi_lonlat, dtype=np.float64)
+    x, y = geo.lonlat_to_utm(aoi[:, 0], aoi[:, 1], grid.epsg)
+    ring = [(float(a), float(b)) for a, b in zip(x, y)]
+    geom = {"type": "Polygon", "coordinates": [ring + [ring[0]]]}
+    return rasterize([(geom, 1)], out_shape=grid.shape, transform=grid.transform, fill=0, dtype="uint8").astype(bool)

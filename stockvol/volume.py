@@ -168,10 +168,11 @@ def dynamic_mask(
     gsd_m: float = 1.0,
     threshold_m: float | None = None,
     min_coverage_pct: float = 50.0,
-    open_m: float = 1.0,
+    open_m: float = 3.0,
     close_m: float = 5.0,
     min_area_m2: float = 200.0,
     dilate_m: float = 5.0,
+    min_threshold_m: float = 0.5,
 ) -> DynamicMask:
     """Mask of the dynamic parts of the site from the per-cell std of the aligned heights.
 
@@ -180,10 +181,13 @@ def dynamic_mask(
     :param gsd_m: cell size, metres.
     :param threshold_m: std threshold, metres; ``None`` = data-driven default (module docstring).
     :param min_coverage_pct: dates below this coverage are mostly void and excluded from the std.
-    :param open_m: opening radius (removes speckle), metres.
+    :param open_m: opening radius, metres: removes speckle and the thin rings of high std along the
+        edges of static structures (walls, galleries), which the closing would otherwise close and fill.
     :param close_m: closing radius (bridges gaps), metres.
     :param min_area_m2: smaller components are dropped.
     :param dilate_m: final dilation radius, metres.
+    :param min_threshold_m: floor of the data-driven threshold, metres (a stockpile operation moves
+        metres of material; sub-metre std is stereo noise and edge effects).
     :returns: the :class:`DynamicMask`.
     """
     t, h, w = dsms.shape
@@ -199,7 +203,7 @@ def dynamic_mask(
         finite = std[np.isfinite(std)][:: max(1, int(np.isfinite(std).sum()) // 500_000)]
         otsu = otsu_threshold(np.clip(finite, 0, np.percentile(finite, 99)))
         static = finite[finite < otsu]
-        threshold_m = 3.0 * float(np.median(static)) if static.size else otsu
+        threshold_m = max(3.0 * float(np.median(static)) if static.size else otsu, min_threshold_m)
     raw = np.nan_to_num(std, nan=0.0) > threshold_m
     m = raw.astype(np.uint8)
     m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disk(round(open_m / gsd_m)))
@@ -534,7 +538,7 @@ def measure_volume(
     toe_max_m: float = 10.0,
     seed_open_m: float = 1.0,
     min_pile_area_m2: float = 50.0,
-    min_mask_share: float = 0.2,
+    min_mask_share: float = 0.5,
     static_piles: bool = True,
     min_toe_width_m: float = 1.75,
     toe_band_min_m: float = 1.0,
@@ -545,6 +549,7 @@ def measure_volume(
     ring_m: float = 5.0,
     noise_m: float | None = None,
     corr_length_m: float = 3.0,
+    aoi: NDArrayb | None = None,
 ) -> DateVolume:
     """Piles and volumes of one date (see the module docstring).
 
@@ -575,13 +580,16 @@ def measure_volume(
     :param noise_m: per-cell height noise (1 sigma) for the uncertainty; ``None`` = robust std of the
         heights above the DTM on the ground cells.
     :param corr_length_m: correlation length of the height noise, metres.
+    :param aoi: ``(H, W)`` bool, the AOI's cells (``None`` = all): a pile is counted when most of its
+        band lies inside; the grid's margin beyond the AOI only gives shifted dates room.
     :returns: the :class:`DateVolume`.
     """
     valid = np.isfinite(dsm)
+    aoi = np.ones(dsm.shape, bool) if aoi is None else np.asarray(aoi, bool)
     hgt = np.where(valid, dsm - dtm, np.nan).astype(np.float32)
     cell = gsd_m * gsd_m
     in_band = valid & (hgt >= min_height_m) & (hgt <= max_height_m)
-    band = in_band & mask
+    band = in_band & mask & aoi
     volume_strict = float(np.sum(hgt[band], dtype=np.float64) * cell)
 
     high = valid & (hgt > max_height_m)
@@ -598,7 +606,8 @@ def measure_volume(
     if n:  # candidate piles: band components large enough; dynamic = enough of it inside the mask
         size = np.bincount(lab.ravel(), minlength=n + 1)
         inside = np.bincount(lab.ravel(), weights=mask.ravel().astype(np.float64), minlength=n + 1)
-        big = size * cell >= min_pile_area_m2
+        in_aoi = np.bincount(lab.ravel(), weights=aoi.ravel().astype(np.float64), minlength=n + 1)
+        big = (size * cell >= min_pile_area_m2) & (in_aoi >= 0.5 * size)
         dynamic = big & (inside >= min_mask_share * np.maximum(size, 1))
         big[0] = dynamic[0] = False
         seeds = (big if static_piles else dynamic)[lab]
@@ -621,7 +630,14 @@ def measure_volume(
         perim_m = np.bincount(glab[perim], minlength=gn + 1) * gsd_m
         dyn_g = np.bincount(glab[seeds], weights=dynamic[lab[seeds]].astype(np.float64), minlength=gn + 1) > 0
         toe_width = toe_area / np.maximum(perim_m, 1e-9)
-        keep_g = (dyn_g | static_piles) & (toe_width >= min_toe_width_m)
+        # a changing pile only has to show some flank (a wall touched by moving machinery has none); an
+        # unchanged one must look like a pile at the angle of repose
+        keep_g = (dyn_g & (toe_width >= 0.5 * min_toe_width_m)) | (static_piles & (toe_width >= min_toe_width_m))
+        if log.isEnabledFor(logging.DEBUG):
+            cyx = ndi.center_of_mass(np.ones_like(glab), glab, range(1, gn + 1)) if gn else []
+            for g in range(1, gn + 1):
+                log.debug("component at (row %.0f, col %.0f): toe width %.2f m, dynamic %s, kept %s", *cyx[g - 1],
+                          toe_width[g], dyn_g[g], keep_g[g])  # fmt: skip
         keep_g[0] = False
         region &= keep_g[glab]
         seeds &= region
@@ -810,6 +826,22 @@ def track_piles(label_maps: list[NDArrayi], min_overlap: float = 0.3) -> list[di
     return out
 
 
+def without_machinery(dsm: NDArrayf, dtm: NDArrayf, gsd_m: float = 1.0, max_height_m: float = 30.0,
+                      thin_width_m: float = 4.0, thin_excess_m: float = 3.0, buffer_m: float = 3.0) -> NDArrayf:  # fmt: skip
+    """The DSM with machinery set to NaN: cells higher than ``max_height_m`` above the DTM, or thin
+    objects (narrower than ``thin_width_m``) standing ``thin_excess_m`` above their surroundings
+    (booms, jibs), each grown by ``buffer_m``.  Used for the std over time, which machinery moving
+    between dates would otherwise light up (and with it the static structures it runs along).
+
+    :returns: ``(H, W)`` float32 copy of ``dsm``, metres, NaN = void or machinery.
+    """
+    hgt = np.nan_to_num(np.asarray(dsm, np.float32) - np.asarray(dtm, np.float32), nan=0.0)
+    opened = cv2.morphologyEx(hgt, cv2.MORPH_OPEN, _disk(max(1, int(math.ceil(thin_width_m / (2 * gsd_m))))))
+    tall = (hgt > max_height_m) | (hgt - opened > thin_excess_m)
+    tall = cv2.dilate(tall.astype(np.uint8), _disk(max(1, round(buffer_m / gsd_m)))).astype(bool)
+    return np.where(tall, np.nan, dsm).astype(np.float32)
+
+
 def volume_series(
     dsms: NDArrayf,
     dates: list[str] | tuple[str, ...],
@@ -830,6 +862,7 @@ def volume_series(
     static_piles: bool = True,
     min_toe_width_m: float = 1.75,
     workers: int = 1,
+    aoi: NDArrayb | None = None,
 ) -> SeriesResult:
     """Dynamic mask, DTMs, piles and volumes of a series of aligned DSMs.
 
@@ -850,31 +883,41 @@ def volume_series(
     :param static_piles: keep the pile-shaped components outside the mask (see :func:`measure_volume`).
     :param min_toe_width_m: pile-shape test, metres (0 = off: the paper's selection).
     :param workers: dates processed concurrently (threads; the kernels release the GIL).
+    :param aoi: ``(H, W)`` bool AOI cells (``None`` = the whole grid): coverage is measured and piles
+        are counted inside it.
     :returns: the :class:`SeriesResult`.
     """
     dsms = np.asarray(dsms)
     if dsms.ndim != 3 or dsms.shape[0] != len(dates):
         raise ValueError(f"dsms {dsms.shape} does not match {len(dates)} dates")
-    coverage = np.array([100.0 * float(np.isfinite(d).mean()) for d in dsms])
-    dm = dynamic_mask(dsms, coverage, gsd_m, std_threshold_m, min_coverage_pct, dilate_m=mask_dilate_m)
-
-    def one(t: int) -> DateVolume:
+    aoi = np.ones(dsms.shape[1:], bool) if aoi is None else np.asarray(aoi, bool)
+    coverage = np.array([100.0 * float(np.isfinite(d[aoi]).mean()) if aoi.any() else 0.0 for d in dsms])
+    def dtm_of(t: int) -> NDArrayf:
         if not np.isfinite(dsms[t]).any():
-            dtm = np.full(dsms[t].shape, np.nan, np.float32)
             log.warning("%s: the DSM is entirely void", dates[t])
-        else:
-            dtm = estimate_dtm(dsms[t], gsd_m, dtm_method, dtm_percentile)
-        return measure_volume(dsms[t], dtm, dm.mask, gsd_m, origin_xy_m, min_height_m, max_height_m, toe_tol_m,
+            return np.full(dsms[t].shape, np.nan, np.float32)
+        return estimate_dtm(dsms[t], gsd_m, dtm_method, dtm_percentile)
+
+    def vol_of(t: int) -> DateVolume:
+        return measure_volume(dsms[t], dtms[t], dm.mask, gsd_m, origin_xy_m, min_height_m, max_height_m, toe_tol_m,
                               toe_max_m, min_pile_area_m2=min_pile_area_m2, static_piles=static_piles,
-                              min_toe_width_m=min_toe_width_m)  # fmt: skip
+                              min_toe_width_m=min_toe_width_m, aoi=aoi)  # fmt: skip
 
     if workers > 1:
         from concurrent.futures import ThreadPoolExecutor
 
         with ThreadPoolExecutor(workers) as pool:
-            vols = list(pool.map(one, range(len(dates))))
+            dtms = list(pool.map(dtm_of, range(len(dates))))
+            # moving machinery is change too, but not stock: it stays out of the std over time
+            still = np.stack(list(pool.map(lambda t: without_machinery(dsms[t], dtms[t], gsd_m, max_height_m),
+                                           range(len(dates)))))  # fmt: skip
+            dm = dynamic_mask(still, coverage, gsd_m, std_threshold_m, min_coverage_pct, dilate_m=mask_dilate_m)
+            vols = list(pool.map(vol_of, range(len(dates))))
     else:
-        vols = [one(t) for t in range(len(dates))]
+        dtms = [dtm_of(t) for t in range(len(dates))]
+        still = np.stack([without_machinery(dsms[t], dtms[t], gsd_m, max_height_m) for t in range(len(dates))])
+        dm = dynamic_mask(still, coverage, gsd_m, std_threshold_m, min_coverage_pct, dilate_m=mask_dilate_m)
+        vols = [vol_of(t) for t in range(len(dates))]
     tracks = track_piles([v.labels for v in vols])
     vols = [replace(v, piles=tuple(replace(p, track_id=tr[p.label]) for p in v.piles)) for v, tr in zip(vols, tracks)]
     rows = []
@@ -983,7 +1026,7 @@ def date_summary(result: SeriesResult, index: int) -> dict[str, Any]:
 
 
 def series_from_config(dsms: NDArrayf, dates: list[str], grid: Grid, qa: list[DateQA], shifts: list[Any],
-                       cfg: dict[str, Any], workers: int = 1) -> SeriesResult:  # fmt: skip
+                       cfg: dict[str, Any], workers: int = 1, aoi: NDArrayb | None = None) -> SeriesResult:  # fmt: skip
     """:func:`volume_series` with the workflow's ``volume:`` config section (keys of config.yaml).
 
     ``std_threshold_m: 0`` means the data-driven default; ``max_void_share`` (0-1) sets the
@@ -1006,4 +1049,5 @@ def series_from_config(dsms: NDArrayf, dates: list[str], grid: Grid, qa: list[Da
                          min_pile_area_m2=float(cfg.get("min_pile_area_m2", 50.0)),
                          mask_dilate_m=float(cfg.get("mask_dilate_m", 5.0)),
                          static_piles=bool(cfg.get("static_piles", True)),
-                         min_toe_width_m=float(cfg.get("min_toe_width_m", 1.75)), workers=workers)  # fmt: skip
+                         min_toe_width_m=float(cfg.get("min_toe_width_m", 1.75)), workers=workers,
+                         aoi=aoi)  # fmt: skip

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from yard_fixtures import X0, Y0, grid, noisy, render
 
-from stockvol import io, shapes
+from stockvol import geo, io, shapes
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "workflow" / "scripts"
 
@@ -33,6 +33,10 @@ def test_scripts_end_to_end(tmp_path: Path) -> None:
     rng = np.random.default_rng(0)
     dates = ["2020-01-01", "2020-02-01", "2020-03-01"]
     io.write_json(tmp_path / "grid.json", g.to_dict())
+    xmin, ymin, xmax, ymax = g.bounds
+    lon, lat = geo.utm_to_lonlat(np.array([xmin, xmax, xmax, xmin]), np.array([ymin, ymin, ymax, ymax]), g.epsg)
+    ring = [[float(a), float(b)] for a, b in zip(lon, lat)]
+    io.write_json(tmp_path / "aoi.geojson", {"type": "Polygon", "coordinates": [ring + [ring[0]]]})
     truths = []
     for k, date in enumerate(dates):
         piles = [shapes.Windrow(X0 + 110, Y0 - 80, 120 - 20 * k, 30, 10.0 - k), shapes.Cone(X0 + 190, Y0 - 150, 15 + k)]
@@ -54,7 +58,8 @@ def test_scripts_end_to_end(tmp_path: Path) -> None:
     _run("volume", tmp_path,
          input={"aligned": [str(tmp_path / "aligned" / f"{d}.tif") for d in dates],
                 "shifts": [str(tmp_path / "aligned" / f"{d}.json") for d in dates],
-                "qa": [str(tmp_path / "qa" / f"{d}.json") for d in dates], "grid": str(tmp_path / "grid.json")},
+                "qa": [str(tmp_path / "qa" / f"{d}.json") for d in dates], "grid": str(tmp_path / "grid.json"),
+                "aoi": str(tmp_path / "aoi.geojson")},
          output={"table": str(res / "volumes.csv"), "per_date": str(res / "volume"),
                  "mask": str(res / "mask.tif"), "mask_png": str(res / "mask.png"),
                  "piles": str(res / "piles.geojson"), "series": str(res / "series.nc")},

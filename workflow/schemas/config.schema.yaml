@@ -177,8 +177,8 @@ properties:
       margin_m:
         type: number
         minimum: 0
-        default: 0.0
-        description: margin added around the AOI bounding box, metres
+        default: 60.0
+        description: margin added around the AOI bounding box, metres; lets a date whose absolute geolocation is off (SkySat ~30 m) keep its whole AOI after alignment
   merge:
     type: object
     additionalProperties: false

@@ -7,7 +7,7 @@ import numpy as np
 
 from stockvol import io, report
 from stockvol.align import AlignResult
-from stockvol.grid import Grid
+from stockvol.grid import Grid, aoi_cells
 from stockvol.volume import DateQA, date_summary, piles_geojson, series_dataset, series_from_config
 
 logging.basicConfig(filename=snakemake.log[0], level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -18,7 +18,8 @@ dates = [Path(p).stem for p in snakemake.input.aligned]
 dsms = np.stack([io.read_raster(p)[0].astype(np.float32) for p in snakemake.input.aligned])
 shifts = [AlignResult.from_dict(io.read_json(p)) for p in snakemake.input.shifts]
 qa = [DateQA.from_dict(io.read_json(p)) for p in snakemake.input.qa]
-res = series_from_config(dsms, dates, grid, qa, shifts, dict(snakemake.params.volume), workers=snakemake.threads)
+aoi = aoi_cells(grid, io.read_aoi(snakemake.input.aoi).lonlat)
+res = series_from_config(dsms, dates, grid, qa, shifts, dict(snakemake.params.volume), workers=snakemake.threads, aoi=aoi)
 if snakemake.params.strict and any("mostly_void" in r.flags for r in res.rows):
     raise io.InputError(f"unusable date(s): {', '.join(r.date for r in res.rows if 'mostly_void' in r.flags)}")
 io.write_volumes_csv(snakemake.output.table, res.rows)
