@@ -26,6 +26,7 @@ import numpy as np
 from stockvol import geo
 from stockvol._typing import NDArrayf
 from stockvol.rpc import RPCModel
+from stockvol.polygon import clip_polygon, signed_area
 
 log = logging.getLogger(__name__)
 
@@ -109,53 +110,6 @@ def footprint(rpc: RPCModel, width: int, height: int, alt_m: float) -> NDArrayf:
     rows = np.array([0.0, 0.0, height, height])
     lon, lat = rpc.localization(cols, rows, np.full(4, float(alt_m)))
     return np.stack([lon, lat], -1)
-
-
-def _signed_area(poly: NDArrayf) -> float:
-    x, y = poly[:, 0], poly[:, 1]
-    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
-
-
-def clip_polygon(subject: NDArrayf, clip: NDArrayf) -> NDArrayf:
-    """Sutherland-Hodgman: the part of ``subject`` inside the **convex** polygon ``clip``.
-
-    :param subject: ``(n, 2)`` vertices (any simple polygon, any orientation).
-    :param clip: ``(m, 2)`` vertices of a convex polygon (any orientation).
-    :returns: ``(k, 2)`` vertices of the intersection (``k = 0`` when empty).
-
-    >>> sq = np.array([[0, 0], [2, 0], [2, 2], [0, 2]], float)
-    >>> clip_polygon(sq, sq + 1).tolist()
-    [[1.0, 1.0], [2.0, 1.0], [2.0, 2.0], [1.0, 2.0]]
-    """
-    clip = np.asarray(clip, float)
-    if _signed_area(clip) < 0:
-        clip = clip[::-1]
-    out = [tuple(p) for p in np.asarray(subject, float)]
-    for i in range(len(clip)):
-        if not out:
-            break
-        p, q = clip[i], clip[(i + 1) % len(clip)]
-        edge = q - p
-
-        def inside(v: tuple[float, float]) -> bool:
-            return edge[0] * (v[1] - p[1]) - edge[1] * (v[0] - p[0]) >= 0.0
-
-        def cross(s: tuple[float, float], e: tuple[float, float]) -> tuple[float, float]:
-            d = np.subtract(e, s)
-            den = edge[0] * d[1] - edge[1] * d[0]
-            t = (edge[0] * (p[1] - s[1]) - edge[1] * (p[0] - s[0])) / den
-            return (s[0] + t * d[0], s[1] + t * d[1])
-
-        inp, out = out, []
-        for j, cur in enumerate(inp):
-            prev = inp[j - 1]
-            if inside(cur):
-                if not inside(prev):
-                    out.append(cross(prev, cur))
-                out.append(cur)
-            elif inside(prev):
-                out.append(cross(prev, cur))
-    return np.array(out, float).reshape(-1, 2)
 
 
 def convergence_angle_deg(rpc_a: RPCModel, rpc_b: RPCModel, lon: float, lat: float, alt_m: float,

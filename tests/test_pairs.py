@@ -39,16 +39,6 @@ def square_aoi(half_m: float) -> np.ndarray:
     return np.stack(geo.utm_to_lonlat(xs, ys, epsg), -1)
 
 
-def test_clip_polygon_cases():
-    sq = np.array([[0, 0], [2, 0], [2, 2], [0, 2]], float)
-    tri = np.array([[1, -1], [3, 1], [1, 3]], float)[::-1]  # clockwise: orientation must not matter
-    out = pairs.clip_polygon(sq, tri)
-    assert abs(abs(pairs._signed_area(out)) - 2.0) < 1e-12
-    assert len(pairs.clip_polygon(sq, sq + 5)) == 0
-    inner = pairs.clip_polygon(sq, sq * 10 - 1)
-    assert abs(pairs._signed_area(inner) - 4.0) < 1e-12
-
-
 def test_convergence_angle_matches_geometry():
     sa, za = frame_scene("a", -0.15)
     sb, zb = frame_scene("b", 0.15)
