@@ -457,7 +457,7 @@ def solve_schur(
         rel = (cost - new_cost) / max(cost, 1e-300)
         params, res, cost = new_params, new_res, new_cost
         lam = max(lam / 3.0, 1e-9)
-        log.debug("solve_schur: iteration %d cost %.6g (rel. decrease %.2e, damping %.1e)", it, cost, rel, lam)
+        log.info("solve_schur: iteration %d cost %.6g (rel. decrease %.2e, damping %.1e)", it, cost, rel, lam)
         tiny_step = (da.size == 0 or np.max(np.abs(da)) < 1e-11) and np.max(np.abs(dp)) < 1e-5
         if rel < rtol or tiny_step:  # relative cost decrease, or steps below 1e-11 rad and 10 um
             converged = True

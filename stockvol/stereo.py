@@ -818,13 +818,15 @@ def pair_dsm(
     lonc, latc = rpc_a.localization(c0 + w / 2, r0 + h / 2, float(np.mean(alts)))
     origin = np.array(geo.lonlatalt_to_ecef(lonc, latc, float(np.mean(alts))), float).ravel()
     xyz_all, miss_all, tiles = [], [], []
-    for tile in split_roi((c0, r0, w, h), tile_size_px):
+    all_tiles = list(split_roi((c0, r0, w, h), tile_size_px))
+    for k, tile in enumerate(all_tiles, start=1):
         xyz, miss, info = _tile_points(img_a, img_b, rpc_a, rpc_b, tile, alts, params, margin_px, disp_margin_px,
                                        sift_correction, max_offset_px, ray_step_px, max_ray_miss_m, origin)  # fmt: skip
         xyz_all.append(xyz)
         miss_all.append(miss)
         tiles.append(info)
-        log.debug("tile %s: %d matched, %d points", tile, info.n_matched, info.n_points)
+        log.info("tile %d/%d %s: %d matched, %d points (%.0f s)", k, len(all_tiles), tile, info.n_matched,
+                 info.n_points, time.perf_counter() - t0)  # progress in the rule's log
     xyz = np.concatenate(xyz_all)
     miss = np.concatenate(miss_all)
     x_m, y_m, alt = ecef_to_utm(xyz, grid.epsg)

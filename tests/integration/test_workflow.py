@@ -27,6 +27,14 @@ def test_lint_is_clean(tiny_site: Path, tmp_path: Path) -> None:
     assert "Congratulations" in proc.stdout + proc.stderr
 
 
+def test_slurm_profile_builds_the_dag(tiny_site: Path, tmp_path: Path) -> None:
+    """The cluster profile (SLURM executor plugin, per-rule resources) is valid; no cluster needed for -n."""
+    profile = REPO / "workflow" / "profiles" / "slurm"
+    proc = snakemake(tiny_site, tmp_path, "tiny", "-n", "--profile", str(profile), check=False)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert "features" in proc.stdout + proc.stderr
+
+
 def test_bad_config_names_the_key(tiny_site: Path, tmp_path: Path) -> None:
     proc = snakemake(tiny_site, tmp_path, "tiny", "-n", "--config", "seed=-3", check=False)
     assert proc.returncode != 0
