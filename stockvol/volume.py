@@ -538,9 +538,10 @@ def measure_volume(
     toe_max_m: float = 10.0,
     seed_open_m: float = 1.0,
     min_pile_area_m2: float = 50.0,
-    min_mask_share: float = 0.5,
+    min_mask_share: float = 0.2,
     static_piles: bool = True,
     min_toe_width_m: float = 1.75,
+    max_flank_slope_deg: float = 45.0,
     toe_band_min_m: float = 1.0,
     machinery_buffer_m: float = 1.0,
     thin_width_m: float = 4.0,
@@ -570,6 +571,8 @@ def measure_volume(
     :param min_toe_width_m: every pile must be pile-shaped: mean width of its flank band (area of the
         grown cells between ``toe_band_min_m`` and ``min_height_m`` high, over the band's perimeter)
         at least this, metres (0: no test).
+    :param max_flank_slope_deg: a component whose median slope over that flank band is steeper than
+        this is not granular material (steeper than any angle of repose): not a pile, dynamic or not.
     :param toe_band_min_m: lower height of that flank band (above the ground noise), metres.
     :param thin_width_m: objects narrower than this standing ``thin_excess_m`` above their
         surroundings (opening residual: booms, jibs, conveyor galleries) count as machinery, metres.
@@ -630,14 +633,28 @@ def measure_volume(
         perim_m = np.bincount(glab[perim], minlength=gn + 1) * gsd_m
         dyn_g = np.bincount(glab[seeds], weights=dynamic[lab[seeds]].astype(np.float64), minlength=gn + 1) > 0
         toe_width = toe_area / np.maximum(perim_m, 1e-9)
-        # a changing pile only has to show some flank (a wall touched by moving machinery has none); an
-        # unchanged one must look like a pile at the angle of repose
-        keep_g = (dyn_g & (toe_width >= 0.5 * min_toe_width_m)) | (static_piles & (toe_width >= min_toe_width_m))
+        # granular material cannot stand steeper than its angle of repose (coal 35-40 deg): a component
+        # whose flanks are steeper is a wall (building, bunker, machine part), changing or not; an
+        # unchanged component must moreover have the wide flank band of a pile
+        gy, gx = np.gradient(np.nan_to_num(hgt, nan=0.0), gsd_m)
+        slope = np.hypot(gx, gy)
+        flank_slope_deg = np.full(gn + 1, 90.0)
+        fl_lab = glab[flank]
+        if fl_lab.size:
+            order = np.argsort(fl_lab, kind="stable")
+            fl_lab, fl_s = fl_lab[order], slope[flank][order]
+            starts = np.searchsorted(fl_lab, np.arange(gn + 1), "left")
+            ends = np.searchsorted(fl_lab, np.arange(gn + 1), "right")
+            for g in range(1, gn + 1):
+                if ends[g] > starts[g]:
+                    flank_slope_deg[g] = math.degrees(math.atan(float(np.median(fl_s[starts[g] : ends[g]]))))
+        granular = flank_slope_deg <= max_flank_slope_deg
+        keep_g = granular & (dyn_g | (static_piles & (toe_width >= min_toe_width_m)))
         if log.isEnabledFor(logging.DEBUG):
             cyx = ndi.center_of_mass(np.ones_like(glab), glab, range(1, gn + 1)) if gn else []
             for g in range(1, gn + 1):
-                log.debug("component at (row %.0f, col %.0f): toe width %.2f m, dynamic %s, kept %s", *cyx[g - 1],
-                          toe_width[g], dyn_g[g], keep_g[g])  # fmt: skip
+                log.debug("component at (row %.0f, col %.0f): toe width %.2f m, flank slope %.1f deg, dynamic %s, "
+                          "kept %s", *cyx[g - 1], toe_width[g], flank_slope_deg[g], dyn_g[g], keep_g[g])  # fmt: skip
         keep_g[0] = False
         region &= keep_g[glab]
         seeds &= region

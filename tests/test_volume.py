@@ -246,3 +246,29 @@ def test_tilted_series_with_a_ground_filter(dtm: str) -> None:
         assert abs(row.volume_m3 / truth - 1) < 0.02, (row.date, row.volume_m3, truth)
     with pytest.raises(ValueError, match="unknown volume config key"):
         series_from_config(np.stack(dsms), ["a", "b", "c"], g, [DateQA()] * 3, [None] * 3, {"dtm_method": "plane"})
+
+
+def test_walls_are_not_piles_even_when_they_change() -> None:
+    """A box (vertical walls) inside the dynamic mask is rejected: steeper than any angle of repose."""
+    from stockvol.volume import measure_volume
+
+    h, w = 120, 160
+    ground = np.zeros((h, w))
+    dsm = ground.copy()
+    dsm[30:60, 30:70] = 8.0  # a building: 8 m walls
+    yy, xx = np.mgrid[0:h, 0:w]
+    r = np.hypot(yy - 80.5, xx - 110.5)
+    dsm = np.maximum(dsm, np.clip(np.tan(np.radians(36)) * (18 - r), 0, None))  # a cone at 36 deg
+    dsm = ndi_smooth(dsm)
+    mask = np.ones((h, w), bool)  # both inside the dynamic mask
+    vol = measure_volume(dsm, ground, mask, 1.0)
+    assert len(vol.piles) == 1
+    cone_m3 = np.pi * 18**2 * 18 * np.tan(np.radians(36)) / 3
+    assert abs(vol.volume_m3 - cone_m3) / cone_m3 < 0.05
+
+
+def ndi_smooth(a: np.ndarray) -> np.ndarray:
+    """Stereo-like smoothing of a 1 m DSM (sigma 0.7 px)."""
+    from scipy import ndimage
+
+    return ndimage.gaussian_filter(a, 0.7)
