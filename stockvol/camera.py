@@ -21,18 +21,24 @@ from stockvol._typing import NDArrayf
 from stockvol.rpc import RPCModel
 
 
-def euler_to_matrix(phi: float, theta: float, alpha: float) -> NDArrayf:
-    """Rotation ``R = Rx(phi) Ry(theta) Rz(alpha)`` (paper eq. 2), angles in radians.
-
-    >>> np.allclose(euler_to_matrix(0.0, 0.0, 0.0), np.eye(3))
-    True
-    """
+def axis_rotations(phi: float, theta: float, alpha: float) -> tuple[NDArrayf, NDArrayf, NDArrayf]:
+    """The three factors ``Rx(phi), Ry(theta), Rz(alpha)`` of paper eq. 2, each ``(3, 3)``."""
     cp, sp = np.cos(phi), np.sin(phi)
     ct, st = np.cos(theta), np.sin(theta)
     ca, sa = np.cos(alpha), np.sin(alpha)
     rx = np.array([[1, 0, 0], [0, cp, -sp], [0, sp, cp]])
     ry = np.array([[ct, 0, st], [0, 1, 0], [-st, 0, ct]])
     rz = np.array([[ca, -sa, 0], [sa, ca, 0], [0, 0, 1]])
+    return rx, ry, rz
+
+
+def euler_to_matrix(phi: float, theta: float, alpha: float) -> NDArrayf:
+    """Rotation ``R = Rx(phi) Ry(theta) Rz(alpha)`` (paper eq. 2), angles in radians.
+
+    >>> np.allclose(euler_to_matrix(0.0, 0.0, 0.0), np.eye(3))
+    True
+    """
+    rx, ry, rz = axis_rotations(phi, theta, alpha)
     return rx @ ry @ rz
 
 
