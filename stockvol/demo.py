@@ -36,11 +36,13 @@ def snakemake_command(
     site: str | None = None,
     extra: list[str] | None = None,
     configfiles: list[str] | None = None,
+    config_items: list[str] | None = None,
 ) -> list[str]:
     """The ``snakemake`` command line running the workflow on ``site_dir`` in ``workdir``.
 
     :param site: a name in ``config/sites/`` whose overrides are layered on ``config/config.yaml``.
     :param configfiles: more YAML overrides, layered last (Snakemake takes one ``--configfile`` list).
+    :param config_items: more ``key=value`` overrides (Snakemake takes one ``--config`` list).
     """
     configs = [str(REPO / "config" / "config.yaml")]
     if site and (REPO / "config" / "sites" / f"{site}.yaml").exists():
@@ -48,7 +50,7 @@ def snakemake_command(
     configs += list(configfiles or [])
     return [
         _bin("snakemake"), "--snakefile", str(REPO / "Snakefile"), "--directory", str(workdir),
-        "--configfile", *configs, "--config", f"site_dir={Path(site_dir).resolve()}",
+        "--configfile", *configs, "--config", f"site_dir={Path(site_dir).resolve()}", *(config_items or []),
         "--cores", str(jobs), "--jobs", str(jobs), "--quiet", "rules",
     ] + list(extra or [])  # fmt: skip
 

@@ -950,6 +950,9 @@ def volume_series(
         if sh is not None:
             flags += [f"align_{f}" for f in sh.flags]
         v = vols[t]
+        if coverage[t] == 0.0:  # no DSM at all: the volume is unknown, not zero
+            flags.append("no_dsm")
+            v = replace(v, volume_m3=math.nan, uncertainty_m3=math.nan, area_m2=math.nan, volume_strict_m3=math.nan)
         rows.append(VolumeRow(date, v.volume_m3, v.uncertainty_m3, v.area_m2, q.n_scenes, q.n_pairs, float(coverage[t]),
                               q.ba_rms_px, q.inter_pair_std_m, sh.dx_m if sh else math.nan,
                               sh.dy_m if sh else math.nan, sh.dz_m if sh else math.nan, tuple(flags),

@@ -36,7 +36,7 @@ def test_slurm_profile_builds_the_dag(tiny_site: Path, tmp_path: Path) -> None:
 
 
 def test_bad_config_names_the_key(tiny_site: Path, tmp_path: Path) -> None:
-    proc = snakemake(tiny_site, tmp_path, "tiny", "-n", "--config", "seed=-3", check=False)
+    proc = snakemake(tiny_site, tmp_path, "tiny", "-n", config=["seed=-3"], check=False)
     assert proc.returncode != 0
     out = proc.stdout + proc.stderr
     assert "seed" in out and "minimum" in out
@@ -159,6 +159,26 @@ def test_corrupt_scene_excluded_other_dates_complete(tiny_site: Path, tmp_path: 
     assert "truncated" in inventory["excluded"][0]["reason"]
     assert "excluded" in vols[dates[0]]["flags"]
     assert float(vols[dates[1]]["volume_m3"]) > 0
+
+
+def test_unusable_date_is_a_flagged_row(tiny_site: Path, tmp_path: Path) -> None:
+    """A date whose every scene is corrupt ends as a flagged row with an unknown volume, not a failed run."""
+    site = tmp_path / "site"
+    shutil.copytree(tiny_site, site)
+    dates = sorted(p.name for p in site.iterdir() if p.name[:2] == "20")
+    new = "2021-01-01"
+    _copy_date(site, dates[-1], new)
+    for tif in (site / new).glob("*.tif"):
+        tif.write_bytes(tif.read_bytes()[:1000])
+    work = tmp_path / "work"
+    snakemake(site, work, "tiny")
+    vols = read_volumes(work)
+    assert sorted(vols) == dates + [new]
+    assert vols[new]["volume_m3"] in ("", "nan")
+    assert "no_valid_scene" in vols[new]["flags"] and "no_dsm" in vols[new]["flags"]
+    assert all(float(vols[d]["volume_m3"]) > 0 for d in dates)
+    proc = snakemake(site, work, "tiny", config=["strict=True"], check=False)  # only the series jobs rerun
+    assert proc.returncode != 0 and new in proc.stdout + proc.stderr
 
 
 def test_read_only_output_folder_gives_a_clear_error(tiny_site: Path, tmp_path: Path) -> None:

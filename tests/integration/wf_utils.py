@@ -15,11 +15,17 @@ ENV = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
 
 
 def snakemake(
-    site_dir: Path, workdir: Path, site: str, *extra: str, check: bool = True, configfiles: list[str] | None = None
+    site_dir: Path,
+    workdir: Path,
+    site: str,
+    *extra: str,
+    check: bool = True,
+    configfiles: list[str] | None = None,
+    config: list[str] | None = None,
 ) -> subprocess.CompletedProcess[str]:
-    """Run the workflow (``extra`` are more snakemake arguments); output captured."""
+    """Run the workflow (``extra`` are more snakemake arguments, ``config`` more ``key=value``); output captured."""
     workdir.mkdir(parents=True, exist_ok=True)
-    cmd = snakemake_command(site_dir, workdir, 2, site, list(extra), configfiles)
+    cmd = snakemake_command(site_dir, workdir, 2, site, list(extra), configfiles, config)
     proc = subprocess.run(cmd, capture_output=True, text=True, env=ENV)
     if check and proc.returncode:
         raise AssertionError(f"snakemake failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-6000:]}")
