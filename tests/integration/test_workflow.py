@@ -21,30 +21,30 @@ pytestmark = pytest.mark.slow
 SERIES_RULES = {"volume", "validate", "plots", "provenance"}
 
 
-def test_lint_is_clean(tiny_site: Path, tmp_path: Path) -> None:
-    proc = snakemake(tiny_site, tmp_path, "tiny", "--lint", check=False)
+def test_lint_is_clean(wf_site: Path, tmp_path: Path) -> None:
+    proc = snakemake(wf_site, tmp_path, "tiny", "--lint", check=False)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "Congratulations" in proc.stdout + proc.stderr
 
 
-def test_slurm_profile_builds_the_dag(tiny_site: Path, tmp_path: Path) -> None:
+def test_slurm_profile_builds_the_dag(wf_site: Path, tmp_path: Path) -> None:
     """The cluster profile (SLURM executor plugin, per-rule resources) is valid; no cluster needed for -n."""
     profile = REPO / "workflow" / "profiles" / "slurm"
-    proc = snakemake(tiny_site, tmp_path, "tiny", "-n", "--profile", str(profile), check=False)
+    proc = snakemake(wf_site, tmp_path, "tiny", "-n", "--profile", str(profile), check=False)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     assert "features" in proc.stdout + proc.stderr
 
 
-def test_bad_config_names_the_key(tiny_site: Path, tmp_path: Path) -> None:
-    proc = snakemake(tiny_site, tmp_path, "tiny", "-n", config=["seed=-3"], check=False)
+def test_bad_config_names_the_key(wf_site: Path, tmp_path: Path) -> None:
+    proc = snakemake(wf_site, tmp_path, "tiny", "-n", config=["seed=-3"], check=False)
     assert proc.returncode != 0
     out = proc.stdout + proc.stderr
     assert "seed" in out and "minimum" in out
 
 
-def test_complete_run_has_every_output(tiny_run: Path, tiny_site: Path) -> None:
+def test_complete_run_has_every_output(tiny_run: Path, wf_site: Path) -> None:
     vols = read_volumes(tiny_run)
-    assert sorted(vols) == sorted(p.name for p in tiny_site.iterdir() if p.name[:2] == "20")
+    assert sorted(vols) == sorted(p.name for p in wf_site.iterdir() if p.name[:2] == "20")
     for name in ("provenance/provenance.json", "series.nc", "mask/dynamic_mask.tif", "piles/piles.geojson",
                  "plots/volume_series.png", "validation/validation.json"):  # fmt: skip
         assert (tiny_run / "results" / name).exists(), name
@@ -58,8 +58,8 @@ def test_complete_run_has_every_output(tiny_run: Path, tiny_site: Path) -> None:
     assert next((tiny_run / "results" / "bundle").rglob("*.rpc")).read_text().startswith("LINE_OFF:")
 
 
-def test_nothing_to_do_after_a_complete_run(tiny_run: Path, tiny_site: Path) -> None:
-    assert planned_jobs(tiny_site, tiny_run, "tiny") == {}
+def test_nothing_to_do_after_a_complete_run(tiny_run: Path, wf_site: Path) -> None:
+    assert planned_jobs(wf_site, tiny_run, "tiny") == {}
 
 
 def _copy_date(site: Path, src: str, dst: str) -> None:
@@ -77,15 +77,15 @@ def _copy_date(site: Path, src: str, dst: str) -> None:
             shutil.copy2(f, target)
 
 
-def test_new_date_schedules_only_that_date(tiny_run: Path, tiny_site: Path) -> None:
-    dates = sorted(p.name for p in tiny_site.iterdir() if p.name[:2] == "20")
+def test_new_date_schedules_only_that_date(tiny_run: Path, wf_site: Path) -> None:
+    dates = sorted(p.name for p in wf_site.iterdir() if p.name[:2] == "20")
     new = "2021-01-01"
-    _copy_date(tiny_site, dates[-1], new)
+    _copy_date(wf_site, dates[-1], new)
     try:
-        jobs = planned_jobs(tiny_site, tiny_run, "tiny")
+        jobs = planned_jobs(wf_site, tiny_run, "tiny")
     finally:
-        shutil.rmtree(tiny_site / new)
-    n_scenes = len(list((tiny_site / dates[-1]).glob("*.tif")))
+        shutil.rmtree(wf_site / new)
+    n_scenes = len(list((wf_site / dates[-1]).glob("*.tif")))
     per_date = {"inventory": 1, "features": n_scenes, "tracks": 1, "bundle": 1, "pairs": 1, "merge": 1, "qa": 1,
                 "align": 1}
     for rule, n in per_date.items():
@@ -93,38 +93,38 @@ def test_new_date_schedules_only_that_date(tiny_run: Path, tiny_site: Path) -> N
     assert set(jobs) <= SERIES_RULES, jobs  # its pair stereo jobs are known after the checkpoint
 
 
-def test_replaced_scene_reruns_only_its_date(tiny_run: Path, tiny_site: Path) -> None:
-    dates = sorted(p.name for p in tiny_site.iterdir() if p.name[:2] == "20")
-    scene = sorted((tiny_site / dates[0]).glob("*.tif"))[0]
+def test_replaced_scene_reruns_only_its_date(tiny_run: Path, wf_site: Path) -> None:
+    dates = sorted(p.name for p in wf_site.iterdir() if p.name[:2] == "20")
+    scene = sorted((wf_site / dates[0]).glob("*.tif"))[0]
     backup = scene.read_bytes()
     with rasterio.open(scene, "r+") as ds:
         img = ds.read(1)
         img[:10, :10] += 1
         ds.write(img, 1)
     try:
-        jobs = planned_jobs(tiny_site, tiny_run, "tiny")
+        jobs = planned_jobs(wf_site, tiny_run, "tiny")
     finally:
         scene.write_bytes(backup)
     assert jobs["features"] == 1 and jobs["inventory"] == 1 and jobs["tracks"] == 1 and jobs["bundle"] == 1
     assert jobs.get("align", 0) <= len(dates)
 
 
-def test_stage_parameter_reruns_that_stage_and_downstream(tiny_run: Path, tiny_site: Path, tmp_path: Path) -> None:
+def test_stage_parameter_reruns_that_stage_and_downstream(tiny_run: Path, wf_site: Path, tmp_path: Path) -> None:
     override = tmp_path / "volume.yaml"
     override.write_text("volume:\n  toe_tolerance_m: 0.5\n")
-    jobs = planned_jobs(tiny_site, tiny_run, "tiny", configfiles=[str(override)])
+    jobs = planned_jobs(wf_site, tiny_run, "tiny", configfiles=[str(override)])
     assert "volume" in jobs and set(jobs) <= SERIES_RULES, jobs
     assert "stereo" not in jobs and "bundle" not in jobs and "features" not in jobs
 
 
-def test_sigkill_during_stereo_then_resume_is_identical(tiny_run: Path, tiny_site: Path, tmp_path: Path) -> None:
+def test_sigkill_during_stereo_then_resume_is_identical(tiny_run: Path, wf_site: Path, tmp_path: Path) -> None:
     """Kill the whole run with SIGKILL while pair DSMs are being computed, run again: same volumes.
 
     Also the determinism check: this second, independent run equals the first one cell for cell.
     """
     work = tmp_path / "killed"
     work.mkdir()
-    cmd = snakemake_command(tiny_site, work, 2, "tiny")
+    cmd = snakemake_command(wf_site, work, 2, "tiny")
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV, start_new_session=True)
     deadline = time.monotonic() + 600
     while time.monotonic() < deadline and proc.poll() is None:
@@ -135,8 +135,8 @@ def test_sigkill_during_stereo_then_resume_is_identical(tiny_run: Path, tiny_sit
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     assert not (work / "results" / "volumes.csv").exists()
-    snakemake(tiny_site, work, "tiny", "--unlock")  # what the user does after a crash (README)
-    snakemake(tiny_site, work, "tiny", "--rerun-incomplete")
+    snakemake(wf_site, work, "tiny", "--unlock")  # what the user does after a crash (README)
+    snakemake(wf_site, work, "tiny", "--rerun-incomplete")
     a, b = read_volumes(tiny_run), read_volumes(work)
     assert a == b
     for date in a:
@@ -144,9 +144,9 @@ def test_sigkill_during_stereo_then_resume_is_identical(tiny_run: Path, tiny_sit
             np.testing.assert_array_equal(x.read(1), y.read(1))
 
 
-def test_corrupt_scene_excluded_other_dates_complete(tiny_site: Path, tmp_path: Path) -> None:
+def test_corrupt_scene_excluded_other_dates_complete(wf_site: Path, tmp_path: Path) -> None:
     site = tmp_path / "site"
-    shutil.copytree(tiny_site, site)
+    shutil.copytree(wf_site, site)
     dates = sorted(p.name for p in site.iterdir() if p.name[:2] == "20")
     bad = sorted((site / dates[0]).glob("*.tif"))[0]
     bad.write_bytes(bad.read_bytes()[: bad.stat().st_size // 2])
@@ -161,10 +161,10 @@ def test_corrupt_scene_excluded_other_dates_complete(tiny_site: Path, tmp_path: 
     assert float(vols[dates[1]]["volume_m3"]) > 0
 
 
-def test_unusable_date_is_a_flagged_row(tiny_site: Path, tmp_path: Path) -> None:
+def test_unusable_date_is_a_flagged_row(wf_site: Path, tmp_path: Path) -> None:
     """A date whose every scene is corrupt ends as a flagged row with an unknown volume, not a failed run."""
     site = tmp_path / "site"
-    shutil.copytree(tiny_site, site)
+    shutil.copytree(wf_site, site)
     dates = sorted(p.name for p in site.iterdir() if p.name[:2] == "20")
     new = "2021-01-01"
     _copy_date(site, dates[-1], new)
@@ -181,16 +181,16 @@ def test_unusable_date_is_a_flagged_row(tiny_site: Path, tmp_path: Path) -> None
     assert proc.returncode != 0 and new in proc.stdout + proc.stderr
 
 
-def test_read_only_output_folder_gives_a_clear_error(tiny_site: Path, tmp_path: Path) -> None:
+def test_read_only_output_folder_gives_a_clear_error(wf_site: Path, tmp_path: Path) -> None:
     if os.geteuid() == 0:
         # root ignores permission bits: use a path under a regular file instead (ENOTDIR)
         work = tmp_path / "file"
         work.write_text("")
-        proc = subprocess.run(snakemake_command(tiny_site, work / "run", 2, "tiny"), capture_output=True, text=True, env=ENV)
+        proc = subprocess.run(snakemake_command(wf_site, work / "run", 2, "tiny"), capture_output=True, text=True, env=ENV)
     else:
         work = tmp_path / "ro"
         work.mkdir()
         work.chmod(0o500)
-        proc = subprocess.run(snakemake_command(tiny_site, work, 2, "tiny"), capture_output=True, text=True, env=ENV)
+        proc = subprocess.run(snakemake_command(wf_site, work, 2, "tiny"), capture_output=True, text=True, env=ENV)
     assert proc.returncode != 0
     assert str(work) in proc.stdout + proc.stderr
