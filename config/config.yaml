@@ -17,6 +17,8 @@ height_range_m: [-20.0, 60.0]
 strict: false
 # Seed of every random step (RANSAC, bootstrap): same inputs + same seed = same numbers.
 seed: 0
+# Also compute the pair DSMs with the delivered RPCs (the paper's Fig. 2d: inter-pair std without BA).
+noba_std: false
 
 features:
   max_keypoints: 8000
@@ -43,7 +45,6 @@ stereo:
   lr_max_diff_px: 1.0
   min_valid_share: 0.02
   tile_size_px: 1200
-  noba_std: false
 grid:
   gsd_m: 1.0
   margin_m: 60.0

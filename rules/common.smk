@@ -119,6 +119,6 @@ def get_all_shifts(wildcards):
 
 def get_noba_info(wildcards):
     """The no-bundle-adjustment merged DSM info (the paper's Fig. 2d), when configured."""
-    if config["stereo"]["noba_std"]:
+    if config["noba_std"]:
         return [f"results/dsm_noba_merged/{wildcards.date}.json"]
     return []

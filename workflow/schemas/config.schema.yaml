@@ -30,6 +30,10 @@ properties:
     type: boolean
     default: false
     description: fail the workflow on an unusable date instead of writing a flagged row
+  noba_std:
+    type: boolean
+    default: false
+    description: also compute the pair DSMs with the delivered RPCs, for the no-BA inter-pair std (paper Fig. 2d) in the QA
   seed:
     type: integer
     minimum: 0
@@ -160,10 +164,6 @@ properties:
         minimum: 200
         default: 1200
         description: stereo tiles of image A are at most this many pixels on a side (local affine epipolar rectification)
-      noba_std:
-        type: boolean
-        default: false
-        description: also compute pair DSMs with the delivered RPCs, for the no-BA std raster (paper Fig. 2d)
   grid:
     type: object
     additionalProperties: false
