@@ -638,16 +638,12 @@ def measure_volume(
         # unchanged component must moreover have the wide flank band of a pile
         gy, gx = np.gradient(np.nan_to_num(hgt, nan=0.0), gsd_m)
         slope = np.hypot(gx, gy)
-        flank_slope_deg = np.full(gn + 1, 90.0)
-        fl_lab = glab[flank]
-        if fl_lab.size:
-            order = np.argsort(fl_lab, kind="stable")
-            fl_lab, fl_s = fl_lab[order], slope[flank][order]
-            starts = np.searchsorted(fl_lab, np.arange(gn + 1), "left")
-            ends = np.searchsorted(fl_lab, np.arange(gn + 1), "right")
-            for g in range(1, gn + 1):
-                if ends[g] > starts[g]:
-                    flank_slope_deg[g] = math.degrees(math.atan(float(np.median(fl_s[starts[g] : ends[g]]))))
+        flank_slope_deg = np.full(gn + 1, 90.0)  # no flank at all: a wall
+        if gn and flank.any():
+            fl_lab = np.where(flank, glab, 0)
+            med = np.asarray(ndi.median(slope, fl_lab, index=np.arange(1, gn + 1)), float)
+            has = np.bincount(fl_lab.ravel(), minlength=gn + 1)[1:] > 0  # ndi.median is undefined on empty labels
+            flank_slope_deg[1:] = np.where(has, np.degrees(np.arctan(np.nan_to_num(med))), 90.0)
         granular = flank_slope_deg <= max_flank_slope_deg
         keep_g = granular & (dyn_g | (static_piles & (toe_width >= min_toe_width_m)))
         if log.isEnabledFor(logging.DEBUG):
