@@ -65,8 +65,9 @@ volume:
   min_pile_area_m2: 50.0
   mask_dilate_m: 5.0
   static_piles: true
-  min_toe_width_m: 1.75
+  max_flank_slope_deg: 55.0
 validate:
   train_share: 0.85
   split: chronological
+  sampling: measurements
   step_days: 1

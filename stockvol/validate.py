@@ -1,10 +1,15 @@
 """Validation of the volume series against on-site stock weights (paper §4, Fig. 4).
 
-Both series (volumes ``V`` in m^3, weights ``S`` in tonnes) are interpolated linearly on a common daily
-grid over their overlap in time, and ``S = a V + b`` is fitted by least squares on a training share of
-the grid samples (chronological: the first ``train_share``; or seeded random).  ``a`` is the best-fitting
+The two series (volumes ``V`` in m^3, weights ``S`` in tonnes) are paired over their overlap in time
+and ``S = a V + b`` is fitted by least squares on a training share of the pairs (chronological: the first ``train_share``; or seeded random).  ``a`` is the best-fitting
 bulk density (t/m^3), ``b`` an offset (t).  R^2 and RMSE are reported on the training and held-out
 samples, with the held-out residuals ``S - (a V + b)``.
+
+Pairing (``sampling``): ``"measurements"`` (default) takes the weights as recorded, at their own dates
+inside the volume series' span, and interpolates only the volumes there -- the weighed stock is the
+reference, and interpolating it between records cuts the corners of its trend at every acquisition,
+which biases ``a`` by several percent when the series has few dates; ``"grid"`` is the paper's
+method, both series interpolated linearly on a common grid of ``step_days``.
 """
 
 from __future__ import annotations
@@ -78,16 +83,23 @@ def _days(dates: list[str] | tuple[str, ...] | NDArrayf) -> NDArrayf:
     return arr.astype(np.float64) / 86400.0
 
 
+SAMPLINGS = ("measurements", "grid")
+
+
 def common_grid(v_dates: Any, volumes_m3: NDArrayf, s_dates: Any, tonnes: NDArrayf,
-                step_days: float = 1.0) -> tuple[NDArrayf, NDArrayf, NDArrayf]:  # fmt: skip
-    """Interpolate both series linearly on a common grid over their overlap.
+                step_days: float = 1.0, sampling: str = "measurements") -> tuple[NDArrayf, NDArrayf, NDArrayf]:  # fmt: skip
+    """Pair the two series over their overlap (see ``sampling`` in the module docstring).
 
     :param v_dates: ``(n,)`` ISO dates of the volumes. :param volumes_m3: ``(n,)`` m^3 (NaN dropped).
     :param s_dates: ``(m,)`` ISO dates of the weights. :param tonnes: ``(m,)`` t (NaN dropped).
-    :param step_days: grid step, days.
-    :returns: ``(t_days, V, S)``: grid (days since 1970), interpolated volumes and weights.
-    :raises NoOverlapError: when the series do not overlap in time.
+    :param step_days: grid step, days (``sampling="grid"``).
+    :param sampling: ``"measurements"`` or ``"grid"``.
+    :returns: ``(t_days, V, S)``: sample times (days since 1970), volumes and weights there.
+    :raises NoOverlapError: when the series do not overlap in time (or, sampling at the
+        measurements, fewer than two of them fall inside the volume series).
     """
+    if sampling not in SAMPLINGS:
+        raise ValueError(f"sampling must be one of {SAMPLINGS}, not {sampling!r}")
     tv, v = _days(v_dates), np.asarray(volumes_m3, np.float64)
     ts, s = _days(s_dates), np.asarray(tonnes, np.float64)
     okv, oks = np.isfinite(v) & np.isfinite(tv), np.isfinite(s) & np.isfinite(ts)
@@ -98,12 +110,19 @@ def common_grid(v_dates: Any, volumes_m3: NDArrayf, s_dates: Any, tonnes: NDArra
     ov, os_ = np.argsort(tv), np.argsort(ts)
     tv, v, ts, s = tv[ov], v[ov], ts[os_], s[os_]
     start, end = max(tv[0], ts[0]), min(tv[-1], ts[-1])
-    if end <= start:
-        def iso(d: float) -> str:
-            return str(np.datetime64(int(round(d)), "D"))
 
+    def iso(d: float) -> str:
+        return str(np.datetime64(int(round(d)), "D"))
+
+    if end <= start:
         raise NoOverlapError(f"the volume series ({iso(tv[0])} .. {iso(tv[-1])}) and the measurements "
                              f"({iso(ts[0])} .. {iso(ts[-1])}) do not overlap in time")  # fmt: skip
+    if sampling == "measurements":
+        inside = (ts >= start) & (ts <= end)
+        if inside.sum() < 2:
+            raise NoOverlapError(f"only {int(inside.sum())} measurement(s) fall inside the volume series "
+                                 f"({iso(tv[0])} .. {iso(tv[-1])}): use sampling 'grid' or more records")  # fmt: skip
+        return ts[inside], np.interp(ts[inside], tv, v), s[inside]
     grid = np.arange(start, end + 1e-9, step_days)
     return grid, np.interp(grid, tv, v), np.interp(grid, ts, s)
 
@@ -141,6 +160,7 @@ def fit_density(
     split: str = "chronological",
     seed: int = 0,
     step_days: float = 1.0,
+    sampling: str = "measurements",
 ) -> ValidationResult:
     """Fit ``S = a V + b`` (see the module docstring).
 
@@ -148,14 +168,15 @@ def fit_density(
     :param s_dates: ``(m,)`` ISO dates of the measurements. :param tonnes: ``(m,)`` stock weights, t.
     :param train_share: share of the grid samples used for the fit.
     :param split: ``"chronological"`` or ``"random"``. :param seed: seed of the random split.
-    :param step_days: common grid step, days.
+    :param step_days: common grid step, days (``sampling="grid"``).
+    :param sampling: how the series are paired: ``"measurements"`` or ``"grid"`` (module docstring).
     :returns: the :class:`ValidationResult`.
 
     >>> r = fit_density(["2020-01-01", "2020-01-11"], [100.0, 200.0], ["2020-01-01", "2020-01-11"], [150.0, 250.0])
     >>> round(r.a_t_per_m3, 6), round(r.b_t, 6)
     (1.0, 50.0)
     """
-    t, v, s = common_grid(v_dates, volumes_m3, s_dates, tonnes, step_days)
+    t, v, s = common_grid(v_dates, volumes_m3, s_dates, tonnes, step_days, sampling)
     tr = train_mask(t.size, train_share, split, seed)
     design = np.c_[v[tr], np.ones(tr.sum())]
     if np.ptp(v[tr]) == 0:

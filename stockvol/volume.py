@@ -16,20 +16,19 @@ Heights are metres on the site grid (NaN = void); volumes are m^3, areas m^2.
   al. 2016, PyPI ``cloth-simulation-filter``), both for non-planar sites: their ground cells are
   interpolated under the piles by a harmonic (Laplace) fill on a coarse grid, exact for planes.
 * **Piles and volume** (:func:`measure_volume`): the paper's 3-30 m band *finds* the piles: its
-  connected components (opened to drop thin objects such as crane booms; small ones removed) with at
-  least ``min_mask_share`` of their cells in the dynamic mask are piles, whole -- a pile whose middle
-  did not change over the series is not cut to its changing ends; so are (``static_piles``) the
-  components outside the mask, since a pile left untouched all series long is still stock; every pile
-  must be pile-shaped -- a flank band 1-3 m high around it at least ``min_toe_width_m`` wide on
-  average, as on slopes at the angle of repose, where buildings, bunkers and machine parts have
-  vertical walls; each
-  is grown to its toe through the cells whose height above the DTM exceeds ``toe_tol_m`` (at most
-  ``toe_max_m`` away), never into machinery (cells above 30 m, or thin objects standing out of
-  an opening of ``thin_width_m``: booms, jibs) or next to it; holes enclosed by a
-  pile (voids, machinery) and machinery crossing a pile (a crane boom, closed over) are filled by
-  interpolating the pile's heights.  ``volume_m3`` integrates the
-  full height above the DTM over the grown piles; ``volume_strict_m3`` is the paper's strict clipping
-  (sum of the nDSM cells within 3-30 m inside the mask), which drops the toes.
+  connected components (small ones removed) with at least ``min_mask_share`` of their cells in the
+  dynamic mask are piles, whole -- a pile whose middle did not change over the series is not cut to
+  its changing ends; so are (``static_piles``) the components outside the mask, since a pile left
+  untouched all series long is still stock.  Every pile must be granular: its mean flank slope from
+  the toe to half its height (:func:`flank_slope`) no steeper than ``max_flank_slope_deg``, where
+  buildings, bunkers and machine parts have vertical walls.  Machinery is what stands above 30 m or
+  above the :func:`granular_envelope` (the surface no steeper than that slope) by more than
+  ``steep_excess_m``: booms, jibs, counterweights, galleries.  Each pile is grown to its toe through
+  the cells whose height above the DTM exceeds ``toe_tol_m`` (at most ``toe_max_m`` away), never
+  into machinery or next to it; holes enclosed by a pile (voids, machinery) and machinery crossing a
+  pile (a boom, closed over) are filled by interpolating the pile's heights.  ``volume_m3``
+  integrates the full height above the DTM over the grown piles; ``volume_strict_m3`` is the
+  paper's strict clipping (sum of the nDSM cells within 3-30 m inside the mask), which drops the toes.
 * **Uncertainty** (documented in :func:`volume_uncertainty`): random height noise over the piles'
   area with a correlation length, plus each pile's local DTM error measured on a ground ring around it.
 """
@@ -526,6 +525,90 @@ def _fill_by_interpolation(h: NDArrayf, known: NDArrayb, todo: NDArrayb) -> NDAr
     return out
 
 
+def granular_envelope(h_m: NDArrayf, gsd_m: float = 1.0, slope_deg: float = 50.0, radius_m: float = 8.0) -> NDArrayf:
+    """Opening of a height field by a cone of slope ``tan(slope_deg)``: what granular material could form.
+
+    Erosion then dilation by the cone ``-tan(slope) |y|`` (``|y| <= radius_m``, built as ``radius_m / gsd``
+    iterations of its 3 x 3 chamfer step): a surface nowhere steeper than ``slope_deg`` is unchanged (a
+    stockpile at its angle of repose), anything with steeper sides narrower than ``2 radius_m`` (booms,
+    counterweights, machine bodies, building walls) is cut down to cones rising from its foot, so
+    ``h_m - envelope`` is the part of the surface that no bulk material can hold.
+
+    :param h_m: ``(H, W)`` heights, metres (no NaN).
+    :param gsd_m: cell size, metres. :param slope_deg: the cone's slope, degrees.
+    :param radius_m: the cone's radius, metres.
+    :returns: ``(H, W)`` float32 envelope, metres, ``<= h_m``.
+    """
+    t = math.tan(math.radians(slope_deg)) * gsd_m
+    step = -t * np.array([[math.sqrt(2), 1.0, math.sqrt(2)], [1.0, 0.0, 1.0], [math.sqrt(2), 1.0, math.sqrt(2)]])
+    out = np.asarray(h_m, np.float32)
+    n = max(1, int(math.ceil(radius_m / gsd_m)))
+    for _ in range(n):
+        out = ndi.grey_erosion(out, structure=step, mode="nearest")
+    for _ in range(n):
+        out = ndi.grey_dilation(out, structure=step, mode="nearest")
+    return np.minimum(out, np.asarray(h_m, np.float32))
+
+
+def label_quantile(values: NDArrayf, labels: NDArrayi, n: int, q: float) -> NDArrayf:
+    """Per-label ``q``-quantile (lower) of ``values`` for labels ``0..n``; NaN for empty labels."""
+    order = np.lexsort((values, labels))
+    lab_s, val_s = labels[order], values[order]
+    counts = np.bincount(lab_s, minlength=n + 1)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    out = np.full(n + 1, np.nan)
+    ok = counts > 0
+    out[ok] = val_s[(starts + np.floor(q * (counts - 1)).astype(np.int64))[ok]]
+    return out
+
+
+def flank_slope(h_m: NDArrayf, labels: NDArrayi, n: int, surface: NDArrayb, gsd_m: float = 1.0,
+                low_m: float = 1.0, min_high_m: float = 3.0, top_share: float = 0.5,
+                cut: NDArrayb | None = None) -> tuple[NDArrayf, NDArrayf]:  # fmt: skip
+    """Mean slope of each component's flank, from its toe to half its height, degrees.
+
+    The flank of component ``k`` is the band of its ``surface`` cells between ``low_m`` and
+    ``high_k = max(min_high_m, top_share * top_k)`` above the ground (``top_k``: 95th percentile of
+    its heights); its mean horizontal width is the band's area over the mean length of its two
+    boundaries, so the slope is ``atan((high_k - low_m) / width)``: about the angle of repose for a
+    pile (a cut face on one side barely moves it), and the blur of the DSM for a vertical wall
+    (60-80 deg for a 5-16 m building) -- whatever its height, where a fixed band of 1-3 m would not
+    separate them.  Cells of a component outside ``surface`` (bridged machinery, voids) count as
+    inside both boundaries, and the boundary cells next to ``cut`` cells standing higher than the
+    component's top (machinery against the pile, which hides its flank) are not counted.
+
+    :param h_m: ``(H, W)`` heights above the DTM, metres (no NaN). :param labels: ``(H, W)`` components 1..n.
+    :param surface: ``(H, W)`` bool, the cells whose height is the pile's own.
+    :param cut: ``(H, W)`` bool or ``None``, cells that hide the flank (machinery).
+    :returns: ``(slope_deg, top_m)``, each ``(n + 1,)`` (index 0 unused); 90 deg where there is no flank.
+    """
+    inside = labels > 0
+    top = label_quantile(h_m[inside & surface], labels[inside & surface], n, 0.95)
+    high = np.maximum(min_high_m, top_share * np.nan_to_num(top))
+    hc = high[labels]
+    other = inside & ~surface
+    upper = inside & ((surface & (h_m >= hc)) | other)
+    lower = inside & ((surface & (h_m >= low_m)) | other)
+    band = lower & ~upper
+    k = np.ones((3, 3), np.uint8)
+    hidden = np.zeros(labels.shape, bool)
+    if cut is not None and cut.any():  # machinery standing higher than the pile next to it
+        near = ndi.grey_dilation(labels, size=(5, 5))
+        above = cut & (near > 0) & (h_m > np.nan_to_num(top)[near] + 1.0)
+        hidden = cv2.dilate(above.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+
+    def boundary_m(a: NDArrayb) -> NDArrayf:
+        edge = a & ~cv2.erode(a.astype(np.uint8), k, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+        edge &= ~hidden
+        return np.bincount(labels[edge], minlength=n + 1) * gsd_m
+
+    length_m = 0.5 * (boundary_m(upper) + boundary_m(lower))
+    width_m = np.bincount(labels[band], minlength=n + 1) * gsd_m * gsd_m / np.maximum(length_m, 1e-9)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        slope = np.degrees(np.arctan2(high - low_m, width_m))
+    return np.where(width_m > 0, slope, 90.0), top
+
+
 def measure_volume(
     dsm: NDArrayf,
     dtm: NDArrayf,
@@ -540,13 +623,12 @@ def measure_volume(
     min_pile_area_m2: float = 50.0,
     min_mask_share: float = 0.2,
     static_piles: bool = True,
-    min_toe_width_m: float = 1.75,
-    max_flank_slope_deg: float = 45.0,
+    max_flank_slope_deg: float = 55.0,
     toe_band_min_m: float = 1.0,
     machinery_buffer_m: float = 1.0,
-    thin_width_m: float = 4.0,
-    thin_excess_m: float = 3.0,
-    bridge_m: float = 4.0,
+    steep_excess_m: float = 1.0,
+    steep_radius_m: float = 8.0,
+    bridge_m: float = 10.0,
     ring_m: float = 5.0,
     noise_m: float | None = None,
     corr_length_m: float = 3.0,
@@ -568,15 +650,14 @@ def measure_volume(
     :param min_mask_share: a band component is a (dynamic) pile when at least this share of it is in the mask.
     :param static_piles: also keep the components outside the mask (untouched piles); ``False`` = the
         paper's mask-only selection.
-    :param min_toe_width_m: every pile must be pile-shaped: mean width of its flank band (area of the
-        grown cells between ``toe_band_min_m`` and ``min_height_m`` high, over the band's perimeter)
-        at least this, metres (0: no test).
-    :param max_flank_slope_deg: a component whose median slope over that flank band is steeper than
-        this is not granular material (steeper than any angle of repose): not a pile, dynamic or not.
-    :param toe_band_min_m: lower height of that flank band (above the ground noise), metres.
-    :param thin_width_m: objects narrower than this standing ``thin_excess_m`` above their
-        surroundings (opening residual: booms, jibs, conveyor galleries) count as machinery, metres.
-    :param thin_excess_m: see ``thin_width_m``, metres.
+    :param max_flank_slope_deg: granular material cannot stand steeper than its angle of repose
+        (at most about 45 deg): a component whose mean flank slope (:func:`flank_slope`) is steeper than
+        this is a wall (building, bunker, machine part), not a pile, changing or not; and the part of
+        the surface above the :func:`granular_envelope` of this slope by more than ``steep_excess_m``
+        is machinery (booms, counterweights), never pile.
+    :param toe_band_min_m: lower height of the flank (above the ground noise), metres.
+    :param steep_excess_m: see ``max_flank_slope_deg``, metres.
+    :param steep_radius_m: radius of the envelope's cone: steep objects up to twice this wide are cut, metres.
     :param machinery_buffer_m: cells this close to a > ``max_height_m`` cell count as machinery.
     :param bridge_m: machinery up to this wide crossing a pile is bridged (its cells interpolated), metres.
     :param ring_m: width of the ground ring around each pile that measures its DTM error, metres.
@@ -596,10 +677,12 @@ def measure_volume(
     volume_strict = float(np.sum(hgt[band], dtype=np.float64) * cell)
 
     high = valid & (hgt > max_height_m)
-    if thin_width_m > 0:  # thin objects standing above their surroundings (booms, jibs, galleries)
-        h0 = np.nan_to_num(hgt, nan=0.0).astype(np.float32)
-        opened = cv2.morphologyEx(h0, cv2.MORPH_OPEN, _disk(max(1, int(math.ceil(thin_width_m / (2 * gsd_m))))))
-        high |= valid & (h0 - opened > thin_excess_m)
+    h0 = np.nan_to_num(hgt, nan=0.0).astype(np.float32)
+    if steep_excess_m > 0 and max_flank_slope_deg < 90:  # steeper than any bulk material: booms, jibs, counterweights, galleries, walls
+        # voids count as high (a void's rim must not look like a peak standing above a pit)
+        top = np.where(valid, np.clip(h0, 0.0, max_height_m), max_height_m)
+        envelope = granular_envelope(top, gsd_m, max_flank_slope_deg, steep_radius_m)
+        high |= valid & (np.minimum(h0, max_height_m) - envelope > steep_excess_m)
     buf = int(round(machinery_buffer_m / gsd_m))
     machinery = cv2.dilate(high.astype(np.uint8), _disk(buf)).astype(bool) if buf > 0 else high
     seeds = cv2.morphologyEx((in_band & ~machinery).astype(np.uint8), cv2.MORPH_OPEN,
@@ -620,37 +703,19 @@ def measure_volume(
     bridge_px = buf + int(math.ceil(bridge_m / (2 * gsd_m)))
     closed = cv2.morphologyEx(grown.astype(np.uint8), cv2.MORPH_CLOSE, _disk(bridge_px)).astype(bool)
     region = fill_holes(grown | (closed & machinery))
-    if n and min_toe_width_m > 0:
-        # a pile is pile-shaped: its flank band (the grown cells toe_band_min_m-3 m high) is wide, as on
-        # slopes at the angle of repose ((3 - 1) m / tan 36 deg = 2.75 m), along the boundary of its
-        # body (band + bridged machinery); the vertical walls of buildings, bunkers and machine parts
-        # have none
+    if n and max_flank_slope_deg < 90:
+        # a pile is granular: its flanks are no steeper than the angle of repose, where the walls of
+        # buildings, bunkers and machine parts are vertical (blurred to 60-80 deg by the DSM)
         glab, gn = ndi.label(region, structure=np.ones((3, 3)))
-        body = seeds | (closed & machinery & region)
-        perim = body & ~cv2.erode(body.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-        flank = grown & ~seeds & (np.nan_to_num(hgt, nan=0.0) >= toe_band_min_m)  # not ground noise
-        toe_area = np.bincount(glab[flank], minlength=gn + 1) * cell
-        perim_m = np.bincount(glab[perim], minlength=gn + 1) * gsd_m
-        dyn_g = np.bincount(glab[seeds], weights=dynamic[lab[seeds]].astype(np.float64), minlength=gn + 1) > 0
-        toe_width = toe_area / np.maximum(perim_m, 1e-9)
-        # granular material cannot stand steeper than its angle of repose (coal 35-40 deg): a component
-        # whose flanks are steeper is a wall (building, bunker, machine part), changing or not; an
-        # unchanged component must moreover have the wide flank band of a pile
-        gy, gx = np.gradient(np.nan_to_num(hgt, nan=0.0), gsd_m)
-        slope = np.hypot(gx, gy)
-        flank_slope_deg = np.full(gn + 1, 90.0)  # no flank at all: a wall
-        if gn and flank.any():
-            fl_lab = np.where(flank, glab, 0)
-            med = np.asarray(ndi.median(slope, fl_lab, index=np.arange(1, gn + 1)), float)
-            has = np.bincount(fl_lab.ravel(), minlength=gn + 1)[1:] > 0  # ndi.median is undefined on empty labels
-            flank_slope_deg[1:] = np.where(has, np.degrees(np.arctan(np.nan_to_num(med))), 90.0)
-        granular = flank_slope_deg <= max_flank_slope_deg
-        keep_g = granular & (dyn_g | (static_piles & (toe_width >= min_toe_width_m)))
+        slope_deg, top_m = flank_slope(h0, glab, gn, grown, gsd_m, toe_band_min_m, min_height_m, cut=machinery)
+        keep_g = slope_deg <= max_flank_slope_deg
+        if not static_piles:
+            keep_g &= np.bincount(glab[seeds], weights=dynamic[lab[seeds]].astype(np.float64), minlength=gn + 1) > 0
         if log.isEnabledFor(logging.DEBUG):
             cyx = ndi.center_of_mass(np.ones_like(glab), glab, range(1, gn + 1)) if gn else []
             for g in range(1, gn + 1):
-                log.debug("component at (row %.0f, col %.0f): toe width %.2f m, flank slope %.1f deg, dynamic %s, "
-                          "kept %s", *cyx[g - 1], toe_width[g], flank_slope_deg[g], dyn_g[g], keep_g[g])  # fmt: skip
+                log.debug("component at (row %.0f, col %.0f): top %.1f m, flank slope %.1f deg, kept %s",
+                          *cyx[g - 1], top_m[g], slope_deg[g], keep_g[g])  # fmt: skip
         keep_g[0] = False
         region &= keep_g[glab]
         seeds &= region
@@ -873,7 +938,7 @@ def volume_series(
     min_pile_area_m2: float = 50.0,
     mask_dilate_m: float = 5.0,
     static_piles: bool = True,
-    min_toe_width_m: float = 1.75,
+    max_flank_slope_deg: float = 55.0,
     workers: int = 1,
     aoi: NDArrayb | None = None,
 ) -> SeriesResult:
@@ -894,7 +959,7 @@ def volume_series(
     :param toe_tol_m: toe growth tolerance, metres. :param toe_max_m: max toe growth, metres.
     :param min_pile_area_m2: smallest pile. :param mask_dilate_m: dilation of the dynamic mask, metres.
     :param static_piles: keep the pile-shaped components outside the mask (see :func:`measure_volume`).
-    :param min_toe_width_m: pile-shape test, metres (0 = off: the paper's selection).
+    :param max_flank_slope_deg: pile-shape test and machinery envelope, degrees (90 = off: the paper's selection).
     :param workers: dates processed concurrently (threads; the kernels release the GIL).
     :param aoi: ``(H, W)`` bool AOI cells (``None`` = the whole grid): coverage is measured and piles
         are counted inside it.
@@ -914,7 +979,7 @@ def volume_series(
     def vol_of(t: int) -> DateVolume:
         return measure_volume(dsms[t], dtms[t], dm.mask, gsd_m, origin_xy_m, min_height_m, max_height_m, toe_tol_m,
                               toe_max_m, min_pile_area_m2=min_pile_area_m2, static_piles=static_piles,
-                              min_toe_width_m=min_toe_width_m, aoi=aoi)  # fmt: skip
+                              max_flank_slope_deg=max_flank_slope_deg, aoi=aoi)  # fmt: skip
 
     if workers > 1:
         from concurrent.futures import ThreadPoolExecutor
@@ -1050,7 +1115,7 @@ def series_from_config(dsms: NDArrayf, dates: list[str], grid: Grid, qa: list[Da
     """
     known = {"dtm", "dtm_percentile", "min_height_m", "max_height_m", "toe_tolerance_m", "std_threshold_m",
              "max_void_share", "toe_max_m", "min_pile_area_m2", "mask_dilate_m", "static_piles",
-             "min_toe_width_m"}  # fmt: skip
+             "max_flank_slope_deg"}  # fmt: skip
     unknown = set(cfg) - known
     if unknown:
         raise ValueError(f"unknown volume config key(s): {', '.join(sorted(unknown))}")
@@ -1065,5 +1130,5 @@ def series_from_config(dsms: NDArrayf, dates: list[str], grid: Grid, qa: list[Da
                          min_pile_area_m2=float(cfg.get("min_pile_area_m2", 50.0)),
                          mask_dilate_m=float(cfg.get("mask_dilate_m", 5.0)),
                          static_piles=bool(cfg.get("static_piles", True)),
-                         min_toe_width_m=float(cfg.get("min_toe_width_m", 1.75)), workers=workers,
+                         max_flank_slope_deg=float(cfg.get("max_flank_slope_deg", 55.0)), workers=workers,
                          aoi=aoi)  # fmt: skip

@@ -40,10 +40,37 @@ def test_density_recovered_within_5_percent(split: str) -> None:
 
 def test_overlap_only_and_grid() -> None:
     t, v, s = common_grid(["2020-01-05", "2020-01-25"], [10.0, 30.0], ["2020-01-01", "2020-01-15", "2020-02-01"],
-                          [0.0, 14.0, 31.0])  # fmt: skip
+                          [0.0, 14.0, 31.0], sampling="grid")  # fmt: skip
     assert t.size == 21  # 5 .. 25 January, daily
     assert v[0] == 10.0 and v[-1] == 30.0 and v[10] == pytest.approx(20.0)
     assert s[10] == pytest.approx(14.0) and s[15] == pytest.approx(14.0 + 5 * 17 / 17)  # Jan 15, Jan 20
+
+
+def test_sampling_at_the_measurements_keeps_the_weights_as_recorded() -> None:
+    v_dates = ["2020-01-05", "2020-01-15", "2020-01-25"]
+    s_dates = ["2020-01-01", "2020-01-08", "2020-01-15", "2020-01-22", "2020-01-29"]
+    t, v, s = common_grid(v_dates, [10.0, 30.0, 20.0], s_dates, [1.0, 2.0, 3.0, 4.0, 5.0])
+    assert s.tolist() == [2.0, 3.0, 4.0]  # the records inside 5 .. 25 January, untouched
+    assert v.tolist() == pytest.approx([16.0, 30.0, 23.0])  # the volumes interpolated at their dates
+    with pytest.raises(NoOverlapError, match="only 1 measurement"):
+        common_grid(v_dates, [10.0, 30.0, 20.0], ["2020-01-01", "2020-01-10", "2020-02-01"], [1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match="sampling"):
+        common_grid(v_dates, [10.0, 30.0, 20.0], s_dates, [1.0] * 5, sampling="weekly")
+
+
+def test_grid_sampling_biases_the_density_when_the_stock_turns_between_records() -> None:
+    """A piecewise-linear stock (turning at each acquisition), weighed every 7 days: interpolating the
+    weights cuts the turns, sampling at the records does not."""
+    days = np.array([0, 13, 27, 40, 55])
+    stock = np.array([1.00e6, 1.08e6, 0.97e6, 1.05e6, 0.95e6])
+    v_dates = [str(np.datetime64("2020-04-13") + int(d)) for d in days]
+    m_days = np.arange(0, 56, 7)
+    s_dates = [str(np.datetime64("2020-04-13") + int(d)) for d in m_days]
+    tonnes = DENSITY * np.interp(m_days, days, stock) + 5e3
+    exact = fit_density(v_dates, stock, s_dates, tonnes, train_share=1.0)
+    paper = fit_density(v_dates, stock, s_dates, tonnes, train_share=1.0, sampling="grid")
+    assert exact.a_t_per_m3 == pytest.approx(DENSITY, rel=1e-9)
+    assert abs(paper.a_t_per_m3 / DENSITY - 1) > 0.01
 
 
 def test_no_overlap_gives_a_clear_error() -> None:

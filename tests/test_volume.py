@@ -192,7 +192,7 @@ def test_single_date_falls_back_to_the_whole_aoi(caplog) -> None:
     assert "whole AOI" in caplog.text
     # the static boxes (6-15 m, vertical walls) are still not piles: they have no toes
     assert abs(res.rows[0].volume_m3 / truths[0] - 1) < 0.015
-    paper = volume_series(dsms, ["2020-01-01"], g.gsd_m, ORIGIN, min_toe_width_m=0.0)
+    paper = volume_series(dsms, ["2020-01-01"], g.gsd_m, ORIGIN, max_flank_slope_deg=90.0)
     assert paper.rows[0].volume_m3 > truths[0] + 0.5 * sum(b.half_x_m * b.half_y_m * 4 * b.height_m for b in BOXES)
 
 
@@ -272,3 +272,46 @@ def ndi_smooth(a: np.ndarray) -> np.ndarray:
     from scipy import ndimage
 
     return ndimage.gaussian_filter(a, 0.7)
+
+
+def test_granular_envelope_keeps_repose_slopes_and_cuts_steeper_objects() -> None:
+    from stockvol.volume import granular_envelope
+
+    yy, xx = np.mgrid[0:120, 0:120].astype(float)
+    cone = np.clip(np.tan(np.radians(38)) * (30 - np.hypot(yy - 60, xx - 60)), 0, None)
+    assert np.max(cone - granular_envelope(cone, 1.0, 55.0)) < 1e-4  # a pile at its angle of repose is untouched
+    with_boom = cone.copy()
+    with_boom[57:62, 20:100] = 25.0  # a 5 m wide boom 25 m up, across the pile
+    excess = with_boom - granular_envelope(with_boom, 1.0, 55.0)
+    assert excess[59, 35] > 10 and excess[59, 25] > 10  # over the flank and over the ground
+    assert np.max(excess[:50]) < 1e-4  # the pile away from the boom keeps its surface
+
+
+def test_static_cut_windrow_is_a_pile_and_a_low_building_is_not() -> None:
+    """Outside the dynamic mask a windrow with a steep reclaimer face is kept; a 5 m building is not.
+
+    The two had nearly equal flank widths in a fixed 1-3 m band; their slope from the toe to half
+    height separates them by more than 15 deg.
+    """
+    from stockvol.simulate.world import Windrow as SimWindrow
+    from stockvol.volume import flank_slope
+
+    h, w = 140, 220
+    yy, xx = np.mgrid[0:h, 0:w] + 0.5
+    t36 = np.tan(np.radians(36))
+    wr = SimWindrow(90.0, 70.0, 140.0, 2 * 8 / t36 + 2, 8.0, t36, 0.0, cut_m=110.0, face_slope=np.tan(np.radians(60)))
+    pile = wr.height(xx, yy)
+    dsm = pile.copy()
+    dsm[10:22, 175:205] = 5.0  # a small flat-roofed building
+    dsm = ndi_smooth(ndi_smooth(dsm))
+    ground = np.zeros((h, w))
+    vol = measure_volume(dsm, ground, np.zeros((h, w), bool), 1.0)
+    assert len(vol.piles) == 1 and not vol.piles[0].dynamic
+    assert abs(vol.volume_m3 / wr.volume_m3() - 1) < 0.02
+    from scipy import ndimage
+
+    labels, n = ndimage.label(dsm > 0.3)
+    slope, _ = flank_slope(dsm, labels, n, dsm > 0.3)
+    by_obj = {int(labels[70, 60]): "pile", int(labels[15, 190]): "building"}
+    s = {name: slope[k] for k, name in by_obj.items()}
+    assert s["pile"] < 45 and s["building"] > 60, s

@@ -265,11 +265,12 @@ properties:
         type: boolean
         default: true
         description: also count pile-shaped objects that never changed over the series (false = the paper's mask only)
-      min_toe_width_m:
+      max_flank_slope_deg:
         type: number
-        minimum: 0
-        default: 1.75
-        description: a pile must have sloped flanks this wide on average in its 1-3 m band (buildings have none), metres; 0 = off
+        exclusiveMinimum: 0
+        maximum: 90
+        default: 55.0
+        description: piles are granular - mean flank slope from the toe to half height at most this (walls are steeper); also the slope above which the surface is machinery; 90 = off (the paper's selection), degrees
   validate:
     type: object
     additionalProperties: false
@@ -286,9 +287,14 @@ properties:
         enum: [chronological, random]
         default: chronological
         description: how the training samples are chosen (random is seeded)
+      sampling:
+        type: string
+        enum: [measurements, grid]
+        default: measurements
+        description: pair the series at the measurement dates (volumes interpolated) or on a common grid of step_days (the paper, both interpolated)
       step_days:
         type: number
         exclusiveMinimum: 0
         default: 1
-        description: step of the common time grid on which both series are interpolated, days
+        description: step of the common time grid on which both series are interpolated (sampling grid), days
 required: [site_dir]

@@ -14,7 +14,7 @@ s_dates, tonnes = io.read_measurements_csv(snakemake.input.measurements)
 cfg = snakemake.params.validate
 res = fit_density(v_dates, volumes, s_dates, tonnes, train_share=float(cfg.get("train_share", 0.85)),
                   split=cfg.get("split", "chronological"), seed=int(snakemake.params.seed),
-                  step_days=float(cfg.get("step_days", 1.0)))
+                  step_days=float(cfg.get("step_days", 1.0)), sampling=cfg.get("sampling", "measurements"))
 io.write_json(snakemake.output.report, res.to_dict())
 plots = Path(snakemake.output.plots)
 io.write_figure(plots / "validation.png", report.fig_validation(res))
