@@ -48,7 +48,8 @@ log = logging.getLogger("bench_bundle")
 
 
 def run_pipeline(date_dir: Path, aoi_path: Path, height_range_m: tuple[float, float] = (-20.0, 60.0),
-                 max_keypoints: int = 8000, threads: int = 2, gauge_sigma_m: float | None = 30.0) -> dict:
+                 max_keypoints: int = 8000, threads: int = 2, gauge_sigma_m: float | None = 30.0,
+                 aoi_margin_px: float = 50.0, mask_method: str = "dilate") -> dict:
     aoi = io.read_aoi(aoi_path)
     ground = aoi.ground_alt_m or 0.0
     tifs = sorted(date_dir.glob("*.tif"))
@@ -57,7 +58,14 @@ def run_pipeline(date_dir: Path, aoi_path: Path, height_range_m: tuple[float, fl
     t0, c0 = time.perf_counter(), time.process_time()
 
     def detect(k: int) -> features.Keypoints:
-        return features.detect_in_aoi(io.read_image(tifs[k]), rpcs[k], aoi.lonlat, ground, max_keypoints=max_keypoints)
+        image = io.read_image(tifs[k])
+        if mask_method == "dilate":  # the package's way: cv2.dilate with a (2r+1)^2 ellipse, O(r^2) per pixel
+            return features.detect_in_aoi(image, rpcs[k], aoi.lonlat, ground, max_keypoints=max_keypoints,
+                                          margin_px=aoi_margin_px)
+        # the same mask (to ~1e-3 of its boundary pixels) in O(1) per pixel: Euclidean distance to the footprint
+        mask = features.aoi_mask(rpcs[k], image.shape, aoi.lonlat, ground, 0.0)
+        mask = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE) <= aoi_margin_px
+        return features.detect_sift(image, mask=mask, max_keypoints=max_keypoints)
 
     # two scenes at a time, as Snakemake runs the per-scene rule on 2 cores
     with ThreadPoolExecutor(threads) as pool:
@@ -70,7 +78,8 @@ def run_pipeline(date_dir: Path, aoi_path: Path, height_range_m: tuple[float, fl
                              gauge_sigma_m=gauge_sigma_m)
     t_ba, c_ba = time.perf_counter() - t0 - t_kp - t_tr, time.process_time() - c0 - c_kp - c_tr
     return {"ids": ids, "rpcs": rpcs, "result": res, "stats": stats, "alt_range": alt_range,
-            "gauge_sigma_m": gauge_sigma_m,
+            "gauge_sigma_m": gauge_sigma_m, "aoi_margin_px": aoi_margin_px, "max_keypoints": max_keypoints,
+            "mask_method": mask_method,
             "time_s": {"keypoints": t_kp, "matching_tracks": t_tr, "bundle": t_ba, "total": t_kp + t_tr + t_ba},
             "cpu_s": {"keypoints": c_kp, "matching_tracks": c_tr, "bundle": c_ba, "total": c_kp + c_tr + c_ba}}
 
@@ -199,6 +208,49 @@ def evaluate(site: Path, date: str, out: dict, n_points: int = 3000) -> dict:
         roll_px.append(float(d_px.max()))
         rot_err_noiseless_exact.append(rotation_angle_urad(camera.euler_to_matrix(*res0.angles_rad[m]).T @ exact[m]))
         rot_gauge.append(rotation_angle_urad(slid.T @ exact[m]))
+    # Gauge removed more generally: the tie points may slide along the reference rays by a depth
+    # that varies smoothly over the AOI (not only by a constant).  Fit the per-track slides of a
+    # solution with a polynomial of the position across the reference line of sight (degree 0:
+    # the constant slide above, 1: affine, 2: quadratic), move the true DSM points by that field,
+    # and take the exact rotations for that world; the rest is the rotation error proper.
+    los_ref = ray.mean(axis=0)
+    los_ref /= np.linalg.norm(los_ref)
+    e1 = np.cross(los_ref, [0.0, 0.0, 1.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(los_ref, e1)
+    x0 = x_gauge.mean(axis=0)
+
+    def design(points: np.ndarray, degree: int) -> np.ndarray:
+        p1, p2 = (points - x0) @ e1 / 1000.0, (points - x0) @ e2 / 1000.0
+        cols = [np.ones(len(points))]
+        if degree >= 1:
+            cols += [p1, p2]
+        if degree >= 2:
+            cols += [p1 * p1, p1 * p2, p2 * p2]
+        return np.stack(cols, axis=1)
+
+    def field_errors(angles: list, points: np.ndarray, degree: int) -> dict:
+        s_i = np.einsum("ni,ni->n", points - x_gauge, ray)
+        coef = np.linalg.lstsq(design(x_gauge, degree), s_i, rcond=None)[0]
+        world = xyz_ref_gauge + (design(xyz_ref_gauge, degree) @ coef)[:, None] * ray_dsm
+        err, roll, perp = [], [], []
+        for m in exact:
+            ex = exact_rotation(m, world)
+            r = camera.euler_to_matrix(*angles[m]).T @ ex
+            w = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) / 2
+            los = world[inside[m]].mean(axis=0) - res.centers_ecef[m]
+            los /= np.linalg.norm(los)
+            err.append(rotation_angle_urad(r))
+            roll.append(float(abs(w @ los) * 1e6))
+            perp.append(float(np.linalg.norm(w - (w @ los) * los) * 1e6))
+        return {"coef_m_per_km": [float(c) for c in coef],
+                "residual_slide_rms_m": float(np.sqrt(np.mean((s_i - design(x_gauge, degree) @ coef) ** 2))),
+                "rotation_error_urad": err, "about_los_urad": roll, "perpendicular_to_los_urad": perp}
+
+    gauge_fields = {f"{name}_deg{d}": field_errors(ang, pts, d)
+                    for name, ang, pts in (("solution", res.angles_rad, res.tracks.xyz_ecef),
+                                           ("noiseless", res0.angles_rad, res0.tracks.xyz_ecef))
+                    for d in (0, 1, 2)}  # fmt: skip
     h_adj = geo.ecef_to_lonlatalt(*res.tracks.xyz_ecef.T)[2]
     h_tru = geo.ecef_to_lonlatalt(*x_true.T)[2]
     h_ini = geo.ecef_to_lonlatalt(*init.T)[2]
@@ -220,7 +272,7 @@ def evaluate(site: Path, date: str, out: dict, n_points: int = 3000) -> dict:
             "report_slide_m": res.report.slide_m,
             "height_spread_before": spread(hb), "height_spread_after": spread(ha),
             "height_error_after_median_m": float(np.nanmedian(np.abs(ha - z[ok][None, :]))),
-            "n_pairs_checked": len(pairs)}
+            "n_pairs_checked": len(pairs), "gauge_fields": gauge_fields}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -230,16 +282,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", type=Path)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--gauge-sigma-m", default="30", help="bundle gauge prior sigma, metres, or 'none'")
+    p.add_argument("--aoi-margin-px", type=float, default=50.0,
+                   help="keypoints in the AOI footprint dilated by this many pixels (features.aoi_margin_px)")
+    p.add_argument("--max-keypoints", type=int, default=8000, help="SIFT keypoints kept per scene")
+    p.add_argument("--mask-method", choices=("dilate", "distance"), default="dilate",
+                   help="AOI-mask margin by cv2.dilate (as features.aoi_mask) or by a distance transform (fast)")
     args = p.parse_args(argv)
     sigma = None if args.gauge_sigma_m.lower() == "none" else float(args.gauge_sigma_m)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     cv2.setNumThreads(args.threads)
     date = args.date or sorted(d.name for d in args.site.iterdir() if d.is_dir() and d.name[:2] == "20")[0]
-    out = run_pipeline(args.site / date, args.site / "aoi.geojson", threads=args.threads, gauge_sigma_m=sigma)
+    out = run_pipeline(args.site / date, args.site / "aoi.geojson", threads=args.threads, gauge_sigma_m=sigma,
+                       aoi_margin_px=args.aoi_margin_px, max_keypoints=args.max_keypoints,
+                       mask_method=args.mask_method)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     acc = evaluate(args.site, date, out)
     rep = out["result"].report
     summary = {"site": str(args.site), "date": date, "gauge_sigma_m": sigma,
+               "aoi_margin_px": args.aoi_margin_px, "max_keypoints": args.max_keypoints,
+               "mask_method": args.mask_method,
                "time_s": out["time_s"], "cpu_s": out["cpu_s"],
                "load_avg_1min": os.getloadavg()[0], "peak_rss_mb": peak_mb,
                "n_scenes": rep.n_scenes, "n_tracks": rep.n_tracks, "n_obs": rep.n_obs, "n_outliers": rep.n_outliers,

@@ -37,7 +37,8 @@ rule validate:
         measurements=MEASUREMENTS or [],
     output:
         report="results/validation/validation.json",
-        plots=directory("results/validation/plots"),
+        plots=report(directory("results/validation/plots"), patterns=["{name}.png"],
+                     caption="../workflow/report/validation.rst", category="Validation"),
     params:
         validate=config["validate"],
         seed=config["seed"],
@@ -55,7 +56,9 @@ rule plots:
         series="results/series.nc",
     output:
         series_png=report("results/plots/volume_series.png", caption="../workflow/report/volume.rst", category="Volumes"),
-        maps=directory("results/plots/maps"),
+        qa_html=report("results/plots/qa_table.html", caption="../workflow/report/qa.rst", category="Volumes"),
+        maps=report(directory("results/plots/maps"), patterns=["{date}.png"], caption="../workflow/report/maps.rst",
+                    category="Maps"),
     log:
         "logs/plots/series.log",
     conda:

@@ -100,7 +100,7 @@ def polygon_mask(shape: tuple[int, int], polygon_colrow: NDArrayf, margin_px: fl
 
     :param shape: ``(height, width)`` of the image.
     :param polygon_colrow: ``(n, 2)`` vertices ``(col, row)``, pixels, top-left-corner convention.
-    :param margin_px: dilation of the mask, pixels.
+    :param margin_px: the mask grows to the pixels within this Euclidean distance of it, pixels.
     :returns: ``(h, w)`` bool.
     """
     # cv2.fillPoly addresses pixel centres at integer coordinates: corner -> centre convention.
@@ -110,9 +110,10 @@ def polygon_mask(shape: tuple[int, int], polygon_colrow: NDArrayf, margin_px: fl
     pts = np.round((np.asarray(polygon_colrow, dtype=np.float64) - 0.5) * (1 << shift)).astype(np.int32)
     m = np.zeros(shape, dtype=np.uint8)
     cv2.fillPoly(m, [pts.reshape(-1, 1, 2)], 1, lineType=cv2.LINE_8, shift=shift)
-    if margin_px > 0:
-        r = int(np.ceil(margin_px))
-        m = cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+    if margin_px > 0 and m.any():
+        # Euclidean distance to the polygon: a cost per pixel independent of the margin (an elliptical
+        # dilation grows with its radius squared: 19 s a scene at 400 px)
+        return cv2.distanceTransform(1 - m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) <= margin_px
     return m.astype(bool)
 
 

@@ -137,3 +137,48 @@ def fig_validation(result: Any) -> Figure:
     for a in fig.axes:
         a.grid(alpha=0.3)
     return fig
+
+
+# columns of the per-date QA table: (csv column, header, format)
+QA_COLUMNS = (
+    ("date", "date", "{}"), ("volume_m3", "volume m³", "{:,.0f}"), ("uncertainty_m3", "± m³", "{:,.0f}"),
+    ("volume_strict_m3", "strict 3–30 m, m³", "{:,.0f}"), ("n_piles", "piles", "{:.0f}"),
+    ("area_m2", "area m²", "{:,.0f}"), ("n_scenes", "scenes", "{:.0f}"), ("n_pairs", "pairs", "{:.0f}"),
+    ("coverage_pct", "coverage %", "{:.1f}"), ("ba_rms_px", "BA RMS px", "{:.3f}"),
+    ("inter_pair_std_m", "inter-pair std m", "{:.2f}"), ("shift_x_m", "shift x m", "{:+.2f}"),
+    ("shift_y_m", "shift y m", "{:+.2f}"), ("shift_z_m", "shift z m", "{:+.2f}"), ("flags", "flags", "{}"),
+)  # fmt: skip
+
+
+def qa_table_html(columns: dict[str, list[str]], title: str = "Per-date volumes and quality") -> str:
+    """A standalone HTML page with the per-date table of ``volumes.csv`` (for ``snakemake --report``).
+
+    :param columns: the CSV columns by name (strings, as read); missing columns are left out, empty
+        or non-numeric cells are shown as they are; flagged dates are highlighted.
+    :returns: the HTML text.
+    """
+    from html import escape
+
+    cols = [(k, head, fmt) for k, head, fmt in QA_COLUMNS if k in columns]
+    n = len(columns.get("date", []))
+
+    def cell(key: str, fmt: str, i: int) -> str:
+        raw = columns[key][i]
+        try:
+            return escape(fmt.format(float(raw))) if fmt != "{}" else escape(raw)
+        except ValueError:
+            return escape(raw)
+
+    rows = []
+    for i in range(n):
+        flagged = bool(columns.get("flags", [""] * n)[i].strip())
+        tds = "".join(f"<td>{cell(k, fmt, i)}</td>" for k, _, fmt in cols)
+        rows.append(f'<tr{" class=flagged" if flagged else ""}>{tds}</tr>')
+    heads = "".join(f"<th>{escape(h)}</th>" for _, h, _ in cols)
+    return (
+        "<!DOCTYPE html>\n<html><head><meta charset='utf-8'><title>" + escape(title) + "</title><style>"
+        "body{font-family:sans-serif}table{border-collapse:collapse}td,th{border:1px solid #bbb;padding:2px 6px;"
+        "text-align:right}th{background:#eee}tr.flagged td{background:#fdd}</style></head><body>"
+        f"<h3>{escape(title)}</h3><table><tr>{heads}</tr>\n" + "\n".join(rows) + "\n</table>"
+        "<p>Flagged dates (red) are explained in the flags column; see README, 'Outputs'.</p></body></html>\n"
+    )

@@ -29,3 +29,14 @@ def test_figures_write_png(tmp_path) -> None:
         io.write_figure(tmp_path / name, fig)
         data = (tmp_path / name).read_bytes()
         assert data.startswith(PNG) and len(data) > 5000, name
+
+
+def test_qa_table_html_formats_and_highlights_flags() -> None:
+    from stockvol.report import qa_table_html
+
+    cols = {"date": ["2020-04-13", "2020-04-29"], "volume_m3": ["118867.43", "nan"], "n_pairs": ["6", "0"],
+            "flags": ["", "no_dsm"], "unknown_col": ["x", "y"]}  # fmt: skip
+    html = qa_table_html(cols)
+    assert "<td>118,867</td>" in html and "<td>nan</td>" in html
+    assert html.count("class=flagged") == 1 and "<td>no_dsm</td>" in html
+    assert "unknown_col" not in html and "<th>pairs</th>" in html

@@ -80,5 +80,6 @@ def test_scripts_end_to_end(tmp_path: Path) -> None:
          params={"validate": {"train_share": 0.85, "split": "chronological"}, "seed": 0})  # fmt: skip
     assert io.read_json(res / "validation.json")["a_t_per_m3"] == pytest.approx(0.9, rel=0.05)
     _run("plots", tmp_path, input={"table": str(res / "volumes.csv"), "series": str(res / "series.nc")},
-         output={"series_png": str(res / "v.png"), "maps": str(res / "maps")})
+         output={"series_png": str(res / "v.png"), "qa_html": str(res / "qa.html"), "maps": str(res / "maps")})
     assert (res / "v.png").stat().st_size > 5000 and len(list((res / "maps").glob("*.png"))) == 3
+    assert (res / "qa.html").read_text().count("<tr") == 1 + 3  # header + one row per date

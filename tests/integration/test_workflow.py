@@ -58,6 +58,17 @@ def test_complete_run_has_every_output(tiny_run: Path, wf_site: Path) -> None:
     assert next((tiny_run / "results" / "bundle").rglob("*.rpc")).read_text().startswith("LINE_OFF:")
 
 
+def test_html_report_has_the_series_the_qa_table_and_the_plots(tiny_run: Path, wf_site: Path, tmp_path: Path) -> None:
+    qa = (tiny_run / "results/plots/qa_table.html").read_text()
+    for date in read_volumes(tiny_run):
+        assert f"<td>{date}</td>" in qa
+    report = tmp_path / "report.html"
+    snakemake(wf_site, tiny_run, "tiny", "--report", str(report))
+    html = report.read_text()
+    for item in ("volume_series.png", "qa_table.html", "validation.png", f"{sorted(read_volumes(tiny_run))[0]}.png"):
+        assert item in html, item
+
+
 def test_nothing_to_do_after_a_complete_run(tiny_run: Path, wf_site: Path) -> None:
     assert planned_jobs(wf_site, tiny_run, "tiny") == {}
 
