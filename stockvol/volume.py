@@ -525,7 +525,7 @@ def _fill_by_interpolation(h: NDArrayf, known: NDArrayb, todo: NDArrayb) -> NDAr
     return out
 
 
-def granular_envelope(h_m: NDArrayf, gsd_m: float = 1.0, slope_deg: float = 50.0, radius_m: float = 8.0) -> NDArrayf:
+def granular_envelope(h_m: NDArrayf, gsd_m: float = 1.0, slope_deg: float = 55.0, radius_m: float = 8.0) -> NDArrayf:
     """Opening of a height field by a cone of slope ``tan(slope_deg)``: what granular material could form.
 
     Erosion then dilation by the cone ``-tan(slope) |y|`` (``|y| <= radius_m``, built as ``radius_m / gsd``
@@ -540,13 +540,18 @@ def granular_envelope(h_m: NDArrayf, gsd_m: float = 1.0, slope_deg: float = 50.0
     :returns: ``(H, W)`` float32 envelope, metres, ``<= h_m``.
     """
     t = math.tan(math.radians(slope_deg)) * gsd_m
-    step = -t * np.array([[math.sqrt(2), 1.0, math.sqrt(2)], [1.0, 0.0, 1.0], [math.sqrt(2), 1.0, math.sqrt(2)]])
-    out = np.asarray(h_m, np.float32)
+    t_diag = t * math.sqrt(2.0)
+    k_side = np.array([[0, 1, 0], [1, 0, 1], [0, 1, 0]], np.uint8)  # the 3 x 3 step, as two flat kernels
+    k_diag = np.array([[1, 0, 1], [0, 0, 0], [1, 0, 1]], np.uint8)
+    out = np.ascontiguousarray(h_m, np.float32)
     n = max(1, int(math.ceil(radius_m / gsd_m)))
-    for _ in range(n):
-        out = ndi.grey_erosion(out, structure=step, mode="nearest")
-    for _ in range(n):
-        out = ndi.grey_dilation(out, structure=step, mode="nearest")
+    rep = cv2.BORDER_REPLICATE
+    for _ in range(n):  # erosion: min(f, min_side f + t, min_diag f + t sqrt 2)
+        out = np.minimum(np.minimum(out, cv2.erode(out, k_side, borderType=rep) + t),
+                         cv2.erode(out, k_diag, borderType=rep) + t_diag)  # fmt: skip
+    for _ in range(n):  # dilation by the same cone
+        out = np.maximum(np.maximum(out, cv2.dilate(out, k_side, borderType=rep) - t),
+                         cv2.dilate(out, k_diag, borderType=rep) - t_diag)  # fmt: skip
     return np.minimum(out, np.asarray(h_m, np.float32))
 
 
