@@ -66,6 +66,7 @@ volume:
   mask_dilate_m: 5.0
   static_piles: true
   max_flank_slope_deg: 55.0
+  max_static_flank_slope_deg: 50.0
 validate:
   train_share: 0.85
   split: chronological

@@ -629,6 +629,7 @@ def measure_volume(
     min_mask_share: float = 0.2,
     static_piles: bool = True,
     max_flank_slope_deg: float = 55.0,
+    max_static_flank_slope_deg: float = 50.0,
     toe_band_min_m: float = 1.0,
     machinery_buffer_m: float = 1.0,
     steep_excess_m: float = 1.0,
@@ -660,6 +661,9 @@ def measure_volume(
         this is a wall (building, bunker, machine part), not a pile, changing or not; and the part of
         the surface above the :func:`granular_envelope` of this slope by more than ``steep_excess_m``
         is machinery (booms, counterweights), never pile.
+    :param max_static_flank_slope_deg: the same test for a component outside the dynamic mask: with
+        no change to show it is stock, an unchanged component must look granular beyond doubt
+        (conveyor galleries, blurred by the DSM, measure 53-54 deg), degrees.
     :param toe_band_min_m: lower height of the flank (above the ground noise), metres.
     :param steep_excess_m: see ``max_flank_slope_deg``, metres.
     :param steep_radius_m: radius of the envelope's cone: steep objects up to twice this wide are cut, metres.
@@ -713,14 +717,14 @@ def measure_volume(
         # buildings, bunkers and machine parts are vertical (blurred to 60-80 deg by the DSM)
         glab, gn = ndi.label(region, structure=np.ones((3, 3)))
         slope_deg, top_m = flank_slope(h0, glab, gn, grown, gsd_m, toe_band_min_m, min_height_m, cut=machinery)
-        keep_g = slope_deg <= max_flank_slope_deg
-        if not static_piles:
-            keep_g &= np.bincount(glab[seeds], weights=dynamic[lab[seeds]].astype(np.float64), minlength=gn + 1) > 0
+        dyn_g = np.bincount(glab[seeds], weights=dynamic[lab[seeds]].astype(np.float64), minlength=gn + 1) > 0
+        keep_g = np.where(dyn_g, slope_deg <= max_flank_slope_deg,
+                          static_piles & (slope_deg <= max_static_flank_slope_deg))  # fmt: skip
         if log.isEnabledFor(logging.DEBUG):
             cyx = ndi.center_of_mass(np.ones_like(glab), glab, range(1, gn + 1)) if gn else []
             for g in range(1, gn + 1):
-                log.debug("component at (row %.0f, col %.0f): top %.1f m, flank slope %.1f deg, kept %s",
-                          *cyx[g - 1], top_m[g], slope_deg[g], keep_g[g])  # fmt: skip
+                log.debug("component at (row %.0f, col %.0f): top %.1f m, flank slope %.1f deg, dynamic %s, kept %s",
+                          *cyx[g - 1], top_m[g], slope_deg[g], dyn_g[g], keep_g[g])  # fmt: skip
         keep_g[0] = False
         region &= keep_g[glab]
         seeds &= region
@@ -944,6 +948,7 @@ def volume_series(
     mask_dilate_m: float = 5.0,
     static_piles: bool = True,
     max_flank_slope_deg: float = 55.0,
+    max_static_flank_slope_deg: float = 50.0,
     workers: int = 1,
     aoi: NDArrayb | None = None,
 ) -> SeriesResult:
@@ -965,6 +970,7 @@ def volume_series(
     :param min_pile_area_m2: smallest pile. :param mask_dilate_m: dilation of the dynamic mask, metres.
     :param static_piles: keep the pile-shaped components outside the mask (see :func:`measure_volume`).
     :param max_flank_slope_deg: pile-shape test and machinery envelope, degrees (90 = off: the paper's selection).
+    :param max_static_flank_slope_deg: pile-shape test of the unchanged components, degrees.
     :param workers: dates processed concurrently (threads; the kernels release the GIL).
     :param aoi: ``(H, W)`` bool AOI cells (``None`` = the whole grid): coverage is measured and piles
         are counted inside it.
@@ -984,7 +990,8 @@ def volume_series(
     def vol_of(t: int) -> DateVolume:
         return measure_volume(dsms[t], dtms[t], dm.mask, gsd_m, origin_xy_m, min_height_m, max_height_m, toe_tol_m,
                               toe_max_m, min_pile_area_m2=min_pile_area_m2, static_piles=static_piles,
-                              max_flank_slope_deg=max_flank_slope_deg, aoi=aoi)  # fmt: skip
+                              max_flank_slope_deg=max_flank_slope_deg,
+                              max_static_flank_slope_deg=max_static_flank_slope_deg, aoi=aoi)  # fmt: skip
 
     if workers > 1:
         from concurrent.futures import ThreadPoolExecutor
@@ -1120,7 +1127,7 @@ def series_from_config(dsms: NDArrayf, dates: list[str], grid: Grid, qa: list[Da
     """
     known = {"dtm", "dtm_percentile", "min_height_m", "max_height_m", "toe_tolerance_m", "std_threshold_m",
              "max_void_share", "toe_max_m", "min_pile_area_m2", "mask_dilate_m", "static_piles",
-             "max_flank_slope_deg"}  # fmt: skip
+             "max_flank_slope_deg", "max_static_flank_slope_deg"}  # fmt: skip
     unknown = set(cfg) - known
     if unknown:
         raise ValueError(f"unknown volume config key(s): {', '.join(sorted(unknown))}")
@@ -1135,5 +1142,6 @@ def series_from_config(dsms: NDArrayf, dates: list[str], grid: Grid, qa: list[Da
                          min_pile_area_m2=float(cfg.get("min_pile_area_m2", 50.0)),
                          mask_dilate_m=float(cfg.get("mask_dilate_m", 5.0)),
                          static_piles=bool(cfg.get("static_piles", True)),
-                         max_flank_slope_deg=float(cfg.get("max_flank_slope_deg", 55.0)), workers=workers,
+                         max_flank_slope_deg=float(cfg.get("max_flank_slope_deg", 55.0)),
+                         max_static_flank_slope_deg=float(cfg.get("max_static_flank_slope_deg", 50.0)), workers=workers,
                          aoi=aoi)  # fmt: skip

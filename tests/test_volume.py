@@ -315,3 +315,16 @@ def test_static_cut_windrow_is_a_pile_and_a_low_building_is_not() -> None:
     by_obj = {int(labels[70, 60]): "pile", int(labels[15, 190]): "building"}
     s = {name: slope[k] for k, name in by_obj.items()}
     assert s["pile"] < 45 and s["building"] > 60, s
+
+
+def test_unchanged_components_need_the_stricter_slope_test() -> None:
+    """The same cone is kept when it changed (in the mask) and, outside the mask, only under the static limit."""
+    yy, xx = np.mgrid[0:100, 0:100] + 0.5
+    dsm = ndi_smooth(np.clip(np.tan(np.radians(36)) * (20 - np.hypot(yy - 50, xx - 50)), 0, None))
+    ground = np.zeros(dsm.shape)
+    inside, outside = np.ones(dsm.shape, bool), np.zeros(dsm.shape, bool)
+    assert len(measure_volume(dsm, ground, outside, 1.0).piles) == 1
+    strict = {"max_flank_slope_deg": 55.0, "max_static_flank_slope_deg": 30.0}
+    assert len(measure_volume(dsm, ground, outside, 1.0, **strict).piles) == 0
+    assert len(measure_volume(dsm, ground, inside, 1.0, **strict).piles) == 1
+    assert len(measure_volume(dsm, ground, outside, 1.0, static_piles=False).piles) == 0

@@ -271,6 +271,12 @@ properties:
         maximum: 90
         default: 55.0
         description: piles are granular - mean flank slope from the toe to half height at most this (walls are steeper); also the slope above which the surface is machinery; 90 = off (the paper's selection), degrees
+      max_static_flank_slope_deg:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 90
+        default: 50.0
+        description: the same test for components that never changed (no change evidence - conveyor galleries measure 53-54 deg), degrees
   validate:
     type: object
     additionalProperties: false
