@@ -26,7 +26,8 @@ Heights are metres on the site grid (NaN = void); volumes are m^3, areas m^2.
   ``steep_excess_m``: booms, jibs, counterweights, galleries.  Each pile is grown to its toe through
   the cells whose height above the DTM exceeds ``toe_tol_m`` (at most ``toe_max_m`` away), never
   into machinery or next to it; holes enclosed by a pile (voids, machinery) and machinery crossing a
-  pile (a boom, closed over) are filled by interpolating the pile's heights.  ``volume_m3``
+  pile (a boom or a machine body up to ``bridge_m`` wide, closed over) are filled by interpolating
+  the pile's heights.  ``volume_m3``
   integrates the full height above the DTM over the grown piles; ``volume_strict_m3`` is the
   paper's strict clipping (sum of the nDSM cells within 3-30 m inside the mask), which drops the toes.
 * **Uncertainty** (documented in :func:`volume_uncertainty`): random height noise over the piles'
@@ -634,7 +635,7 @@ def measure_volume(
     machinery_buffer_m: float = 1.0,
     steep_excess_m: float = 1.0,
     steep_radius_m: float = 8.0,
-    bridge_m: float = 10.0,
+    bridge_m: float = 14.0,
     ring_m: float = 5.0,
     noise_m: float | None = None,
     corr_length_m: float = 3.0,
@@ -668,7 +669,10 @@ def measure_volume(
     :param steep_excess_m: see ``max_flank_slope_deg``, metres.
     :param steep_radius_m: radius of the envelope's cone: steep objects up to twice this wide are cut, metres.
     :param machinery_buffer_m: cells this close to a > ``max_height_m`` cell count as machinery.
-    :param bridge_m: machinery up to this wide crossing a pile is bridged (its cells interpolated), metres.
+    :param bridge_m: machinery up to this wide crossing or standing on a pile is bridged (its cells
+        interpolated), metres: a 2.5 m boom or a 4-6 m mast or counterweight comes out 8-12 m wide in a
+        1 m stereo DSM.  Only concavities of the pile close, so a machine beside a straight flank
+        is not taken in.
     :param ring_m: width of the ground ring around each pile that measures its DTM error, metres.
     :param noise_m: per-cell height noise (1 sigma) for the uncertainty; ``None`` = robust std of the
         heights above the DTM on the ground cells.

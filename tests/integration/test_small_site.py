@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 from wf_utils import read_truth, read_volumes, snakemake
 
@@ -31,12 +30,10 @@ def test_small_site_volumes_against_truth(small_run: tuple[Path, Path]) -> None:
     truth, vols = read_truth(site), read_volumes(work)
     assert sorted(vols) == sorted(truth)
     err_pct = {d: 100.0 * (float(vols[d]["volume_m3"]) - truth[d]) / truth[d] for d in truth}
-    # Measured (BENCHMARKS.md, "Whole workflow"): -1.05 %, -2.48 %, -1.82 %.  The target is
-    # <= 2 % on every date; 2020-04-29 misses it (its pair DSMs are 1.5 % low on the piles: the
-    # stereo), so this guards the median at the target and every date at 3 %.
-    assert float(np.median(np.abs(list(err_pct.values())))) <= 2.0, err_pct
-    assert max(abs(e) for e in err_pct.values()) <= 3.0, err_pct
-    # the bulk density fitted on the simulator's tonnage records (true 0.85 t/m3; measured 0.847)
+    # Measured (BENCHMARKS.md, "Whole workflow"): -1.04 %, -1.17 %, -1.81 %: the target,
+    # <= 2 % on every date.
+    assert max(abs(e) for e in err_pct.values()) <= 2.0, err_pct
+    # the bulk density fitted on the simulator's tonnage records (true 0.85 t/m3; measured 0.833)
     fit = json.loads((work / "results" / "validation" / "validation.json").read_text())
     assert abs(fit["a_t_per_m3"] / 0.85 - 1) <= 0.05, fit["a_t_per_m3"]
 
