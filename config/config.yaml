@@ -58,7 +58,7 @@ volume:
   dtm_percentile: 25.0
   min_height_m: 3.0
   max_height_m: 30.0
-  toe_tolerance_m: 0.3
+  toe_tolerance_m: 0.0
   std_threshold_m: 0.0
   max_void_share: 0.5
   toe_max_m: 10.0

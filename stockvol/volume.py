@@ -24,7 +24,8 @@ Heights are metres on the site grid (NaN = void); volumes are m^3, areas m^2.
   buildings, bunkers and machine parts have vertical walls.  Machinery is what stands above 30 m or
   above the :func:`granular_envelope` (the surface no steeper than that slope) by more than
   ``steep_excess_m``: booms, jibs, counterweights, galleries.  Each pile is grown to its toe through
-  the cells whose height above the DTM exceeds ``toe_tol_m`` (at most ``toe_max_m`` away), never
+  the cells whose height above the DTM exceeds ``toe_tol_m`` (default: twice the ground noise; at most
+  ``toe_max_m`` away), never
   into machinery or next to it; holes enclosed by a pile (voids, machinery) and machinery crossing a
   pile (a boom or a machine body up to ``bridge_m`` wide, closed over) are filled by interpolating
   the pile's heights.  ``volume_m3``
@@ -623,7 +624,7 @@ def measure_volume(
     origin_xy_m: tuple[float, float] = (0.0, 0.0),
     min_height_m: float = 3.0,
     max_height_m: float = 30.0,
-    toe_tol_m: float = 0.3,
+    toe_tol_m: float | None = None,
     toe_max_m: float = 10.0,
     seed_open_m: float = 1.0,
     min_pile_area_m2: float = 50.0,
@@ -650,7 +651,11 @@ def measure_volume(
     :param origin_xy_m: UTM ``(x, y)`` of the grid's top-left corner (for the pile centroids).
     :param min_height_m: lower bound of the band that finds the piles (the paper's 3 m).
     :param max_height_m: upper bound (the paper's 30 m): higher cells are machinery, never pile.
-    :param toe_tol_m: the piles grow to their toes through cells higher than this above the DTM.
+    :param toe_tol_m: the piles grow to their toes through cells higher than this above the DTM,
+        metres; ``None`` = data-driven: twice the robust std of the heights of the ground (the cells
+        within 1 m of the DTM away from the band and machinery), at least 0.1 m -- a fixed 0.3 m
+        leaves out the foot of every pile where the DSM is a little low (0.2-0.4 % of the volume on
+        the simulated sites).
     :param toe_max_m: maximum growth distance from the band, metres.
     :param seed_open_m: opening radius applied to the band (drops booms and thin structures), metres.
     :param min_pile_area_m2: smaller seed components are dropped.
@@ -710,6 +715,13 @@ def measure_volume(
         dynamic = big & (inside >= min_mask_share * np.maximum(size, 1))
         big[0] = dynamic[0] = False
         seeds = (big if static_piles else dynamic)[lab]
+    if toe_tol_m is None:
+        near_band = cv2.dilate(in_band.astype(np.uint8), _disk(max(1, round(toe_max_m / gsd_m)))).astype(bool)
+        g0 = h0[valid & ~near_band & ~machinery & (np.abs(h0) < 1.0)]
+        g0 = g0[:: max(1, g0.size // 200_000)]
+        sigma = 1.4826 * float(np.median(np.abs(g0 - np.median(g0)))) if g0.size else 0.15
+        toe_tol_m = max(0.1, 2.0 * sigma)
+        log.debug("toe tolerance %.2f m (ground noise %.3f m)", toe_tol_m, sigma)
     allowed = valid & (hgt > toe_tol_m) & ~machinery
     grown = _geodesic_grow(seeds, allowed, int(math.ceil(toe_max_m / gsd_m)))
     # machinery crossing a pile (a boom) cuts it: bridge the cut where the pile closes over it
@@ -946,7 +958,7 @@ def volume_series(
     min_coverage_pct: float = 50.0,
     min_height_m: float = 3.0,
     max_height_m: float = 30.0,
-    toe_tol_m: float = 0.3,
+    toe_tol_m: float | None = None,
     toe_max_m: float = 10.0,
     min_pile_area_m2: float = 50.0,
     mask_dilate_m: float = 5.0,
@@ -970,7 +982,8 @@ def volume_series(
     :param dtm_method: :data:`DTM_METHODS`. :param dtm_percentile: the percentile plane's percentile.
     :param std_threshold_m: dynamic-mask threshold, metres (``None``: data-driven).
     :param min_height_m: band lower bound, metres. :param max_height_m: band upper bound, metres.
-    :param toe_tol_m: toe growth tolerance, metres. :param toe_max_m: max toe growth, metres.
+    :param toe_tol_m: toe growth tolerance, metres (``None``: data-driven, see :func:`measure_volume`).
+    :param toe_max_m: max toe growth, metres.
     :param min_pile_area_m2: smallest pile. :param mask_dilate_m: dilation of the dynamic mask, metres.
     :param static_piles: keep the pile-shaped components outside the mask (see :func:`measure_volume`).
     :param max_flank_slope_deg: pile-shape test and machinery envelope, degrees (90 = off: the paper's selection).
@@ -1142,7 +1155,8 @@ def series_from_config(dsms: NDArrayf, dates: list[str], grid: Grid, qa: list[Da
                          min_coverage_pct=100.0 * (1.0 - float(cfg.get("max_void_share", 0.5))),
                          min_height_m=float(cfg.get("min_height_m", 3.0)),
                          max_height_m=float(cfg.get("max_height_m", 30.0)),
-                         toe_tol_m=float(cfg.get("toe_tolerance_m", 0.3)), toe_max_m=float(cfg.get("toe_max_m", 10.0)),
+                         toe_tol_m=float(cfg["toe_tolerance_m"]) if cfg.get("toe_tolerance_m") else None,
+                         toe_max_m=float(cfg.get("toe_max_m", 10.0)),
                          min_pile_area_m2=float(cfg.get("min_pile_area_m2", 50.0)),
                          mask_dilate_m=float(cfg.get("mask_dilate_m", 5.0)),
                          static_piles=bool(cfg.get("static_piles", True)),

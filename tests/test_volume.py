@@ -328,3 +328,21 @@ def test_unchanged_components_need_the_stricter_slope_test() -> None:
     assert len(measure_volume(dsm, ground, outside, 1.0, **strict).piles) == 0
     assert len(measure_volume(dsm, ground, inside, 1.0, **strict).piles) == 1
     assert len(measure_volume(dsm, ground, outside, 1.0, static_piles=False).piles) == 0
+
+
+def test_toe_tolerance_follows_the_ground_noise() -> None:
+    """On a quiet DSM the piles grow down to ~2 sigma of the ground, closer to their true toe than a
+    fixed 0.3 m; on a noisy one the tolerance rises and the growth does not leak into the noise."""
+    rng = np.random.default_rng(3)
+    yy, xx = np.mgrid[0:160, 0:160] + 0.5
+    cone = np.clip(np.tan(np.radians(36)) * (25 - np.hypot(yy - 80, xx - 80)), 0, None)
+    blurred = ndi_smooth(ndi_smooth(cone))  # a stereo-rounded toe: a long tail of low heights
+    truth = float(blurred.sum())
+    ground, mask = np.zeros(cone.shape), np.ones(cone.shape, bool)
+    quiet = blurred + rng.normal(0, 0.03, cone.shape)
+    auto = measure_volume(quiet, ground, mask, 1.0).volume_m3
+    fixed = measure_volume(quiet, ground, mask, 1.0, toe_tol_m=0.3).volume_m3
+    assert abs(auto / truth - 1) < abs(fixed / truth - 1) and abs(auto / truth - 1) < 0.01
+    noisy = blurred + rng.normal(0, 0.25, cone.shape)
+    vol = measure_volume(noisy, ground, mask, 1.0)
+    assert abs(vol.volume_m3 / truth - 1) < 0.03 and vol.area_m2 < 1.3 * np.pi * 27**2

@@ -30,10 +30,10 @@ def test_small_site_volumes_against_truth(small_run: tuple[Path, Path]) -> None:
     truth, vols = read_truth(site), read_volumes(work)
     assert sorted(vols) == sorted(truth)
     err_pct = {d: 100.0 * (float(vols[d]["volume_m3"]) - truth[d]) / truth[d] for d in truth}
-    # Measured (BENCHMARKS.md, "Whole workflow"): -1.04 %, -1.17 %, -1.81 %: the target,
+    # Measured (BENCHMARKS.md, "Whole workflow"): -0.76 %, -0.75 %, -1.71 %: the target,
     # <= 2 % on every date.
     assert max(abs(e) for e in err_pct.values()) <= 2.0, err_pct
-    # the bulk density fitted on the simulator's tonnage records (true 0.85 t/m3; measured 0.833)
+    # the bulk density fitted on the simulator's tonnage records (true 0.85 t/m3; measured 0.823)
     fit = json.loads((work / "results" / "validation" / "validation.json").read_text())
     assert abs(fit["a_t_per_m3"] / 0.85 - 1) <= 0.05, fit["a_t_per_m3"]
 

@@ -233,8 +233,8 @@ properties:
       toe_tolerance_m:
         type: number
         minimum: 0
-        default: 0.3
-        description: piles are grown to their toe while the height above the DTM exceeds this, metres
+        default: 0.0
+        description: piles are grown to their toe while the height above the DTM exceeds this, metres; 0 = data-driven (twice the ground noise, at least 0.1 m)
       std_threshold_m:
         type: number
         minimum: 0
