@@ -471,6 +471,8 @@ class DateVolume:
     :ivar ndsm: ``(H, W)`` float32 heights above the DTM inside the piles, 0 elsewhere, NaN on voids.
     :ivar labels: ``(H, W)`` int32 pile labels (0 = no pile). :ivar dtm: ``(H, W)`` float32 DTM.
     :ivar piles: per-pile figures.
+    :ivar n_undecided: unchanged components rejected only by the static limit (their flank slope is
+        between ``max_static_flank_slope_deg`` and ``max_flank_slope_deg``): another date may vouch for them.
     """
 
     volume_m3: float
@@ -482,6 +484,7 @@ class DateVolume:
     labels: NDArrayi
     dtm: NDArrayf
     piles: tuple[Pile, ...]
+    n_undecided: int = 0
 
 
 def fill_holes(region: NDArrayb) -> NDArrayb:
@@ -641,6 +644,7 @@ def measure_volume(
     noise_m: float | None = None,
     corr_length_m: float = 3.0,
     aoi: NDArrayb | None = None,
+    stock_elsewhere: NDArrayb | None = None,
 ) -> DateVolume:
     """Piles and volumes of one date (see the module docstring).
 
@@ -684,6 +688,9 @@ def measure_volume(
     :param corr_length_m: correlation length of the height noise, metres.
     :param aoi: ``(H, W)`` bool, the AOI's cells (``None`` = all): a pile is counted when most of its
         band lies inside; the grid's margin beyond the AOI only gives shifted dates room.
+    :param stock_elsewhere: ``(H, W)`` bool or ``None``: cells counted as pile on other dates of the
+        series.  An unchanged component between the two slope limits is a pile when at least half
+        of it lies there -- the same heap, measured clearly granular on another date.
     :returns: the :class:`DateVolume`.
     """
     valid = np.isfinite(dsm)
@@ -728,6 +735,7 @@ def measure_volume(
     bridge_px = buf + int(math.ceil(bridge_m / (2 * gsd_m)))
     closed = cv2.morphologyEx(grown.astype(np.uint8), cv2.MORPH_CLOSE, _disk(bridge_px)).astype(bool)
     region = fill_holes(grown | (closed & machinery))
+    n_undecided = 0
     if n and max_flank_slope_deg < 90:
         # a pile is granular: its flanks are no steeper than the angle of repose, where the walls of
         # buildings, bunkers and machine parts are vertical (blurred to 60-80 deg by the DSM)
@@ -736,6 +744,15 @@ def measure_volume(
         dyn_g = np.bincount(glab[seeds], weights=dynamic[lab[seeds]].astype(np.float64), minlength=gn + 1) > 0
         keep_g = np.where(dyn_g, slope_deg <= max_flank_slope_deg,
                           static_piles & (slope_deg <= max_static_flank_slope_deg))  # fmt: skip
+        undecided = static_piles & ~dyn_g & (slope_deg > max_static_flank_slope_deg) & (slope_deg <= max_flank_slope_deg)
+        undecided[0] = False
+        n_undecided = int(undecided.sum())
+        if stock_elsewhere is not None and n_undecided:
+            size_g = np.bincount(glab.ravel(), minlength=gn + 1)
+            there = np.bincount(glab[stock_elsewhere], minlength=gn + 1)
+            vouched = undecided & (there >= 0.5 * np.maximum(size_g, 1))
+            keep_g |= vouched
+            n_undecided = int((undecided & ~vouched).sum())
         if log.isEnabledFor(logging.DEBUG):
             cyx = ndi.center_of_mass(np.ones_like(glab), glab, range(1, gn + 1)) if gn else []
             for g in range(1, gn + 1):
@@ -801,7 +818,7 @@ def measure_volume(
     log.info("volume %.0f m3 (strict %.0f m3) +- %.0f m3 in %d piles, %.0f m2", volume, volume_strict, unc, n,
              area_total)  # fmt: skip
     return DateVolume(volume, volume_strict, area_total, unc, float(noise_m), ndsm, labels,
-                      np.asarray(dtm, np.float32), tuple(piles))  # fmt: skip
+                      np.asarray(dtm, np.float32), tuple(piles), n_undecided)  # fmt: skip
 
 
 def volume_uncertainty(piles: list[Pile] | tuple[Pile, ...], area_m2: float, noise_m: float, gsd_m: float = 1.0,
@@ -1004,11 +1021,25 @@ def volume_series(
             return np.full(dsms[t].shape, np.nan, np.float32)
         return estimate_dtm(dsms[t], gsd_m, dtm_method, dtm_percentile)
 
-    def vol_of(t: int) -> DateVolume:
+    def vol_of(t: int, stock_elsewhere: NDArrayb | None = None) -> DateVolume:
         return measure_volume(dsms[t], dtms[t], dm.mask, gsd_m, origin_xy_m, min_height_m, max_height_m, toe_tol_m,
                               toe_max_m, min_pile_area_m2=min_pile_area_m2, static_piles=static_piles,
                               max_flank_slope_deg=max_flank_slope_deg,
-                              max_static_flank_slope_deg=max_static_flank_slope_deg, aoi=aoi)  # fmt: skip
+                              max_static_flank_slope_deg=max_static_flank_slope_deg, aoi=aoi,
+                              stock_elsewhere=stock_elsewhere)  # fmt: skip
+
+    def vouched(vols: list[DateVolume]) -> list[DateVolume]:
+        # unchanged components between the two slope limits: a pile when another date counted them
+        redo = [t for t, v in enumerate(vols) if v.n_undecided]
+        if not redo or len(vols) < 2:
+            return vols
+        count = np.sum([v.labels > 0 for v in vols], axis=0, dtype=np.int16)
+        out = list(vols)
+        for t in redo:
+            out[t] = vol_of(t, (count - (vols[t].labels > 0)) > 0)
+            log.info("%s: %d unchanged component(s) between the slope limits; %d left out after looking at the "
+                     "other dates", dates[t], vols[t].n_undecided, out[t].n_undecided)  # fmt: skip
+        return out
 
     if workers > 1:
         from concurrent.futures import ThreadPoolExecutor
@@ -1020,11 +1051,12 @@ def volume_series(
                                            range(len(dates)))))  # fmt: skip
             dm = dynamic_mask(still, coverage, gsd_m, std_threshold_m, min_coverage_pct, dilate_m=mask_dilate_m)
             vols = list(pool.map(vol_of, range(len(dates))))
+        vols = vouched(vols)
     else:
         dtms = [dtm_of(t) for t in range(len(dates))]
         still = np.stack([without_machinery(dsms[t], dtms[t], gsd_m, max_height_m) for t in range(len(dates))])
         dm = dynamic_mask(still, coverage, gsd_m, std_threshold_m, min_coverage_pct, dilate_m=mask_dilate_m)
-        vols = [vol_of(t) for t in range(len(dates))]
+        vols = vouched([vol_of(t) for t in range(len(dates))])
     tracks = track_piles([v.labels for v in vols])
     vols = [replace(v, piles=tuple(replace(p, track_id=tr[p.label]) for p in v.piles)) for v, tr in zip(vols, tracks)]
     rows = []

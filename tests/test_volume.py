@@ -346,3 +346,17 @@ def test_toe_tolerance_follows_the_ground_noise() -> None:
     noisy = blurred + rng.normal(0, 0.25, cone.shape)
     vol = measure_volume(noisy, ground, mask, 1.0)
     assert abs(vol.volume_m3 / truth - 1) < 0.03 and vol.area_m2 < 1.3 * np.pi * 27**2
+
+
+def test_an_undecided_unchanged_component_is_a_pile_when_another_date_counted_it() -> None:
+    yy, xx = np.mgrid[0:100, 0:100] + 0.5
+    dsm = ndi_smooth(np.clip(np.tan(np.radians(36)) * (20 - np.hypot(yy - 50, xx - 50)), 0, None))
+    ground, outside = np.zeros(dsm.shape), np.zeros(dsm.shape, bool)
+    strict = {"max_flank_slope_deg": 55.0, "max_static_flank_slope_deg": 30.0}
+    alone = measure_volume(dsm, ground, outside, 1.0, **strict)
+    assert len(alone.piles) == 0 and alone.n_undecided == 1
+    elsewhere = np.hypot(yy - 50, xx - 50) < 21  # the heap, counted on another date
+    vouched = measure_volume(dsm, ground, outside, 1.0, stock_elsewhere=elsewhere, **strict)
+    assert len(vouched.piles) == 1 and vouched.n_undecided == 0
+    far = measure_volume(dsm, ground, outside, 1.0, stock_elsewhere=np.roll(elsewhere, 45, axis=1), **strict)
+    assert len(far.piles) == 0  # another heap elsewhere vouches for nothing here
