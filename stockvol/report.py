@@ -169,9 +169,10 @@ def qa_table_html(columns: dict[str, list[str]], title: str = "Per-date volumes 
         except ValueError:
             return escape(raw)
 
+    flags = columns.get("flags", [""] * n)
     rows = []
     for i in range(n):
-        flagged = bool(columns.get("flags", [""] * n)[i].strip())
+        flagged = bool(flags[i].strip())
         tds = "".join(f"<td>{cell(k, fmt, i)}</td>" for k, _, fmt in cols)
         rows.append(f'<tr{" class=flagged" if flagged else ""}>{tds}</tr>')
     heads = "".join(f"<th>{escape(h)}</th>" for _, h, _ in cols)

@@ -499,6 +499,12 @@ def fill_holes(region: NDArrayb) -> NDArrayb:
     return region | hole[lab]
 
 
+def _robust_std(values: NDArrayf, empty: float, max_n: int = 200_000) -> float:
+    """1.4826 x MAD of ``values`` (a regular subsample of at most ~``max_n``); ``empty`` when there are none."""
+    sub = np.asarray(values).ravel()[:: max(1, np.size(values) // max_n)]
+    return 1.4826 * float(np.median(np.abs(sub - np.median(sub)))) if sub.size else empty
+
+
 def _geodesic_grow(seed: NDArrayb, allowed: NDArrayb, n_steps: int) -> NDArrayb:
     """Dilate ``seed`` (8-connected) at most ``n_steps`` times, staying inside ``allowed``."""
     grown = seed.astype(np.uint8)
@@ -724,9 +730,7 @@ def measure_volume(
         seeds = (big if static_piles else dynamic)[lab]
     if toe_tol_m is None:
         near_band = cv2.dilate(in_band.astype(np.uint8), _disk(max(1, round(toe_max_m / gsd_m)))).astype(bool)
-        g0 = h0[valid & ~near_band & ~machinery & (np.abs(h0) < 1.0)]
-        g0 = g0[:: max(1, g0.size // 200_000)]
-        sigma = 1.4826 * float(np.median(np.abs(g0 - np.median(g0)))) if g0.size else 0.15
+        sigma = _robust_std(h0[valid & ~near_band & ~machinery & (np.abs(h0) < 1.0)], 0.15)
         toe_tol_m = max(0.1, 2.0 * sigma)
         log.debug("toe tolerance %.2f m (ground noise %.3f m)", toe_tol_m, sigma)
     allowed = valid & (hgt > toe_tol_m) & ~machinery
@@ -774,9 +778,8 @@ def measure_volume(
 
     # ground cells and noise
     ground = valid & ~region & ~machinery & (np.abs(hgt) < 2.0)
-    g_sub = hgt[ground][:: max(1, int(ground.sum()) // 200_000)]
     if noise_m is None:
-        noise_m = 1.4826 * float(np.median(np.abs(g_sub - np.median(g_sub)))) if g_sub.size else float("nan")
+        noise_m = _robust_std(hgt[ground], float("nan"))
 
     piles: list[Pile] = []
     if n:
