@@ -161,7 +161,7 @@ def bench_site(site: Path, date: str, rpcs: str, rpc_dir: Path | None, truth: Pa
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--shared", type=Path, default=REPO.parent / "shared" / "data")
+    p.add_argument("--shared", type=Path, default=REPO / "tests" / "data")
     p.add_argument("--site", type=Path)
     p.add_argument("--date")
     p.add_argument("--rpcs", choices=("delivered", "ideal", "refined", "dir"), default="delivered",

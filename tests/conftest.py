@@ -1,24 +1,22 @@
-"""Shared fixtures: the real data in ../shared/data and a guard that fails on logged warnings."""
+"""Shared fixtures: the real data in tests/data and a guard that fails on logged warnings."""
 
 from __future__ import annotations
 
 import logging
-import os
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED = Path(os.environ.get("STOCKVOL_SHARED", REPO.parent / "shared"))
+DATA = REPO / "tests" / "data"
 
 
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
-    """``../shared/data`` beside the repository (CI lays a copy there)."""
-    path = SHARED / "data"
-    if not path.is_dir():
-        pytest.fail(f"{path}: the shared real data are missing (set STOCKVOL_SHARED)")
-    return path
+    """The real test data in ``tests/data`` (provenance in its README.md)."""
+    if not (DATA / "s2p_pair").is_dir():
+        pytest.fail(f"{DATA}: the real test data are missing from the checkout")
+    return DATA
 
 
 @pytest.fixture(autouse=True)
