@@ -8,12 +8,16 @@ JOBS ?= 2
 export OPENBLAS_NUM_THREADS ?= 1
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: demo test lint clean
+LOCK := requirements.lock
 
-$(BIN)/stockvol: pyproject.toml
+.PHONY: demo test lint lock clean
+
+# The venv is exactly the lock (every version and file hash checked), then stockvol itself, built
+# with the locked setuptools.  `make lock` after editing pyproject.toml's dependencies.
+$(BIN)/stockvol: $(LOCK) pyproject.toml
 	test -d $(VENV) || $(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[dev]'
+	$(BIN)/pip install --quiet --require-hashes -r $(LOCK)
+	$(BIN)/pip install --quiet --no-deps --no-build-isolation -e .
 	touch $(BIN)/stockvol
 
 .venv: $(BIN)/stockvol
@@ -23,6 +27,12 @@ demo: .venv
 
 test: .venv
 	$(BIN)/python -m pytest -q
+
+# Re-resolve requirements.lock from pyproject.toml (pip-tools, Python 3.11; existing pins kept when
+# still allowed, UPGRADE=1 moves all to the newest) and rewrite envs/stockvol.yaml from it.
+lock: .venv
+	$(BIN)/pip install --quiet 'pip-tools>=7.4,<8'
+	$(BIN)/stockvol lock $(if $(UPGRADE),--upgrade)
 
 lint: .venv
 	$(BIN)/snakemake --lint

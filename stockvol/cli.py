@@ -16,6 +16,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("stockvol.simulate", "generate a synthetic SkySat site with exact ground truth"),
     "inventory": ("stockvol.scenes", "discover the scenes of a site and write per-date inventories"),
     "demo": ("stockvol.demo", "simulate a site, run the workflow end to end and print the volume table"),
+    "lock": ("stockvol.lock", "re-resolve requirements.lock from pyproject.toml and rewrite envs/stockvol.yaml"),
 }
 
 

@@ -14,6 +14,7 @@ record = {
     "volumes_csv_sha256": provenance.sha256(snakemake.input.table),
     "inputs_sha256": checksums,
     "versions": provenance.package_versions(),
+    "code": provenance.code_state(),
     "config": dict(snakemake.config),
 }
 io.write_json(snakemake.output.provenance, record)
