@@ -36,6 +36,7 @@ bundle:
   outlier_px: 2.0
   min_tracks: 30
   gauge_sigma_m: 30.0
+  max_rms_before_px: 100.0
 pairs:
   min_convergence_deg: 5.0
   max_convergence_deg: 35.0

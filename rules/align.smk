@@ -1,15 +1,18 @@
 # Multi-date alignment: 3-D translation of each date's DSM onto the reference date (max NCC).
+# The reference is chosen at run time from the QA of the dates up to this one (the first usable).
 
 
 rule align:
     input:
         dsm="results/dsm_merged/{date}.tif",
-        reference=get_reference_dsm,
+        qa=get_reference_qa,
+        candidates=get_reference_dsms,
     output:
         dsm="results/aligned/{date}.tif",
         shift="results/aligned/{date}.json",
     params:
         align=config["align"],
+        reference_date=config["align"]["reference_date"],
     log:
         "logs/align/{date}.log",
     benchmark:

@@ -4,7 +4,8 @@ from pathlib import Path
 
 from snakemake.utils import validate
 
-from stockvol.scenes import list_candidates
+from stockvol import io
+from stockvol.scenes import list_candidates, valid_scene_id
 
 
 validate(config, schema="../workflow/schemas/config.schema.yaml")
@@ -14,10 +15,17 @@ AOI = config["aoi"] or str(SITE / "aoi.geojson")
 MEASUREMENTS = config["measurements"] or (
     str(SITE / "measurements.csv") if (SITE / "measurements.csv").exists() else ""
 )
+# the site-wide inputs are checked before anything runs: a bad row stops here, naming file and row
+io.read_aoi(AOI)
+if MEASUREMENTS:
+    io.read_measurements_csv(MEASUREMENTS)
 LISTING = list_candidates(SITE)
 DATES = sorted(LISTING.dates)
-SCENES = {d: {c.scene_id: c for c in LISTING.dates[d]} for d in DATES}
-REFERENCE_DATE = config["align"]["reference_date"] or (DATES[0] if DATES else "")
+# scenes whose id cannot be a file-name wildcard are excluded by the inventory (with the reason)
+SCENES = {d: {c.scene_id: c for c in LISTING.dates[d] if valid_scene_id(c.scene_id)} for d in DATES}
+REFERENCE_DATE = config["align"]["reference_date"]
+if REFERENCE_DATE and REFERENCE_DATE not in DATES:
+    raise io.InputError(f"align.reference_date {REFERENCE_DATE}: not a date of {SITE} ({', '.join(DATES)})")
 
 
 wildcard_constraints:
@@ -47,11 +55,16 @@ def get_scene_rpc(wildcards):
 
 
 def get_date_images(wildcards):
-    return [str(c.image) for c in SCENES[wildcards.date].values()]
+    return LISTING.images(wildcards.date)
 
 
 def get_date_rpcs(wildcards):
     return [str(c.rpc or c.image) for c in SCENES[wildcards.date].values()]
+
+
+def get_listing_problems(wildcards):
+    """Folders and files of the site that were skipped, and why (for results/site/listing.json)."""
+    return [p.to_dict() for p in LISTING.problems]
 
 
 def get_date_features(wildcards):
@@ -92,8 +105,20 @@ def get_date_pair_dsms_noba(wildcards):
     return [f"results/dsm_noba/{wildcards.date}/{p}.tif" for p in _pairs_of(wildcards.date)]
 
 
-def get_reference_dsm(wildcards):
-    return f"results/dsm_merged/{REFERENCE_DATE}.tif"
+def _reference_candidates(date):
+    """The dates the alignment reference of ``date`` is chosen from: the configured one, else every
+    date up to ``date`` (its first usable one); a date added later leaves earlier alignments alone."""
+    if REFERENCE_DATE:
+        return sorted({REFERENCE_DATE, date})
+    return [d for d in DATES if d <= date]
+
+
+def get_reference_qa(wildcards):
+    return [f"results/qa/{d}.json" for d in _reference_candidates(wildcards.date)]
+
+
+def get_reference_dsms(wildcards):
+    return [f"results/dsm_merged/{d}.tif" for d in _reference_candidates(wildcards.date)]
 
 
 def get_all_aligned(wildcards):

@@ -33,3 +33,20 @@ rule grid:
         "../envs/stockvol.yaml"
     script:
         "../workflow/scripts/grid.py"
+
+
+rule listing:
+    input:
+        aoi=AOI,
+    output:
+        listing="results/site/listing.json",
+    params:
+        site_dir=get_site_dir,
+        problems=get_listing_problems,
+        dates=DATES,
+    log:
+        "logs/listing/site.log",
+    conda:
+        "../envs/stockvol.yaml"
+    script:
+        "../workflow/scripts/listing.py"

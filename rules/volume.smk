@@ -10,6 +10,7 @@ rule volume:
         aoi=AOI,
     output:
         table="results/volumes.csv",
+        revisions="results/volumes_revisions.csv",
         per_date=directory("results/volume"),
         mask="results/mask/dynamic_mask.tif",
         mask_png="results/mask/dynamic_mask.png",
@@ -42,6 +43,7 @@ rule validate:
     params:
         validate=config["validate"],
         seed=config["seed"],
+        strict=config["strict"],
     log:
         "logs/validate/series.log",
     conda:
@@ -54,6 +56,7 @@ rule plots:
     input:
         table="results/volumes.csv",
         series="results/series.nc",
+        listing="results/site/listing.json",
     output:
         series_png=report("results/plots/volume_series.png", caption="../workflow/report/volume.rst", category="Volumes"),
         qa_html=report("results/plots/qa_table.html", caption="../workflow/report/qa.rst", category="Volumes"),
@@ -71,6 +74,7 @@ rule provenance:
     input:
         table="results/volumes.csv",
         site=get_site_inputs,
+        listing="results/site/listing.json",
     output:
         provenance="results/provenance/provenance.json",
         config="results/provenance/config.yaml",

@@ -33,6 +33,7 @@ Method (slope-free, so flat yards do not defeat it the way they defeat Nuth-KÃ¤Ã
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -41,6 +42,7 @@ import numpy as np
 import scipy.fft
 
 from stockvol._typing import NDArrayb, NDArrayf
+from stockvol.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -78,9 +80,13 @@ class AlignResult:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> AlignResult:
-        return cls(float(d["dx_m"]), float(d["dy_m"]), float(d["dz_m"]), float(d["ncc"]), float(d["ncc_before"]),
-                   float(d["stable_fraction"]), float(d["dz_mad_m"]), int(d["n_stable"]),
-                   tuple(d.get("flags", ())))  # fmt: skip
+        """Inverse of :meth:`to_dict`; a JSON ``null`` reads as NaN."""
+
+        def num(key: str) -> float:
+            return math.nan if d.get(key) is None else float(d[key])
+
+        return cls(num("dx_m"), num("dy_m"), num("dz_m"), num("ncc"), num("ncc_before"), num("stable_fraction"),
+                   num("dz_mad_m"), int(d.get("n_stable") or 0), tuple(d.get("flags", ())))  # fmt: skip
 
     @classmethod
     def identity(cls) -> AlignResult:
@@ -444,18 +450,67 @@ class Align3D:
         return apply_shift(dsm, self.result, self.gsd_m)
 
 
-def align_to_reference(ref: NDArrayf, tba: NDArrayf, gsd_m: float = 1.0, is_reference: bool = False,
-                       **params: Any) -> tuple[NDArrayf, AlignResult]:  # fmt: skip
+#: a QA record (``results/qa/{date}.json``) whose flags hold this takes no part in the series
+UNUSABLE = "unusable"
+#: :class:`AlignResult` flags set by :func:`align_to_reference` (the volume table prefixes ``align_``)
+FLAG_FAILED = "failed"
+FLAG_SKIPPED = "skipped_unusable_date"
+FLAG_NO_REFERENCE = "no_reference"
+
+
+def is_usable(qa: dict[str, Any]) -> bool:
+    """Whether a per-date QA record (``results/qa/{date}.json``) lets its date into the series."""
+    return UNUSABLE not in (qa.get("flags") or ())
+
+
+def choose_reference(dates: list[str], qa: list[dict[str, Any]], configured: str = "") -> str | None:
+    """The alignment reference: the configured date, else the first usable date (one that has a DSM).
+
+    :param dates: ISO dates, in the order of ``qa``. :param qa: their per-date QA records.
+    :param configured: ``align.reference_date`` (``""``: choose).
+    :returns: the reference date, or ``None`` when no date is usable.
+    :raises InputError: when the configured date is not a date of the site or is unusable.
+
+    >>> choose_reference(["2020-01-01", "2020-01-02"], [{"flags": ["unusable", "no_scene"]}, {"flags": []}])
+    '2020-01-02'
+    """
+    usable = {d: is_usable(q) for d, q in zip(dates, qa)}
+    if configured:
+        if configured not in usable:
+            raise InputError(f"align.reference_date {configured}: not a date of the site ({', '.join(dates)})")
+        if not usable[configured]:
+            flags = ", ".join(qa[dates.index(configured)].get("flags") or ())
+            raise InputError(f"align.reference_date {configured}: the date is unusable ({flags}); "
+                             "choose another one or leave it empty (the first usable date)")  # fmt: skip
+        return configured
+    return next((d for d in sorted(dates) if usable[d]), None)
+
+
+def _unaligned(tba: NDArrayf, flag: str) -> tuple[NDArrayf, AlignResult]:
+    nan = float("nan")
+    return np.asarray(tba, np.float32), AlignResult(nan, nan, nan, nan, nan, 0.0, nan, 0, (flag,))
+
+
+def align_to_reference(ref: NDArrayf | None, tba: NDArrayf, gsd_m: float = 1.0, is_reference: bool = False,
+                       usable: bool = True, **params: Any) -> tuple[NDArrayf, AlignResult]:  # fmt: skip
     """Align one date onto the reference date, never failing the series on a bad date.
 
-    The reference date itself gets the identity; a DSM that cannot be aligned (no valid cell, no
-    overlap) is returned unshifted with the flag ``"align_failed"`` (logged as a warning).
+    The reference date itself gets the identity.  Any other outcome without a shift keeps the DSM
+    unshifted, with NaN shifts (unknown, not zero) and one flag: ``"failed"`` (no valid cell, no
+    overlap; logged as a warning), ``"skipped_unusable_date"`` (the date's QA says ``unusable``),
+    ``"no_reference"`` (no date of the series is usable).
 
-    :param ref: ``(H, W)`` reference DSM, metres. :param tba: ``(H, W)`` DSM of the date.
+    :param ref: ``(H, W)`` reference DSM, metres (``None``: there is no reference).
+    :param tba: ``(H, W)`` DSM of the date.
     :param gsd_m: cell size, metres. :param is_reference: this date is the reference.
+    :param usable: the date's QA lets it into the series.
     :param params: keyword arguments of :func:`align_dsm`.
     :returns: ``(aligned DSM (H, W) float32, AlignResult)``.
     """
+    if not usable:
+        return _unaligned(tba, FLAG_SKIPPED)
+    if ref is None:
+        return _unaligned(tba, FLAG_NO_REFERENCE)
     if is_reference:
         return np.asarray(tba, np.float32), AlignResult.identity()
     try:
@@ -464,6 +519,5 @@ def align_to_reference(ref: NDArrayf, tba: NDArrayf, gsd_m: float = 1.0, is_refe
         res = align_dsm(ref, tba, gsd_m, **params)
     except ValueError as exc:
         log.warning("alignment failed (%s): the DSM is kept unshifted", exc)
-        return np.asarray(tba, np.float32), AlignResult(0.0, 0.0, 0.0, float("nan"), float("nan"), 0.0, float("nan"),
-                                                        0, ("align_failed",))  # fmt: skip
+        return _unaligned(tba, FLAG_FAILED)
     return apply_shift(tba, res, gsd_m), res

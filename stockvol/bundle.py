@@ -29,6 +29,7 @@ over the scene's lon/lat/height volume, so any RPC tool can use it.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Any, Callable, Literal
@@ -58,6 +59,12 @@ FLAG_UNLINKED = "scene_not_linked"
 FLAG_REFERENCE = "reference"
 FLAG_FIT_ERROR = "rpc_fit_error_above_tolerance"
 FLAG_NOT_CONVERGED = "solver_not_converged"
+#: sanity flags (:func:`sanity_flags`): the input RPCs cannot be the scenes' (e.g. a neighbour's RPC)
+FLAG_RMS_IMPLAUSIBLE = "rms_before_implausible"
+FLAG_HEIGHT_SHIFT_IMPLAUSIBLE = "height_shift_implausible"
+#: reprojection RMS before adjustment beyond which the delivered pointing is implausible, pixels
+#: (SkySat L1B geolocation is good to ~30 m, ~40 px, between the scenes of a date)
+MAX_RMS_BEFORE_PX = 100.0
 
 
 # ------------------------------------------------------------------------------ geometry
@@ -606,6 +613,9 @@ def adjust_date(
     solver: Literal["schur", "scipy"] = "schur",
     rtol: float = 1e-6,
     gauge_sigma_m: float | None = 30.0,
+    acquired: list[str] | None = None,
+    max_rms_before_px: float = MAX_RMS_BEFORE_PX,
+    max_height_shift_m: float = math.inf,
 ) -> BundleResult:
     """Bundle-adjust the RPCs of one date and fit refined RPCs; never raises on bad geometry.
 
@@ -614,7 +624,8 @@ def adjust_date(
     :param shapes: ``(height, width)`` of each scene, pixels.
     :param scene_ids: scene identifiers for the report (default ``"0", "1", ...``).
     :param date: date label for the report.
-    :param reference: index or identifier of the fixed camera (default: the one in most tracks).
+    :param reference: index or identifier of the fixed camera (default: :func:`choose_reference`,
+        the one in most tracks).
     :param min_tracks: fewer tracks than this: input RPCs kept, flagged ``too_few_tracks``.
     :param loss: robust loss of :func:`scipy.optimize.least_squares`.
     :param f_scale_px: scale of the robust loss, pixels.
@@ -630,6 +641,9 @@ def adjust_date(
         mean depth along the reference camera's rays at their initial triangulation with the
         input RPCs (:func:`gauge_prior`; the input RPCs' geolocation accuracy).  ``None``: no
         prior (the cloud may then slide along those rays).
+    :param acquired: ISO acquisition time per scene (breaks ties of the reference choice).
+    :param max_rms_before_px: :func:`sanity_flags` threshold, pixels.
+    :param max_height_shift_m: :func:`sanity_flags` threshold, metres.
     :returns: the refined RPCs, angles and report.
     """
     t0 = time.perf_counter()
@@ -651,7 +665,7 @@ def adjust_date(
     # Reference and the connected component of scenes that can be adjusted with it.
     per_track = tracks.tracks_per_image()
     if reference is None:
-        ref = int(np.argmax(per_track))
+        ref = choose_reference(per_track, scene_ids, acquired)
     else:
         if isinstance(reference, str) and reference not in scene_ids:
             raise ValueError(f"date {date}: reference scene {reference!r} is not one of the date's scenes")
@@ -732,12 +746,48 @@ def adjust_date(
     ray = anchor2 - centers[ref]
     slide_m = float(np.mean(np.einsum("ni,ni->n", xyz - anchor2, ray / np.linalg.norm(ray, axis=1, keepdims=True))))
     height_shift_m = float(np.median(tie_alt - geo.ecef_to_lonlatalt(*anchor2.T)[2]))
+    flags += sanity_flags(rms_b, height_shift_m, max_rms_before_px, max_height_shift_m)
+    for f in flags:
+        log.warning("date %s: %s (RMS before %.1f px, height shift %.1f m)", date, f, rms_b, height_shift_m)
     report = BundleReport(date, n_scenes, tr2.n_tracks, tr2.n_obs, n_out, scene_ids[ref], rms_b, rms_a,
                           time.perf_counter() - t0, tuple(cams), tuple(flags), slide_m, height_shift_m)  # fmt: skip
     log.info("date %s: %d scenes, %d tracks, %d obs, %d outliers, RMS %.3f -> %.3f px, tie points slid %.2f m "
              "along the reference rays, height shift %.2f m (%.1f s)", date, n_scenes, tr2.n_tracks, tr2.n_obs,
              n_out, rms_b, rms_a, slide_m, height_shift_m, report.time_s)  # fmt: skip
     return BundleResult(out_rpcs, angles, centers, tr2.with_points(xyz), report, rotations)
+
+
+def choose_reference(per_track: NDArrayi, scene_ids: list[str], acquired: list[str] | None = None) -> int:
+    """The fixed camera, chosen from the data: most tracks; ties by acquisition time, then scene id.
+
+    File names or their sort order never decide it (unless everything else ties).
+
+    >>> choose_reference(np.array([5, 7, 7]), ["c", "b", "a"], ["t2", "t1", "t1"])
+    2
+    """
+    times = list(acquired) if acquired is not None else [""] * len(scene_ids)
+    return min(range(len(scene_ids)), key=lambda m: (-int(per_track[m]), times[m], scene_ids[m]))
+
+
+def sanity_flags(rms_before_px: float, height_shift_m: float, max_rms_before_px: float = MAX_RMS_BEFORE_PX,
+                 max_height_shift_m: float = math.inf) -> list[str]:  # fmt: skip
+    """Physical sanity of an adjustment: pointing or height corrections no SkySat RPC needs.
+
+    :param rms_before_px: reprojection RMS with the delivered RPCs, pixels.
+    :param height_shift_m: median height change of the tie points by the adjustment, metres.
+    :param max_rms_before_px: beyond this the delivered RPCs are not the scenes' (``rms_before_implausible``).
+    :param max_height_shift_m: beyond this (in absolute value; the workflow uses the span of
+        ``height_range_m``) the adjusted terrain left the plausible heights (``height_shift_implausible``).
+
+    >>> sanity_flags(2.6, 0.7, 100.0, 80.0), sanity_flags(74020.0, -66597.0, 100.0, 80.0)
+    ([], ['rms_before_implausible', 'height_shift_implausible'])
+    """
+    flags = []
+    if rms_before_px > max_rms_before_px:
+        flags.append(FLAG_RMS_IMPLAUSIBLE)
+    if abs(height_shift_m) > max_height_shift_m:
+        flags.append(FLAG_HEIGHT_SHIFT_IMPLAUSIBLE)
+    return flags
 
 
 def _scene_components(tracks: Tracks) -> NDArrayi:

@@ -20,6 +20,7 @@ import rasterio
 from rasterio.crs import CRS
 
 from stockvol._typing import NDArrayf
+from stockvol.errors import InputError
 from stockvol.grid import Grid
 from stockvol.polygon import AOI
 from stockvol.rpc import RPCModel
@@ -27,8 +28,7 @@ from stockvol.rpc import RPCModel
 log = logging.getLogger(__name__)
 
 
-class InputError(ValueError):
-    """A bad input file; the message names the file and the reason."""
+# InputError (stockvol.errors) is re-exported here: ``io.InputError`` is the one error class for bad inputs.
 
 
 def ensure_parent(path: str | Path) -> Path:
@@ -47,13 +47,33 @@ def _atomic_replace(tmp: Path, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def json_safe(obj: Any) -> Any:
+    """``obj`` with every NaN or infinite float (also numpy scalars and arrays) replaced by ``None``.
+
+    >>> json_safe({"a": float("nan"), "b": [1.0, np.float32("inf")], "c": (2,)})
+    {'a': None, 'b': [1.0, None], 'c': [2]}
+    """
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if np.isfinite(obj) else None
+    return obj
+
+
 def write_json(path: str | Path, obj: Any) -> None:
-    """Write JSON atomically (write to a temporary file, then rename), sorted keys, indented."""
+    """Write JSON atomically (write to a temporary file, then rename), sorted keys, indented.
+
+    NaN and infinities are written as ``null`` (bare ``NaN`` is not JSON).
+    """
     path = ensure_parent(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp_", suffix=".json")
     try:
         with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=2, sort_keys=True, default=_json_default)
+            json.dump(json_safe(obj), f, indent=2, sort_keys=True, default=_json_default, allow_nan=False)
             f.write("\n")
         _atomic_replace(Path(tmp), path)
     except OSError as exc:
@@ -509,12 +529,30 @@ def read_volumes_csv(path: str | Path) -> tuple[list[str], NDArrayf, list[str]]:
 
 
 def read_measurements_csv(path: str | Path) -> tuple[list[str], NDArrayf]:
-    """Read the on-site stock weights (``date,tonnes``): ``(dates, tonnes)``."""
+    """Read the on-site stock weights (``date,tonnes``): ``(dates, tonnes)``, checked row by row.
+
+    :raises InputError: naming the file and the row (the header is row 1) of a bad date, a missing,
+        non-numeric, non-finite or negative tonnage, or a date given twice.
+    """
     path = Path(path)
     cols = read_table_csv(path, ("date", "tonnes"))
     if not cols["date"]:
         raise InputError(f"{path}: no measurements")
-    return _iso_dates(path, cols["date"]), _floats(path, "tonnes", cols["tonnes"])
+    dates = _iso_dates(path, cols["date"])
+    tonnes, first_row = [], {}
+    for k, (date, text) in enumerate(zip(dates, cols["tonnes"])):
+        row = k + 2
+        try:
+            value = float(text)
+        except ValueError:
+            raise InputError(f"{path}: row {row}: tonnes {text!r} is not a number") from None
+        if not np.isfinite(value) or value < 0:
+            raise InputError(f"{path}: row {row}: tonnes {text!r} must be a finite number >= 0")
+        if date in first_row:
+            raise InputError(f"{path}: row {row}: date {date} already given on row {first_row[date]}")
+        first_row[date] = row
+        tonnes.append(value)
+    return dates, np.asarray(tonnes, dtype=np.float64)
 
 
 def write_geojson(path: str | Path, collection: dict[str, Any]) -> None:

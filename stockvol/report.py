@@ -139,6 +139,15 @@ def fig_validation(result: Any) -> Figure:
     return fig
 
 
+def fig_message(text: str) -> Figure:
+    """A figure holding only a message (e.g. why there is no validation plot)."""
+    fig = _figure(8, 2)
+    ax = fig.add_subplot(1, 1, 1)
+    ax.axis("off")
+    ax.text(0.5, 0.5, text, ha="center", va="center", wrap=True)
+    return fig
+
+
 # columns of the per-date QA table: (csv column, header, format)
 QA_COLUMNS = (
     ("date", "date", "{}"), ("volume_m3", "volume m³", "{:,.0f}"), ("uncertainty_m3", "± m³", "{:,.0f}"),
@@ -150,11 +159,13 @@ QA_COLUMNS = (
 )  # fmt: skip
 
 
-def qa_table_html(columns: dict[str, list[str]], title: str = "Per-date volumes and quality") -> str:
+def qa_table_html(columns: dict[str, list[str]], title: str = "Per-date volumes and quality",
+                  notes: list[str] | None = None) -> str:  # fmt: skip
     """A standalone HTML page with the per-date table of ``volumes.csv`` (for ``snakemake --report``).
 
     :param columns: the CSV columns by name (strings, as read); missing columns are left out, empty
         or non-numeric cells are shown as they are; flagged dates are highlighted.
+    :param notes: lines listed under the table as "skipped inputs" (folders that are not dates, ...).
     :returns: the HTML text.
     """
     from html import escape
@@ -181,5 +192,7 @@ def qa_table_html(columns: dict[str, list[str]], title: str = "Per-date volumes 
         "body{font-family:sans-serif}table{border-collapse:collapse}td,th{border:1px solid #bbb;padding:2px 6px;"
         "text-align:right}th{background:#eee}tr.flagged td{background:#fdd}</style></head><body>"
         f"<h3>{escape(title)}</h3><table><tr>{heads}</tr>\n" + "\n".join(rows) + "\n</table>"
-        "<p>Flagged dates (red) are explained in the flags column; see README, 'Outputs'.</p></body></html>\n"
+        "<p>Flagged dates (red) are explained in the flags column; see README, 'Flags'.</p>"
+        + ("<h4>Skipped inputs</h4><ul>" + "".join(f"<li>{escape(n)}</li>" for n in notes) + "</ul>" if notes else "")
+        + "</body></html>\n"
     )

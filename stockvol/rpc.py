@@ -22,6 +22,7 @@ from typing import Callable
 import numpy as np
 
 from stockvol._typing import NDArrayf
+from stockvol.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -44,8 +45,8 @@ _COEF_KEYS = ("LINE_NUM_COEFF", "LINE_DEN_COEFF", "SAMP_NUM_COEFF", "SAMP_DEN_CO
 _UNITS = {"LINE": "pixels", "SAMP": "pixels", "LAT": "degrees", "LONG": "degrees", "HEIGHT": "meters"}
 
 
-class RPCError(ValueError):
-    """Raised for a missing, malformed or degenerate RPC; the message names the source."""
+class RPCError(InputError):
+    """Raised for a missing, malformed or degenerate RPC; the message names the source (an :class:`InputError`)."""
 
 
 def _monomials(x: NDArrayf, y: NDArrayf, z: NDArrayf) -> NDArrayf:

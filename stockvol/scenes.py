@@ -38,6 +38,7 @@ import numpy as np
 from stockvol import geo, io
 from stockvol._typing import NDArrayf
 from stockvol.polygon import AOI, as_ring
+from stockvol.provenance import sha256
 from stockvol.rpc import RPCError, RPCModel
 
 log = logging.getLogger(__name__)
@@ -51,17 +52,47 @@ IGNORED_FOLDERS = frozenset({"truth"})
 RPC_SUFFIXES = ("_rpc.txt", ".rpc", ".rpb")
 #: a share of the AOI below this counts as "outside the AOI"
 MIN_AOI_SHARE = 1e-9
+#: scene ids become file names and Snakemake wildcards (pairs are ``<a>__<b>``): no space, no ``__``
+SCENE_ID_RE = re.compile(r"^[A-Za-z0-9](?:[A-Za-z0-9.\-]|_(?!_))*$")
+
+
+def valid_scene_id(scene_id: str) -> bool:
+    """Whether a scene id is usable in output paths: letters, digits, ``.``, ``-`` and single ``_``.
+
+    >>> valid_scene_id("20200413_082157_ssc11d1_0001"), valid_scene_id("scene 1"), valid_scene_id("a__b")
+    (True, False, False)
+    """
+    return bool(SCENE_ID_RE.match(scene_id))
+
+
+#: kinds of scene exclusion (:attr:`Problem.kind`); each is also a flag of the date's QA
+KIND_NAME, KIND_IMAGE, KIND_RPC, KIND_AOI = "bad_scene_name", "bad_image", "bad_rpc", "outside_aoi"
+
+
+class SceneRejected(io.InputError):
+    """A scene that cannot be used (an :class:`~stockvol.errors.InputError` with the kind of defect).
+
+    :ivar kind: ``"bad_scene_name"``, ``"bad_image"``, ``"bad_rpc"`` or ``"outside_aoi"``.
+    """
+
+    def __init__(self, kind: str, message: str) -> None:
+        super().__init__(message)
+        self.kind = kind
 
 
 @dataclass(frozen=True)
 class Problem:
-    """A file or folder that was skipped or excluded, and why."""
+    """A file or folder that was skipped or excluded, why, and the kind of defect (``KIND_*``, or ``""``)."""
 
     path: str
     reason: str
+    kind: str = ""
 
     def to_dict(self) -> dict[str, str]:
-        return {"path": self.path, "reason": self.reason}
+        d = {"path": self.path, "reason": self.reason}
+        if self.kind:
+            d["kind"] = self.kind
+        return d
 
 
 @dataclass(frozen=True)
@@ -114,7 +145,7 @@ class SceneCandidate:
 class SiteListing:
     """The scenes of a site by acquisition date, and what was skipped.
 
-    :ivar dates: ``YYYY-MM-DD`` -> candidates sorted by ``(acquired, scene_id)``; an empty date
+    :ivar dates: ``YYYY-MM-DD`` -> candidates in data order (:func:`_data_order`); an empty date
         folder appears with an empty tuple.
     :ivar problems: skipped folders/files and date mismatches, in a deterministic order.
     """
@@ -187,6 +218,15 @@ def _find(names_lower: dict[str, str], stems: list[str], suffixes: tuple[str, ..
     return None
 
 
+def _data_order(c: SceneCandidate) -> tuple[str, str, str, str]:
+    """Scenes are ordered by the data, not their names: acquisition time, then the RPC's checksum.
+
+    The order decides the matching, the bundle's inputs and the pairs, so renaming the files of a
+    site (even when its acquisition times tie) leaves every number unchanged.
+    """
+    return c.acquired, "" if c.rpc_path is None else sha256(c.rpc_path), c.scene_id, str(c.image)
+
+
 def list_candidates(site_dir: str | Path, read_metadata: bool = True) -> SiteListing:
     """Discover the scenes of a site from file names (no TIFF is opened): cheap and deterministic.
 
@@ -246,7 +286,7 @@ def list_candidates(site_dir: str | Path, read_metadata: bool = True) -> SiteLis
                 problems.append(Problem(str(cand.image), reason))
                 log.warning("%s: %s", cand.image, reason)
             dates.setdefault(cand.date, []).append(cand)
-    out = {d: tuple(sorted(c, key=lambda s: (s.acquired, s.scene_id, str(s.image)))) for d, c in sorted(dates.items())}
+    out = {d: tuple(sorted(c, key=_data_order)) for d, c in sorted(dates.items())}
     return SiteListing(site_dir, out, tuple(problems))
 
 
@@ -362,35 +402,40 @@ def inspect_scene(candidate: SceneCandidate, aoi_lonlat: AOI | NDArrayf, ground_
     :param ground_alt_m: the site's ground height above the WGS84 ellipsoid, metres; the
         AOI's own ``ground_alt_m`` takes precedence when present.
     :raises io.InputError: naming the file and the reason: unreadable or truncated TIFF, not a
-        single-band uint16 image, missing or malformed RPC, footprint outside the AOI.
+        single-band uint16 image, missing or malformed RPC, footprint outside the AOI, a scene id
+        that cannot be a file name (:func:`valid_scene_id`).
     """
     aoi = _as_aoi(aoi_lonlat)
     alt_m = float(aoi.ground_alt_m if aoi.ground_alt_m is not None else ground_alt_m)
     image = candidate.image
-    info = io.probe_scene_image(image)
+    if not valid_scene_id(candidate.scene_id):
+        raise SceneRejected(KIND_NAME, f"{image}: scene id {candidate.scene_id!r} has characters other than letters, "
+                            "digits, '.', '-' and single '_' (a space, a double underscore, ...): rename its files")
+    try:
+        info = io.probe_scene_image(image)
+    except io.InputError as exc:
+        raise SceneRejected(KIND_IMAGE, str(exc)) from exc
     if info.count != 1:
-        raise io.InputError(f"{image}: has {info.count} bands, expected a single panchromatic band")
+        raise SceneRejected(KIND_IMAGE, f"{image}: has {info.count} bands, expected a single panchromatic band")
     if info.dtype != "uint16":
-        raise io.InputError(f"{image}: pixels are {info.dtype}, expected uint16 panchromatic DN")
+        raise SceneRejected(KIND_IMAGE, f"{image}: pixels are {info.dtype}, expected uint16 panchromatic DN")
     if candidate.rpc_path is not None:
         rpc_path = candidate.rpc_path
     elif info.has_rpc_tags:
         rpc_path = image
     else:
-        raise io.InputError(
-            f"{image}: missing RPC: no RPC tags in the GeoTIFF and no sidecar "
-            f"({image.stem}_RPC.TXT, {image.stem}.rpc or {image.stem}.RPB)"
-        )
+        raise SceneRejected(KIND_RPC, f"{image}: missing RPC: no RPC tags in the GeoTIFF and no sidecar "
+                            f"({image.stem}_RPC.TXT, {image.stem}.rpc or {image.stem}.RPB)")  # fmt: skip
     try:
         rpc = io.read_rpc(rpc_path)
     except RPCError as exc:
-        raise io.InputError(f"malformed RPC for {image.name}: {exc}") from exc
+        raise SceneRejected(KIND_RPC, f"malformed RPC for {image.name}: {exc}") from exc
     fp = footprint(rpc, info.width, info.height, alt_m)
     if not np.all(np.isfinite(fp)):
-        raise io.InputError(f"{rpc_path}: RPC localization of the image border failed (non-finite footprint)")
+        raise SceneRejected(KIND_RPC, f"{rpc_path}: RPC localization of the image border failed (non-finite footprint)")
     share = aoi.share_covered(fp)
     if share <= MIN_AOI_SHARE:
-        raise io.InputError(f"{image}: scene outside the AOI (its footprint does not intersect {aoi.source})")
+        raise SceneRejected(KIND_AOI, f"{image}: scene outside the AOI (its footprint does not intersect {aoi.source})")
     incidence, azimuth = view_angles(rpc, info.width / 2.0, info.height / 2.0, alt_m)
     return Scene(
         candidate.scene_id, candidate.date, candidate.acquired, image, rpc_path, info.width, info.height, fp,
@@ -403,7 +448,7 @@ class Inventory:
     """The scenes of one acquisition date.
 
     :ivar date: ``YYYY-MM-DD``.
-    :ivar scenes: the valid scenes, sorted by acquisition time.
+    :ivar scenes: the valid scenes, in the candidates' data order (acquisition time first).
     :ivar excluded: the scenes left out, with the reason.
     :ivar flags: date-level notes: ``"no_valid_scene"``, ``"date_mismatch"`` (a scene's
         acquisition date differs from its folder's).
@@ -428,7 +473,8 @@ class Inventory:
         """Inverse of :meth:`to_dict`."""
         return cls(
             d["date"], tuple(Scene.from_dict(s) for s in d["scenes"]),
-            tuple(Problem(p["path"], p["reason"]) for p in d.get("excluded", [])), tuple(d.get("flags", [])),
+            tuple(Problem(p["path"], p["reason"], p.get("kind", "")) for p in d.get("excluded", [])),
+            tuple(d.get("flags", [])),
             float(d.get("ground_alt_m", 0.0)),
         )  # fmt: skip
 
@@ -453,14 +499,14 @@ def build_inventory(
             scenes.append(inspect_scene(cand, aoi, alt_m))
         except io.InputError as exc:
             log.warning("excluded scene %s: %s", cand.scene_id, exc)
-            excluded.append(Problem(str(cand.image), str(exc)))
+            excluded.append(Problem(str(cand.image), str(exc), getattr(exc, "kind", "")))
     flags: list[str] = []
     if not scenes:
         flags.append("no_valid_scene")
         log.warning("%s: no valid scene", date)
     if any(c.folder_date != date for c in candidates):
         flags.append("date_mismatch")
-    scenes.sort(key=lambda s: (s.acquired, s.scene_id))
+    # the candidates' (data) order is kept; Scene.acquired is already the first key
     return Inventory(date, tuple(scenes), tuple(excluded), tuple(flags), alt_m)
 
 

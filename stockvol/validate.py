@@ -193,3 +193,59 @@ def fit_density(
     log.info("S = %.4f t/m3 x V + %.1f t: R2 %.3f (train), %.3f (held out), RMSE %.1f / %.1f t", a, b, r2_tr, r2_te,
              rmse_tr, rmse_te)  # fmt: skip
     return res
+
+
+# --- the validation step of the workflow: never sinks the run -----------------------------------------
+
+#: plausible bulk densities of stockpiled material (coal ~0.8, ore up to ~3.5), t/m^3
+DENSITY_RANGE_T_PER_M3 = (0.3, 4.0)
+FLAG_INSUFFICIENT = "insufficient_data"
+FLAG_DENSITY_RANGE = "density_out_of_range"
+FLAG_NEGATIVE_SLOPE = "negative_slope"
+#: a volume row whose flags hold this takes no part in the validation
+UNUSABLE = "unusable"
+
+
+def density_flags(a_t_per_m3: float, density_range: tuple[float, float] = DENSITY_RANGE_T_PER_M3) -> list[str]:
+    """Sanity flags of a fitted density: ``negative_slope`` (a < 0), ``density_out_of_range``.
+
+    >>> density_flags(0.85), density_flags(-0.26), density_flags(7.0)
+    ([], ['negative_slope', 'density_out_of_range'], ['density_out_of_range'])
+    """
+    flags = []
+    if a_t_per_m3 < 0:
+        flags.append(FLAG_NEGATIVE_SLOPE)
+    if not density_range[0] <= a_t_per_m3 <= density_range[1]:
+        flags.append(FLAG_DENSITY_RANGE)
+    return flags
+
+
+def validate_series(v_dates: list[str], volumes_m3: NDArrayf, row_flags: list[str], s_dates: list[str],
+                    tonnes: NDArrayf, **fit: Any) -> tuple[dict[str, Any], ValidationResult | None]:  # fmt: skip
+    """The validation record of a run: the fit with its sanity flags, or why there is none.
+
+    Dates whose volume row is flagged ``unusable`` or has no volume take no part.  Too few usable
+    dates, no overlap with the measurements or constant volumes give a record with ``status``
+    ``"insufficient_data"``, the reason and the flag of the same name, instead of an error.
+
+    :param v_dates, volumes_m3, row_flags: ``volumes.csv`` (flags ``;``-separated per row).
+    :param s_dates, tonnes: ``measurements.csv``. :param fit: keyword arguments of :func:`fit_density`.
+    :returns: ``(record, result)``: the JSON-able record ``{"status", "reason", "flags",
+        "n_usable_dates", "excluded_dates"}`` plus, when fitted, the :meth:`ValidationResult.to_dict`
+        fields; and the :class:`ValidationResult` (``None`` when there is none).
+    """
+    vols = np.asarray(volumes_m3, np.float64)
+    unusable = [UNUSABLE in f.split(";") for f in (row_flags or [""] * len(v_dates))]
+    keep = [ok and np.isfinite(v) for ok, v in zip((not u for u in unusable), vols)]
+    out: dict[str, Any] = {"n_usable_dates": int(sum(keep)),
+                           "excluded_dates": [d for d, k in zip(v_dates, keep) if not k]}  # fmt: skip
+    try:
+        res = fit_density([d for d, k in zip(v_dates, keep) if k], vols[np.asarray(keep, bool)], s_dates, tonnes,
+                          **fit)  # fmt: skip
+    except ValueError as exc:  # NoOverlapError, or constant volumes
+        log.warning("no validation: %s", exc)
+        return {**out, "status": FLAG_INSUFFICIENT, "reason": str(exc), "flags": [FLAG_INSUFFICIENT]}, None
+    flags = density_flags(res.a_t_per_m3)
+    for f in flags:
+        log.warning("validation: %s (a = %.3f t/m3)", f, res.a_t_per_m3)
+    return {**res.to_dict(), **out, "status": "ok", "reason": "", "flags": flags}, res

@@ -90,3 +90,38 @@ def test_result_roundtrip_and_errors() -> None:
         align_dsm(np.zeros((10, 10)), np.zeros((10, 11)))
     with pytest.raises(RuntimeError, match="fit"):
         Align3D().apply(np.zeros((5, 5)))
+
+
+def test_reference_is_the_first_usable_date() -> None:
+    from stockvol.align import choose_reference
+    from stockvol.errors import InputError
+
+    dates = ["2020-04-01", "2020-04-13", "2020-04-25"]
+    qa = [{"flags": ["inventory:no_valid_scene", "unusable", "no_scene"]}, {"flags": []}, {"flags": ["bad_rpc"]}]
+    assert choose_reference(dates, qa) == "2020-04-13"
+    assert choose_reference(dates, qa, "2020-04-25") == "2020-04-25"
+    assert choose_reference(dates[:1], qa[:1]) is None
+    with pytest.raises(InputError, match="2020-04-01: the date is unusable .*no_scene"):
+        choose_reference(dates, qa, "2020-04-01")
+    with pytest.raises(InputError, match="not a date of the site"):
+        choose_reference(dates, qa, "2021-01-01")
+
+
+@pytest.mark.allow_warnings
+def test_unaligned_dates_have_unknown_shifts() -> None:
+    import json
+
+    from stockvol import io
+    from stockvol.align import FLAG_FAILED, FLAG_NO_REFERENCE, FLAG_SKIPPED, align_to_reference
+
+    dsm = np.ones((20, 20))
+    void = np.full((20, 20), np.nan)
+    for ref, tba, usable, flag in ((dsm, void, True, FLAG_FAILED), (None, dsm, True, FLAG_NO_REFERENCE),
+                                   (dsm, dsm, False, FLAG_SKIPPED)):  # fmt: skip
+        out, res = align_to_reference(ref, tba, usable=usable)
+        assert res.flags == (flag,) and np.isnan([res.dx_m, res.dy_m, res.dz_m]).all()
+        np.testing.assert_array_equal(out, np.asarray(tba, np.float32))
+        text = json.dumps(io.json_safe(res.to_dict()), allow_nan=False)  # null, not NaN
+        back = AlignResult.from_dict(json.loads(text))
+        assert back.flags == (flag,) and np.isnan(back.dx_m)
+    assert FLAG_FAILED == "failed"  # the volume table prefixes "align_": align_failed, not align_align_failed

@@ -293,3 +293,25 @@ def test_date_without_scene_is_flagged() -> None:
     res = bundle.adjust_date(_empty_tracks(0), [], [], [], date="2020-01-01")
     assert res.report.flags == (bundle.FLAG_NO_SCENE,) and res.report.n_scenes == 0 and res.rpcs == []
     json.dumps(res.report.to_dict())
+
+
+def test_reference_camera_is_chosen_from_the_data() -> None:
+    """Most tracks; ties by acquisition time, then scene id -- never by the input order."""
+    per_track = np.array([40, 55, 55, 10])
+    ids, times = ["d", "c", "b", "a"], ["t3", "t2", "t2", "t1"]
+    assert bundle.choose_reference(per_track, ids, times) == 2
+    order = [3, 1, 0, 2]  # the same scenes listed in another order
+    assert order[bundle.choose_reference(per_track[order], [ids[k] for k in order], [times[k] for k in order])] == 2
+    assert bundle.choose_reference(per_track, ids, ["t3", "t1", "t2", "t1"]) == 1
+
+
+@pytest.mark.allow_warnings
+def test_implausible_pointing_and_height_shift_are_flagged(date_exact_ref) -> None:
+    d, tracks, _ = date_exact_ref
+    ok = bundle.adjust_date(tracks, d.rpcs, d.shapes, max_rms_before_px=100.0, max_height_shift_m=80.0)
+    assert not {bundle.FLAG_RMS_IMPLAUSIBLE, bundle.FLAG_HEIGHT_SHIFT_IMPLAUSIBLE} & set(ok.report.flags)
+    bad = bundle.adjust_date(tracks, d.rpcs, d.shapes, max_rms_before_px=0.01 * ok.report.rms_before_px,
+                             max_height_shift_m=0.5 * abs(ok.report.height_shift_m))  # fmt: skip
+    assert {bundle.FLAG_RMS_IMPLAUSIBLE, bundle.FLAG_HEIGHT_SHIFT_IMPLAUSIBLE} <= set(bad.report.flags)
+    assert bundle.sanity_flags(74020.0, -66597.0, 100.0, 80.0) == [bundle.FLAG_RMS_IMPLAUSIBLE,
+                                                                 bundle.FLAG_HEIGHT_SHIFT_IMPLAUSIBLE]  # fmt: skip

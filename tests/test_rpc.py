@@ -152,3 +152,11 @@ def test_refit_to_rotated_camera_reproduces_it(shared_data: Path, name: str) -> 
     # and the rotation really moved the projection (by pixels, not nothing)
     c2, r2 = rpc.projection(lo, la, al)
     assert np.median(np.hypot(c2 - c0, r2 - r0)) > 1.0
+
+
+def test_rpc_errors_are_input_errors(tmp_path) -> None:
+    """One error class for bad inputs: a stage that catches io.InputError also catches a bad RPC."""
+    from stockvol import io
+
+    with pytest.raises(io.InputError, match="RPC file not found"):
+        io.read_rpc(tmp_path / "missing_RPC.TXT")

@@ -346,3 +346,45 @@ def test_listing_is_cheap(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> N
     assert len(listing.dates) == 43 and all(len(c) == 10 for c in listing.dates.values())
     assert all(c.date_source == "metadata" for cs in listing.dates.values() for c in cs)
     assert listing.problems == ()
+
+
+# ---------------------------------------------------------------------- names never decide
+@pytest.mark.allow_warnings
+def test_scene_id_with_a_space_is_excluded_with_its_reason(tmp_path: Path) -> None:
+    day = tmp_path / "2020-04-13"
+    make_scene(day)
+    odd = make_scene(day, "scene two")
+    listing = list_candidates(tmp_path)
+    inv = build_inventory("2020-04-13", listing.dates["2020-04-13"], aoi_around())
+    assert [s.scene_id for s in inv.scenes] == ["20200413_151408_ssc4d2_0011"]
+    (problem,) = inv.excluded
+    assert problem.path == str(odd) and "space" in problem.reason and problem.kind == scenes.KIND_NAME
+    assert Inventory.from_dict(json.loads(json.dumps(inv.to_dict()))).excluded == inv.excluded
+    assert not scenes.valid_scene_id("a__b") and scenes.valid_scene_id("yard_1.v2-b")
+
+
+@pytest.mark.allow_warnings
+def test_exclusions_carry_their_kind(tmp_path: Path) -> None:
+    day = tmp_path / "2020-04-13"
+    truncated = make_scene(day, "20200413_151408_ssc4d2_0001_basic_panchromatic_dn")
+    truncated.write_bytes(truncated.read_bytes()[:100])
+    no_rpc = make_scene(day, "20200413_151408_ssc4d2_0002_basic_panchromatic_dn")
+    (day / f"{no_rpc.stem}_RPC.TXT").unlink()
+    make_scene(day, "20200413_151408_ssc4d2_0003_basic_panchromatic_dn", rpc=make_rpc(lon_shift=0.01))
+    inv = build_inventory("2020-04-13", list_candidates(tmp_path).dates["2020-04-13"], aoi_around())
+    kinds = {Path(e.path).name[23:27]: e.kind for e in inv.excluded}
+    assert kinds == {"0001": scenes.KIND_IMAGE, "0002": scenes.KIND_RPC, "0003": scenes.KIND_AOI}
+
+
+def test_renamed_scenes_keep_their_order(tmp_path: Path) -> None:
+    """Tied acquisition times (no metadata, no time in the name): the RPC's checksum orders the scenes."""
+    rpcs = [make_rpc(20.0 + k) for k in range(3)]
+    a, b = tmp_path / "a" / "2020-04-13", tmp_path / "b" / "2020-04-13"
+    for k, rpc in enumerate(rpcs):
+        make_scene(a, f"scene_{k}", rpc=rpc)
+        make_scene(b, f"yard_{2 - k}", rpc=rpc)
+    order_a = [c.rpc_path.read_text() for c in list_candidates(tmp_path / "a").dates["2020-04-13"]]
+    order_b = [c.rpc_path.read_text() for c in list_candidates(tmp_path / "b").dates["2020-04-13"]]
+    assert order_a == order_b
+    inv = build_inventory("2020-04-13", list_candidates(tmp_path / "b").dates["2020-04-13"], aoi_around(0.0001))
+    assert [s.rpc_path.read_text() for s in inv.scenes] == order_b

@@ -45,13 +45,15 @@ def test_scripts_end_to_end(tmp_path: Path) -> None:
         io.write_json(tmp_path / "qa" / f"{date}.json", {"n_scenes": 4, "n_pairs": 3, "ba_rms_px": 0.2,
                                                          "inter_pair_std_m": 0.35})  # fmt: skip
         truths.append(sum(p.volume_m3 for p in piles))
-    for date in dates:
+    for k, date in enumerate(dates):
         _run("align", tmp_path, input={"dsm": str(tmp_path / "merged" / f"{date}.tif"),
-                                       "reference": str(tmp_path / "merged" / f"{dates[0]}.tif")},
+                                       "qa": [str(tmp_path / "qa" / f"{d}.json") for d in dates[: k + 1]],
+                                       "candidates": [str(tmp_path / "merged" / f"{d}.tif") for d in dates[: k + 1]]},
              output={"dsm": str(tmp_path / "aligned" / f"{date}.tif"),
                      "shift": str(tmp_path / "aligned" / f"{date}.json")},
-             params={"align": {"reference_date": "", "max_shift_m": 10.0}},
+             params={"align": {"reference_date": "", "max_shift_m": 10.0}, "reference_date": ""},
              wildcards=SimpleNamespace(date=date))  # fmt: skip
+    assert io.read_json(tmp_path / "aligned" / f"{dates[2]}.json")["reference_date"] == dates[0]
     sh = io.read_json(tmp_path / "aligned" / f"{dates[2]}.json")
     assert sh["dx_m"] == pytest.approx(-1.4, abs=0.1) and sh["dz_m"] == pytest.approx(-0.6, abs=0.05)
     res = tmp_path / "results"
@@ -60,7 +62,8 @@ def test_scripts_end_to_end(tmp_path: Path) -> None:
                 "shifts": [str(tmp_path / "aligned" / f"{d}.json") for d in dates],
                 "qa": [str(tmp_path / "qa" / f"{d}.json") for d in dates], "grid": str(tmp_path / "grid.json"),
                 "aoi": str(tmp_path / "aoi.geojson")},
-         output={"table": str(res / "volumes.csv"), "per_date": str(res / "volume"),
+         output={"table": str(res / "volumes.csv"), "revisions": str(res / "volumes_revisions.csv"),
+                 "per_date": str(res / "volume"),
                  "mask": str(res / "mask.tif"), "mask_png": str(res / "mask.png"),
                  "piles": str(res / "piles.geojson"), "series": str(res / "series.nc")},
          params={"volume": {"dtm": "plane", "dtm_percentile": 25.0, "min_height_m": 3.0, "max_height_m": 30.0,
@@ -77,9 +80,14 @@ def test_scripts_end_to_end(tmp_path: Path) -> None:
     meas.write_text("date,tonnes\n" + "".join(f"{dd},{0.9 * vv + 100}\n" for dd, vv in zip(d, truths)))
     _run("validate", tmp_path, input={"table": str(res / "volumes.csv"), "measurements": str(meas)},
          output={"report": str(res / "validation.json"), "plots": str(res / "plots")},
-         params={"validate": {"train_share": 0.85, "split": "chronological"}, "seed": 0})  # fmt: skip
+         params={"validate": {"train_share": 0.85, "split": "chronological"}, "seed": 0, "strict": False})  # fmt: skip
     assert io.read_json(res / "validation.json")["a_t_per_m3"] == pytest.approx(0.9, rel=0.05)
-    _run("plots", tmp_path, input={"table": str(res / "volumes.csv"), "series": str(res / "series.nc")},
+    io.write_json(res / "listing.json", {"skipped": [{"path": "site/latest", "reason": "not a date"}]})
+    _run("plots", tmp_path, input={"table": str(res / "volumes.csv"), "series": str(res / "series.nc"),
+                                   "listing": str(res / "listing.json")},
          output={"series_png": str(res / "v.png"), "qa_html": str(res / "qa.html"), "maps": str(res / "maps")})
     assert (res / "v.png").stat().st_size > 5000 and len(list((res / "maps").glob("*.png"))) == 3
     assert (res / "qa.html").read_text().count("<tr") == 1 + 3  # header + one row per date
+    assert "site/latest: not a date" in (res / "qa.html").read_text()
+    revisions = io.read_table_csv(res / "volumes_revisions.csv", ("date", "status"))
+    assert revisions["date"] == dates and revisions["status"] == ["new"] * 3

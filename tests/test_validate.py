@@ -114,3 +114,47 @@ def test_json_and_csv_io(tmp_path) -> None:
         io.read_measurements_csv(bad)
     with pytest.raises(io.InputError, match="not found"):
         io.read_measurements_csv(tmp_path / "missing.csv")
+
+
+@pytest.mark.allow_warnings
+def test_fewer_than_two_usable_dates_is_a_result_not_an_error() -> None:
+    from stockvol.validate import FLAG_INSUFFICIENT, validate_series
+
+    s_dates, tonnes = ["2020-01-01", "2020-01-05", "2020-01-11"], np.array([100.0, 120.0, 150.0])
+    record, res = validate_series(["2020-01-01", "2020-01-11"], np.array([100.0, np.nan]), ["", "unusable;no_scene"],
+                                  s_dates, tonnes)  # fmt: skip
+    assert res is None and record["status"] == FLAG_INSUFFICIENT and record["flags"] == [FLAG_INSUFFICIENT]
+    assert record["n_usable_dates"] == 1 and record["excluded_dates"] == ["2020-01-11"] and "two" in record["reason"]
+    # an unusable date's number (0 m3 of a black date) never enters the fit
+    record, res = validate_series(["2020-01-01", "2020-01-06", "2020-01-11"], np.array([100.0, 0.0, 200.0]),
+                                  ["", "unusable;featureless", ""], s_dates, tonnes)  # fmt: skip
+    assert record["status"] == "ok" and record["excluded_dates"] == ["2020-01-06"]
+    assert res is not None and res.a_t_per_m3 == pytest.approx(0.5) and record["flags"] == []
+    json.dumps(record, allow_nan=False)
+
+
+@pytest.mark.allow_warnings
+def test_implausible_density_is_flagged() -> None:
+    from stockvol.validate import FLAG_DENSITY_RANGE, FLAG_NEGATIVE_SLOPE, density_flags, validate_series
+
+    assert density_flags(0.85) == [] and density_flags(4.5) == [FLAG_DENSITY_RANGE]
+    dates = ["2020-01-01", "2020-01-11", "2020-01-21"]
+    record, res = validate_series(dates, np.array([100.0, 200.0, 300.0]), ["", "", ""], dates,
+                                  np.array([300.0, 280.0, 250.0]))  # fmt: skip
+    assert res is not None and res.a_t_per_m3 < 0
+    assert record["flags"] == [FLAG_NEGATIVE_SLOPE, FLAG_DENSITY_RANGE]
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("date,tonnes\n2020-01-01,5\n2020-01-02,-1\n", "row 3: tonnes '-1' must be a finite number >= 0"),
+    ("date,tonnes\n2020-01-01,five\n", "row 2: tonnes 'five' is not a number"),
+    ("date,tonnes\n2020-01-01,\n", "row 2: tonnes '' is not a number"),
+    ("date,tonnes\n2020-01-01,inf\n", "row 2: tonnes 'inf' must be a finite"),
+    ("date,tonnes\n2020-01-01,1\n2020-01-01,2\n", "row 3: date 2020-01-01 already given on row 2"),
+    ("date,tonnes\n2020-02-30,1\n", "row 2: bad date '2020-02-30'"),
+])  # fmt: skip
+def test_measurements_are_checked_row_by_row(tmp_path, text: str, message: str) -> None:
+    path = tmp_path / "measurements.csv"
+    path.write_text(text)
+    with pytest.raises(io.InputError, match=f"measurements.csv: {message}"):
+        io.read_measurements_csv(path)

@@ -118,6 +118,11 @@ properties:
         exclusiveMinimum: 0
         default: 30.0
         description: sigma of the weak prior keeping the tie points' mean depth along the reference camera's rays at their triangulation with the delivered RPCs (their geolocation accuracy), metres
+      max_rms_before_px:
+        type: number
+        exclusiveMinimum: 0
+        default: 100.0
+        description: reprojection RMS with the delivered RPCs beyond which the date is flagged rms_before_implausible and unusable (a wrong or swapped RPC; SkySat pointing is good to ~40 px), pixels
   pairs:
     type: object
     additionalProperties: false

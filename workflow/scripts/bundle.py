@@ -18,6 +18,7 @@ log = logging.getLogger("stockvol.workflow.bundle")
 tracks = io.read_tracks(snakemake.input.tracks)
 inventory = Inventory.from_dict(io.read_json(snakemake.input.inventory))
 rpc_of = {s.scene_id: s.rpc_path for s in inventory.scenes}
+acquired_of = {s.scene_id: s.acquired for s in inventory.scenes}
 missing = [s for s in tracks.scene_ids if s not in rpc_of]
 if missing:
     raise io.InputError(
@@ -29,7 +30,9 @@ result = adjust_date(
     tracks, rpcs, list(tracks.image_shapes), list(tracks.scene_ids), date=snakemake.wildcards.date,
     reference=b.get("reference") or None, min_tracks=b.get("min_tracks", 30),
     f_scale_px=b.get("loss_scale_px", 1.0), outlier_px=b.get("outlier_px", 2.0),
-    gauge_sigma_m=b.get("gauge_sigma_m", 30.0),
+    gauge_sigma_m=b.get("gauge_sigma_m", 30.0), acquired=[acquired_of[s] for s in tracks.scene_ids],
+    max_rms_before_px=b.get("max_rms_before_px", 100.0),
+    max_height_shift_m=snakemake.params.height_range_m[1] - snakemake.params.height_range_m[0],
 )
 out = Path(snakemake.output.rpc_dir)
 out.mkdir(parents=True, exist_ok=True)

@@ -14,7 +14,9 @@ dates, _, flags = io.read_volumes_csv(snakemake.input.table)
 fig = report.fig_volume_series(dates, ds["volume_m3"].values, ds["uncertainty_m3"].values,
                                ds["volume_strict_m3"].values, flags or None)
 io.write_figure(snakemake.output.series_png, fig)
-io.write_text(snakemake.output.qa_html, report.qa_table_html(io.read_table_csv(snakemake.input.table, ("date",))))
+skipped = [f"{p['path']}: {p['reason']}" for p in io.read_json(snakemake.input.listing)["skipped"]]
+io.write_text(snakemake.output.qa_html, report.qa_table_html(io.read_table_csv(snakemake.input.table, ("date",)),
+                                                             notes=skipped))
 x, y = ds["x"].values, ds["y"].values
 gsd = float(x[1] - x[0]) if x.size > 1 else 1.0
 grid = Grid(int(ds.rio.crs.to_epsg()), float(x[0] - gsd / 2), float(y[0] + gsd / 2), gsd, x.size, y.size)

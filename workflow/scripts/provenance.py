@@ -16,6 +16,7 @@ record = {
     "versions": provenance.package_versions(),
     "code": provenance.code_state(),
     "config": dict(snakemake.config),
+    "skipped": io.read_json(snakemake.input.listing)["skipped"],
 }
 io.write_json(snakemake.output.provenance, record)
 io.ensure_parent(snakemake.output.config).write_text(yaml.safe_dump(dict(snakemake.config), sort_keys=True))

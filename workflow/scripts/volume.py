@@ -8,6 +8,7 @@ import numpy as np
 from stockvol import io, report
 from stockvol.align import AlignResult
 from stockvol.grid import Grid, aoi_cells
+from stockvol.qa import REVISION_COLUMNS, UNUSABLE, volume_revisions
 from stockvol.volume import DateQA, date_summary, piles_geojson, series_dataset, series_from_config
 
 logging.basicConfig(filename=snakemake.log[0], level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -20,9 +21,16 @@ shifts = [AlignResult.from_dict(io.read_json(p)) for p in snakemake.input.shifts
 qa = [DateQA.from_dict(io.read_json(p)) for p in snakemake.input.qa]
 aoi = aoi_cells(grid, io.read_aoi(snakemake.input.aoi).lonlat)
 res = series_from_config(dsms, dates, grid, qa, shifts, dict(snakemake.params.volume), workers=snakemake.threads, aoi=aoi)
-if snakemake.params.strict and any("mostly_void" in r.flags for r in res.rows):
-    raise io.InputError(f"unusable date(s): {', '.join(r.date for r in res.rows if 'mostly_void' in r.flags)}")
+bad = [r.date for r in res.rows if {"mostly_void", UNUSABLE} & set(r.flags)]
+if snakemake.params.strict and bad:
+    raise io.InputError(f"unusable date(s): {', '.join(bad)} (see results/qa/<date>.json)")
+# revision log: the table of the previous run (kept outside Snakemake's outputs) against today's
+previous = Path(snakemake.output.table).with_name(".volumes_previous.csv")
+before = io.read_table_csv(previous, ("date", "volume_m3")) if previous.exists() else {"date": [], "volume_m3": []}
+io.write_csv(snakemake.output.revisions, list(REVISION_COLUMNS),
+             volume_revisions(dict(zip(before["date"], before["volume_m3"])), {r.date: r.volume_m3 for r in res.rows}))
 io.write_volumes_csv(snakemake.output.table, res.rows)
+io.write_volumes_csv(previous, res.rows)
 for k, date in enumerate(dates):
     io.write_json(Path(snakemake.output.per_date) / f"{date}.json", date_summary(res, k))
 io.write_raster(snakemake.output.mask, res.mask.mask.astype(np.uint8), grid, nodata=None)
