@@ -17,6 +17,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "inventory": ("stockvol.scenes", "discover the scenes of a site and write per-date inventories"),
     "demo": ("stockvol.demo", "simulate a site, run the workflow end to end and print the volume table"),
     "lock": ("stockvol.lock", "re-resolve requirements.lock from pyproject.toml and rewrite envs/stockvol.yaml"),
+    "archive": ("stockvol.archive", "pack a run (config, code, lock, provenance, outputs, inputs) into one tar.gz"),
+    "verify": ("stockvol.verify", "check an archive's inputs, re-run it and compare the outputs"),
 }
 
 

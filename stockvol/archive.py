@@ -1,0 +1,210 @@
+"""``stockvol archive RUN_DIR OUT.tar.gz``: one file that holds a run for an audit.
+
+Members (``RUN_DIR`` is the working folder of the run, the one holding ``results/``)::
+
+    manifest.json                 format, code state, site, inputs (path, SHA-256, size), members
+    config.yaml                   the run's whole config (results/provenance/config.yaml)
+    requirements.lock             the lock file the environment was built from
+    results/provenance/...        config, input checksums, versions, code state, as the run wrote them
+    results/volumes.csv, results/validation/..., results/piles/piles.geojson,
+    results/dsm_merged/*.tif, results/volume/*.json        the final outputs
+    inputs/<path in site_dir>     the input scenes, RPCs, metadata, AOI, measurements (not with --no-inputs)
+
+``manifest.json`` lists every other member with its SHA-256, so an edited member is found; its
+``inputs`` list is there with or without the input files.  The inputs are those of the provenance
+record (what the run read), re-hashed here: an input changed since the run stops the archive.
+This module and :mod:`stockvol.verify` read and write files themselves (tar members, hashes):
+they are the audit's I/O, kept out of the stage modules.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import io as _bytesio
+import json
+import logging
+import os
+import tarfile
+from pathlib import Path, PurePosixPath
+from typing import Any
+
+from stockvol import io, provenance
+
+log = logging.getLogger(__name__)
+
+FORMAT = "stockvol-archive/1"
+MANIFEST = "manifest.json"
+CONFIG = "config.yaml"
+LOCK = "requirements.lock"
+INPUTS = "inputs"
+EXTERNAL = "_external"
+PROVENANCE_DIR = "results/provenance"
+#: the final outputs, as globs relative to the run folder
+OUTPUT_GLOBS = (
+    "results/volumes.csv", "results/validation/**/*", "results/piles/piles.geojson",
+    "results/dsm_merged/*.tif", "results/volume/*.json",
+)  # fmt: skip
+
+
+class ArchiveError(RuntimeError):
+    """A run that cannot be archived (no provenance, inputs changed since the run), or a bad archive."""
+
+
+def output_files(run_dir: Path) -> list[str]:
+    """Final outputs of the run in ``run_dir``, as sorted POSIX paths relative to it."""
+    found = {p for pattern in OUTPUT_GLOBS for p in run_dir.glob(pattern) if p.is_file() and p.name[0] != "."}
+    return sorted(p.relative_to(run_dir).as_posix() for p in found)
+
+
+def input_member(path: str, site_dir: str) -> str:
+    """Archive name of an input file: ``inputs/<path below site_dir>``, or ``inputs/_external/<name>``.
+
+    >>> input_member("/data/rbct/2020-04-13/a.tif", "/data/rbct")
+    'inputs/2020-04-13/a.tif'
+    >>> input_member("/elsewhere/aoi.geojson", "/data/rbct")
+    'inputs/_external/aoi.geojson'
+    """
+    p, site = PurePosixPath(path), PurePosixPath(site_dir)
+    rel = p.relative_to(site).as_posix() if p.is_relative_to(site) else f"{EXTERNAL}/{p.name}"
+    return f"{INPUTS}/{rel}"
+
+
+def input_records(checksums: dict[str, str], site_dir: str) -> list[dict[str, str]]:
+    """The manifest's ``inputs``: ``path`` (below the site), ``original`` (as the run read it), ``sha256``."""
+    records = []
+    for original, digest in sorted(checksums.items()):
+        member = input_member(original, site_dir)
+        records.append({"path": member[len(INPUTS) + 1 :], "original": original, "sha256": digest})
+    return records
+
+
+def changed_inputs(checksums: dict[str, str]) -> list[str]:
+    """``"<path>: missing"`` / ``"<path>: changed since the run"`` for every input that no longer matches."""
+    problems = []
+    for path, digest in sorted(checksums.items()):
+        if not Path(path).is_file():
+            problems.append(f"{path}: missing")
+        elif provenance.sha256(path) != digest:
+            problems.append(f"{path}: changed since the run")
+    return problems
+
+
+def _read_run(run_dir: Path) -> tuple[dict[str, Any], Path]:
+    record_path = run_dir / PROVENANCE_DIR / "provenance.json"
+    config_path = run_dir / PROVENANCE_DIR / "config.yaml"
+    if not record_path.is_file() or not config_path.is_file():
+        raise ArchiveError(f"{run_dir}: no {PROVENANCE_DIR}/provenance.json and config.yaml (is it a finished run?)")
+    if not (run_dir / "results" / "volumes.csv").is_file():
+        raise ArchiveError(f"{run_dir}: no results/volumes.csv")
+    return io.read_json(record_path), config_path
+
+
+def _add_bytes(tar: tarfile.TarFile, name: str, data: bytes) -> None:
+    info = tarfile.TarInfo(name)
+    info.size = len(data)
+    info.mtime = int(dt.datetime.now(dt.timezone.utc).timestamp())
+    info.mode = 0o644
+    tar.addfile(info, _bytesio.BytesIO(data))
+
+
+def create_archive(run_dir: Path, out: Path, include_inputs: bool = True) -> dict[str, Any]:
+    """Write ``out`` (tar.gz) from the finished run in ``run_dir``; returns the manifest.
+
+    :raises ArchiveError: no provenance, or (with inputs) an input missing or changed since the run.
+    """
+    run_dir = Path(run_dir)
+    record, config_path = _read_run(run_dir)
+    here = str(run_dir.absolute())  # relative paths of the record are relative to the run's folder
+    checksums = {os.path.normpath(os.path.join(here, k)): v for k, v in record["inputs_sha256"].items()}
+    site_dir = os.path.normpath(os.path.join(here, str(record["config"]["site_dir"])))
+    if include_inputs and (problems := changed_inputs(checksums)):
+        raise ArchiveError("inputs differ from the run's provenance:\n  " + "\n  ".join(problems))
+    code = record.get("code") or {"commit": None, "dirty": None, "lock_sha256": None}
+    lock_sha = provenance.sha256(provenance.LOCK_FILE) if provenance.LOCK_FILE.is_file() else None
+    if lock_sha is None or lock_sha != code.get("lock_sha256"):
+        log.warning("%s (sha256 %s) is not the lock the run recorded (%s)", provenance.LOCK_FILE, lock_sha,
+                    code.get("lock_sha256"))  # fmt: skip
+
+    sources: dict[str, Path] = {CONFIG: config_path}
+    if lock_sha is not None:
+        sources[LOCK] = provenance.LOCK_FILE
+    for rel in sorted(p.relative_to(run_dir).as_posix() for p in (run_dir / PROVENANCE_DIR).rglob("*") if p.is_file()):
+        sources[rel] = run_dir / rel
+    for rel in output_files(run_dir):
+        sources[rel] = run_dir / rel
+    inputs = input_records(checksums, site_dir)
+    if include_inputs:
+        for rec in inputs:
+            sources[f"{INPUTS}/{rec['path']}"] = Path(rec["original"])
+
+    members = [{"name": n, "sha256": provenance.sha256(p), "size": p.stat().st_size} for n, p in sources.items()]
+    manifest = {
+        "format": FORMAT,
+        "created_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+        "run_dir": str(run_dir.resolve()),
+        "code": code,
+        "lock_matches_run": lock_sha is not None and lock_sha == code.get("lock_sha256"),
+        "site_dir": site_dir,
+        "inputs_included": include_inputs,
+        "inputs": inputs,
+        "members": members,
+    }
+    out = Path(out)
+    part = io.ensure_parent(out).with_name(f".part_{out.name}")
+    with tarfile.open(part, "w:gz", compresslevel=6, dereference=True) as tar:
+        _add_bytes(tar, MANIFEST, json.dumps(manifest, indent=1).encode())
+        for name, path in sources.items():
+            tar.add(path, arcname=name, recursive=False)
+    os.replace(part, out)
+    log.info("%s: %d members (%d inputs %s), %.1f MB", out, len(members) + 1, len(inputs),
+             "included" if include_inputs else "listed only", out.stat().st_size / 1e6)  # fmt: skip
+    return manifest
+
+
+def extract_archive(path: Path, dest: Path) -> dict[str, Any]:
+    """Unpack the archive ``path`` into ``dest``; returns its manifest.
+
+    :raises ArchiveError: not a stockvol archive (no manifest, or another format).
+    """
+    try:
+        with tarfile.open(path, "r:*") as tar:
+            tar.extractall(dest, filter="data")
+    except (OSError, tarfile.TarError) as exc:
+        raise ArchiveError(f"{path}: not a readable tar archive ({exc})") from exc
+    manifest_path = Path(dest) / MANIFEST
+    if not manifest_path.is_file():
+        raise ArchiveError(f"{path}: no {MANIFEST}: not a stockvol archive")
+    manifest: dict[str, Any] = io.read_json(manifest_path)
+    if manifest.get("format") != FORMAT:
+        raise ArchiveError(f"{path}: format {manifest.get('format')!r}, expected {FORMAT!r}")
+    return manifest
+
+
+def edited_members(manifest: dict[str, Any], root: Path) -> list[tuple[str, str]]:
+    """``(member, reason)`` for every member of an unpacked archive (in ``root``) missing or not as listed."""
+    problems = []
+    for m in manifest["members"]:
+        path = root / m["name"]
+        if not path.is_file():
+            problems.append((m["name"], "missing from the archive"))
+        elif provenance.sha256(path) != m["sha256"]:
+            problems.append((m["name"], "differs from the manifest (edited after archiving)"))
+    return problems
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``stockvol archive``."""
+    parser.add_argument("run_dir", type=Path, help="working folder of a finished run (holds results/)")
+    parser.add_argument("out", type=Path, help="archive to write (.tar.gz)")
+    parser.add_argument("--no-inputs", action="store_true", help="list the inputs' paths and SHA-256 only")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Write the archive; 2 when the run cannot be archived."""
+    try:
+        create_archive(args.run_dir, args.out, include_inputs=not args.no_inputs)
+    except ArchiveError as exc:
+        log.error("%s", exc)
+        return 2
+    return 0
