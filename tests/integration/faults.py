@@ -70,17 +70,18 @@ def blacken(tif: Path) -> None:
         ds.write(np.zeros((ds.height, ds.width), np.uint16), 1)
 
 
-def rename_scenes(site: Path, new_id: dict[str, str] | None = None) -> dict[str, str]:
-    """Rename every scene's files (GeoTIFF, RPC, metadata) ``<stem><suffix>`` -> ``<new id><suffix>``.
+def rename_scenes(site: Path, prefix: str = "yard", reverse: bool = True) -> dict[str, str]:
+    """Rename every scene's files (GeoTIFF, RPC, metadata) ``<stem><suffix>`` -> ``<prefix>_<k><suffix>``.
 
-    Default ids: ``yard_<k>`` numbered against the file-name order, so the name order is reversed.
+    ``k`` counts the scenes of each date in file-name order (``reverse``: against it), so the new
+    names carry no acquisition time and may sort the other way round.
     :returns: old stem -> new id.
     """
-    mapping = dict(new_id or {})
+    mapping = {}
     for date in site_dates(site):
         tifs = scenes(site, date)
         for k, tif in enumerate(tifs):
-            new = mapping.setdefault(tif.stem, f"yard_{len(tifs) - k}")
+            new = mapping[tif.stem] = f"{prefix}_{len(tifs) - k if reverse else k + 1}"
             for f in scene_files(tif):
                 f.rename(f.with_name(new + f.name[len(tif.stem):]))
     return mapping

@@ -248,13 +248,14 @@ def test_scene_faults_on_usable_dates_equal_the_site_without_those_scenes(wf_sit
 
 # --- row: the same pixels and RPCs under other file names ---
 def test_renaming_every_scene_leaves_volumes_byte_identical(wf_site: Path, tmp_path: Path) -> None:
-    """Without metadata the acquisition times tie, so only the data can order the scenes."""
+    """Names without a time and no metadata: the acquisition times tie, only the data can order the scenes."""
     a, b = tmp_path / "a", tmp_path / "b"
     shutil.copytree(wf_site, a)
     strip_metadata(a)
     shutil.copytree(a, b)
-    rename_scenes(b)
-    assert not any(p.name.startswith("2020") for p in b.glob("*/*.tif"))
+    rename_scenes(a, "scene", reverse=False)
+    rename_scenes(b, "yard", reverse=True)
+    assert sorted(p.stem for p in (a / GOOD[0]).glob("*.tif")) == ["scene_1", "scene_2", "scene_3"]
     for site in (a, b):
         snakemake(site, tmp_path / f"work_{site.name}", "tiny")
     table_a = (tmp_path / "work_a/results/volumes.csv").read_bytes()
