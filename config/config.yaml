@@ -66,8 +66,14 @@ volume:
   min_pile_area_m2: 50.0
   mask_dilate_m: 5.0
   static_piles: true
-  max_flank_slope_deg: 55.0
-  max_static_flank_slope_deg: 50.0
+  classify: true
+  max_repose_deg: 45.0
+  dsm_blur_m: 1.6
+  envelope_slope_deg: 55.0
+  stereo_bias_pct: 1.0
+  band_ratio_tol: 0.05
+  jump_share: 0.10
+  uncertain_share: 0.01
 validate:
   train_share: 0.85
   split: chronological

@@ -50,6 +50,17 @@ import scipy.sparse.linalg as spla
 
 from stockvol._typing import NDArrayb, NDArrayf, NDArrayi
 from stockvol.grid import Grid
+from stockvol.piles import (
+    PILE,
+    label_quantile,
+    UNCERTAIN,
+    ShapeParams,
+    classify,
+    flank_slopes,
+    footprint_overlap,
+    robust_std,
+    same_heap,
+)
 
 log = logging.getLogger(__name__)
 
@@ -437,7 +448,7 @@ def estimate_dtm(dsm: NDArrayf, gsd_m: float = 1.0, method: str = "plane", perce
 
 @dataclass(frozen=True)
 class Pile:
-    """One stockpile of one date (a connected component of the grown pile region).
+    """One counted stockpile of one date (a connected component of the grown pile region).
 
     :ivar label: component label in :attr:`DateVolume.labels` (1..n).
     :ivar volume_m3: full-height volume above the DTM. :ivar area_m2: footprint.
@@ -445,6 +456,8 @@ class Pile:
         centroid, UTM metres (cell centres). :ivar dtm_bias_m: median height above the DTM of the ground
         ring around the pile (its local DTM error). :ivar track_id: id stable across dates (0 = untracked).
     :ivar dynamic: found through the dynamic mask (``False``: a static, pile-shaped component).
+    :ivar cls: :data:`stockvol.piles.PILE` or :data:`~stockvol.piles.UNCERTAIN` (counted, in doubt).
+    :ivar reason: why it was counted, with its measured shape.
     """
 
     label: int
@@ -458,21 +471,53 @@ class Pile:
     ring_n: int
     track_id: int = 0
     dynamic: bool = True
+    cls: str = PILE
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A component of the height band, kept or not, with its measured shape (JSON, GeoJSON, log).
+
+    :ivar cls: ``pile``, ``uncertain``, ``wall``, ``narrow`` (see :mod:`stockvol.piles`).
+    :ivar counted: in the date's volume. :ivar reason: the decision, with the measured features.
+    :ivar volume_m3: its full-height volume above the DTM (counted or not), m^3.
+    :ivar label: its label in :attr:`DateVolume.candidate_labels`.
+    """
+
+    label: int
+    cls: str
+    counted: bool
+    reason: str
+    volume_m3: float
+    area_m2: float
+    top_m: float
+    slope_deg: float
+    slope_sigma_deg: float
+    wall_slope_deg: float
+    ridge_deg: float
+    fullness: float
+    convexity: float
+    dynamic: bool
+    centroid_x_m: float
+    centroid_y_m: float
 
 
 @dataclass(frozen=True)
 class DateVolume:
     """Volume of one date.
 
-    :ivar volume_m3: full-height volume of the piles grown to their toes.
+    :ivar volume_m3: full-height volume of the counted piles grown to their toes.
     :ivar volume_strict_m3: the paper's strict volume (mask x nDSM cells within the band only).
     :ivar area_m2: total pile footprint. :ivar uncertainty_m3: 1-sigma volume uncertainty.
     :ivar noise_m: per-cell height noise used for the uncertainty, metres.
     :ivar ndsm: ``(H, W)`` float32 heights above the DTM inside the piles, 0 elsewhere, NaN on voids.
     :ivar labels: ``(H, W)`` int32 pile labels (0 = no pile). :ivar dtm: ``(H, W)`` float32 DTM.
     :ivar piles: per-pile figures.
-    :ivar n_undecided: unchanged components rejected only by the static limit (their flank slope is
-        between ``max_static_flank_slope_deg`` and ``max_flank_slope_deg``): another date may vouch for them.
+    :ivar candidates: every component of the band, kept or rejected, and why.
+    :ivar candidate_labels: ``(H, W)`` int32 labels of the candidates (0 = none).
+    :ivar uncertain_m3: volume of the components whose class is uncertain (counted or not), m^3.
+    :ivar heights_m: ``(H, W)`` float32 heights above the DTM, voids and machinery inside candidates filled.
     """
 
     volume_m3: float
@@ -484,25 +529,25 @@ class DateVolume:
     labels: NDArrayi
     dtm: NDArrayf
     piles: tuple[Pile, ...]
-    n_undecided: int = 0
+    candidates: tuple[Candidate, ...] = ()
+    candidate_labels: NDArrayi | None = None
+    uncertain_m3: float = 0.0
+    heights_m: NDArrayf | None = None
+
+    @property
+    def confident(self) -> NDArrayb:
+        """``(H, W)`` bool, the cells of the candidates counted as ``pile`` (not in doubt)."""
+        if self.candidate_labels is None:
+            return self.labels > 0
+        ok = np.zeros(len(self.candidates) + 1, bool)
+        for c in self.candidates:
+            ok[c.label] = c.cls == PILE
+        return ok[self.candidate_labels]
 
 
 def fill_holes(region: NDArrayb) -> NDArrayb:
     """``region`` plus the background components (4-connected) that do not touch the border."""
-    lab, n = ndi.label(~region)
-    if n == 0:
-        return region.copy()
-    border = np.unique(np.r_[lab[0, :], lab[-1, :], lab[:, 0], lab[:, -1]])
-    hole = np.ones(n + 1, bool)
-    hole[border] = False
-    hole[0] = False
-    return region | hole[lab]
-
-
-def _robust_std(values: NDArrayf, empty: float, max_n: int = 200_000) -> float:
-    """1.4826 x MAD of ``values`` (a regular subsample of at most ~``max_n``); ``empty`` when there are none."""
-    sub = np.asarray(values).ravel()[:: max(1, np.size(values) // max_n)]
-    return 1.4826 * float(np.median(np.abs(sub - np.median(sub)))) if sub.size else empty
+    return ndi.binary_fill_holes(region)
 
 
 def _geodesic_grow(seed: NDArrayb, allowed: NDArrayb, n_steps: int) -> NDArrayb:
@@ -566,275 +611,275 @@ def granular_envelope(h_m: NDArrayf, gsd_m: float = 1.0, slope_deg: float = 55.0
     return np.minimum(out, np.asarray(h_m, np.float32))
 
 
-def label_quantile(values: NDArrayf, labels: NDArrayi, n: int, q: float) -> NDArrayf:
-    """Per-label ``q``-quantile (lower) of ``values`` for labels ``0..n``; NaN for empty labels."""
-    order = np.lexsort((values, labels))
-    lab_s, val_s = labels[order], values[order]
-    counts = np.bincount(lab_s, minlength=n + 1)
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    out = np.full(n + 1, np.nan)
-    ok = counts > 0
-    out[ok] = val_s[(starts + np.floor(q * (counts - 1)).astype(np.int64))[ok]]
+@dataclass(frozen=True)
+class PileParams:
+    """Parameters of the pile measurement of one date (config ``volume:`` keys; see the schema).
+
+    Heights and distances in metres, areas in m^2, angles in degrees.
+    """
+
+    min_height_m: float = 3.0
+    max_height_m: float = 30.0
+    toe_tol_m: float | None = None
+    toe_max_m: float = 10.0
+    seed_open_m: float = 1.0
+    min_pile_area_m2: float = 50.0
+    min_mask_share: float = 0.2
+    static_piles: bool = True
+    classify: bool = True
+    envelope_slope_deg: float = 55.0
+    machinery_buffer_m: float = 1.0
+    steep_excess_m: float = 1.0
+    steep_radius_m: float = 8.0
+    bridge_m: float = 14.0
+    ring_m: float = 5.0
+    noise_m: float | None = None
+    corr_length_m: float = 3.0
+    stereo_bias_pct: float = 1.0
+    shape: ShapeParams = ShapeParams()
+
+
+@dataclass(frozen=True)
+class Neighbour:
+    """A neighbouring date's evidence for :func:`measure_volume`: its confident pile cells and heights."""
+
+    date: str
+    confident: NDArrayb
+    heights_m: NDArrayf
+
+
+def _machinery(h0: NDArrayf, valid: NDArrayb, gsd_m: float, p: PileParams) -> NDArrayb:
+    """Cells above ``max_height_m`` or above the granular envelope by ``steep_excess_m``, buffered."""
+    high = valid & (h0 > p.max_height_m)
+    if p.classify and p.steep_excess_m > 0:
+        # voids count as high (a void's rim must not look like a peak standing above a pit)
+        top = np.where(valid, np.clip(h0, 0.0, p.max_height_m), p.max_height_m)
+        envelope = granular_envelope(top, gsd_m, p.envelope_slope_deg, p.steep_radius_m)
+        high |= valid & (np.minimum(h0, p.max_height_m) - envelope > p.steep_excess_m)
+    buf = int(round(p.machinery_buffer_m / gsd_m))
+    return cv2.dilate(high.astype(np.uint8), _disk(buf)).astype(bool) if buf > 0 else high
+
+
+def _grow_region(seeds: NDArrayb, hgt: NDArrayf, valid: NDArrayb, machinery: NDArrayb, toe_tol_m: float,
+                 gsd_m: float, p: PileParams) -> tuple[NDArrayb, NDArrayb]:  # fmt: skip
+    """Seeds grown to their toes, then bridged over machinery crossing them and hole-filled: ``(grown, region)``."""
+    allowed = valid & (hgt > toe_tol_m) & ~machinery
+    grown = _geodesic_grow(seeds, allowed, int(math.ceil(p.toe_max_m / gsd_m)))
+    # machinery crossing a pile (a boom) cuts it: bridge the cut where the pile closes over it
+    bridge_px = int(round(p.machinery_buffer_m / gsd_m)) + int(math.ceil(p.bridge_m / (2 * gsd_m)))
+    closed = cv2.morphologyEx(grown.astype(np.uint8), cv2.MORPH_CLOSE, _disk(bridge_px)).astype(bool)
+    return grown, fill_holes(grown | (closed & machinery))
+
+
+def _vouched(region: NDArrayb, heights: NDArrayf, neighbours: tuple[Neighbour, ...], noise_m: float) -> list[str]:
+    """The neighbours that counted this footprint as a pile with the same heights (``"date (median |dh|)"``)."""
+    out = []
+    for nb in neighbours:
+        if footprint_overlap(region, nb.confident) >= 0.5:
+            same, med = same_heap(heights, nb.heights_m, region & nb.confident, noise_m)
+            if same:
+                out.append(f"{nb.date} (median |dh| {med:.2f} m)")
     return out
 
 
-def flank_slope(h_m: NDArrayf, labels: NDArrayi, n: int, surface: NDArrayb, gsd_m: float = 1.0,
-                low_m: float = 1.0, min_high_m: float = 3.0, top_share: float = 0.5,
-                cut: NDArrayb | None = None) -> tuple[NDArrayf, NDArrayf]:  # fmt: skip
-    """Mean slope of each component's flank, from its toe to half its height, degrees.
-
-    The flank of component ``k`` is the band of its ``surface`` cells between ``low_m`` and
-    ``high_k = max(min_high_m, top_share * top_k)`` above the ground (``top_k``: 95th percentile of
-    its heights); its mean horizontal width is the band's area over the mean length of its two
-    boundaries, so the slope is ``atan((high_k - low_m) / width)``: about the angle of repose for a
-    pile (a cut face on one side barely moves it), and the blur of the DSM for a vertical wall
-    (60-80 deg for a 5-16 m building) -- whatever its height, where a fixed band of 1-3 m would not
-    separate them.  Cells of a component outside ``surface`` (bridged machinery, voids) count as
-    inside both boundaries, and the boundary cells next to ``cut`` cells standing higher than the
-    component's top (machinery against the pile, which hides its flank) are not counted.
-
-    :param h_m: ``(H, W)`` heights above the DTM, metres (no NaN). :param labels: ``(H, W)`` components 1..n.
-    :param surface: ``(H, W)`` bool, the cells whose height is the pile's own.
-    :param cut: ``(H, W)`` bool or ``None``, cells that hide the flank (machinery).
-    :returns: ``(slope_deg, top_m)``, each ``(n + 1,)`` (index 0 unused); 90 deg where there is no flank.
-    """
-    inside = labels > 0
-    top = label_quantile(h_m[inside & surface], labels[inside & surface], n, 0.95)
-    high = np.maximum(min_high_m, top_share * np.nan_to_num(top))
-    hc = high[labels]
-    other = inside & ~surface
-    upper = inside & ((surface & (h_m >= hc)) | other)
-    lower = inside & ((surface & (h_m >= low_m)) | other)
-    band = lower & ~upper
-    k = np.ones((3, 3), np.uint8)
-    hidden = np.zeros(labels.shape, bool)
-    if cut is not None and cut.any():  # machinery standing higher than the pile next to it
-        near = ndi.grey_dilation(labels, size=(5, 5))
-        above = cut & (near > 0) & (h_m > np.nan_to_num(top)[near] + 1.0)
-        hidden = cv2.dilate(above.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
-
-    def boundary_m(a: NDArrayb) -> NDArrayf:
-        edge = a & ~cv2.erode(a.astype(np.uint8), k, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
-        edge &= ~hidden
-        return np.bincount(labels[edge], minlength=n + 1) * gsd_m
-
-    length_m = 0.5 * (boundary_m(upper) + boundary_m(lower))
-    width_m = np.bincount(labels[band], minlength=n + 1) * gsd_m * gsd_m / np.maximum(length_m, 1e-9)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        slope = np.degrees(np.arctan2(high - low_m, width_m))
-    return np.where(width_m > 0, slope, 90.0), top
+def _candidates(lab: NDArrayi, n: int, shape_h: NDArrayf, heights: NDArrayf, surface: NDArrayb, ground: NDArrayb,
+                dynamic: NDArrayb,
+                gsd_m: float, origin_xy_m: tuple[float, float], p: PileParams, neighbours: tuple[Neighbour, ...],
+                noise_m: float) -> tuple[Candidate, ...]:  # fmt: skip
+    """Shape, class and reason of every component ``1..n`` of ``lab`` (:mod:`stockvol.piles`)."""
+    if not n:
+        return ()
+    shape = flank_slopes(shape_h, lab, n, surface, ground, gsd_m, p.shape)
+    if p.classify:
+        verdict = classify(shape, dynamic, p.shape)
+        cls, counted, reason = list(verdict.cls), verdict.counted.copy(), list(verdict.reason)
+    else:  # the paper: every band component is stock
+        cls, counted, reason = [PILE] * (n + 1), np.ones(n + 1, bool), ["not classified (volume.classify: false)"] * (n + 1)
+    cell = gsd_m * gsd_m
+    vol = np.bincount(lab.ravel(), weights=heights.ravel().astype(np.float64), minlength=n + 1) * cell
+    area = np.bincount(lab.ravel(), minlength=n + 1) * cell
+    w = np.maximum(vol / cell, 1e-9)
+    rr, cc = np.indices(lab.shape)
+    cx = origin_xy_m[0] + np.bincount(lab.ravel(), (heights * (cc + 0.5)).ravel(), n + 1) / w * gsd_m
+    cy = origin_xy_m[1] - np.bincount(lab.ravel(), (heights * (rr + 0.5)).ravel(), n + 1) / w * gsd_m
+    out = []
+    for k in range(1, n + 1):
+        if cls[k] != PILE and neighbours:
+            by = _vouched(lab == k, heights, neighbours, noise_m)
+            if by and cls[k] == UNCERTAIN:  # the neighbour's clear verdict settles this date's doubt
+                cls[k], counted[k] = PILE, True
+                reason[k] = f"counted as a pile on {', '.join(by)} over the same footprint; here: {reason[k]}"
+            elif by:  # the same heights, a clear pile there and a clear rejection here: in doubt; the majority counts
+                cls[k], counted[k] = UNCERTAIN, len(by) >= 2
+                reason[k] = (f"a pile on {', '.join(by)} with the same heights, but here: {reason[k]}; "
+                             f"{'counted (both neighbours)' if counted[k] else 'not counted (one neighbour)'}")  # fmt: skip
+        out.append(Candidate(k, cls[k], bool(counted[k]), reason[k], float(vol[k]), float(area[k]),
+                             float(shape.top_m[k]), float(shape.slope_deg[k]), float(shape.slope_sigma_deg[k]),
+                             float(shape.wall_slope_deg[k]), float(shape.ridge_deg[k]), float(shape.fullness[k]),
+                             float(shape.convexity[k]),
+                             bool(dynamic[k]), float(cx[k]), float(cy[k])))  # fmt: skip
+    return tuple(out)
 
 
-def measure_volume(
-    dsm: NDArrayf,
-    dtm: NDArrayf,
-    mask: NDArrayb,
-    gsd_m: float = 1.0,
-    origin_xy_m: tuple[float, float] = (0.0, 0.0),
-    min_height_m: float = 3.0,
-    max_height_m: float = 30.0,
-    toe_tol_m: float | None = None,
-    toe_max_m: float = 10.0,
-    seed_open_m: float = 1.0,
-    min_pile_area_m2: float = 50.0,
-    min_mask_share: float = 0.2,
-    static_piles: bool = True,
-    max_flank_slope_deg: float = 55.0,
-    max_static_flank_slope_deg: float = 50.0,
-    toe_band_min_m: float = 1.0,
-    machinery_buffer_m: float = 1.0,
-    steep_excess_m: float = 1.0,
-    steep_radius_m: float = 8.0,
-    bridge_m: float = 14.0,
-    ring_m: float = 5.0,
-    noise_m: float | None = None,
-    corr_length_m: float = 3.0,
-    aoi: NDArrayb | None = None,
-    stock_elsewhere: NDArrayb | None = None,
-) -> DateVolume:
-    """Piles and volumes of one date (see the module docstring).
+def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 1.0,
+                   origin_xy_m: tuple[float, float] = (0.0, 0.0), params: PileParams = PileParams(),
+                   aoi: NDArrayb | None = None, neighbours: tuple[Neighbour, ...] = ()) -> DateVolume:  # fmt: skip
+    """Piles and volumes of one date (see the module docstring and :mod:`stockvol.piles`).
+
+    Steps: the band 3-30 m finds the candidates (opened by ``seed_open_m``, at least
+    ``min_pile_area_m2``, mostly inside the AOI; dynamic when ``min_mask_share`` of it is in the
+    mask); machinery (above 30 m or above the granular envelope) is cut out; each candidate grows to
+    its toe (down to ``toe_tol_m`` above the DTM, by default twice the ground noise, at most
+    ``toe_max_m``), is bridged over machinery up to ``bridge_m`` wide and hole-filled; its voids and
+    machinery are filled by interpolating its heights; its shape is measured and classified, and the
+    neighbouring dates may vouch for it.  The counted candidates are the piles.
 
     :param dsm: ``(H, W)`` aligned DSM, metres, NaN = void.
     :param dtm: ``(H, W)`` DTM, metres.
     :param mask: ``(H, W)`` bool dynamic mask.
     :param gsd_m: cell size, metres.
-    :param origin_xy_m: UTM ``(x, y)`` of the grid's top-left corner (for the pile centroids).
-    :param min_height_m: lower bound of the band that finds the piles (the paper's 3 m).
-    :param max_height_m: upper bound (the paper's 30 m): higher cells are machinery, never pile.
-    :param toe_tol_m: the piles grow to their toes through cells higher than this above the DTM,
-        metres; ``None`` = data-driven: twice the robust std of the heights of the ground (the cells
-        within 1 m of the DTM away from the band and machinery), at least 0.1 m -- a fixed 0.3 m
-        leaves out the foot of every pile where the DSM is a little low (0.2-0.4 % of the volume on
-        the simulated sites).
-    :param toe_max_m: maximum growth distance from the band, metres.
-    :param seed_open_m: opening radius applied to the band (drops booms and thin structures), metres.
-    :param min_pile_area_m2: smaller seed components are dropped.
-    :param min_mask_share: a band component is a (dynamic) pile when at least this share of it is in the mask.
-    :param static_piles: also keep the components outside the mask (untouched piles); ``False`` = the
-        paper's mask-only selection.
-    :param max_flank_slope_deg: granular material cannot stand steeper than its angle of repose
-        (at most about 45 deg): a component whose mean flank slope (:func:`flank_slope`) is steeper than
-        this is a wall (building, bunker, machine part), not a pile, changing or not; and the part of
-        the surface above the :func:`granular_envelope` of this slope by more than ``steep_excess_m``
-        is machinery (booms, counterweights), never pile.
-    :param max_static_flank_slope_deg: the same test for a component outside the dynamic mask: with
-        no change to show it is stock, an unchanged component must look granular beyond doubt
-        (conveyor galleries, blurred by the DSM, measure 53-54 deg), degrees.
-    :param toe_band_min_m: lower height of the flank (above the ground noise), metres.
-    :param steep_excess_m: see ``max_flank_slope_deg``, metres.
-    :param steep_radius_m: radius of the envelope's cone: steep objects up to twice this wide are cut, metres.
-    :param machinery_buffer_m: cells this close to a > ``max_height_m`` cell count as machinery.
-    :param bridge_m: machinery up to this wide crossing or standing on a pile is bridged (its cells
-        interpolated), metres: a 2.5 m boom or a 4-6 m mast or counterweight comes out 8-12 m wide in a
-        1 m stereo DSM.  Only concavities of the pile close, so a machine beside a straight flank
-        is not taken in.
-    :param ring_m: width of the ground ring around each pile that measures its DTM error, metres.
-    :param noise_m: per-cell height noise (1 sigma) for the uncertainty; ``None`` = robust std of the
-        heights above the DTM on the ground cells.
-    :param corr_length_m: correlation length of the height noise, metres.
-    :param aoi: ``(H, W)`` bool, the AOI's cells (``None`` = all): a pile is counted when most of its
-        band lies inside; the grid's margin beyond the AOI only gives shifted dates room.
-    :param stock_elsewhere: ``(H, W)`` bool or ``None``: cells counted as pile on other dates of the
-        series.  An unchanged component between the two slope limits is a pile when at least half
-        of it lies there -- the same heap, measured clearly granular on another date.
+    :param origin_xy_m: UTM ``(x, y)`` of the grid's top-left corner (for the centroids).
+    :param params: the :class:`PileParams`.
+    :param aoi: ``(H, W)`` bool, the AOI's cells (``None`` = all): a candidate is counted when most of
+        its band lies inside; the grid's margin beyond the AOI only gives shifted dates room.
+    :param neighbours: evidence of the neighbouring dates (:class:`Neighbour`).
     :returns: the :class:`DateVolume`.
     """
+    p = params
     valid = np.isfinite(dsm)
     aoi = np.ones(dsm.shape, bool) if aoi is None else np.asarray(aoi, bool)
     hgt = np.where(valid, dsm - dtm, np.nan).astype(np.float32)
     cell = gsd_m * gsd_m
-    in_band = valid & (hgt >= min_height_m) & (hgt <= max_height_m)
+    in_band = valid & (hgt >= p.min_height_m) & (hgt <= p.max_height_m)
     band = in_band & mask & aoi
     volume_strict = float(np.sum(hgt[band], dtype=np.float64) * cell)
-
-    high = valid & (hgt > max_height_m)
     h0 = np.nan_to_num(hgt, nan=0.0).astype(np.float32)
-    if steep_excess_m > 0 and max_flank_slope_deg < 90:  # steeper than any bulk material: booms, jibs, counterweights, galleries, walls
-        # voids count as high (a void's rim must not look like a peak standing above a pit)
-        top = np.where(valid, np.clip(h0, 0.0, max_height_m), max_height_m)
-        envelope = granular_envelope(top, gsd_m, max_flank_slope_deg, steep_radius_m)
-        high |= valid & (np.minimum(h0, max_height_m) - envelope > steep_excess_m)
-    buf = int(round(machinery_buffer_m / gsd_m))
-    machinery = cv2.dilate(high.astype(np.uint8), _disk(buf)).astype(bool) if buf > 0 else high
+    machinery = _machinery(h0, valid, gsd_m, p)
     seeds = cv2.morphologyEx((in_band & ~machinery).astype(np.uint8), cv2.MORPH_OPEN,
-                             _disk(round(seed_open_m / gsd_m))).astype(bool)  # fmt: skip
+                             _disk(round(p.seed_open_m / gsd_m))).astype(bool)  # fmt: skip
     lab, n = ndi.label(seeds, structure=np.ones((3, 3)))
     dynamic = np.zeros(n + 1, bool)
-    if n:  # candidate piles: band components large enough; dynamic = enough of it inside the mask
+    if n:  # candidates: band components large enough and mostly in the AOI
         size = np.bincount(lab.ravel(), minlength=n + 1)
         inside = np.bincount(lab.ravel(), weights=mask.ravel().astype(np.float64), minlength=n + 1)
         in_aoi = np.bincount(lab.ravel(), weights=aoi.ravel().astype(np.float64), minlength=n + 1)
-        big = (size * cell >= min_pile_area_m2) & (in_aoi >= 0.5 * size)
-        dynamic = big & (inside >= min_mask_share * np.maximum(size, 1))
+        big = (size * cell >= p.min_pile_area_m2) & (in_aoi >= 0.5 * size)
+        dynamic = big & (inside >= p.min_mask_share * np.maximum(size, 1))
         big[0] = dynamic[0] = False
-        seeds = (big if static_piles else dynamic)[lab]
+        seeds = (big if p.static_piles else dynamic)[lab]
+    toe_tol_m = p.toe_tol_m
     if toe_tol_m is None:
-        near_band = cv2.dilate(in_band.astype(np.uint8), _disk(max(1, round(toe_max_m / gsd_m)))).astype(bool)
-        sigma = _robust_std(h0[valid & ~near_band & ~machinery & (np.abs(h0) < 1.0)], 0.15)
+        near_band = cv2.dilate(in_band.astype(np.uint8), _disk(max(1, round(p.toe_max_m / gsd_m)))).astype(bool)
+        sigma = robust_std(h0[valid & ~near_band & ~machinery & (np.abs(h0) < 1.0)], 0.15)
         toe_tol_m = max(0.1, 2.0 * sigma)
         log.debug("toe tolerance %.2f m (ground noise %.3f m)", toe_tol_m, sigma)
-    allowed = valid & (hgt > toe_tol_m) & ~machinery
-    grown = _geodesic_grow(seeds, allowed, int(math.ceil(toe_max_m / gsd_m)))
-    # machinery crossing a pile (a boom) cuts it: bridge the cut where the pile closes over it
-    bridge_px = buf + int(math.ceil(bridge_m / (2 * gsd_m)))
-    closed = cv2.morphologyEx(grown.astype(np.uint8), cv2.MORPH_CLOSE, _disk(bridge_px)).astype(bool)
-    region = fill_holes(grown | (closed & machinery))
-    n_undecided = 0
-    if n and max_flank_slope_deg < 90:
-        # a pile is granular: its flanks are no steeper than the angle of repose, where the walls of
-        # buildings, bunkers and machine parts are vertical (blurred to 60-80 deg by the DSM)
-        glab, gn = ndi.label(region, structure=np.ones((3, 3)))
-        slope_deg, top_m = flank_slope(h0, glab, gn, grown, gsd_m, toe_band_min_m, min_height_m, cut=machinery)
-        dyn_g = np.bincount(glab[seeds], weights=dynamic[lab[seeds]].astype(np.float64), minlength=gn + 1) > 0
-        keep_g = np.where(dyn_g, slope_deg <= max_flank_slope_deg,
-                          static_piles & (slope_deg <= max_static_flank_slope_deg))  # fmt: skip
-        undecided = static_piles & ~dyn_g & (slope_deg > max_static_flank_slope_deg) & (slope_deg <= max_flank_slope_deg)
-        undecided[0] = False
-        n_undecided = int(undecided.sum())
-        if stock_elsewhere is not None and n_undecided:
-            size_g = np.bincount(glab.ravel(), minlength=gn + 1)
-            there = np.bincount(glab[stock_elsewhere], minlength=gn + 1)
-            vouched = undecided & (there >= 0.5 * np.maximum(size_g, 1))
-            keep_g |= vouched
-            n_undecided = int((undecided & ~vouched).sum())
-        if log.isEnabledFor(logging.DEBUG):
-            cyx = ndi.center_of_mass(np.ones_like(glab), glab, range(1, gn + 1)) if gn else []
-            for g in range(1, gn + 1):
-                log.debug("component at (row %.0f, col %.0f): top %.1f m, flank slope %.1f deg, dynamic %s, kept %s",
-                          *cyx[g - 1], top_m[g], slope_deg[g], dyn_g[g], keep_g[g])  # fmt: skip
-        keep_g[0] = False
-        region &= keep_g[glab]
-        seeds &= region
+    grown, region = _grow_region(seeds, hgt, valid, machinery, toe_tol_m, gsd_m, p)
     bad = region & (~valid | machinery)  # enclosed voids and machinery: interpolate the pile's heights
-    heights = np.where(region, np.nan_to_num(hgt, nan=0.0), 0.0).astype(np.float32)
+    heights = np.where(region, h0, 0.0).astype(np.float32)
     if bad.any():
         heights = _fill_by_interpolation(heights, region & ~bad, bad)
         heights[~region] = 0.0
     heights = np.clip(heights, 0.0, None)
+    ground = valid & ~region & ~machinery & (np.abs(hgt) < 2.0)
+    noise_m = robust_std(hgt[ground]) if p.noise_m is None else p.noise_m
+    clab, cn = ndi.label(region, structure=np.ones((3, 3)))
+    clab = clab.astype(np.int32)
     seed_dyn = seeds & dynamic[lab] if lab.size else seeds
+    c_dyn = np.bincount(clab[seed_dyn], minlength=cn + 1) > 0
+    quiet = ground & (np.abs(hgt) < 1.0)
+    # the shape is measured on the DSM's own heights: walls cut as machinery belong to their object,
+    # only what stands above the component's top (a boom, a mast over a pile) is left out
+    own_top = label_quantile(h0[region & ~bad], clab[region & ~bad], cn, 0.95) if cn else np.zeros(1)
+    own = region & valid & ~(machinery & (h0 > np.nan_to_num(own_top)[clab] + 0.5))
+    shape_h = np.where(own, h0, heights).astype(np.float32)
+    cands = _candidates(clab, cn, shape_h, heights, own, quiet, c_dyn, gsd_m, origin_xy_m, p, neighbours, noise_m)
+    filled = np.where(clab > 0, heights, h0).astype(np.float32)
+    keep = np.zeros(cn + 1, bool)
+    for c in cands:
+        keep[c.label] = c.counted
+    region &= keep[clab]
     labels, n = ndi.label(region, structure=np.ones((3, 3)))
     labels = labels.astype(np.int32)
-    is_dynamic = np.bincount(labels[seed_dyn], minlength=n + 1) > 0
-
-    # ground cells and noise
-    ground = valid & ~region & ~machinery & (np.abs(hgt) < 2.0)
-    if noise_m is None:
-        noise_m = _robust_std(hgt[ground], float("nan"))
-
-    piles: list[Pile] = []
+    heights = np.where(region, heights, 0.0).astype(np.float32)
+    cand_of_pile = np.zeros(n + 1, np.int64)
     if n:
-        idx = np.arange(1, n + 1)
-        r_idx, c_idx = np.nonzero(region)
-        lab_r = labels[r_idx, c_idx]
-        h_r = heights[r_idx, c_idx].astype(np.float64)
-        w_sum = np.bincount(lab_r, h_r, n + 1)[1:]
-        vol = w_sum * cell
-        area = np.bincount(lab_r, minlength=n + 1)[1:] * cell
-        hmax = np.zeros(n + 1, np.float64)
-        np.maximum.at(hmax, lab_r, h_r)
-        hmax = hmax[1:]
-        w_sum = np.maximum(w_sum, 1e-9)
-        cx = origin_xy_m[0] + (np.bincount(lab_r, h_r * (c_idx + 0.5), n + 1)[1:] / w_sum) * gsd_m
-        cy = origin_xy_m[1] - (np.bincount(lab_r, h_r * (r_idx + 0.5), n + 1)[1:] / w_sum) * gsd_m
-        # ground ring of each pile: the ground cells within ring_m of it (label spread by a dilation)
-        near = cv2.dilate(labels.astype(np.float32), _disk(max(1, round(ring_m / gsd_m)))).astype(np.int64)
-        ring = ground & (near > 0)
-        ring_lab, ring_h = near[ring], hgt[ring].astype(np.float64)
-        order = np.argsort(ring_lab, kind="stable")
-        ring_lab, ring_h = ring_lab[order], ring_h[order]
-        starts = np.searchsorted(ring_lab, idx, "left")
-        ends = np.searchsorted(ring_lab, idx, "right")
-        for k, lbl in enumerate(idx):
-            vals = ring_h[starts[k] : ends[k]]
-            if vals.size:
-                med = float(np.median(vals))
-                rstd = 1.4826 * float(np.median(np.abs(vals - med)))
-            else:
-                med, rstd = float("nan"), float("nan")
-            piles.append(Pile(int(lbl), float(vol[k]), float(area[k]), float(hmax[k]), float(cx[k]), float(cy[k]),
-                              med, rstd, int(vals.size), dynamic=bool(is_dynamic[lbl])))  # fmt: skip
+        np.maximum.at(cand_of_pile, labels[region], clab[region])
+    by_label = {c.label: c for c in cands}
+    piles = _pile_records(labels, n, heights, hgt, ground, gsd_m, origin_xy_m, p.ring_m,
+                          [by_label[int(k)] for k in cand_of_pile[1:]])  # fmt: skip
     volume = float(np.sum(heights, dtype=np.float64) * cell)
     area_total = float(region.sum() * cell)
-    unc = volume_uncertainty(piles, area_total, float(noise_m), gsd_m, corr_length_m)
+    uncertain_m3 = float(sum(c.volume_m3 for c in cands if c.cls == UNCERTAIN))
+    unc = volume_uncertainty(piles, area_total, float(noise_m), gsd_m, p.corr_length_m, volume_m3=volume,
+                             stereo_bias_pct=p.stereo_bias_pct, uncertain_m3=uncertain_m3)  # fmt: skip
     ndsm = np.where(region, heights, 0.0).astype(np.float32)
     ndsm[~valid & ~region] = np.nan
-    log.info("volume %.0f m3 (strict %.0f m3) +- %.0f m3 in %d piles, %.0f m2", volume, volume_strict, unc, n,
-             area_total)  # fmt: skip
+    for c in cands:
+        if not c.counted and c.volume_m3 >= 0.01 * max(volume, 1.0):
+            log.info("left out: %s at (%.0f, %.0f) holding %.0f m3 (%.1f %% of the date): %s", c.cls, c.centroid_x_m,
+                     c.centroid_y_m, c.volume_m3, 100 * c.volume_m3 / max(volume, 1.0), c.reason)  # fmt: skip
+        elif c.cls == UNCERTAIN:
+            log.info("counted in doubt: %.0f m3 at (%.0f, %.0f): %s", c.volume_m3, c.centroid_x_m, c.centroid_y_m, c.reason)
+    log.info("volume %.0f m3 (strict %.0f m3) +- %.0f m3 in %d piles, %.0f m2; %d candidates, %.0f m3 uncertain",
+             volume, volume_strict, unc, n, area_total, len(cands), uncertain_m3)  # fmt: skip
     return DateVolume(volume, volume_strict, area_total, unc, float(noise_m), ndsm, labels,
-                      np.asarray(dtm, np.float32), tuple(piles), n_undecided)  # fmt: skip
+                      np.asarray(dtm, np.float32), piles, cands, clab, uncertain_m3, filled)  # fmt: skip
+
+
+def _pile_records(labels: NDArrayi, n: int, heights: NDArrayf, hgt: NDArrayf, ground: NDArrayb, gsd_m: float,
+                  origin_xy_m: tuple[float, float], ring_m: float, cands: list[Candidate]) -> tuple[Pile, ...]:  # fmt: skip
+    """Per-pile volume, area, height, centroid and the DTM error measured on a ground ring around it."""
+    if not n:
+        return ()
+    cell = gsd_m * gsd_m
+    idx = np.arange(1, n + 1)
+    r_idx, c_idx = np.nonzero(labels > 0)
+    lab_r = labels[r_idx, c_idx]
+    h_r = heights[r_idx, c_idx].astype(np.float64)
+    w_sum = np.bincount(lab_r, h_r, n + 1)[1:]
+    vol = w_sum * cell
+    area = np.bincount(lab_r, minlength=n + 1)[1:] * cell
+    hmax = np.zeros(n + 1, np.float64)
+    np.maximum.at(hmax, lab_r, h_r)
+    w_sum = np.maximum(w_sum, 1e-9)
+    cx = origin_xy_m[0] + (np.bincount(lab_r, h_r * (c_idx + 0.5), n + 1)[1:] / w_sum) * gsd_m
+    cy = origin_xy_m[1] - (np.bincount(lab_r, h_r * (r_idx + 0.5), n + 1)[1:] / w_sum) * gsd_m
+    # ground ring of each pile: the ground cells within ring_m of it (label spread by a dilation)
+    near = cv2.dilate(labels.astype(np.float32), _disk(max(1, round(ring_m / gsd_m)))).astype(np.int64)
+    ring = ground & (near > 0)
+    ring_lab, ring_h = near[ring], hgt[ring].astype(np.float64)
+    order = np.argsort(ring_lab, kind="stable")
+    ring_lab, ring_h = ring_lab[order], ring_h[order]
+    starts, ends = np.searchsorted(ring_lab, idx, "left"), np.searchsorted(ring_lab, idx, "right")
+    piles = []
+    for k, lbl in enumerate(idx):
+        vals = ring_h[starts[k] : ends[k]]
+        med = float(np.median(vals)) if vals.size else float("nan")
+        rstd = robust_std(vals)
+        c = cands[k]
+        piles.append(Pile(int(lbl), float(vol[k]), float(area[k]), float(hmax[k + 1]), float(cx[k]), float(cy[k]),
+                          med, rstd, int(vals.size), dynamic=c.dynamic, cls=c.cls, reason=c.reason))  # fmt: skip
+    return tuple(piles)
 
 
 def volume_uncertainty(piles: list[Pile] | tuple[Pile, ...], area_m2: float, noise_m: float, gsd_m: float = 1.0,
-                       corr_length_m: float = 3.0) -> float:  # fmt: skip
+                       corr_length_m: float = 3.0, volume_m3: float = 0.0, stereo_bias_pct: float = 0.0,
+                       uncertain_m3: float = 0.0) -> float:  # fmt: skip
     """1-sigma volume uncertainty of a date, m^3.
 
-    ``sigma_V**2 = sigma_rand**2 + (sum_i A_i * sigma_dtm_i)**2`` where
+    ``sigma_V**2 = sigma_rand**2 + (sum_i A_i * sigma_dtm_i)**2 + (b V)**2 + U**2`` where
 
     * ``sigma_rand = noise_m * sqrt(area_m2 * L**2)`` (``L = max(corr_length_m, gsd_m)``): the cell
       heights' random noise, averaging over independent patches of ``L x L``;
     * ``sigma_dtm_i = sqrt(b_i**2 + (s_i / sqrt(n_i / L**2))**2)``: pile ``i``'s DTM error, with ``b_i``
       the median and ``s_i`` the robust std of the heights above the DTM on its ground ring (``n_i``
-      cells); a systematic offset, summed linearly over the piles (conservative: the DTM is shared).
+      cells); a systematic offset, summed linearly over the piles (conservative: the DTM is shared);
+    * ``b = stereo_bias_pct / 100``: the stereo's systematic height error, shared by every pair of a
+      date (the merged DSMs' heights on the true pile footprints are 0.3-2.0 % low on the simulator);
+    * ``U = uncertain_m3``: the volume of the components whose class is uncertain, counted or not.
+
+    >>> round(volume_uncertainty([], 0.0, 0.0, volume_m3=1000.0, stereo_bias_pct=1.0, uncertain_m3=0.0), 6)
+    10.0
     """
     length = max(corr_length_m, gsd_m)
     noise = noise_m if np.isfinite(noise_m) else 0.0
@@ -847,7 +892,8 @@ def volume_uncertainty(piles: list[Pile] | tuple[Pile, ...], area_m2: float, noi
             n_eff = max(p.ring_n * gsd_m**2 / length**2, 1.0)
             s_dtm = math.sqrt(p.dtm_bias_m**2 + (p.ring_std_m if np.isfinite(p.ring_std_m) else noise) ** 2 / n_eff)
         sys_sum += p.area_m2 * s_dtm
-    return float(math.sqrt(rand**2 + sys_sum**2))
+    bias = stereo_bias_pct / 100.0 * volume_m3
+    return float(math.sqrt(rand**2 + sys_sum**2 + bias**2 + uncertain_m3**2))
 
 
 # --- the series -------------------------------------------------------------------------------------
@@ -873,6 +919,8 @@ class VolumeRow:
     volume_strict_m3: float
     n_piles: int
     noise_m: float
+    uncertain_m3: float = math.nan
+    left_out_m3: float = math.nan
 
     def values(self) -> list[Any]:
         return [";".join(self.flags) if k == "flags" else getattr(self, k) for k in VOLUME_COLUMNS]
@@ -880,7 +928,7 @@ class VolumeRow:
 
 VOLUME_COLUMNS = ("date", "volume_m3", "uncertainty_m3", "area_m2", "n_scenes", "n_pairs", "coverage_pct", "ba_rms_px",
                   "inter_pair_std_m", "shift_x_m", "shift_y_m", "shift_z_m", "flags", "volume_strict_m3", "n_piles",
-                  "noise_m")  # fmt: skip
+                  "noise_m", "uncertain_m3", "left_out_m3")  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -965,124 +1013,207 @@ def without_machinery(dsm: NDArrayf, dtm: NDArrayf, gsd_m: float = 1.0, max_heig
     return np.where(tall, np.nan, dsm).astype(np.float32)
 
 
-def volume_series(
-    dsms: NDArrayf,
-    dates: list[str] | tuple[str, ...],
-    gsd_m: float = 1.0,
-    origin_xy_m: tuple[float, float] = (0.0, 0.0),
-    qa: list[DateQA] | None = None,
-    shifts: list[Any] | None = None,
-    dtm_method: str = "plane",
-    dtm_percentile: float = 25.0,
-    std_threshold_m: float | None = None,
-    min_coverage_pct: float = 50.0,
-    min_height_m: float = 3.0,
-    max_height_m: float = 30.0,
-    toe_tol_m: float | None = None,
-    toe_max_m: float = 10.0,
-    min_pile_area_m2: float = 50.0,
-    mask_dilate_m: float = 5.0,
-    static_piles: bool = True,
-    max_flank_slope_deg: float = 55.0,
-    max_static_flank_slope_deg: float = 50.0,
-    workers: int = 1,
-    aoi: NDArrayb | None = None,
-) -> SeriesResult:
+@dataclass(frozen=True)
+class SeriesParams:
+    """Series-level parameters (config ``volume:`` keys; see the schema). Heights in metres, shares 0-1."""
+
+    dtm_method: str = "plane"
+    dtm_percentile: float = 25.0
+    std_threshold_m: float | None = None
+    min_coverage_pct: float = 50.0
+    mask_dilate_m: float = 5.0
+    band_ratio_tol: float = 0.05
+    jump_share: float = 0.10
+    uncertain_share: float = 0.01
+    piles: PileParams = PileParams()
+
+
+def _usable(qa: DateQA | None, coverage_pct: float) -> bool:
+    """A date takes part in the series unless an earlier stage said ``unusable`` or it has no DSM."""
+    return coverage_pct > 0.0 and not (qa is not None and "unusable" in qa.flags)
+
+
+def _neighbours(t: int, usable: list[bool]) -> tuple[int, ...]:
+    """The nearest usable date before and after ``t``."""
+    before = [k for k in range(t - 1, -1, -1) if usable[k]][:1]
+    after = [k for k in range(t + 1, len(usable)) if usable[k]][:1]
+    return tuple(before + after)
+
+
+def series_flags(dates: list[str] | tuple[str, ...], vols: list[DateVolume | None], band_m3: NDArrayf,
+                 p: SeriesParams) -> list[list[str]]:  # fmt: skip
+    """Per-date flags of the volume series (README, "Flags"); ``None`` volumes are unusable dates.
+
+    * ``kept_vs_band``: the counted volume over the band volume of the footprints counted on any
+      date (``band_m3``) departs from the series' median ratio by more than ``band_ratio_tol`` (or
+      3 robust std): stock counted on other dates was left out here, or something else was taken in.
+    * ``volume_jump``: the volume moves by more than ``jump_share`` against both neighbours, the same
+      way, while the band volume of those footprints does not move with it.
+    * ``uncertain_classes``: components whose class is uncertain hold ``uncertain_share`` or more of the volume.
+    * ``zero_volume``: nothing counted while a neighbour holds stock.
+    """
+    n = len(dates)
+    out: list[list[str]] = [[] for _ in range(n)]
+    ok = [v is not None for v in vols]
+    vol = np.array([v.volume_m3 if v is not None else np.nan for v in vols])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.where(band_m3 > 0, vol / band_m3, np.nan)
+    fin = np.isfinite(ratio) & np.array(ok)
+    if fin.sum() >= 2:
+        med = float(np.median(ratio[fin]))
+        tol = max(p.band_ratio_tol * med, 3.0 * robust_std(ratio[fin], 0.0))
+        for t in np.nonzero(fin)[0]:
+            if abs(ratio[t] - med) > tol:
+                out[t].append("kept_vs_band")
+                log.warning("%s: counted volume / band volume %.3f against %.3f on the series: flagged kept_vs_band",
+                            dates[t], ratio[t], med)  # fmt: skip
+    for t in range(n):
+        v = vols[t]
+        if v is None:
+            continue
+        nb = _neighbours(t, ok)
+        if v.volume_m3 > 0 and v.uncertain_m3 >= p.uncertain_share * v.volume_m3:
+            out[t].append("uncertain_classes")
+        if v.volume_m3 == 0 and any(vol[k] > 0 for k in nb):
+            out[t].append("zero_volume")
+            log.warning("%s: no stock counted while a neighbouring date holds some: flagged zero_volume", dates[t])
+        if len(nb) == 2 and all(vol[k] > 0 and band_m3[k] > 0 for k in nb) and band_m3[t] > 0:
+            dv = [v.volume_m3 / vol[k] - 1.0 for k in nb]
+            db = [band_m3[t] / band_m3[k] - 1.0 for k in nb]
+            if (all(d > p.jump_share for d in dv) or all(d < -p.jump_share for d in dv)) and all(
+                    abs(a - b) > p.jump_share for a, b in zip(dv, db)):  # fmt: skip
+                out[t].append("volume_jump")
+                log.warning("%s: volume %+.0f %% / %+.0f %% against its neighbours, band volume %+.0f %% / %+.0f %%: "
+                            "flagged volume_jump", dates[t], 100 * dv[0], 100 * dv[1], 100 * db[0], 100 * db[1])  # fmt: skip
+    return out
+
+
+def volume_series(dsms: NDArrayf, dates: list[str] | tuple[str, ...], gsd_m: float = 1.0,
+                  origin_xy_m: tuple[float, float] = (0.0, 0.0), qa: list[DateQA] | None = None,
+                  shifts: list[Any] | None = None, params: SeriesParams = SeriesParams(), workers: int = 1,
+                  aoi: NDArrayb | None = None) -> SeriesResult:  # fmt: skip
     """Dynamic mask, DTMs, piles and volumes of a series of aligned DSMs.
 
-    A date below ``min_coverage_pct`` valid cells is flagged ``mostly_void`` and left out of the std
-    (its volume is still computed, from what it has); a series with fewer than two usable dates gets
-    the whole-AOI mask and every date is flagged ``whole_aoi_mask``.
+    A date is unusable -- a flagged row with unknown (NaN) volumes that takes no part in the dynamic
+    mask or in its neighbours' evidence -- when an earlier stage flagged it ``unusable`` or it has no
+    DSM.  A usable date below ``min_coverage_pct`` valid cells is flagged ``mostly_void`` and left out
+    of the std (its volume is still computed, from what it has); a series with fewer than two usable
+    dates gets the whole-AOI mask and every date is flagged ``whole_aoi_mask``.  After a first pass,
+    each date whose candidates were rejected or in doubt is measured again with its neighbours'
+    evidence (:func:`measure_volume`'s ``neighbours``), then the series flags (:func:`series_flags`).
 
     :param dsms: ``(T, H, W)`` aligned DSMs on the site grid, metres, NaN = void.
     :param dates: ``(T,)`` ISO dates.
     :param gsd_m: cell size, metres. :param origin_xy_m: UTM top-left corner of the grid.
     :param qa: per-date :class:`DateQA` (``None`` = unknown).
     :param shifts: per-date :class:`~stockvol.align.AlignResult` (``None`` = unknown).
-    :param dtm_method: :data:`DTM_METHODS`. :param dtm_percentile: the percentile plane's percentile.
-    :param std_threshold_m: dynamic-mask threshold, metres (``None``: data-driven).
-    :param min_height_m: band lower bound, metres. :param max_height_m: band upper bound, metres.
-    :param toe_tol_m: toe growth tolerance, metres (``None``: data-driven, see :func:`measure_volume`).
-    :param toe_max_m: max toe growth, metres.
-    :param min_pile_area_m2: smallest pile. :param mask_dilate_m: dilation of the dynamic mask, metres.
-    :param static_piles: keep the pile-shaped components outside the mask (see :func:`measure_volume`).
-    :param max_flank_slope_deg: pile-shape test and machinery envelope, degrees (90 = off: the paper's selection).
-    :param max_static_flank_slope_deg: pile-shape test of the unchanged components, degrees.
+    :param params: the :class:`SeriesParams`.
     :param workers: dates processed concurrently (threads; the kernels release the GIL).
     :param aoi: ``(H, W)`` bool AOI cells (``None`` = the whole grid): coverage is measured and piles
         are counted inside it.
     :returns: the :class:`SeriesResult`.
     """
+    from concurrent.futures import ThreadPoolExecutor
+
+    p = params
     dsms = np.asarray(dsms)
     if dsms.ndim != 3 or dsms.shape[0] != len(dates):
         raise ValueError(f"dsms {dsms.shape} does not match {len(dates)} dates")
+    n_t = len(dates)
     aoi = np.ones(dsms.shape[1:], bool) if aoi is None else np.asarray(aoi, bool)
     coverage = np.array([100.0 * float(np.isfinite(d[aoi]).mean()) if aoi.any() else 0.0 for d in dsms])
-    def dtm_of(t: int) -> NDArrayf:
-        if not np.isfinite(dsms[t]).any():
-            log.warning("%s: the DSM is entirely void", dates[t])
-            return np.full(dsms[t].shape, np.nan, np.float32)
-        return estimate_dtm(dsms[t], gsd_m, dtm_method, dtm_percentile)
+    usable = [_usable(qa[t] if qa is not None else None, float(coverage[t])) for t in range(n_t)]
+    for t in range(n_t):
+        if not usable[t]:
+            log.warning("%s: unusable (%s): left out of the series", dates[t],
+                        "no DSM" if coverage[t] == 0 else "flagged by an earlier stage")  # fmt: skip
+    use = [t for t in range(n_t) if usable[t]]
+    pool = ThreadPoolExecutor(max(1, workers))
+    try:
+        dtms: list[NDArrayf | None] = [None] * n_t
+        for t, d in zip(use, pool.map(lambda t: estimate_dtm(dsms[t], gsd_m, p.dtm_method, p.dtm_percentile), use)):
+            dtms[t] = d
+        # moving machinery is change too, but not stock: it stays out of the std over time
+        still = np.full(dsms.shape, np.nan, np.float32)
+        for t, s in zip(use, pool.map(lambda t: without_machinery(dsms[t], dtms[t], gsd_m, p.piles.max_height_m), use)):
+            still[t] = s
+        cov_std = np.where(usable, coverage, 0.0)
+        dm = dynamic_mask(still, cov_std, gsd_m, p.std_threshold_m, p.min_coverage_pct, dilate_m=p.mask_dilate_m)
 
-    def vol_of(t: int, stock_elsewhere: NDArrayb | None = None) -> DateVolume:
-        return measure_volume(dsms[t], dtms[t], dm.mask, gsd_m, origin_xy_m, min_height_m, max_height_m, toe_tol_m,
-                              toe_max_m, min_pile_area_m2=min_pile_area_m2, static_piles=static_piles,
-                              max_flank_slope_deg=max_flank_slope_deg,
-                              max_static_flank_slope_deg=max_static_flank_slope_deg, aoi=aoi,
-                              stock_elsewhere=stock_elsewhere)  # fmt: skip
+        def vol_of(t: int, neighbours: tuple[Neighbour, ...] = ()) -> DateVolume:
+            return measure_volume(dsms[t], dtms[t], dm.mask, gsd_m, origin_xy_m, p.piles, aoi, neighbours)
 
-    def vouched(vols: list[DateVolume]) -> list[DateVolume]:
-        # unchanged components between the two slope limits: a pile when another date counted them
-        redo = [t for t, v in enumerate(vols) if v.n_undecided]
-        if not redo or len(vols) < 2:
-            return vols
-        count = np.sum([v.labels > 0 for v in vols], axis=0, dtype=np.int16)
-        out = list(vols)
-        for t in redo:
-            out[t] = vol_of(t, (count - (vols[t].labels > 0)) > 0)
-            log.info("%s: %d unchanged component(s) between the slope limits; %d left out after looking at the "
-                     "other dates", dates[t], vols[t].n_undecided, out[t].n_undecided)  # fmt: skip
-        return out
+        vols: list[DateVolume | None] = [None] * n_t
+        for t, v in zip(use, pool.map(vol_of, use)):
+            vols[t] = v
 
-    if workers > 1:
-        from concurrent.futures import ThreadPoolExecutor
+        def revisit(t: int) -> DateVolume:
+            nb = tuple(Neighbour(dates[k], vols[k].confident, vols[k].heights_m) for k in _neighbours(t, usable))
+            return vol_of(t, nb)
 
-        with ThreadPoolExecutor(workers) as pool:
-            dtms = list(pool.map(dtm_of, range(len(dates))))
-            # moving machinery is change too, but not stock: it stays out of the std over time
-            still = np.stack(list(pool.map(lambda t: without_machinery(dsms[t], dtms[t], gsd_m, max_height_m),
-                                           range(len(dates)))))  # fmt: skip
-            dm = dynamic_mask(still, coverage, gsd_m, std_threshold_m, min_coverage_pct, dilate_m=mask_dilate_m)
-            vols = list(pool.map(vol_of, range(len(dates))))
-        vols = vouched(vols)
-    else:
-        dtms = [dtm_of(t) for t in range(len(dates))]
-        still = np.stack([without_machinery(dsms[t], dtms[t], gsd_m, max_height_m) for t in range(len(dates))])
-        dm = dynamic_mask(still, coverage, gsd_m, std_threshold_m, min_coverage_pct, dilate_m=mask_dilate_m)
-        vols = vouched([vol_of(t) for t in range(len(dates))])
-    tracks = track_piles([v.labels for v in vols])
-    vols = [replace(v, piles=tuple(replace(p, track_id=tr[p.label]) for p in v.piles)) for v, tr in zip(vols, tracks)]
+        redo = [t for t in use if any(c.cls != PILE for c in vols[t].candidates) and len(use) > 1]
+        for t, v in zip(redo, list(pool.map(revisit, redo))):
+            vouched = sum(c.cls == PILE for c in v.candidates) - sum(c.cls == PILE for c in vols[t].candidates)
+            if vouched:
+                log.info("%s: %d component(s) counted on a neighbouring date with the same heights: piles here too",
+                         dates[t], vouched)  # fmt: skip
+            vols[t] = v
+    finally:
+        pool.shutdown()
+    # the band volume of every footprint counted on some date: the classification-free reference of the flags
+    ever = np.zeros(dsms.shape[1:], bool)
+    for v in vols:
+        if v is not None:
+            ever |= v.labels > 0
+    ever &= aoi
+    band_m3 = np.zeros(n_t)
+    for t in use:
+        h = dsms[t] - dtms[t]
+        sel = ever & np.isfinite(h) & (h >= p.piles.min_height_m) & (h <= p.piles.max_height_m)
+        band_m3[t] = float(np.sum(h[sel], dtype=np.float64)) * gsd_m * gsd_m
+    flags_series = series_flags(dates, vols, band_m3, p)
+    label_maps = [v.labels if v is not None else np.zeros(dsms.shape[1:], np.int32) for v in vols]
+    tracks = track_piles(label_maps)
+    empty = _empty_volume(dsms.shape[1:])
+    final = [replace(v if v is not None else empty, piles=tuple(replace(pl, track_id=tr[pl.label])
+                                                                for pl in (v.piles if v is not None else ())))
+             for v, tr in zip(vols, tracks)]  # fmt: skip
     rows = []
     for t, date in enumerate(dates):
         q = qa[t] if qa is not None and qa[t] is not None else DateQA()
         sh = shifts[t] if shifts is not None else None
         flags = list(q.flags)
-        if coverage[t] < min_coverage_pct:
+        if not usable[t]:
+            flags += [] if "unusable" in flags else ["unusable"]
+            if coverage[t] == 0.0:
+                flags.append("no_dsm")
+        elif coverage[t] < p.min_coverage_pct:
             flags.append("mostly_void")
             log.warning("%s: only %.0f%% of the DSM is valid: flagged, left out of the std", date, coverage[t])
         if "whole_aoi_fallback" in dm.flags:
             flags.append("whole_aoi_mask")
         if sh is not None:
-            flags += [f"align_{f}" for f in sh.flags]
-        v = vols[t]
-        if coverage[t] == 0.0:  # no DSM at all: the volume is unknown, not zero
-            flags.append("no_dsm")
-            v = replace(v, volume_m3=math.nan, uncertainty_m3=math.nan, area_m2=math.nan, volume_strict_m3=math.nan)
-        rows.append(VolumeRow(date, v.volume_m3, v.uncertainty_m3, v.area_m2, q.n_scenes, q.n_pairs, float(coverage[t]),
-                              q.ba_rms_px, q.inter_pair_std_m, sh.dx_m if sh else math.nan,
-                              sh.dy_m if sh else math.nan, sh.dz_m if sh else math.nan, tuple(flags),
-                              v.volume_strict_m3, len(v.piles), v.noise_m))  # fmt: skip
-    return SeriesResult(tuple(dates), tuple(rows), dm, tuple(vols))
+            flags += [f if f.startswith("align_") else f"align_{f}" for f in sh.flags]
+        flags += flags_series[t]
+        v = final[t]
+        nan = math.nan
+        if usable[t]:
+            vals = (v.volume_m3, v.uncertainty_m3, v.area_m2, v.volume_strict_m3, v.uncertain_m3,
+                    sum(c.volume_m3 for c in v.candidates if not c.counted))  # fmt: skip
+        else:
+            vals = (nan, nan, nan, nan, nan, nan)
+        rows.append(VolumeRow(date, vals[0], vals[1], vals[2], q.n_scenes, q.n_pairs, float(coverage[t]), q.ba_rms_px,
+                              q.inter_pair_std_m, sh.dx_m if sh else nan, sh.dy_m if sh else nan,
+                              sh.dz_m if sh else nan, tuple(dict.fromkeys(flags)), vals[3], len(v.piles), v.noise_m,
+                              vals[4], vals[5]))  # fmt: skip
+    return SeriesResult(tuple(dates), tuple(rows), dm, tuple(final))
+
+
+def _empty_volume(shape: tuple[int, ...]) -> DateVolume:
+    """The :class:`DateVolume` of an unusable date: nothing measured."""
+    z = np.zeros(shape, np.float32)
+    return DateVolume(math.nan, math.nan, math.nan, math.nan, math.nan, np.full(shape, np.nan, np.float32),
+                      np.zeros(shape, np.int32), z, ())  # fmt: skip
 
 
 # --- series outputs (in-memory; io.py writes them) --------------------------------------------------
@@ -1119,11 +1250,25 @@ def series_dataset(result: SeriesResult, dsms: NDArrayf, grid: Grid) -> Any:
     return ds.rio.write_crs(f"EPSG:{grid.epsg}")
 
 
-def piles_geojson(result: SeriesResult, grid: Grid) -> dict[str, Any]:
-    """Every date's pile outlines as a GeoJSON FeatureCollection (polygons in lon/lat, WGS84).
+def _candidate_props(c: Candidate) -> dict[str, Any]:
+    """JSON-able figures of a candidate (floats rounded, NaN/inf as null)."""
+    def r(x: float, nd: int = 2) -> float | None:
+        return round(float(x), nd) if math.isfinite(x) else None
 
-    Properties: ``date``, ``pile_id`` (stable track id), ``volume_m3``, ``area_m2``, ``max_height_m``,
-    ``centroid_lon``/``centroid_lat`` (volume-weighted), ``dtm_bias_m``.  Outlines follow the cell edges.
+    return {"class": c.cls, "counted": c.counted, "reason": c.reason, "volume_m3": r(c.volume_m3, 1),
+            "area_m2": r(c.area_m2, 1), "top_m": r(c.top_m), "slope_deg": r(c.slope_deg, 1),
+            "slope_sigma_deg": r(c.slope_sigma_deg, 1), "wall_slope_deg": r(c.wall_slope_deg, 1),
+            "height_width_deg": r(c.ridge_deg, 1), "fullness": r(c.fullness, 3), "convexity": r(c.convexity, 3),
+            "dynamic": c.dynamic, "centroid_x_m": r(c.centroid_x_m), "centroid_y_m": r(c.centroid_y_m)}  # fmt: skip
+
+
+def piles_geojson(result: SeriesResult, grid: Grid) -> dict[str, Any]:
+    """Every date's candidate outlines, kept or rejected, as a GeoJSON FeatureCollection (lon/lat, WGS84).
+
+    Properties: ``date``, ``class`` (``pile``, ``uncertain``, ``wall``, ``narrow``, ``convex``),
+    ``counted``, ``reason``, the measured shape (:class:`Candidate`), ``volume_m3``; counted ones also
+    ``pile_id`` (stable track id), ``max_height_m``, ``centroid_lon``/``centroid_lat`` (volume-weighted)
+    and ``dtm_bias_m``.  Outlines follow the cell edges.
     """
     from rasterio.features import shapes
 
@@ -1131,12 +1276,20 @@ def piles_geojson(result: SeriesResult, grid: Grid) -> dict[str, Any]:
 
     features: list[dict[str, Any]] = []
     for date, vol in zip(result.dates, result.volumes):
-        by_label = {p.label: p for p in vol.piles}
+        if vol.candidate_labels is None or not vol.candidates:
+            continue
+        pile_of = {}
+        for pl in vol.piles:  # a counted candidate holds one pile (its region, maybe minus nothing)
+            rr, cc = np.nonzero(vol.labels == pl.label)
+            if rr.size:
+                pile_of[int(vol.candidate_labels[rr[0], cc[0]])] = pl
+        by_label = {c.label: c for c in vol.candidates}
         geoms: dict[int, list[Any]] = {}
-        for geom, value in shapes(vol.labels, mask=vol.labels > 0, connectivity=8, transform=grid.transform):
+        labels = vol.candidate_labels.astype(np.int32)
+        for geom, value in shapes(labels, mask=labels > 0, connectivity=8, transform=grid.transform):
             geoms.setdefault(int(value), []).append(geom["coordinates"])
         for label, polys in geoms.items():
-            p = by_label[label]
+            c = by_label[label]
             rings_ll = []
             for poly in polys:
                 rings = []
@@ -1145,56 +1298,78 @@ def piles_geojson(result: SeriesResult, grid: Grid) -> dict[str, Any]:
                     lon, lat = utm_to_lonlat(xy[:, 0], xy[:, 1], grid.epsg)
                     rings.append(np.c_[lon, lat].round(8).tolist())
                 rings_ll.append(rings)
-            clon, clat = utm_to_lonlat(np.array([p.centroid_x_m]), np.array([p.centroid_y_m]), grid.epsg)
             geometry = ({"type": "Polygon", "coordinates": rings_ll[0]} if len(rings_ll) == 1
                         else {"type": "MultiPolygon", "coordinates": rings_ll})  # fmt: skip
-            features.append({"type": "Feature", "geometry": geometry, "properties": {
-                "date": date, "pile_id": p.track_id, "volume_m3": round(p.volume_m3, 2), "area_m2": p.area_m2,
-                "max_height_m": round(p.max_height_m, 3), "centroid_lon": float(clon[0]),
-                "centroid_lat": float(clat[0]), "dynamic": p.dynamic,
-                "dtm_bias_m": None if not np.isfinite(p.dtm_bias_m)
-                else round(p.dtm_bias_m, 3)}})  # fmt: skip
+            props: dict[str, Any] = {"date": date, **_candidate_props(c)}
+            pl = pile_of.get(label)
+            if pl is not None:
+                clon, clat = utm_to_lonlat(np.array([pl.centroid_x_m]), np.array([pl.centroid_y_m]), grid.epsg)
+                props.update({"pile_id": pl.track_id, "volume_m3": round(pl.volume_m3, 2),
+                              "max_height_m": round(pl.max_height_m, 3), "centroid_lon": float(clon[0]),
+                              "centroid_lat": float(clat[0]),
+                              "dtm_bias_m": round(pl.dtm_bias_m, 3) if np.isfinite(pl.dtm_bias_m) else None})  # fmt: skip
+            features.append({"type": "Feature", "geometry": geometry, "properties": props})
     return {"type": "FeatureCollection", "features": features}
 
 
 def date_summary(result: SeriesResult, index: int) -> dict[str, Any]:
-    """JSON-able summary of one date: its table row and its piles (UTM centroids)."""
+    """JSON-able summary of one date: its table row, its piles (UTM centroids) and every candidate with its class."""
     row = result.rows[index]
     out: dict[str, Any] = {k: v for k, v in zip(VOLUME_COLUMNS, row.values())}
     out["flags"] = list(row.flags)
+    vol = result.volumes[index]
     out["piles"] = [{"pile_id": p.track_id, "volume_m3": p.volume_m3, "area_m2": p.area_m2,
                      "max_height_m": p.max_height_m, "centroid_x_m": p.centroid_x_m, "centroid_y_m": p.centroid_y_m,
-                     "dtm_bias_m": p.dtm_bias_m, "dynamic": p.dynamic}
-                    for p in result.volumes[index].piles]  # fmt: skip
+                     "dtm_bias_m": p.dtm_bias_m if np.isfinite(p.dtm_bias_m) else None, "dynamic": p.dynamic,
+                     "class": p.cls, "reason": p.reason}
+                    for p in vol.piles]  # fmt: skip
+    out["candidates"] = [_candidate_props(c) for c in vol.candidates]
     out["mask_threshold_m"] = result.mask.threshold_m
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
 
 
-def series_from_config(dsms: NDArrayf, dates: list[str], grid: Grid, qa: list[DateQA], shifts: list[Any],
-                       cfg: dict[str, Any], workers: int = 1, aoi: NDArrayb | None = None) -> SeriesResult:  # fmt: skip
-    """:func:`volume_series` with the workflow's ``volume:`` config section (keys of config.yaml).
+VOLUME_KEYS = frozenset({"dtm", "dtm_percentile", "min_height_m", "max_height_m", "toe_tolerance_m", "std_threshold_m",
+                         "max_void_share", "toe_max_m", "min_pile_area_m2", "mask_dilate_m", "static_piles", "classify",
+                         "max_repose_deg", "dsm_blur_m", "envelope_slope_deg", "stereo_bias_pct", "band_ratio_tol",
+                         "jump_share", "uncertain_share"})  # fmt: skip
 
-    ``std_threshold_m: 0`` means the data-driven default; ``max_void_share`` (0-1) sets the
-    mostly-void limit.  Unknown keys are rejected.
+
+def params_from_config(cfg: dict[str, Any]) -> SeriesParams:
+    """The :class:`SeriesParams` of the workflow's validated ``volume:`` config section (schema defaults filled).
+
+    ``std_threshold_m: 0`` and ``toe_tolerance_m: 0`` mean data-driven; ``max_void_share`` (0-1) sets
+    the mostly-void limit.  Unknown keys are rejected; a missing key keeps the dataclass default,
+    which equals the schema's (tested).
     """
-    known = {"dtm", "dtm_percentile", "min_height_m", "max_height_m", "toe_tolerance_m", "std_threshold_m",
-             "max_void_share", "toe_max_m", "min_pile_area_m2", "mask_dilate_m", "static_piles",
-             "max_flank_slope_deg", "max_static_flank_slope_deg"}  # fmt: skip
-    unknown = set(cfg) - known
+    unknown = set(cfg) - VOLUME_KEYS
     if unknown:
         raise ValueError(f"unknown volume config key(s): {', '.join(sorted(unknown))}")
-    thr = float(cfg.get("std_threshold_m", 0.0) or 0.0)
-    return volume_series(dsms, dates, grid.gsd_m, (grid.x0_m, grid.y0_m), qa, shifts,
-                         dtm_method=cfg.get("dtm", "plane"), dtm_percentile=float(cfg.get("dtm_percentile", 25.0)),
-                         std_threshold_m=thr if thr > 0 else None,
-                         min_coverage_pct=100.0 * (1.0 - float(cfg.get("max_void_share", 0.5))),
-                         min_height_m=float(cfg.get("min_height_m", 3.0)),
-                         max_height_m=float(cfg.get("max_height_m", 30.0)),
-                         toe_tol_m=float(cfg["toe_tolerance_m"]) if cfg.get("toe_tolerance_m") else None,
-                         toe_max_m=float(cfg.get("toe_max_m", 10.0)),
-                         min_pile_area_m2=float(cfg.get("min_pile_area_m2", 50.0)),
-                         mask_dilate_m=float(cfg.get("mask_dilate_m", 5.0)),
-                         static_piles=bool(cfg.get("static_piles", True)),
-                         max_flank_slope_deg=float(cfg.get("max_flank_slope_deg", 55.0)),
-                         max_static_flank_slope_deg=float(cfg.get("max_static_flank_slope_deg", 50.0)), workers=workers,
-                         aoi=aoi)  # fmt: skip
+    d_s, d_p, d_sh = SeriesParams(), PileParams(), ShapeParams()
+
+    def get(key: str, default: Any) -> Any:
+        return type(default)(cfg[key]) if key in cfg else default
+
+    thr = get("std_threshold_m", 0.0)
+    toe = get("toe_tolerance_m", 0.0)
+    shape = replace(d_sh, max_repose_deg=get("max_repose_deg", d_sh.max_repose_deg),
+                    dsm_blur_m=get("dsm_blur_m", d_sh.dsm_blur_m))  # fmt: skip
+    piles = replace(d_p, min_height_m=get("min_height_m", d_p.min_height_m),
+                    max_height_m=get("max_height_m", d_p.max_height_m), toe_tol_m=toe if toe > 0 else None,
+                    toe_max_m=get("toe_max_m", d_p.toe_max_m), min_pile_area_m2=get("min_pile_area_m2", d_p.min_pile_area_m2),
+                    static_piles=get("static_piles", d_p.static_piles), classify=get("classify", d_p.classify),
+                    envelope_slope_deg=get("envelope_slope_deg", d_p.envelope_slope_deg),
+                    stereo_bias_pct=get("stereo_bias_pct", d_p.stereo_bias_pct), shape=shape)  # fmt: skip
+    return SeriesParams(dtm_method=get("dtm", d_s.dtm_method), dtm_percentile=get("dtm_percentile", d_s.dtm_percentile),
+                        std_threshold_m=thr if thr > 0 else None,
+                        min_coverage_pct=100.0 * (1.0 - get("max_void_share", 1.0 - d_s.min_coverage_pct / 100.0)),
+                        mask_dilate_m=get("mask_dilate_m", d_s.mask_dilate_m),
+                        band_ratio_tol=get("band_ratio_tol", d_s.band_ratio_tol),
+                        jump_share=get("jump_share", d_s.jump_share),
+                        uncertain_share=get("uncertain_share", d_s.uncertain_share), piles=piles)  # fmt: skip
+
+
+def series_from_config(dsms: NDArrayf, dates: list[str], grid: Grid, qa: list[DateQA], shifts: list[Any],
+                       cfg: dict[str, Any], workers: int = 1, aoi: NDArrayb | None = None) -> SeriesResult:  # fmt: skip
+    """:func:`volume_series` with the workflow's ``volume:`` config section (:func:`params_from_config`)."""
+    return volume_series(dsms, dates, grid.gsd_m, (grid.x0_m, grid.y0_m), qa, shifts, params_from_config(cfg),
+                         workers=workers, aoi=aoi)  # fmt: skip

@@ -7,12 +7,15 @@ import math
 
 import numpy as np
 import pytest
+from scipy import ndimage
 from yard_fixtures import BOXES, X0, Y0, Crane, default_piles, grid, noisy, render
 
 from stockvol import io, shapes
 from stockvol.align import AlignResult
 from stockvol.volume import (
     DateQA,
+    PileParams,
+    SeriesParams,
     dynamic_mask,
     estimate_dtm,
     harmonic_fill,
@@ -152,8 +155,10 @@ def test_series_volumes_mask_tracks_and_outputs(tmp_path) -> None:
     fc = piles_geojson(res, g)
     assert {f["properties"]["date"] for f in fc["features"]} == set(dates)
     for date, row in zip(dates, res.rows):
-        vol = sum(f["properties"]["volume_m3"] for f in fc["features"] if f["properties"]["date"] == date)
+        feats = [f["properties"] for f in fc["features"] if f["properties"]["date"] == date]
+        vol = sum(f["volume_m3"] for f in feats if f["counted"])
         assert vol == pytest.approx(row.volume_m3, rel=1e-4)
+        assert all(f["class"] and f["reason"] for f in feats)  # every candidate says what it is and why
     lon, lat = np.array(fc["features"][0]["geometry"]["coordinates"][0]).T
     assert np.all((lon > 2.9) & (lon < 3.1) & (lat > 36.0) & (lat < 36.2))  # UTM 31N near (3 E, 36.1 N)
     io.write_geojson(tmp_path / "piles.geojson", fc)
@@ -192,7 +197,7 @@ def test_single_date_falls_back_to_the_whole_aoi(caplog) -> None:
     assert "whole AOI" in caplog.text
     # the static boxes (6-15 m, vertical walls) are still not piles: they have no toes
     assert abs(res.rows[0].volume_m3 / truths[0] - 1) < 0.015
-    paper = volume_series(dsms, ["2020-01-01"], g.gsd_m, ORIGIN, max_flank_slope_deg=90.0)
+    paper = volume_series(dsms, ["2020-01-01"], g.gsd_m, ORIGIN, params=SeriesParams(piles=PileParams(classify=False)))
     assert paper.rows[0].volume_m3 > truths[0] + 0.5 * sum(b.half_x_m * b.half_y_m * 4 * b.height_m for b in BOXES)
 
 
@@ -287,47 +292,42 @@ def test_granular_envelope_keeps_repose_slopes_and_cuts_steeper_objects() -> Non
     assert np.max(excess[:50]) < 1e-4  # the pile away from the boom keeps its surface
 
 
-def test_static_cut_windrow_is_a_pile_and_a_low_building_is_not() -> None:
-    """Outside the dynamic mask a windrow with a steep reclaimer face is kept; a 5 m building is not.
-
-    The two had nearly equal flank widths in a fixed 1-3 m band; their slope from the toe to half
-    height separates them by more than 15 deg.
-    """
+def test_static_cut_windrow_is_a_pile_and_a_building_is_not() -> None:
+    """Outside the dynamic mask a windrow with a steep reclaimer face is kept; an 8 m building is not."""
     from stockvol.simulate.world import Windrow as SimWindrow
-    from stockvol.volume import flank_slope
 
     h, w = 140, 220
     yy, xx = np.mgrid[0:h, 0:w] + 0.5
     t36 = np.tan(np.radians(36))
     wr = SimWindrow(90.0, 70.0, 140.0, 2 * 8 / t36 + 2, 8.0, t36, 0.0, cut_m=110.0, face_slope=np.tan(np.radians(60)))
-    pile = wr.height(xx, yy)
-    dsm = pile.copy()
-    dsm[10:22, 175:205] = 5.0  # a small flat-roofed building
-    dsm = ndi_smooth(ndi_smooth(dsm))
+    dsm = wr.height(xx, yy)
+    dsm[6:30, 165:205] = 8.0  # a flat-roofed building
+    dsm = ndimage.gaussian_filter(dsm, 1.6)  # the stereo's blur (bench/dsm_blur.py)
     ground = np.zeros((h, w))
     vol = measure_volume(dsm, ground, np.zeros((h, w), bool), 1.0)
-    assert len(vol.piles) == 1 and not vol.piles[0].dynamic
+    assert len(vol.piles) == 1 and not vol.piles[0].dynamic and vol.piles[0].cls == "pile"
     assert abs(vol.volume_m3 / wr.volume_m3() - 1) < 0.02
-    from scipy import ndimage
-
-    labels, n = ndimage.label(dsm > 0.3)
-    slope, _ = flank_slope(dsm, labels, n, dsm > 0.3)
-    by_obj = {int(labels[70, 60]): "pile", int(labels[15, 190]): "building"}
-    s = {name: slope[k] for k, name in by_obj.items()}
-    assert s["pile"] < 45 and s["building"] > 60, s
+    building = [c for c in vol.candidates if not c.counted]
+    assert len(building) == 1 and building[0].cls == "wall" and "steeper" in building[0].reason
+    pile = next(c for c in vol.candidates if c.counted)
+    assert building[0].slope_deg > 50 and abs(pile.slope_deg - 36) < 3, (building[0].slope_deg, pile.slope_deg)
 
 
-def test_unchanged_components_need_the_stricter_slope_test() -> None:
-    """The same cone is kept when it changed (in the mask) and, outside the mask, only under the static limit."""
-    yy, xx = np.mgrid[0:100, 0:100] + 0.5
-    dsm = ndi_smooth(np.clip(np.tan(np.radians(36)) * (20 - np.hypot(yy - 50, xx - 50)), 0, None))
-    ground = np.zeros(dsm.shape)
-    inside, outside = np.ones(dsm.shape, bool), np.zeros(dsm.shape, bool)
-    assert len(measure_volume(dsm, ground, outside, 1.0).piles) == 1
-    strict = {"max_flank_slope_deg": 55.0, "max_static_flank_slope_deg": 30.0}
-    assert len(measure_volume(dsm, ground, outside, 1.0, **strict).piles) == 0
-    assert len(measure_volume(dsm, ground, inside, 1.0, **strict).piles) == 1
-    assert len(measure_volume(dsm, ground, outside, 1.0, static_piles=False).piles) == 0
+def test_low_unchanged_components_are_uncertain_and_in_the_uncertainty() -> None:
+    """A 4 m heap that never changed: a blurred 4 m wall would look as gentle, so it is counted in doubt
+    and its whole volume enters the 1-sigma; a 4 m flat roof beside it is not counted, also in doubt."""
+    yy, xx = np.mgrid[0:120, 0:200] + 0.5
+    heap = np.clip(np.tan(np.radians(36)) * (14 - np.hypot(yy - 60, xx - 50)), 0, 4.0)
+    dsm = heap.copy()
+    dsm[35:85, 120:180] = np.maximum(dsm[35:85, 120:180], 4.0)
+    dsm = ndimage.gaussian_filter(dsm, 1.6)
+    ground, outside = np.zeros(dsm.shape), np.zeros(dsm.shape, bool)
+    vol = measure_volume(dsm, ground, outside, 1.0)
+    by_cls = sorted((c.cls, c.counted, round(c.fullness, 2)) for c in vol.candidates)
+    assert [b[:2] for b in by_cls] == [("uncertain", False), ("uncertain", True)], by_cls
+    assert vol.uncertain_m3 > vol.volume_m3 and vol.uncertainty_m3 > vol.uncertain_m3
+    changed = measure_volume(dsm, ground, np.hypot(yy - 60, xx - 50) < 16, 1.0)  # the heap changed: a pile
+    assert [c.cls for c in changed.candidates if c.counted] == ["pile"]
 
 
 def test_toe_tolerance_follows_the_ground_noise() -> None:
@@ -341,22 +341,28 @@ def test_toe_tolerance_follows_the_ground_noise() -> None:
     ground, mask = np.zeros(cone.shape), np.ones(cone.shape, bool)
     quiet = blurred + rng.normal(0, 0.03, cone.shape)
     auto = measure_volume(quiet, ground, mask, 1.0).volume_m3
-    fixed = measure_volume(quiet, ground, mask, 1.0, toe_tol_m=0.3).volume_m3
+    fixed = measure_volume(quiet, ground, mask, 1.0, params=PileParams(toe_tol_m=0.3)).volume_m3
     assert abs(auto / truth - 1) < abs(fixed / truth - 1) and abs(auto / truth - 1) < 0.01
     noisy = blurred + rng.normal(0, 0.25, cone.shape)
     vol = measure_volume(noisy, ground, mask, 1.0)
     assert abs(vol.volume_m3 / truth - 1) < 0.03 and vol.area_m2 < 1.3 * np.pi * 27**2
 
 
-def test_an_undecided_unchanged_component_is_a_pile_when_another_date_counted_it() -> None:
+def test_a_doubt_is_settled_by_a_neighbour_that_counted_the_same_heap() -> None:
+    """A low unchanged heap is uncertain alone; a neighbouring date that counted it as a pile with the
+    same heights makes it a pile; a neighbour with other heights or another heap vouches for nothing."""
+    from stockvol.volume import Neighbour
+
     yy, xx = np.mgrid[0:100, 0:100] + 0.5
-    dsm = ndi_smooth(np.clip(np.tan(np.radians(36)) * (20 - np.hypot(yy - 50, xx - 50)), 0, None))
+    dsm = ndimage.gaussian_filter(np.clip(np.tan(np.radians(36)) * (14 - np.hypot(yy - 50, xx - 50)), 0, 4.5), 1.6)
     ground, outside = np.zeros(dsm.shape), np.zeros(dsm.shape, bool)
-    strict = {"max_flank_slope_deg": 55.0, "max_static_flank_slope_deg": 30.0}
-    alone = measure_volume(dsm, ground, outside, 1.0, **strict)
-    assert len(alone.piles) == 0 and alone.n_undecided == 1
-    elsewhere = np.hypot(yy - 50, xx - 50) < 21  # the heap, counted on another date
-    vouched = measure_volume(dsm, ground, outside, 1.0, stock_elsewhere=elsewhere, **strict)
-    assert len(vouched.piles) == 1 and vouched.n_undecided == 0
-    far = measure_volume(dsm, ground, outside, 1.0, stock_elsewhere=np.roll(elsewhere, 45, axis=1), **strict)
-    assert len(far.piles) == 0  # another heap elsewhere vouches for nothing here
+    alone = measure_volume(dsm, ground, outside, 1.0)
+    assert [c.cls for c in alone.candidates] == ["uncertain"]
+    here = np.hypot(yy - 50, xx - 50) < 16
+    same = measure_volume(dsm, ground, outside, 1.0, neighbours=(Neighbour("2020-01-01", here, dsm),))
+    assert [c.cls for c in same.candidates] == ["pile"] and "2020-01-01" in same.candidates[0].reason
+    assert same.uncertain_m3 == 0 and same.uncertainty_m3 < alone.uncertainty_m3
+    taller = measure_volume(dsm, ground, outside, 1.0, neighbours=(Neighbour("2020-01-01", here, dsm + 2.0),))
+    assert [c.cls for c in taller.candidates] == ["uncertain"]  # the heights changed: no vouching
+    far = measure_volume(dsm, ground, outside, 1.0, neighbours=(Neighbour("2020-01-01", np.roll(here, 45, 1), dsm),))
+    assert [c.cls for c in far.candidates] == ["uncertain"]

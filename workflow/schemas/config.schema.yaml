@@ -270,18 +270,47 @@ properties:
         type: boolean
         default: true
         description: also count pile-shaped objects that never changed over the series (false = the paper's mask only)
-      max_flank_slope_deg:
+      classify:
+        type: boolean
+        default: true
+        description: decide pile or not by shape and evidence over time (stockvol/piles.py); false = every band component is stock (the paper)
+      max_repose_deg:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 90
+        default: 45.0
+        description: steepest angle of repose of the stock, degrees (physics - coal, ores and aggregates stand at 30-45 deg); a flank steeper than this beyond its measurement error is not granular (stockvol/piles.py classify)
+      dsm_blur_m:
+        type: number
+        minimum: 0
+        default: 1.6
+        description: blur of the merged DSM, 1-sigma Gaussian, metres (bench/dsm_blur.py measures 1.5-1.75 m on the simulator); sets how steep a blurred wall of a given height looks (stockvol/piles.py blurred_wall_slope_deg)
+      envelope_slope_deg:
         type: number
         exclusiveMinimum: 0
         maximum: 90
         default: 55.0
-        description: piles are granular - mean flank slope from the toe to half height at most this (walls are steeper); also the slope above which the surface is machinery; 90 = off (the paper's selection), degrees
-      max_static_flank_slope_deg:
+        description: machinery is what stands more than 1 m above the opening of the heights by a cone of this slope, degrees (above any repose angle plus the DSM's rounding; stockvol/volume.py granular_envelope); 90 = off
+      stereo_bias_pct:
         type: number
-        exclusiveMinimum: 0
-        maximum: 90
-        default: 50.0
-        description: the same test for components that never changed (no change evidence - conveyor galleries measure 53-54 deg), degrees
+        minimum: 0
+        default: 1.0
+        description: 1-sigma systematic height error of the merged DSM, percent of the volume, in the stated uncertainty (merged DSMs measure -0.3 to -2.0 % on the simulator's true footprints, bench/piles_vs_truth.py)
+      band_ratio_tol:
+        type: number
+        minimum: 0
+        default: 0.05
+        description: flag kept_vs_band when a date's counted volume over the band volume of the footprints counted on any date departs from the series' median ratio by more than this share (or 3 robust std)
+      jump_share:
+        type: number
+        minimum: 0
+        default: 0.10
+        description: flag volume_jump when a date's volume moves by more than this share against both neighbours without its band volume moving with it
+      uncertain_share:
+        type: number
+        minimum: 0
+        default: 0.01
+        description: flag uncertain_classes when components of uncertain class hold this share of the date's volume or more
   validate:
     type: object
     additionalProperties: false

@@ -1,0 +1,295 @@
+"""Is a component of the height band a stockpile?  Shape measurements and the evidence that decides.
+
+Heights are metres above the DTM on the site grid (``(row, col)`` cells of ``gsd_m``); slopes are
+degrees from the horizontal.
+
+**The physics.**  Granular material cannot stand steeper than its angle of repose (30-45 deg for coal,
+ores and aggregates; ``max_repose_deg``), except on a fresh reclaimer cut; walls of buildings, sheds,
+domes, galleries and machines are vertical.  A stereo DSM blurs both: its heights are the true
+surface seen through a low-pass filter of about ``dsm_blur_m`` (1 sigma; the workflow's merged DSMs
+measure 1.5-1.75 m against the simulator's truth, ``bench/dsm_blur.py``).  A pile's flank is long,
+so its mid-flank slope survives the blur; a wall of height ``H`` becomes a ramp whose slope
+:func:`blurred_wall_slope_deg` gives -- steep for a tall wall, as gentle as a pile for a low one.
+
+**The measurement** (:func:`flank_slopes`): the DSM is smoothed by ``smooth_m`` (1 sigma), its
+gradient taken (Sobel), and each component's slope is the median gradient magnitude over its
+mid-flank band (heights between ``band[0]`` and ``band[1]`` of its top, away from voids and
+machinery).  The gradient magnitude is the same in every direction, so the slope does not depend on
+the pile's orientation; its noise bias (``E|g + n|^2 = |g|^2 + 2 s^2``, median ``~ sqrt(|g|^2 + s^2)``)
+is removed with the gradient noise ``s`` measured on the ground.  Its standard error comes from the
+spread of the band's gradients and the number of independent cells in it.
+
+**The decision** (:func:`classify`), component by component, every one recorded with its reason:
+
+* ``narrow``: too high for its width -- its top stands above ``tan(max_repose) x`` its largest
+  inscribed distance (a gallery, a boom, a tower): no granular heap can be that narrow.
+* ``wall``: its flank is steeper than any angle of repose beyond its measurement error, and as steep
+  as a blurred wall of its height would look.
+* ``pile``: its flank is within the granular range.
+* ``uncertain``: what the shape cannot settle, with ``counted`` saying which way it went:
+  a flank steeper than repose but gentler than a wall of that height (a heap with cut faces?) is
+  counted when it changed over the series; a granular-looking one so low that a blurred wall would
+  look the same is counted unless it is unchanged and flat-topped (a low roof).
+
+Then the series votes (:func:`vouch`): a component that this date rejects or doubts but that a
+neighbouring date counted as a ``pile`` over the same footprint, with heights that did not measurably
+change, is a ``pile`` here too.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import scipy.ndimage as ndi
+from scipy.special import ndtri
+
+from stockvol._typing import NDArrayb, NDArrayf, NDArrayi
+
+log = logging.getLogger(__name__)
+
+PILE, UNCERTAIN, WALL, NARROW, CONVEX = "pile", "uncertain", "wall", "narrow", "convex"
+
+
+@dataclass(frozen=True)
+class ShapeParams:
+    """What the decision needs to know of physics and of the DSM (config ``volume:`` keys).
+
+    :ivar max_repose_deg: steepest angle of repose of bulk material, degrees (30-45 in the literature).
+    :ivar dsm_blur_m: the DSM's blur, 1-sigma Gaussian, metres.
+    :ivar smooth_m: smoothing before the gradient, metres (1 sigma).
+    :ivar band: lower and upper height of the mid-flank band, as shares of the component's top.
+    :ivar roof_fullness: an unchanged component too low for its slope to tell, whose volume fills at least
+        this share of its area x top, is roof-like (flat-topped): not counted.
+    :ivar convex_margin: a profile whose lower-band slope exceeds the upper band's by more than this share
+        (and 3 standard errors) is convex -- a dome, or a roof on walls -- not a heap.
+    :ivar max_slope_sigma_deg: a slope measured worse than this (too few flank cells) decides nothing, degrees.
+    :ivar corr_length_m: correlation length of the gradient field (independent cells for the error).
+    """
+
+    max_repose_deg: float = 45.0
+    dsm_blur_m: float = 1.6
+    smooth_m: float = 1.0
+    band: tuple[float, float] = (0.2, 0.6)
+    roof_fullness: float = 0.7
+    max_slope_sigma_deg: float = 5.0
+    convex_margin: float = 0.15
+    corr_length_m: float = 3.0
+
+
+@dataclass(frozen=True)
+class Shape:
+    """Measured shape of one component (arrays ``(n + 1,)``, index 0 unused)."""
+
+    slope_deg: NDArrayf  #: noise-corrected median mid-flank slope (90 where there is no flank)
+    slope_sigma_deg: NDArrayf  #: its standard error
+    top_m: NDArrayf  #: 95th percentile of the heights
+    wall_slope_deg: NDArrayf  #: slope a blurred vertical wall of this height would show
+    ridge_deg: NDArrayf  #: atan(top / largest inscribed distance): a heap's is at most its repose
+    fullness: NDArrayf  #: volume / (area x top): a cone 1/3, a ridged windrow ~0.45, a blurred flat roof ~0.7+
+    convexity: NDArrayf  #: tan(slope) of the band's lower half over its upper half: ~1 or less for a heap
+    convexity_sigma: NDArrayf  #: its standard error
+    n_band: NDArrayi  #: cells of the mid-flank band
+    grad_noise: float  #: gradient noise per component measured on the ground, m/m
+
+
+def label_quantile(values: NDArrayf, labels: NDArrayi, n: int, q: float) -> NDArrayf:
+    """Per-label ``q``-quantile (lower) of ``values`` for labels ``0..n``; NaN for empty labels."""
+    order = np.lexsort((values, labels))
+    lab_s, val_s = labels[order], values[order]
+    counts = np.bincount(lab_s, minlength=n + 1)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    out = np.full(n + 1, np.nan)
+    ok = counts > 0
+    out[ok] = val_s[(starts + np.floor(q * (counts - 1)).astype(np.int64))[ok]]
+    return out
+
+
+def robust_std(values: NDArrayf, empty: float = float("nan"), max_n: int = 200_000) -> float:
+    """1.4826 x MAD of ``values`` (a regular subsample of at most ~``max_n``); ``empty`` when there are none.
+
+    >>> round(robust_std(np.array([0.0, 1.0, 2.0, 3.0, 4.0])), 3)
+    1.483
+    """
+    sub = np.asarray(values).ravel()[:: max(1, np.size(values) // max_n)]
+    return 1.4826 * float(np.median(np.abs(sub - np.median(sub)))) if sub.size else empty
+
+
+def blurred_wall_slope_deg(height_m: NDArrayf | float, blur_m: float, band: tuple[float, float] = (0.2, 0.6)) -> NDArrayf:
+    """Median slope, over the mid-flank band, of a vertical step of ``height_m`` blurred by a Gaussian.
+
+    The step ``H Phi(x / b)`` has gradient ``H phi(x / b) / b``; over the cells (uniform in ``x``)
+    whose height lies between ``band[0] H`` and ``band[1] H`` the median of ``phi`` is a constant
+    ``c`` (0.36 for the default band), so the slope is ``atan(c H / b)``.
+
+    >>> round(float(blurred_wall_slope_deg(10.0, 2.0)), 1)
+    60.9
+    """
+    z = np.linspace(ndtri(band[0]), ndtri(band[1]), 2001)
+    c = float(np.median(np.exp(-0.5 * z * z) / math.sqrt(2 * math.pi)))
+    return np.degrees(np.arctan(c * np.asarray(height_m, np.float64) / max(blur_m, 1e-6)))
+
+
+def gradient_magnitude(h_m: NDArrayf, gsd_m: float, smooth_m: float) -> tuple[NDArrayf, NDArrayf, NDArrayf]:
+    """``(|g|, gx, gy)`` of ``h_m`` smoothed by a Gaussian of ``smooth_m``; m/m, Sobel (isotropic to O(h^2))."""
+    hs = np.ascontiguousarray(h_m, np.float32)
+    if smooth_m > 0:
+        hs = cv2.GaussianBlur(hs, (0, 0), smooth_m / gsd_m, borderType=cv2.BORDER_REPLICATE)
+    gx = cv2.Sobel(hs, cv2.CV_32F, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE) / np.float32(8 * gsd_m)
+    gy = cv2.Sobel(hs, cv2.CV_32F, 0, 1, ksize=3, borderType=cv2.BORDER_REPLICATE) / np.float32(8 * gsd_m)
+    return np.hypot(gx, gy), gx, gy
+
+
+def flank_slopes(h_m: NDArrayf, labels: NDArrayi, n: int, surface: NDArrayb, ground: NDArrayb, gsd_m: float = 1.0,
+                 params: ShapeParams = ShapeParams()) -> Shape:  # fmt: skip
+    """Measure every component's shape (see the module docstring).
+
+    :param h_m: ``(H, W)`` heights above the DTM, metres, no NaN (voids and machinery filled).
+    :param labels: ``(H, W)`` components ``1..n``.
+    :param surface: ``(H, W)`` bool, cells whose height is the component's own (not void, not machinery).
+    :param ground: ``(H, W)`` bool, bare-ground cells (for the gradient noise).
+    :returns: the :class:`Shape`.
+    """
+    grad, gx, gy = gradient_magnitude(h_m, gsd_m, params.smooth_m)
+    g_noise = math.hypot(robust_std(gx[ground], 0.0), robust_std(gy[ground], 0.0)) / math.sqrt(2.0)
+    inside = labels > 0
+    own = inside & surface
+    # a cell within reach of the smoothing of a void or machinery has a gradient that is not the pile's
+    reach = max(1, int(math.ceil(2 * params.smooth_m / gsd_m)))
+    clean = own & ~cv2.dilate((inside & ~surface).astype(np.uint8), np.ones((2 * reach + 1,) * 2, np.uint8)).astype(bool)
+    top = label_quantile(h_m[own], labels[own], n, 0.95) if n else np.full(1, np.nan)
+    top = np.nan_to_num(top)
+    blur = math.hypot(params.dsm_blur_m, params.smooth_m)
+
+    def band_slope(f_lo: float, f_hi: float) -> tuple[NDArrayf, NDArrayf, NDArrayi]:
+        """Noise-corrected median tan(slope) of the cells between ``f_lo`` and ``f_hi`` of the top, its error."""
+        sel = clean & (h_m >= f_lo * top[labels]) & (h_m <= f_hi * top[labels])
+        cnt = np.bincount(labels[sel], minlength=n + 1)
+        if not sel.any():
+            return np.zeros(n + 1), np.full(n + 1, np.inf), cnt
+        q25, med, q75 = (label_quantile(grad[sel], labels[sel], n, q) for q in (0.25, 0.5, 0.75))
+        tan_s = np.sqrt(np.maximum(np.nan_to_num(med) ** 2 - g_noise**2, 0.0))
+        n_eff = np.maximum(cnt * gsd_m**2 / params.corr_length_m**2, 1.0)
+        # standard error of a median: 1.253 sigma / sqrt(n), sigma from the interquartile range
+        se = 1.253 * (np.nan_to_num(q75 - q25) / 1.349) / np.sqrt(n_eff)
+        return tan_s, np.where(cnt > 0, se, np.inf), cnt
+
+    lo, hi = params.band
+    tan_s, se_tan, n_band = band_slope(lo, hi)
+    slope = np.where(n_band > 0, np.degrees(np.arctan(tan_s)), 90.0)
+    slope_se = np.where(n_band > 0, np.degrees(se_tan / (1.0 + tan_s**2)), 90.0)
+    mid = 0.5 * (lo + hi)
+    t_lo, se_lo, _ = band_slope(lo, mid)
+    t_hi, se_hi, _ = band_slope(mid, hi)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        convexity = np.where(t_hi > 0, t_lo / t_hi, np.inf)
+        convexity_se = np.abs(convexity) * np.hypot(se_lo / np.maximum(t_lo, 1e-9), se_hi / np.maximum(t_hi, 1e-9))
+    wall = blurred_wall_slope_deg(top, blur, params.band)
+    # largest inscribed distance: the Euclidean distance of the component's cells to its outline
+    dist = cv2.distanceTransform(np.pad(inside, 1).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    d_max = np.zeros(n + 1)
+    if n:
+        np.maximum.at(d_max, labels[inside], dist[inside] * gsd_m)
+    ridge = np.degrees(np.arctan2(top, np.maximum(d_max, 1e-9)))
+    vol = np.bincount(labels[inside], weights=h_m[inside].astype(np.float64), minlength=n + 1)
+    area = np.bincount(labels[inside], minlength=n + 1)
+    fullness = vol / np.maximum(area * top, 1e-9)
+    return Shape(slope, slope_se, top, wall, ridge, fullness, convexity, convexity_se, n_band, g_noise)
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """The decision on each component (arrays ``(n + 1,)``, index 0 unused)."""
+
+    cls: tuple[str, ...]  #: :data:`PILE`, :data:`UNCERTAIN`, :data:`WALL` or :data:`NARROW`
+    counted: NDArrayb  #: in the volume
+    reason: tuple[str, ...]
+
+
+def classify(shape: Shape, dynamic: NDArrayb, params: ShapeParams = ShapeParams()) -> Verdict:
+    """Class, counted or not, and reason of every component from its :class:`Shape` (module docstring).
+
+    A flank steeper than ``max_repose_deg`` by more than 2 standard errors is not granular: a wall,
+    unless the component changed and is still gentler than a blurred wall of its height (a heap with
+    cut faces: ``uncertain``, counted).  A granular flank is a heap when a wall of the component's
+    height would look clearly steeper through the DSM's blur (``separable``: its
+    :attr:`Shape.wall_slope_deg` beyond the repose limit by 4 standard errors and 2 deg) or when the
+    component changed; otherwise (a low, unchanged object) it is ``uncertain``, counted unless its
+    top is roof-like.
+
+    :param dynamic: ``(n + 1,)`` bool, the component changed over the series (dynamic mask).
+    """
+    n = shape.slope_deg.size - 1
+    cls, reason = ["-"], ["-"]
+    counted = np.zeros(n + 1, bool)
+    rep = params.max_repose_deg
+    # a convex profile is only measurable where the crest's rounding does not reach the band's upper half
+    blur = math.hypot(params.dsm_blur_m, params.smooth_m)
+    h_convex = 2.5 * blur * math.tan(math.radians(rep)) / (0.5 * (params.band[0] + params.band[1]))
+    for k in range(1, n + 1):
+        s, se, wall, ridge = shape.slope_deg[k], shape.slope_sigma_deg[k], shape.wall_slope_deg[k], shape.ridge_deg[k]
+        tol = 2.0 * se
+        cvx, cvx_se = shape.convexity[k], shape.convexity_sigma[k]
+        desc = (f"flank {s:.1f}+-{se:.1f} deg, a blurred wall of its {shape.top_m[k]:.1f} m would show {wall:.1f}, "
+                f"height/width {ridge:.1f} deg, lower/upper flank {cvx:.2f}, fullness {shape.fullness[k]:.2f}, "
+                f"{'changed' if dynamic[k] else 'unchanged'}")  # fmt: skip
+        separable = wall - rep > 2.0 * tol + 2.0
+        if ridge > rep + 2.0:
+            c, ok, why = NARROW, False, f"too narrow for a heap of its height ({desc})"
+        elif shape.n_band[k] == 0:
+            c, ok, why = WALL, False, f"no flank: it rises from the ground to its top within the DSM's blur ({desc})"
+        elif se > params.max_slope_sigma_deg:
+            c, ok, why = UNCERTAIN, bool(dynamic[k]), f"too few flank cells to measure its slope ({desc})"
+        elif shape.top_m[k] >= h_convex and cvx > 1.0 + max(params.convex_margin, 3.0 * cvx_se):
+            c, ok, why = CONVEX, False, f"steeper at its foot than above: a dome or a roof on walls ({desc})"
+        elif s > rep + tol and (not dynamic[k] or s >= wall - tol):
+            c, ok, why = WALL, False, f"steeper than any angle of repose ({desc})"
+        elif s > rep + tol:
+            c, ok, why = UNCERTAIN, True, f"steeper than repose but gentler than a wall, and changed: cut faces? ({desc})"
+        elif separable or dynamic[k]:
+            c, ok, why = PILE, True, f"granular ({desc})"
+        elif shape.fullness[k] >= params.roof_fullness:
+            c, ok, why = UNCERTAIN, False, f"low, unchanged and flat-topped: a blurred roof looks the same ({desc})"
+        else:
+            c, ok, why = UNCERTAIN, True, f"granular, unchanged, too low for the slope to rule out a wall ({desc})"
+        cls.append(c)
+        reason.append(why)
+        counted[k] = ok
+    return Verdict(tuple(cls), counted, tuple(reason))
+
+
+def same_heap(h_here: NDArrayf, h_there: NDArrayf, region: NDArrayb, noise_m: float, k_sigma: float = 3.0,
+              min_tol_m: float = 0.5) -> tuple[bool, float]:  # fmt: skip
+    """Did the heights over ``region`` not measurably change between two dates?
+
+    The median absolute height difference over the region against ``max(k_sigma * noise * sqrt 2, min_tol_m)``
+    (two independent noisy surfaces; a stockyard operation moves metres of material).
+
+    :returns: ``(unchanged, median |dh| in metres)``.
+    """
+    dh = np.abs(np.asarray(h_here, np.float64)[region] - np.asarray(h_there, np.float64)[region])
+    dh = dh[np.isfinite(dh)]
+    if dh.size == 0:
+        return False, float("nan")
+    med = float(np.median(dh))
+    tol = max(k_sigma * math.sqrt(2.0) * (noise_m if math.isfinite(noise_m) else 0.0), min_tol_m)
+    return med <= tol, med
+
+
+def footprint_overlap(region: NDArrayb, other_piles: NDArrayb) -> float:
+    """Share of ``region``'s cells that are pile cells of another date."""
+    size = int(region.sum())
+    return float((region & other_piles).sum()) / size if size else 0.0
+
+
+def component_sizes(labels: NDArrayi, n: int) -> NDArrayi:
+    """Cells of each label ``0..n``."""
+    return np.bincount(labels.ravel(), minlength=n + 1)
+
+
+def component_centres(labels: NDArrayi, n: int) -> list[tuple[float, float]]:
+    """``(row, col)`` centre of each label ``1..n``."""
+    return [tuple(c) for c in ndi.center_of_mass(np.ones_like(labels), labels, range(1, n + 1))] if n else []

@@ -1,0 +1,105 @@
+"""Shape measurement and pile-or-not decision (stockvol.piles) on analytic objects, turned and noisy; the zoo."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+from scipy import ndimage
+from yard_zoo import GSD_M, SIZE_PX, _correlated_noise, box, dome, make_yard, windrow
+
+from stockvol.piles import CONVEX, NARROW, PILE, WALL, ShapeParams, blurred_wall_slope_deg, classify, flank_slopes
+from stockvol.volume import volume_series
+
+N = 300
+YY, XX = np.mgrid[0:N, 0:N] + 0.5
+
+
+def _measure(h: np.ndarray, noise_m: float = 0.0, corr_m: float = 2.0, blur_m: float = 1.6, seed: int = 0):
+    """Blur, add correlated noise, take the largest component above the noise and measure its shape."""
+    rng = np.random.default_rng(seed)
+    z = cv2.GaussianBlur(h.astype(np.float32), (0, 0), blur_m)
+    if noise_m > 0:
+        z = z + _correlated_noise(rng, z.shape, noise_m, corr_m)
+    lab, _ = ndimage.label(ndimage.binary_opening(z > max(0.3, 2 * noise_m), iterations=2))
+    k = int(np.argmax(np.bincount(lab.ravel())[1:])) + 1
+    labels = (lab == k).astype(np.int32)
+    ground = ~ndimage.binary_dilation(h > 0.0, iterations=10)  # the bare ground, known here
+    return flank_slopes(z, labels, 1, np.ones(z.shape, bool), ground)
+
+
+def _turned(fn, az_deg: float) -> np.ndarray:
+    a = math.radians(az_deg)
+    u = (XX - N / 2) * math.cos(a) + (YY - N / 2) * math.sin(a)
+    v = -(XX - N / 2) * math.sin(a) + (YY - N / 2) * math.cos(a)
+    return fn(u, v)
+
+
+@pytest.mark.parametrize("repose_deg", [30.0, 37.0, 45.0])
+def test_flank_slope_is_the_same_whatever_the_orientation(repose_deg: float) -> None:
+    """The old boundary-length measure read a 37 deg windrow as 36 deg along the grid and 47 deg at 45 deg."""
+    fn, _ = windrow(0.0, 0.0, 150.0, 10.0, math.tan(math.radians(repose_deg)), 0.0, None, None)
+    slopes = [_measure(_turned(fn, az)).slope_deg[1] for az in (0, 15, 30, 45, 60, 90, 135)]
+    assert max(slopes) - min(slopes) < 2.0, slopes
+    assert all(abs(s - repose_deg) < 2.0 for s in slopes), slopes
+
+
+@pytest.mark.parametrize("noise_m", [0.1, 0.5, 1.0])
+def test_flank_slope_is_not_biased_by_noise(noise_m: float) -> None:
+    """The gradient's noise power, measured on the ground, is taken out: 0.1-1 m of noise moves a 37 deg
+    flank by less than 2 deg plus twice the stated error, at any orientation."""
+    fn, _ = windrow(0.0, 0.0, 150.0, 10.0, math.tan(math.radians(37.0)), 0.0, None, None)
+    for az in (0, 30, 45, 90):
+        s = _measure(_turned(fn, az), noise_m, seed=az)
+        assert abs(s.slope_deg[1] - 37.0) < 2.0 + 2 * s.slope_sigma_deg[1], (az, s.slope_deg[1], s.slope_sigma_deg[1])
+        assert s.grad_noise > 0
+
+
+@pytest.mark.parametrize("height_m", [8.0, 12.0, 20.0])
+def test_a_blurred_wall_measures_what_the_blur_model_predicts(height_m: float) -> None:
+    fn, _ = box(0.0, 0.0, 40.0, 25.0, height_m, 0.3)
+    s = _measure(_turned(fn, 20.0))
+    assert abs(s.slope_deg[1] - s.wall_slope_deg[1]) < 4.0, (s.slope_deg[1], s.wall_slope_deg[1])
+    assert s.slope_deg[1] > 50.0
+
+
+def test_blurred_wall_slope_grows_with_height_and_falls_with_blur() -> None:
+    h = np.array([4.0, 8.0, 16.0])
+    sharp, soft = blurred_wall_slope_deg(h, 1.0), blurred_wall_slope_deg(h, 3.0)
+    assert np.all(np.diff(sharp) > 0) and np.all(sharp > soft)
+
+
+def test_what_is_not_a_heap_is_rejected_and_a_heap_is_kept() -> None:
+    """Unchanged objects: a 10 m windrow and a 45 deg cone are piles; a 12 m building is a wall, a 12 m
+    gallery is narrow, a tall dome or a shed's roof on 7 m walls is steeper than repose or convex."""
+    objs = {
+        "windrow": windrow(0.0, 0.0, 150.0, 10.0, math.tan(math.radians(37.0)), 0.0, None, None)[0],
+        "cone": lambda u, v: np.clip((20.0 - np.hypot(u, v)), 0, None),
+        "building": box(0.0, 0.0, 40.0, 25.0, 12.0, 0.3)[0],
+        "gallery": box(0.0, 0.0, 200.0, 4.0, 12.0, 0.3)[0],
+        "dome": dome(0.0, 0.0, 25.0, 22.0)[0],
+        "shed": box(0.0, 0.0, 60.0, 26.0, 7.0, 0.3, math.tan(math.radians(40.0)))[0],
+    }
+    got = {}
+    for name, fn in objs.items():
+        s = _measure(_turned(fn, 25.0), 0.3)
+        v = classify(s, np.zeros(2, bool), ShapeParams())
+        got[name] = (v.cls[1], bool(v.counted[1]))
+    assert got["windrow"] == (PILE, True) and got["cone"] == (PILE, True), got
+    assert got["building"] == (WALL, False) and got["gallery"] == (NARROW, False), got
+    assert got["dome"][1] is False and got["dome"][0] in (WALL, CONVEX), got
+    assert got["shed"][1] is False, got
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_zoo_yard_every_date_off_by_more_than_3_percent_is_flagged(seed: int) -> None:
+    """Development yards of the zoo (tests/yard_zoo.py): a date the volume stage gets wrong by more
+    than 3 % says so in its flags, and every candidate carries a class and a reason."""
+    yard = make_yard(seed, n_dates=4)
+    res = volume_series(yard.dsms, yard.dates, GSD_M, (0.0, SIZE_PX * GSD_M), aoi=yard.aoi, workers=2)
+    for t, row in enumerate(res.rows):
+        err = abs(row.volume_m3 / yard.truth_m3[t] - 1)
+        assert err <= 0.03 or row.flags, (row.date, err, row.flags)
+        assert all(c.cls and c.reason for c in res.volumes[t].candidates)
