@@ -258,6 +258,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Print ``identical`` and return 0, or print the differences and return 1 (2: unreadable archive)."""
+    if args.keep and args.keep.exists() and any(args.keep.iterdir()):
+        log.error("%s: not empty (a previous re-run there would be taken as up to date)", args.keep)
+        return 2
     try:
         if args.keep:
             same, diffs = verify(args.archive, args.site, args.keep, args.jobs)
