@@ -42,7 +42,7 @@ from scipy.sparse.csgraph import connected_components
 from stockvol import camera, geo
 from stockvol._typing import NDArrayf, NDArrayi
 from stockvol.rpc import RPCModel, fit_rpc
-from stockvol.tracks import Tracks
+from stockvol.tracks import Tracks, initialise_points
 
 log = logging.getLogger(__name__)
 
@@ -788,6 +788,60 @@ def sanity_flags(rms_before_px: float, height_shift_m: float, max_rms_before_px:
     if abs(height_shift_m) > max_height_shift_m:
         flags.append(FLAG_HEIGHT_SHIFT_IMPLAUSIBLE)
     return flags
+
+
+def reprojection_rms_px(tracks: Tracks, rpcs: list[RPCModel]) -> float:
+    """RMS distance, pixels, between the observations and the RPC projections of their tie points."""
+    err = []
+    for m, rpc in enumerate(rpcs):
+        sel = tracks.image_index == m
+        if np.any(sel):
+            col, row = project_ecef(rpc, tracks.xyz_ecef[tracks.track_id[sel]])
+            err.append(np.hypot(col - tracks.col[sel], row - tracks.row[sel]))
+    return _stats(np.concatenate(err) if err else np.zeros(0))[0]
+
+
+def inconsistent_scene(tracks: Tracks, rpcs: list[RPCModel], alt_range: tuple[float, float],
+                       max_rms_before_px: float = MAX_RMS_BEFORE_PX) -> tuple[int | None, list[float]]:  # fmt: skip
+    """The one scene whose RPC does not belong to its image (e.g. a neighbour's RPC), if any.
+
+    Leave-one-out: the tie points are triangulated again without each scene in turn, and the
+    reprojection RMS of the other scenes is measured with their delivered RPCs.  When exactly one
+    scene's removal brings the RMS under ``max_rms_before_px``, its RPC is the faulty one.  Needs
+    three scenes or more (with two, nothing tells which RPC is wrong).
+
+    :param tracks: the date's tracks (observations in pixels). :param rpcs: delivered RPCs, in scene order.
+    :param alt_range: heights (m) at which the RPC rays are sampled for the triangulation.
+    :returns: ``(index or None, RMS without each scene in pixels)``.
+    """
+    rms = []
+    for m in range(len(rpcs)):
+        rest = tracks.subset_observations(tracks.image_index != m)
+        rms.append(reprojection_rms_px(initialise_points(rest, rpcs, alt_range), rpcs) if rest.n_tracks else math.inf)
+    plausible = [m for m, r in enumerate(rms) if r <= max_rms_before_px]
+    return (plausible[0] if len(rpcs) >= 3 and len(plausible) == 1 else None), rms
+
+
+def adjust_date_isolating(tracks: Tracks, rpcs: list[RPCModel], shapes: list[tuple[int, int]], scene_ids: list[str],
+                          alt_range: tuple[float, float], **kw: Any) -> tuple[BundleResult, int | None, float]:  # fmt: skip
+    """:func:`adjust_date`; when its pointing is implausible because of one scene's RPC
+    (:func:`inconsistent_scene`), the adjustment again without that scene's observations (the
+    tie points triangulated again from the others).
+
+    :param alt_range: heights (m) of the leave-one-out triangulation. :param kw: of :func:`adjust_date`.
+    :returns: ``(result, index of the scene left out or None, RMS before without it in pixels or NaN)``.
+    """
+    result = adjust_date(tracks, rpcs, shapes, scene_ids, **kw)
+    if not {FLAG_RMS_IMPLAUSIBLE, FLAG_HEIGHT_SHIFT_IMPLAUSIBLE} & set(result.report.flags):
+        return result, None, math.nan
+    bad, rms = inconsistent_scene(tracks, rpcs, alt_range, kw.get("max_rms_before_px", MAX_RMS_BEFORE_PX))
+    if bad is None:
+        return result, None, math.nan
+    log.warning("date %s: scene %s has an RPC inconsistent with the others (RMS %.0f px with it, %.2f px without): "
+                "adjusting without it", kw.get("date", ""), scene_ids[bad], result.report.rms_before_px, rms[bad])
+    rest = initialise_points(tracks.subset_observations(tracks.image_index != bad), rpcs, alt_range)
+    again = adjust_date(rest, rpcs, shapes, scene_ids, **kw)
+    return again, bad, rms[bad]
 
 
 def _scene_components(tracks: Tracks) -> NDArrayi:

@@ -37,6 +37,11 @@ def _flags(stage: str, record: dict[str, Any]) -> list[str]:
     return [f"{stage}:{f}" for f in out if f]
 
 
+def _n_scenes(inventory: dict[str, Any], bundle: dict[str, Any]) -> int:
+    """Valid scenes of the inventory, less those the bundle stage excluded (a wrong RPC)."""
+    return len(inventory.get("scenes", [])) - len(bundle.get("excluded") or [])
+
+
 def unusable_reasons(inventory: dict[str, Any], bundle: dict[str, Any], pairs: dict[str, Any],
                      merge: dict[str, Any]) -> list[str]:  # fmt: skip
     """Why a date cannot give a volume (empty: it is usable); the first failing stage decides.
@@ -46,7 +51,7 @@ def unusable_reasons(inventory: dict[str, Any], bundle: dict[str, Any], pairs: d
     >>> unusable_reasons({"scenes": [{}, {}]}, {"flags": ["too_few_tracks"]}, {"n_kept": 1}, {"n_valid_cells": 9})
     ['featureless']
     """
-    n_scenes = len(inventory.get("scenes", []))
+    n_scenes = _n_scenes(inventory, bundle)
     if n_scenes < 2:
         return [NO_SCENE if n_scenes == 0 else ONE_SCENE]
     bundle_flags = set(bundle.get("flags") or ())
@@ -87,14 +92,17 @@ def date_qa(
     if inventory.get("excluded"):
         flags.append(f"inventory:{len(inventory['excluded'])} scene(s) excluded")
     flags += _flags("bundle", bundle) + _flags("pairs", pairs) + _flags("merge", merge)
-    flags += sorted({e["kind"] for e in inventory.get("excluded", []) if e.get("kind")})
+    if bundle.get("excluded"):
+        flags.append(f"bundle:{len(bundle['excluded'])} scene(s) excluded")
+    excluded = list(inventory.get("excluded", [])) + list(bundle.get("excluded") or [])
+    flags += sorted({e["kind"] for e in excluded if e.get("kind")})
     reasons = unusable_reasons(inventory, bundle, pairs, merge)
     flags += [UNUSABLE, *reasons] if reasons else []
     fill = merge.get("fill") or {}
     return {
         "date": date,
-        "n_scenes": len(inventory.get("scenes", [])),
-        "n_excluded": len(inventory.get("excluded", [])),
+        "n_scenes": _n_scenes(inventory, bundle),
+        "n_excluded": len(excluded),
         "n_pairs": len(merge.get("used", [])),
         "n_pairs_selected": int(pairs.get("n_kept", len(pairs.get("pairs", [])))),
         "ba_rms_before_px": _num(bundle.get("rms_before_px")),

@@ -450,7 +450,8 @@ class Inventory:
     :ivar date: ``YYYY-MM-DD``.
     :ivar scenes: the valid scenes, in the candidates' data order (acquisition time first).
     :ivar excluded: the scenes left out, with the reason.
-    :ivar flags: date-level notes: ``"no_valid_scene"``, ``"date_mismatch"`` (a scene's
+    :ivar notes: scenes kept but suspect, with the reason (two scenes with the same RPC).
+    :ivar flags: date-level notes: ``"no_valid_scene"``, ``"duplicate_rpc"``, ``"date_mismatch"`` (a scene's
         acquisition date differs from its folder's).
     :ivar ground_alt_m: the height of the footprints, metres above the ellipsoid.
     """
@@ -460,12 +461,13 @@ class Inventory:
     excluded: tuple[Problem, ...] = ()
     flags: tuple[str, ...] = ()
     ground_alt_m: float = 0.0
+    notes: tuple[Problem, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "date": self.date, "ground_alt_m": self.ground_alt_m, "n_scenes": len(self.scenes),
             "scenes": [s.to_dict() for s in self.scenes], "excluded": [p.to_dict() for p in self.excluded],
-            "flags": list(self.flags),
+            "flags": list(self.flags), "notes": [p.to_dict() for p in self.notes],
         }  # fmt: skip
 
     @classmethod
@@ -474,9 +476,29 @@ class Inventory:
         return cls(
             d["date"], tuple(Scene.from_dict(s) for s in d["scenes"]),
             tuple(Problem(p["path"], p["reason"], p.get("kind", "")) for p in d.get("excluded", [])),
-            tuple(d.get("flags", [])),
-            float(d.get("ground_alt_m", 0.0)),
+            tuple(d.get("flags", [])), float(d.get("ground_alt_m", 0.0)),
+            tuple(Problem(p["path"], p["reason"], p.get("kind", "")) for p in d.get("notes", [])),
         )  # fmt: skip
+
+
+def duplicate_rpcs(scenes: list[Scene]) -> tuple[Problem, ...]:
+    """Scenes of one date sharing an RPC: each image has its own pointing, so one RPC is another scene's.
+
+    Which one is wrong cannot be told from the RPCs; the bundle stage's sanity flags catch the date.
+    """
+    first: dict[tuple[float, ...], Scene] = {}
+    notes = []
+    for sc in scenes:
+        if sc.rpc is None:
+            continue
+        key = tuple(np.hstack([np.ravel(np.asarray(v, np.float64)) for v in sc.rpc.to_dict().values()]).tolist())
+        if key in first:
+            reason = f"same RPC as {first[key].rpc_path}: one of the two belongs to another scene"
+            log.warning("%s: %s", sc.rpc_path, reason)
+            notes.append(Problem(str(sc.rpc_path), reason, KIND_RPC))
+        else:
+            first[key] = sc
+    return tuple(notes)
 
 
 def build_inventory(
@@ -506,8 +528,11 @@ def build_inventory(
         log.warning("%s: no valid scene", date)
     if any(c.folder_date != date for c in candidates):
         flags.append("date_mismatch")
+    notes = duplicate_rpcs(scenes)
+    if notes:
+        flags.append("duplicate_rpc")
     # the candidates' (data) order is kept; Scene.acquired is already the first key
-    return Inventory(date, tuple(scenes), tuple(excluded), tuple(flags), alt_m)
+    return Inventory(date, tuple(scenes), tuple(excluded), tuple(flags), alt_m, notes)
 
 
 # ---------------------------------------------------------------------------- CLI

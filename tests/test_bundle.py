@@ -315,3 +315,22 @@ def test_implausible_pointing_and_height_shift_are_flagged(date_exact_ref) -> No
     assert {bundle.FLAG_RMS_IMPLAUSIBLE, bundle.FLAG_HEIGHT_SHIFT_IMPLAUSIBLE} <= set(bad.report.flags)
     assert bundle.sanity_flags(74020.0, -66597.0, 100.0, 80.0) == [bundle.FLAG_RMS_IMPLAUSIBLE,
                                                                  bundle.FLAG_HEIGHT_SHIFT_IMPLAUSIBLE]  # fmt: skip
+
+
+@pytest.mark.allow_warnings
+def test_a_neighbours_rpc_is_found_and_left_out(date_exact_ref) -> None:
+    """Scene 2 carries scene 1's RPC: leave-one-out names scene 2, and the others adjust without it."""
+    d, tracks, _ = date_exact_ref
+    rpcs = list(d.rpcs)
+    rpcs[2] = d.rpcs[1]
+    swapped = initialise_points(tracks, rpcs, d.alt_range)
+    assert bundle.reprojection_rms_px(swapped, rpcs) > bundle.MAX_RMS_BEFORE_PX
+    bad, rms = bundle.inconsistent_scene(swapped, rpcs, d.alt_range)
+    assert bad == 2 and rms[2] < 20.0 and min(r for m, r in enumerate(rms) if m != 2) > bundle.MAX_RMS_BEFORE_PX
+    res, left_out, rms_px = bundle.adjust_date_isolating(swapped, rpcs, d.shapes, ["a", "b", "c", "d"], d.alt_range)
+    assert left_out == 2 and rms_px == rms[2]
+    assert not {bundle.FLAG_RMS_IMPLAUSIBLE, bundle.FLAG_HEIGHT_SHIFT_IMPLAUSIBLE} & set(res.report.flags)
+    assert bundle.FLAG_UNLINKED in res.report.cameras[2].flags and res.rpcs[2] is rpcs[2]
+    assert res.report.rms_after_px < 0.05
+    # with the right RPCs nothing is left out
+    assert bundle.adjust_date_isolating(tracks, d.rpcs, d.shapes, ["a", "b", "c", "d"], d.alt_range)[1] is None

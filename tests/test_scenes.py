@@ -388,3 +388,17 @@ def test_renamed_scenes_keep_their_order(tmp_path: Path) -> None:
     assert order_a == order_b
     inv = build_inventory("2020-04-13", list_candidates(tmp_path / "b").dates["2020-04-13"], aoi_around(0.0001))
     assert [s.rpc_path.read_text() for s in inv.scenes] == order_b
+
+
+@pytest.mark.allow_warnings
+def test_two_scenes_with_the_same_rpc_are_noted(tmp_path: Path) -> None:
+    day = tmp_path / "2020-04-13"
+    make_scene(day, "20200413_151408_ssc4d2_0001_basic_panchromatic_dn", rpc=make_rpc(20.0))
+    copied = make_scene(day, "20200413_151408_ssc4d2_0002_basic_panchromatic_dn", rpc=make_rpc(20.0))
+    make_scene(day, "20200413_151408_ssc4d2_0003_basic_panchromatic_dn", rpc=make_rpc(25.0))
+    inv = build_inventory("2020-04-13", list_candidates(tmp_path).dates["2020-04-13"], aoi_around(0.0001))
+    assert len(inv.scenes) == 3 and "duplicate_rpc" in inv.flags
+    (note,) = inv.notes
+    assert note.path == str(day / f"{copied.stem}_RPC.TXT") and note.kind == "bad_rpc"
+    assert note.reason.startswith(f"same RPC as {day / '20200413_151408_ssc4d2_0001_basic_panchromatic_dn_RPC.TXT'}")
+    assert Inventory.from_dict(json.loads(json.dumps(inv.to_dict()))).notes == inv.notes

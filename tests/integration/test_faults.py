@@ -158,10 +158,13 @@ def test_one_scene_date_and_a_name_with_a_space(faulty_run: tuple[Path, Path], t
 
 # --- row: a neighbour's RPC swapped onto a scene ---
 def test_swapped_rpc_flags_the_bundle(faulty_run: tuple[Path, Path], tiny_run: Path) -> None:
-    _, work = faulty_run
+    site, work = faulty_run
     report = _strict_json(work / f"results/bundle/{SWAPPED}/report.json")
     assert "rms_before_implausible" in report["flags"], report["flags"]
-    assert {"unusable", "bundle_failed", "bundle:rms_before_implausible"} <= set(_qa_flags(work, SWAPPED))
+    assert {"unusable", "bundle_failed", "bundle:rms_before_implausible", "inventory:duplicate_rpc"} <= set(
+        _qa_flags(work, SWAPPED))
+    (note,) = _strict_json(work / f"results/inventory/{SWAPPED}.json")["notes"]  # which file: one of these two
+    assert {note["path"], note["reason"].split()[3].rstrip(":")} == {str(rpc_of(t)) for t in scenes(site, SWAPPED)[:2]}
     assert _unknown(read_volumes(work)[SWAPPED])
     _assert_isolated(work, tiny_run, GOOD)
 

@@ -18,7 +18,7 @@ from stockvol.demo import REPO, snakemake_command
 from wf_utils import ENV, planned_jobs, read_volumes, snakemake
 
 pytestmark = pytest.mark.slow
-SERIES_RULES = {"volume", "validate", "plots", "provenance"}
+SERIES_RULES = {"volume", "validate", "plots", "provenance", "listing"}  # listing: the site's dates changed
 
 
 def test_lint_is_clean(wf_site: Path, tmp_path: Path) -> None:

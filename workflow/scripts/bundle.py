@@ -3,13 +3,16 @@
 Valid scenes of the inventory that took no part in the tracks (their keypoints could not be
 computed) get their delivered RPC copied, and are listed under ``left_out`` in the report.
 A date with no or one scene gives a flagged report and an empty or copied ``rpc_dir``.
+When the delivered pointing is implausible and one scene's RPC is to blame (leave-one-out,
+:func:`stockvol.bundle.adjust_date_isolating`), that scene is listed under ``excluded`` (the pairs
+stage leaves it out) and the others are adjusted without it.
 """
 
 import logging
 from pathlib import Path
 
 from stockvol import io
-from stockvol.bundle import adjust_date
+from stockvol.bundle import adjust_date_isolating
 from stockvol.scenes import Inventory
 
 logging.basicConfig(filename=snakemake.log[0], level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -26,14 +29,20 @@ if missing:
     )
 rpcs = [io.read_rpc(rpc_of[s]) for s in tracks.scene_ids]
 b = snakemake.params.bundle
-result = adjust_date(
-    tracks, rpcs, list(tracks.image_shapes), list(tracks.scene_ids), date=snakemake.wildcards.date,
-    reference=b.get("reference") or None, min_tracks=b.get("min_tracks", 30),
-    f_scale_px=b.get("loss_scale_px", 1.0), outlier_px=b.get("outlier_px", 2.0),
-    gauge_sigma_m=b.get("gauge_sigma_m", 30.0), acquired=[acquired_of[s] for s in tracks.scene_ids],
-    max_rms_before_px=b.get("max_rms_before_px", 100.0),
-    max_height_shift_m=snakemake.params.height_range_m[1] - snakemake.params.height_range_m[0],
-)
+kw = dict(date=snakemake.wildcards.date, reference=b.get("reference") or None, min_tracks=b.get("min_tracks", 30),
+          f_scale_px=b.get("loss_scale_px", 1.0), outlier_px=b.get("outlier_px", 2.0),
+          gauge_sigma_m=b.get("gauge_sigma_m", 30.0), acquired=[acquired_of[s] for s in tracks.scene_ids],
+          max_rms_before_px=b.get("max_rms_before_px", 100.0),
+          max_height_shift_m=snakemake.params.height_range_m[1] - snakemake.params.height_range_m[0])
+ground, (lo, hi) = snakemake.params.ground_alt_m, snakemake.params.height_range_m
+result, bad, rms_px = adjust_date_isolating(tracks, rpcs, list(tracks.image_shapes), list(tracks.scene_ids),
+                                            (ground + lo, ground + hi), **kw)  # fmt: skip
+excluded = []
+if bad is not None:
+    scene = tracks.scene_ids[bad]
+    reason = f"{rpc_of[scene]}: RPC inconsistent with the date's other scenes ({rms_px:.2f} px RMS without it)"
+    log.error("scene left out of the adjustment and the pairs: %s", reason)
+    excluded.append({"scene": scene, "path": str(rpc_of[scene]), "reason": reason, "kind": "bad_rpc"})
 out = Path(snakemake.output.rpc_dir)
 out.mkdir(parents=True, exist_ok=True)
 for scene, rpc in zip(tracks.scene_ids, result.rpcs):
@@ -45,4 +54,5 @@ for scene in sorted(set(rpc_of) - set(tracks.scene_ids)):
     left_out.append({"scene": scene, "reason": "no keypoints (see logs/features)"})
 report = result.report.to_dict()
 report["left_out"] = left_out
+report["excluded"] = excluded
 io.write_json(snakemake.output.report, report)

@@ -14,8 +14,9 @@ aoi = io.read_aoi(snakemake.input.aoi)
 ground = inv.get("ground_alt_m")
 ground = float(snakemake.params.ground_alt_m if ground is None else ground)
 rpc_dir = Path(snakemake.input.rpc_dir)
+left_out = {e["scene"] for e in io.read_json(snakemake.input.report).get("excluded", [])}  # a wrong RPC
 scenes = []
-for s in inv["scenes"]:
+for s in (s for s in inv["scenes"] if s["scene_id"] not in left_out):
     refined = rpc_dir / f"{s['scene_id']}.rpc"
     rpc = io.read_rpc(refined if refined.exists() else s["rpc_path"])
     scenes.append(Scene(s["scene_id"], rpc, int(s["width"]), int(s["height"])))
