@@ -214,7 +214,8 @@ def classify(shape: Shape, dynamic: NDArrayb, params: ShapeParams = ShapeParams(
 
     A flank steeper than ``max_repose_deg`` by more than 2 standard errors is not granular: a wall,
     unless the component changed and is still gentler than a blurred wall of its height (a heap with
-    cut faces: ``uncertain``, counted).  A granular flank is a heap when a wall of the component's
+    cut faces: ``uncertain``, counted).  An unchanged component must show that it is granular (its
+    flank gentler than the repose limit by 2 standard errors); within them it is ``uncertain``, not counted.  A granular flank is a heap when a wall of the component's
     height would look clearly steeper through the DSM's blur (``separable``: its
     :attr:`Shape.wall_slope_deg` beyond the repose limit by 4 standard errors and 2 deg) or when the
     component changed; otherwise (a low, unchanged object) it is ``uncertain``, counted unless its
@@ -249,6 +250,9 @@ def classify(shape: Shape, dynamic: NDArrayb, params: ShapeParams = ShapeParams(
             c, ok, why = WALL, False, f"steeper than any angle of repose ({desc})"
         elif s > rep + tol:
             c, ok, why = UNCERTAIN, True, f"steeper than repose but gentler than a wall, and changed: cut faces? ({desc})"
+        elif not dynamic[k] and s > rep - tol:
+            # nothing but its shape says an unchanged component is stock: the shape must show it
+            c, ok, why = UNCERTAIN, False, f"unchanged and not clearly gentler than any angle of repose ({desc})"
         elif separable or dynamic[k]:
             c, ok, why = PILE, True, f"granular ({desc})"
         elif shape.fullness[k] >= params.roof_fullness:

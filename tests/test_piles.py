@@ -10,7 +10,7 @@ import pytest
 from scipy import ndimage
 from yard_zoo import GSD_M, SIZE_PX, _correlated_noise, box, dome, make_yard, windrow
 
-from stockvol.piles import CONVEX, NARROW, PILE, WALL, ShapeParams, blurred_wall_slope_deg, classify, flank_slopes
+from stockvol.piles import CONVEX, NARROW, PILE, UNCERTAIN, WALL, ShapeParams, blurred_wall_slope_deg, classify, flank_slopes
 from stockvol.volume import volume_series
 
 N = 300
@@ -72,11 +72,12 @@ def test_blurred_wall_slope_grows_with_height_and_falls_with_blur() -> None:
 
 
 def test_what_is_not_a_heap_is_rejected_and_a_heap_is_kept() -> None:
-    """Unchanged objects: a 10 m windrow and a 45 deg cone are piles; a 12 m building is a wall, a 12 m
+    """Unchanged objects: a 37 deg windrow and a 40 deg cone are piles, a 45 deg cone is in doubt; a 12 m building is a wall, a 12 m
     gallery is narrow, a tall dome or a shed's roof on 7 m walls is steeper than repose or convex."""
     objs = {
         "windrow": windrow(0.0, 0.0, 150.0, 10.0, math.tan(math.radians(37.0)), 0.0, None, None)[0],
-        "cone": lambda u, v: np.clip((20.0 - np.hypot(u, v)), 0, None),
+        "cone": lambda u, v: np.clip(math.tan(math.radians(40.0)) * (20.0 - np.hypot(u, v)), 0, None),
+        "cone45": lambda u, v: np.clip((20.0 - np.hypot(u, v)), 0, None),
         "building": box(0.0, 0.0, 40.0, 25.0, 12.0, 0.3)[0],
         "gallery": box(0.0, 0.0, 200.0, 4.0, 12.0, 0.3)[0],
         "dome": dome(0.0, 0.0, 25.0, 22.0)[0],
@@ -87,7 +88,11 @@ def test_what_is_not_a_heap_is_rejected_and_a_heap_is_kept() -> None:
         s = _measure(_turned(fn, 25.0), 0.3)
         v = classify(s, np.zeros(2, bool), ShapeParams())
         got[name] = (v.cls[1], bool(v.counted[1]))
+        if name == "cone45":  # at the repose limit: a pile when it changed, in doubt (not counted) when not
+            changed = classify(s, np.ones(2, bool), ShapeParams())
+            assert (changed.cls[1], bool(changed.counted[1])) == (PILE, True)
     assert got["windrow"] == (PILE, True) and got["cone"] == (PILE, True), got
+    assert got["cone45"] == (UNCERTAIN, False), got
     assert got["building"] == (WALL, False) and got["gallery"] == (NARROW, False), got
     assert got["dome"][1] is False and got["dome"][0] in (WALL, CONVEX), got
     assert got["shed"][1] is False, got
