@@ -31,7 +31,7 @@ from yard_fixtures import Box, Crane, X0, Y0, noisy, render  # noqa: E402
 from stockvol import io, shapes  # noqa: E402
 from stockvol.align import align_to_reference  # noqa: E402
 from stockvol.grid import Grid  # noqa: E402
-from stockvol.volume import piles_geojson, series_dataset, volume_series  # noqa: E402
+from stockvol.volume import SeriesParams, piles_geojson, series_dataset, volume_series  # noqa: E402
 
 log = logging.getLogger("bench_timeseries")
 
@@ -92,7 +92,7 @@ def main() -> int:
     res_shift = [r for _, r in out]
     t0 = time.perf_counter()
     res = volume_series(aligned, [str(np.datetime64("2020-01-02") + 8 * k) for k in range(len(dsms))], g.gsd_m,
-                        (g.x0_m, g.y0_m), shifts=res_shift, dtm_method=args.dtm, workers=args.workers)  # fmt: skip
+                        (g.x0_m, g.y0_m), shifts=res_shift, params=SeriesParams(dtm_method=args.dtm), workers=args.workers)  # fmt: skip
     t_volume = time.perf_counter() - t0
     c_volume = time.process_time() - c0
     c0 = time.process_time()

@@ -20,7 +20,7 @@ from stockvol import io
 from stockvol.align import align_to_reference, shift_image
 from stockvol.grid import Grid
 from stockvol.validate import fit_density
-from stockvol.volume import volume_series
+from stockvol.volume import SeriesParams, volume_series
 
 
 def main() -> int:
@@ -46,7 +46,7 @@ def main() -> int:
     out = [align_to_reference(dsms[0], z, grid.gsd_m, is_reference=k == 0, max_shift_m=10.0)
            for k, z in enumerate(dsms)]
     res = volume_series(np.stack([a for a, _ in out]), dates, grid.gsd_m, (grid.x0_m, grid.y0_m),
-                        shifts=[r for _, r in out], dtm_method=args.dtm)  # fmt: skip
+                        shifts=[r for _, r in out], params=SeriesParams(dtm_method=args.dtm))  # fmt: skip
     lines = [f"{args.site}: {len(dates)} dates, grid {grid.width} x {grid.height} at {grid.gsd_m} m, "
              f"noise {args.noise_m} m, dtm {args.dtm}"]  # fmt: skip
     for (_, r), s, row, vt in zip(out, shifts, res.rows, v_true):
