@@ -28,6 +28,7 @@ from stockvol.volume import (
 )
 
 ORIGIN = (X0, Y0)
+REPO = __import__("pathlib").Path(__file__).resolve().parents[1]
 
 
 def _truth(piles: list[shapes.Pile]) -> float:
@@ -366,3 +367,20 @@ def test_a_doubt_is_settled_by_a_neighbour_that_counted_the_same_heap() -> None:
     assert [c.cls for c in taller.candidates] == ["uncertain"]  # the heights changed: no vouching
     far = measure_volume(dsm, ground, outside, 1.0, neighbours=(Neighbour("2020-01-01", np.roll(here, 45, 1), dsm),))
     assert [c.cls for c in far.candidates] == ["uncertain"]
+
+
+def test_every_volume_schema_key_reaches_the_params_with_the_schema_default() -> None:
+    """The schema's defaults are the dataclasses' defaults, and every key of the schema changes the params."""
+    import yaml
+
+    from stockvol.volume import VOLUME_KEYS, params_from_config
+
+    schema = yaml.safe_load((REPO / "workflow" / "schemas" / "config.schema.yaml").read_text())
+    props = schema["properties"]["volume"]["properties"]
+    assert set(props) == set(VOLUME_KEYS)
+    defaults = {k: v["default"] for k, v in props.items()}
+    assert params_from_config(defaults) == SeriesParams() == params_from_config({})
+    for key, spec in props.items():
+        other = {"dtm": "csf"}.get(key) if spec["type"] == "string" else (
+            not spec["default"] if spec["type"] == "boolean" else spec["default"] + 0.5)
+        assert params_from_config({key: other}) != SeriesParams(), key
