@@ -133,8 +133,7 @@ def get_site_inputs(wildcards):
     """Every input file of the site (for the provenance checksums)."""
     files = [AOI] + ([MEASUREMENTS] if MEASUREMENTS else [])
     for d in DATES:
-        for c in SCENES[d].values():
-            files += [str(p) for p in (c.image, c.rpc, c.metadata) if p]
+        files += LISTING.input_files(d)  # also the scenes the inventory excludes
     return files
 
 

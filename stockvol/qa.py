@@ -37,6 +37,22 @@ def _flags(stage: str, record: dict[str, Any]) -> list[str]:
     return [f"{stage}:{f}" for f in out if f]
 
 
+def bundle_failure(bundle: dict[str, Any]) -> str:
+    """``"featureless"`` or ``"bundle_failed"`` when a date's adjustment failed, else ``""``.
+
+    :param bundle: ``results/bundle/{date}/report.json``.
+
+    >>> bundle_failure({"flags": ["too_few_tracks"]}), bundle_failure({"flags": ["solver_not_converged"]})
+    ('featureless', '')
+    """
+    flags = set(bundle.get("flags") or ())
+    if flags & set(_BUNDLE_NO_TRACKS):
+        return FEATURELESS
+    if flags & set(_BUNDLE_FAILED):
+        return BUNDLE_FAILED
+    return ""
+
+
 def _n_scenes(inventory: dict[str, Any], bundle: dict[str, Any]) -> int:
     """Valid scenes of the inventory, less those the bundle stage excluded (a wrong RPC)."""
     return len(inventory.get("scenes", [])) - len(bundle.get("excluded") or [])
@@ -54,11 +70,9 @@ def unusable_reasons(inventory: dict[str, Any], bundle: dict[str, Any], pairs: d
     n_scenes = _n_scenes(inventory, bundle)
     if n_scenes < 2:
         return [NO_SCENE if n_scenes == 0 else ONE_SCENE]
-    bundle_flags = set(bundle.get("flags") or ())
-    if bundle_flags & set(_BUNDLE_NO_TRACKS):
-        return [FEATURELESS]
-    if bundle_flags & set(_BUNDLE_FAILED):
-        return [BUNDLE_FAILED]
+    failure = bundle_failure(bundle)
+    if failure:
+        return [failure]
     if int(pairs.get("n_kept", len(pairs.get("pairs", [])))) == 0:
         return [NO_PAIR]
     if not merge.get("n_valid_cells"):

@@ -1,10 +1,14 @@
-"""Snakemake script: select the stereo pairs of one date (checkpoint output pairs.json)."""
+"""Snakemake script: select the stereo pairs of one date (checkpoint output pairs.json).
+
+A date whose bundle adjustment failed gets no pair (it is unusable, its stereo would be wasted).
+"""
 
 import logging
 from pathlib import Path
 
 from stockvol import io
-from stockvol.pairs import Scene, select_pairs
+from stockvol.pairs import PairSelection, Scene, select_pairs
+from stockvol.qa import bundle_failure
 
 logging.basicConfig(filename=snakemake.log[0], level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 log = logging.getLogger("stockvol.workflow.pairs")
@@ -14,15 +18,18 @@ aoi = io.read_aoi(snakemake.input.aoi)
 ground = inv.get("ground_alt_m")
 ground = float(snakemake.params.ground_alt_m if ground is None else ground)
 rpc_dir = Path(snakemake.input.rpc_dir)
-left_out = {e["scene"] for e in io.read_json(snakemake.input.report).get("excluded", [])}  # a wrong RPC
+report = io.read_json(snakemake.input.report)
+left_out = {e["scene"] for e in report.get("excluded", [])}  # a wrong RPC
 scenes = []
 for s in (s for s in inv["scenes"] if s["scene_id"] not in left_out):
     refined = rpc_dir / f"{s['scene_id']}.rpc"
     rpc = io.read_rpc(refined if refined.exists() else s["rpc_path"])
     scenes.append(Scene(s["scene_id"], rpc, int(s["width"]), int(s["height"])))
 cfg = snakemake.params.pairs
-sel = select_pairs(scenes, aoi.lonlat, ground, cfg.get("min_convergence_deg", 5.0),
-                   cfg.get("max_convergence_deg", 35.0), cfg.get("min_overlap_m", 200.0))
+failure = bundle_failure(report)  # the date is unusable: no stereo on it
+sel = PairSelection((), f"bundle {failure}: no stereo pair") if failure else select_pairs(
+    scenes, aoi.lonlat, ground, cfg.get("min_convergence_deg", 5.0), cfg.get("max_convergence_deg", 35.0),
+    cfg.get("min_overlap_m", 200.0))
 out = sel.to_dict()
 out.update(date=inv["date"], ground_alt_m=ground)
 io.write_json(snakemake.output.pairs, out)
