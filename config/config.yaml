@@ -71,6 +71,7 @@ volume:
   dsm_blur_m: 1.6
   envelope_slope_deg: 55.0
   stereo_bias_pct: 1.0
+  toe_ring: true
   band_ratio_tol: 0.05
   jump_share: 0.10
   uncertain_share: 0.01

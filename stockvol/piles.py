@@ -21,8 +21,8 @@ spread of the band's gradients and the number of independent cells in it.
 
 **The decision** (:func:`classify`), component by component, every one recorded with its reason:
 
-* ``narrow``: too high for its width -- its top stands above ``tan(max_repose) x`` its largest
-  inscribed distance (a gallery, a boom, a tower): no granular heap can be that narrow.
+* ``narrow``: too high for its width -- its upper half rises more than ``tan(max_repose) x`` the
+  largest distance inside its half-height contour (a gallery, a boom, a tower): no heap is that narrow.
 * ``wall``: its flank is steeper than any angle of repose beyond its measurement error, and as steep
   as a blurred wall of its height would look.
 * ``pile``: its flank is within the granular range.
@@ -51,7 +51,7 @@ from stockvol._typing import NDArrayb, NDArrayf, NDArrayi
 
 log = logging.getLogger(__name__)
 
-PILE, UNCERTAIN, WALL, NARROW, CONVEX = "pile", "uncertain", "wall", "narrow", "convex"
+PILE, UNCERTAIN, WALL, NARROW, CONVEX, MACHINERY = "pile", "uncertain", "wall", "narrow", "convex", "machinery"
 
 
 @dataclass(frozen=True)
@@ -88,7 +88,7 @@ class Shape:
     slope_sigma_deg: NDArrayf  #: its standard error
     top_m: NDArrayf  #: 95th percentile of the heights
     wall_slope_deg: NDArrayf  #: slope a blurred vertical wall of this height would show
-    ridge_deg: NDArrayf  #: atan(top / largest inscribed distance): a heap's is at most its repose
+    ridge_deg: NDArrayf  #: atan(half the top / largest distance inside the half-height contour): a heap's <= repose
     fullness: NDArrayf  #: volume / (area x top): a cone 1/3, a ridged windrow ~0.45, a blurred flat roof ~0.7+
     convexity: NDArrayf  #: tan(slope) of the band's lower half over its upper half: ~1 or less for a heap
     convexity_sigma: NDArrayf  #: its standard error
@@ -188,12 +188,15 @@ def flank_slopes(h_m: NDArrayf, labels: NDArrayi, n: int, surface: NDArrayb, gro
         convexity = np.where(t_hi > 0, t_lo / t_hi, np.inf)
         convexity_se = np.abs(convexity) * np.hypot(se_lo / np.maximum(t_lo, 1e-9), se_hi / np.maximum(t_hi, 1e-9))
     wall = blurred_wall_slope_deg(top, blur, params.band)
-    # largest inscribed distance: the Euclidean distance of the component's cells to its outline
-    dist = cv2.distanceTransform(np.pad(inside, 1).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
-    d_max = np.zeros(n + 1)
+    # height over width at half height: the upper half of a heap rises at most tan(repose) x the largest
+    # distance inside its half-height contour (the blur only lowers its top and widens it); a gallery, a
+    # tower or a boom, blurred to a bump as wide as the blur, rises faster
+    upper_half = own & (h_m >= 0.5 * top[labels])
+    dist = cv2.distanceTransform(np.pad(upper_half, 1).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    d_half = np.zeros(n + 1)
     if n:
-        np.maximum.at(d_max, labels[inside], dist[inside] * gsd_m)
-    ridge = np.degrees(np.arctan2(top, np.maximum(d_max, 1e-9)))
+        np.maximum.at(d_half, labels[upper_half], dist[upper_half] * gsd_m)
+    ridge = np.degrees(np.arctan2(0.5 * top, d_half + 0.5 * gsd_m))
     vol = np.bincount(labels[inside], weights=h_m[inside].astype(np.float64), minlength=n + 1)
     area = np.bincount(labels[inside], minlength=n + 1)
     fullness = vol / np.maximum(area * top, 1e-9)

@@ -51,6 +51,7 @@ import scipy.sparse.linalg as spla
 from stockvol._typing import NDArrayb, NDArrayf, NDArrayi
 from stockvol.grid import Grid
 from stockvol.piles import (
+    MACHINERY,
     PILE,
     label_quantile,
     UNCERTAIN,
@@ -636,6 +637,7 @@ class PileParams:
     noise_m: float | None = None
     corr_length_m: float = 3.0
     stereo_bias_pct: float = 1.0
+    toe_ring: bool = True
     shape: ShapeParams = ShapeParams()
 
 
@@ -671,6 +673,32 @@ def _grow_region(seeds: NDArrayb, hgt: NDArrayf, valid: NDArrayb, machinery: NDA
     return grown, fill_holes(grown | (closed & machinery))
 
 
+def _territories(seed_labels: NDArrayi, region: NDArrayb) -> tuple[NDArrayi, int]:
+    """Split ``region`` among the seed components it holds: each cell takes the label of the nearest
+    seed by geodesic (8-connected) distance inside the region; labels renumbered ``1..n``.
+    Parts of the region without a seed keep a label of their own."""
+    ids = np.unique(seed_labels[seed_labels > 0])
+    lut = np.zeros(int(seed_labels.max()) + 1 if seed_labels.size else 1, np.int32)
+    lut[ids] = np.arange(1, ids.size + 1, dtype=np.int32)
+    cur = np.where(region, lut[seed_labels], 0).astype(np.float32)
+    kernel = np.ones((3, 3), np.uint8)
+    todo = region & (cur == 0)
+    while todo.any():
+        grown = cv2.dilate(cur, kernel)
+        new = todo & (grown > 0)
+        if not new.any():
+            break
+        cur[new] = grown[new]
+        todo &= ~new
+    out = cur.astype(np.int32)
+    n = int(ids.size)
+    if todo.any():  # seedless pieces (cannot happen for grown seeds; kept for safety)
+        extra, k = ndi.label(todo, structure=np.ones((3, 3)))
+        out = np.where(todo, extra + n, out).astype(np.int32)
+        n += k
+    return out, n
+
+
 def _vouched(region: NDArrayb, heights: NDArrayf, neighbours: tuple[Neighbour, ...], noise_m: float) -> list[str]:
     """The neighbours that counted this footprint as a pile with the same heights (``"date (median |dh|)"``)."""
     out = []
@@ -683,7 +711,7 @@ def _vouched(region: NDArrayb, heights: NDArrayf, neighbours: tuple[Neighbour, .
 
 
 def _candidates(lab: NDArrayi, n: int, shape_h: NDArrayf, heights: NDArrayf, surface: NDArrayb, ground: NDArrayb,
-                dynamic: NDArrayb,
+                machinery: NDArrayb, dynamic: NDArrayb,
                 gsd_m: float, origin_xy_m: tuple[float, float], p: PileParams, neighbours: tuple[Neighbour, ...],
                 noise_m: float) -> tuple[Candidate, ...]:  # fmt: skip
     """Shape, class and reason of every component ``1..n`` of ``lab`` (:mod:`stockvol.piles`)."""
@@ -693,6 +721,13 @@ def _candidates(lab: NDArrayi, n: int, shape_h: NDArrayf, heights: NDArrayf, sur
     if p.classify:
         verdict = classify(shape, dynamic, p.shape)
         cls, counted, reason = list(verdict.cls), verdict.counted.copy(), list(verdict.reason)
+        # a component most of which stands above the granular envelope is the machine or structure itself,
+        # with a skirt of blurred heights around it, not a pile that machinery crosses
+        share = np.bincount(lab[machinery], minlength=n + 1) / np.maximum(np.bincount(lab.ravel(), minlength=n + 1), 1)
+        for k in np.nonzero(share > 0.5)[0]:
+            if k:
+                cls[k], counted[k] = MACHINERY, False
+                reason[k] = f"{100 * share[k]:.0f} % of it stands above the granular envelope: machinery or a structure"
     else:  # the paper: every band component is stock
         cls, counted, reason = [PILE] * (n + 1), np.ones(n + 1, bool), ["not classified (volume.classify: false)"] * (n + 1)
     cell = gsd_m * gsd_m
@@ -782,17 +817,20 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
     heights = np.clip(heights, 0.0, None)
     ground = valid & ~region & ~machinery & (np.abs(hgt) < 2.0)
     noise_m = robust_std(hgt[ground]) if p.noise_m is None else p.noise_m
-    clab, cn = ndi.label(region, structure=np.ones((3, 3)))
-    clab = clab.astype(np.int32)
-    seed_dyn = seeds & dynamic[lab] if lab.size else seeds
-    c_dyn = np.bincount(clab[seed_dyn], minlength=cn + 1) > 0
+    # one candidate per band component: each grows its own territory, so that objects whose toes
+    # touch (a dome beside a gallery, two neighbouring heaps) are measured and decided one by one
+    clab, cn = _territories(np.where(seeds, lab, 0), region)
+    c_dyn = np.zeros(cn + 1, bool)
+    if cn:
+        np.logical_or.at(c_dyn, clab[seeds], dynamic[lab[seeds]])
     quiet = ground & (np.abs(hgt) < 1.0)
     # the shape is measured on the DSM's own heights: walls cut as machinery belong to their object,
     # only what stands above the component's top (a boom, a mast over a pile) is left out
     own_top = label_quantile(h0[region & ~bad], clab[region & ~bad], cn, 0.95) if cn else np.zeros(1)
     own = region & valid & ~(machinery & (h0 > np.nan_to_num(own_top)[clab] + 0.5))
     shape_h = np.where(own, h0, heights).astype(np.float32)
-    cands = _candidates(clab, cn, shape_h, heights, own, quiet, c_dyn, gsd_m, origin_xy_m, p, neighbours, noise_m)
+    cands = _candidates(clab, cn, shape_h, heights, own, quiet, machinery & region, c_dyn, gsd_m, origin_xy_m, p,
+                        neighbours, noise_m)  # fmt: skip
     filled = np.where(clab > 0, heights, h0).astype(np.float32)
     keep = np.zeros(cn + 1, bool)
     for c in cands:
@@ -801,6 +839,15 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
     labels, n = ndi.label(region, structure=np.ones((3, 3)))
     labels = labels.astype(np.int32)
     heights = np.where(region, heights, 0.0).astype(np.float32)
+    if n and p.toe_ring:
+        # below the growth tolerance lies the rest of the toe, spread by the DSM's blur: integrate the
+        # heights as they are (noise averages out) over a ring as wide as that foot
+        ring_m = toe_tol_m / math.tan(math.radians(30.0)) + 2.0 * p.shape.dsm_blur_m
+        near = cv2.dilate(labels.astype(np.float32), _disk(max(1, round(ring_m / gsd_m)))).astype(np.int32)
+        ring = (near > 0) & ~region & valid & ~machinery & (clab == 0) & (h0 <= toe_tol_m)
+        labels = np.where(ring, near, labels).astype(np.int32)
+        heights = np.where(ring, h0, heights).astype(np.float32)
+        region = region | ring
     cand_of_pile = np.zeros(n + 1, np.int64)
     if n:
         np.maximum.at(cand_of_pile, labels[region], clab[region])
@@ -1279,10 +1326,10 @@ def piles_geojson(result: SeriesResult, grid: Grid) -> dict[str, Any]:
         if vol.candidate_labels is None or not vol.candidates:
             continue
         pile_of = {}
-        for pl in vol.piles:  # a counted candidate holds one pile (its region, maybe minus nothing)
-            rr, cc = np.nonzero(vol.labels == pl.label)
-            if rr.size:
-                pile_of[int(vol.candidate_labels[rr[0], cc[0]])] = pl
+        for pl in vol.piles:  # the candidate under the pile (its toe ring lies outside every candidate)
+            under = vol.candidate_labels[(vol.labels == pl.label) & (vol.candidate_labels > 0)]
+            if under.size:
+                pile_of[int(np.bincount(under).argmax())] = pl
         by_label = {c.label: c for c in vol.candidates}
         geoms: dict[int, list[Any]] = {}
         labels = vol.candidate_labels.astype(np.int32)
@@ -1331,7 +1378,7 @@ def date_summary(result: SeriesResult, index: int) -> dict[str, Any]:
 VOLUME_KEYS = frozenset({"dtm", "dtm_percentile", "min_height_m", "max_height_m", "toe_tolerance_m", "std_threshold_m",
                          "max_void_share", "toe_max_m", "min_pile_area_m2", "mask_dilate_m", "static_piles", "classify",
                          "max_repose_deg", "dsm_blur_m", "envelope_slope_deg", "stereo_bias_pct", "band_ratio_tol",
-                         "jump_share", "uncertain_share"})  # fmt: skip
+                         "jump_share", "uncertain_share", "toe_ring"})  # fmt: skip
 
 
 def params_from_config(cfg: dict[str, Any]) -> SeriesParams:
@@ -1358,7 +1405,8 @@ def params_from_config(cfg: dict[str, Any]) -> SeriesParams:
                     toe_max_m=get("toe_max_m", d_p.toe_max_m), min_pile_area_m2=get("min_pile_area_m2", d_p.min_pile_area_m2),
                     static_piles=get("static_piles", d_p.static_piles), classify=get("classify", d_p.classify),
                     envelope_slope_deg=get("envelope_slope_deg", d_p.envelope_slope_deg),
-                    stereo_bias_pct=get("stereo_bias_pct", d_p.stereo_bias_pct), shape=shape)  # fmt: skip
+                    stereo_bias_pct=get("stereo_bias_pct", d_p.stereo_bias_pct),
+                    toe_ring=get("toe_ring", d_p.toe_ring), shape=shape)  # fmt: skip
     return SeriesParams(dtm_method=get("dtm", d_s.dtm_method), dtm_percentile=get("dtm_percentile", d_s.dtm_percentile),
                         std_threshold_m=thr if thr > 0 else None,
                         min_coverage_pct=100.0 * (1.0 - get("max_void_share", 1.0 - d_s.min_coverage_pct / 100.0)),

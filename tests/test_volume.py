@@ -331,22 +331,25 @@ def test_low_unchanged_components_are_uncertain_and_in_the_uncertainty() -> None
     assert [c.cls for c in changed.candidates if c.counted] == ["pile"]
 
 
-def test_toe_tolerance_follows_the_ground_noise() -> None:
-    """On a quiet DSM the piles grow down to ~2 sigma of the ground, closer to their true toe than a
-    fixed 0.3 m; on a noisy one the tolerance rises and the growth does not leak into the noise."""
+def test_the_toe_below_the_growth_tolerance_is_integrated_by_the_toe_ring() -> None:
+    """Growth stops at ~2 sigma of the ground (or a fixed 0.3 m); the ring beyond integrates the rest of
+    the blurred toe with its noise, so the volume no longer depends on the tolerance; on a noisy DSM
+    the growth does not leak into the noise."""
     rng = np.random.default_rng(3)
     yy, xx = np.mgrid[0:160, 0:160] + 0.5
     cone = np.clip(np.tan(np.radians(36)) * (25 - np.hypot(yy - 80, xx - 80)), 0, None)
-    blurred = ndi_smooth(ndi_smooth(cone))  # a stereo-rounded toe: a long tail of low heights
+    blurred = ndimage.gaussian_filter(cone, 1.6)  # the stereo's blur: a long tail of low heights
     truth = float(blurred.sum())
     ground, mask = np.zeros(cone.shape), np.ones(cone.shape, bool)
     quiet = blurred + rng.normal(0, 0.03, cone.shape)
     auto = measure_volume(quiet, ground, mask, 1.0).volume_m3
     fixed = measure_volume(quiet, ground, mask, 1.0, params=PileParams(toe_tol_m=0.3)).volume_m3
-    assert abs(auto / truth - 1) < abs(fixed / truth - 1) and abs(auto / truth - 1) < 0.01
+    no_ring = measure_volume(quiet, ground, mask, 1.0, params=PileParams(toe_tol_m=0.3, toe_ring=False)).volume_m3
+    assert abs(auto / truth - 1) < 1e-3 and abs(fixed / truth - 1) < 1e-3
+    assert no_ring / truth - 1 < -2e-3  # what the ring recovers
     noisy = blurred + rng.normal(0, 0.25, cone.shape)
     vol = measure_volume(noisy, ground, mask, 1.0)
-    assert abs(vol.volume_m3 / truth - 1) < 0.03 and vol.area_m2 < 1.3 * np.pi * 27**2
+    assert abs(vol.volume_m3 / truth - 1) < 0.02 and vol.area_m2 < 1.5 * np.pi * 27**2
 
 
 def test_a_doubt_is_settled_by_a_neighbour_that_counted_the_same_heap() -> None:

@@ -296,6 +296,10 @@ properties:
         minimum: 0
         default: 1.0
         description: 1-sigma systematic height error of the merged DSM, percent of the volume, in the stated uncertainty (merged DSMs measure -0.3 to -2.0 % on the simulator's true footprints, bench/piles_vs_truth.py)
+      toe_ring:
+        type: boolean
+        default: true
+        description: integrate the heights as they are (noise averages out) over a ring beyond the grown region, as wide as the rest of the toe below the growth tolerance at 30 deg plus twice the DSM's blur (stockvol/volume.py measure_volume); false = stop at the tolerance
       band_ratio_tol:
         type: number
         minimum: 0
