@@ -822,8 +822,10 @@ def inconsistent_scene(tracks: Tracks, rpcs: list[RPCModel], alt_range: tuple[fl
     return (plausible[0] if len(rpcs) >= 3 and len(plausible) == 1 else None), rms
 
 
-def adjust_date_isolating(tracks: Tracks, rpcs: list[RPCModel], shapes: list[tuple[int, int]], scene_ids: list[str],
-                          alt_range: tuple[float, float], **kw: Any) -> tuple[BundleResult, int | None, float]:  # fmt: skip
+def adjust_date_isolating(
+    tracks: Tracks, rpcs: list[RPCModel], shapes: list[tuple[int, int]], scene_ids: list[str],
+    alt_range: tuple[float, float], **kw: Any,
+) -> tuple[BundleResult, int | None, float]:  # fmt: skip
     """:func:`adjust_date`; when its pointing is implausible because of one scene's RPC
     (:func:`inconsistent_scene`), the adjustment again without that scene's observations (the
     tie points triangulated again from the others).

@@ -112,7 +112,8 @@ def test_rpc_faults_exclude_their_scenes(faulty_run: tuple[Path, Path], tiny_run
     assert "NaN" in reasons[tifs[1].name] and rpc_of(tifs[1]).name in reasons[tifs[1].name]
     assert "missing RPC" in reasons[tifs[2].name]
     for tif in tifs:  # the features stage names the file instead of raising
-        assert tif.stem in (work / f"logs/features/{RPCS}/{tif.stem.removesuffix('_basic_panchromatic_dn')}.log").read_text()
+        log = work / "logs" / "features" / RPCS / f"{tif.stem.removesuffix('_basic_panchromatic_dn')}.log"
+        assert tif.stem in log.read_text()
     flags = _qa_flags(work, RPCS)
     assert {"bad_rpc", "unusable", "no_scene"} <= set(flags)
     row = read_volumes(work)[RPCS]

@@ -20,7 +20,8 @@ record, res = validate_series(v_dates, volumes, flags, s_dates, tonnes, train_sh
                               split=cfg.get("split", "chronological"), seed=int(snakemake.params.seed),
                               step_days=float(cfg.get("step_days", 1.0)), sampling=cfg.get("sampling", "measurements"))
 if res is None and snakemake.params.strict:
-    raise io.InputError(f"{snakemake.input.table}: no validation against {snakemake.input.measurements}: {record['reason']}")
+    raise io.InputError(f"{snakemake.input.table}: no validation against {snakemake.input.measurements}: "
+                        f"{record['reason']}")
 io.write_json(snakemake.output.report, record)
 fig = report.fig_validation(res) if res is not None else report.fig_message(f"no validation: {record['reason']}")
 io.write_figure(Path(snakemake.output.plots) / "validation.png", fig)
