@@ -648,6 +648,7 @@ class Neighbour:
     date: str
     confident: NDArrayb
     heights_m: NDArrayf
+    counted: NDArrayb | None = None  #: all its counted cells, confident or in doubt (``None``: ``confident``)
 
 
 def _machinery(h0: NDArrayf, valid: NDArrayb, gsd_m: float, p: PileParams) -> NDArrayb:
@@ -699,12 +700,15 @@ def _territories(seed_labels: NDArrayi, region: NDArrayb) -> tuple[NDArrayi, int
     return out, n
 
 
-def _vouched(region: NDArrayb, heights: NDArrayf, neighbours: tuple[Neighbour, ...], noise_m: float) -> list[str]:
-    """The neighbours that counted this footprint as a pile with the same heights (``"date (median |dh|)"``)."""
+def _vouched(region: NDArrayb, heights: NDArrayf, neighbours: tuple[Neighbour, ...], noise_m: float,
+             confident: bool = True) -> list[str]:  # fmt: skip
+    """The neighbours that counted this footprint (as a ``pile`` when ``confident``, else in any class)
+    with the same heights: ``"date (median |dh|)"`` each."""
     out = []
     for nb in neighbours:
-        if footprint_overlap(region, nb.confident) >= 0.5:
-            same, med = same_heap(heights, nb.heights_m, region & nb.confident, noise_m)
+        cells = nb.confident if confident or nb.counted is None else nb.counted
+        if footprint_overlap(region, cells) >= 0.5:
+            same, med = same_heap(heights, nb.heights_m, region & cells, noise_m)
             if same:
                 out.append(f"{nb.date} (median |dh| {med:.2f} m)")
     return out
@@ -748,6 +752,11 @@ def _candidates(lab: NDArrayi, n: int, shape_h: NDArrayf, heights: NDArrayf, sur
                 cls[k], counted[k] = UNCERTAIN, len(by) >= 2
                 reason[k] = (f"a pile on {', '.join(by)} with the same heights, but here: {reason[k]}; "
                              f"{'counted (both neighbours)' if counted[k] else 'not counted (one neighbour)'}")  # fmt: skip
+            elif cls[k] == UNCERTAIN and not counted[k]:
+                by = _vouched(lab == k, heights, neighbours, noise_m, confident=False)
+                if by:  # counted there, in doubt, with the same heights: not dropped here
+                    counted[k] = True
+                    reason[k] = f"counted on {', '.join(by)} with the same heights; here: {reason[k]}"
         out.append(Candidate(k, cls[k], bool(counted[k]), reason[k], float(vol[k]), float(area[k]),
                              float(shape.top_m[k]), float(shape.slope_deg[k]), float(shape.slope_sigma_deg[k]),
                              float(shape.wall_slope_deg[k]), float(shape.ridge_deg[k]), float(shape.fullness[k]),
@@ -1195,15 +1204,15 @@ def volume_series(dsms: NDArrayf, dates: list[str] | tuple[str, ...], gsd_m: flo
             vols[t] = v
 
         def revisit(t: int) -> DateVolume:
-            nb = tuple(Neighbour(dates[k], vols[k].confident, vols[k].heights_m) for k in _neighbours(t, usable))
+            nb = tuple(Neighbour(dates[k], vols[k].confident, vols[k].heights_m, vols[k].labels > 0)
+                       for k in _neighbours(t, usable))  # fmt: skip
             return vol_of(t, nb)
 
         redo = [t for t in use if any(c.cls != PILE for c in vols[t].candidates) and len(use) > 1]
         for t, v in zip(redo, list(pool.map(revisit, redo))):
-            vouched = sum(c.cls == PILE for c in v.candidates) - sum(c.cls == PILE for c in vols[t].candidates)
-            if vouched:
-                log.info("%s: %d component(s) counted on a neighbouring date with the same heights: piles here too",
-                         dates[t], vouched)  # fmt: skip
+            changed = sum(a.counted != b.counted or a.cls != b.cls for a, b in zip(v.candidates, vols[t].candidates))
+            if changed:
+                log.info("%s: %d component(s) decided again with the neighbouring dates' evidence", dates[t], changed)
             vols[t] = v
     finally:
         pool.shutdown()
