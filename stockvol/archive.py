@@ -134,6 +134,9 @@ def create_archive(run_dir: Path, out: Path, include_inputs: bool = True) -> dic
     for rel in output_files(run_dir):
         sources[rel] = run_dir / rel
     inputs = input_records(checksums, site_dir)
+    for rec in inputs:  # sizes when the files are at hand (always with inputs: they were checked above)
+        if Path(rec["original"]).is_file():
+            rec["size"] = Path(rec["original"]).stat().st_size
     if include_inputs:
         for rec in inputs:
             sources[f"{INPUTS}/{rec['path']}"] = Path(rec["original"])
@@ -157,8 +160,12 @@ def create_archive(run_dir: Path, out: Path, include_inputs: bool = True) -> dic
         for name, path in sources.items():
             tar.add(path, arcname=name, recursive=False)
     os.replace(part, out)
-    log.info("%s: %d members (%d inputs %s), %.1f MB", out, len(members) + 1, len(inputs),
-             "included" if include_inputs else "listed only", out.stat().st_size / 1e6)  # fmt: skip
+    in_mb = sum(r.get("size", 0) for r in inputs) / 1e6
+    out_mb = sum(m["size"] for m in members if m["name"].startswith("results/")) / 1e6
+    size_mb = out.stat().st_size / 1e6
+    log.info("%s: %d members, %.1f MB = %.3f x (inputs %.1f MB %s + outputs and provenance %.1f MB)", out,
+             len(members) + 1, size_mb, size_mb / max(in_mb + out_mb, 1e-9), in_mb,
+             "included" if include_inputs else "listed only", out_mb)  # fmt: skip
     return manifest
 
 
