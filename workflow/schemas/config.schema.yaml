@@ -284,7 +284,7 @@ properties:
         type: number
         minimum: 0
         default: 1.6
-        description: blur of the merged DSM, 1-sigma Gaussian, metres (bench/dsm_blur.py measures 1.5-1.75 m on the simulator); sets how steep a blurred wall of a given height looks (stockvol/piles.py blurred_wall_slope_deg)
+        description: blur of the merged DSM, 1-sigma Gaussian, metres (bench/dsm_blur.py measures 1.5-2.0 m at walls and 1.25-1.75 m on pile flanks on the simulated tiny and small sites); sets how steep a blurred wall of a given height looks (stockvol/piles.py blurred_wall_slope_deg)
       envelope_slope_deg:
         type: number
         exclusiveMinimum: 0
