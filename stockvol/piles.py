@@ -96,16 +96,24 @@ class Shape:
     grad_noise: float  #: gradient noise per component measured on the ground, m/m
 
 
-def label_quantile(values: NDArrayf, labels: NDArrayi, n: int, q: float) -> NDArrayf:
-    """Per-label ``q``-quantile (lower) of ``values`` for labels ``0..n``; NaN for empty labels."""
+def label_quantile(values: NDArrayf, labels: NDArrayi, n: int, q: float | tuple[float, ...]) -> NDArrayf:
+    """Per-label ``q``-quantile (lower) of ``values`` for labels ``0..n``; NaN for empty labels.
+
+    With a tuple of quantiles, one sort serves them all: the result is ``(len(q), n + 1)``.
+
+    >>> label_quantile(np.array([3.0, 1.0, 2.0, 5.0]), np.array([1, 1, 1, 2]), 2, 0.5).tolist()[1:]
+    [2.0, 5.0]
+    """
     order = np.lexsort((values, labels))
     lab_s, val_s = labels[order], values[order]
     counts = np.bincount(lab_s, minlength=n + 1)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    out = np.full(n + 1, np.nan)
     ok = counts > 0
-    out[ok] = val_s[(starts + np.floor(q * (counts - 1)).astype(np.int64))[ok]]
-    return out
+    qs = (q,) if np.isscalar(q) else tuple(q)  # type: ignore[arg-type]
+    out = np.full((len(qs), n + 1), np.nan)
+    for i, qi in enumerate(qs):
+        out[i, ok] = val_s[(starts + np.floor(qi * (counts - 1)).astype(np.int64))[ok]]
+    return out[0] if np.isscalar(q) else out
 
 
 def robust_std(values: NDArrayf, empty: float = float("nan"), max_n: int = 200_000) -> float:
@@ -123,10 +131,10 @@ def blurred_wall_slope_deg(height_m: NDArrayf | float, blur_m: float, band: tupl
 
     The step ``H Phi(x / b)`` has gradient ``H phi(x / b) / b``; over the cells (uniform in ``x``)
     whose height lies between ``band[0] H`` and ``band[1] H`` the median of ``phi`` is a constant
-    ``c`` (0.36 for the default band), so the slope is ``atan(c H / b)``.
+    ``c`` (0.38 for the default band), so the slope is ``atan(c H / b)``.
 
     >>> round(float(blurred_wall_slope_deg(10.0, 2.0)), 1)
-    60.9
+    62.4
     """
     z = np.linspace(ndtri(band[0]), ndtri(band[1]), 2001)
     c = float(np.median(np.exp(-0.5 * z * z) / math.sqrt(2 * math.pi)))
@@ -170,7 +178,7 @@ def flank_slopes(h_m: NDArrayf, labels: NDArrayi, n: int, surface: NDArrayb, gro
         cnt = np.bincount(labels[sel], minlength=n + 1)
         if not sel.any():
             return np.zeros(n + 1), np.full(n + 1, np.inf), cnt
-        q25, med, q75 = (label_quantile(grad[sel], labels[sel], n, q) for q in (0.25, 0.5, 0.75))
+        q25, med, q75 = label_quantile(grad[sel], labels[sel], n, (0.25, 0.5, 0.75))
         tan_s = np.sqrt(np.maximum(np.nan_to_num(med) ** 2 - g_noise**2, 0.0))
         n_eff = np.maximum(cnt * gsd_m**2 / params.corr_length_m**2, 1.0)
         # standard error of a median: 1.253 sigma / sqrt(n), sigma from the interquartile range

@@ -1208,7 +1208,19 @@ def volume_series(dsms: NDArrayf, dates: list[str] | tuple[str, ...], gsd_m: flo
                        for k in _neighbours(t, usable))  # fmt: skip
             return vol_of(t, nb)
 
-        redo = [t for t in use if any(c.cls != PILE for c in vols[t].candidates) and len(use) > 1]
+        def could_change(t: int) -> bool:
+            """Some candidate in doubt or rejected lies mostly on a neighbour's counted cells."""
+            v = vols[t]
+            if v.candidate_labels is None or all(c.cls == PILE for c in v.candidates):
+                return False
+            size = np.bincount(v.candidate_labels.ravel(), minlength=len(v.candidates) + 1)
+            for k in _neighbours(t, usable):
+                on = np.bincount(v.candidate_labels[vols[k].labels > 0], minlength=len(v.candidates) + 1)
+                if any(c.cls != PILE and on[c.label] >= 0.5 * size[c.label] for c in v.candidates):
+                    return True
+            return False
+
+        redo = [t for t in use if len(use) > 1 and could_change(t)]
         for t, v in zip(redo, list(pool.map(revisit, redo))):
             changed = sum(a.counted != b.counted or a.cls != b.cls for a, b in zip(v.candidates, vols[t].candidates))
             if changed:
