@@ -701,14 +701,17 @@ def _territories(seed_labels: NDArrayi, region: NDArrayb) -> tuple[NDArrayi, int
 
 
 def _vouched(region: NDArrayb, heights: NDArrayf, neighbours: tuple[Neighbour, ...], noise_m: float,
-             confident: bool = True) -> list[str]:  # fmt: skip
+             confident: bool = True, window: tuple[slice, ...] | None = None) -> list[str]:  # fmt: skip
     """The neighbours that counted this footprint (as a ``pile`` when ``confident``, else in any class)
-    with the same heights: ``"date (median |dh|)"`` each."""
+    with the same heights: ``"date (median |dh|)"`` each.  ``region`` and ``heights`` are cut to ``window``
+    (the slice of the grid that holds the component), the neighbours' full grids are cut here."""
+    w = window if window is not None else (slice(None),) * region.ndim
+    reg, h = region, heights
     out = []
     for nb in neighbours:
-        cells = nb.confident if confident or nb.counted is None else nb.counted
-        if footprint_overlap(region, cells) >= 0.5:
-            same, med = same_heap(heights, nb.heights_m, region & cells, noise_m)
+        cells = (nb.confident if confident or nb.counted is None else nb.counted)[w]
+        if footprint_overlap(reg, cells) >= 0.5:
+            same, med = same_heap(h, nb.heights_m[w], reg & cells, noise_m)
             if same:
                 out.append(f"{nb.date} (median |dh| {med:.2f} m)")
     return out
@@ -742,9 +745,11 @@ def _candidates(lab: NDArrayi, n: int, shape_h: NDArrayf, heights: NDArrayf, sur
     cx = origin_xy_m[0] + np.bincount(lab.ravel(), (heights * (cc + 0.5)).ravel(), n + 1) / w * gsd_m
     cy = origin_xy_m[1] - np.bincount(lab.ravel(), (heights * (rr + 0.5)).ravel(), n + 1) / w * gsd_m
     out = []
+    boxes = ndi.find_objects(lab, max_label=n) if neighbours else []
     for k in range(1, n + 1):
         if cls[k] != PILE and neighbours:
-            by = _vouched(lab == k, heights, neighbours, noise_m)
+            win = boxes[k - 1]
+            by = _vouched(lab[win] == k, heights[win], neighbours, noise_m, window=win) if win else []
             if by and cls[k] == UNCERTAIN:  # the neighbour's clear verdict settles this date's doubt
                 cls[k], counted[k] = PILE, True
                 reason[k] = f"counted as a pile on {', '.join(by)} over the same footprint; here: {reason[k]}"
@@ -753,7 +758,7 @@ def _candidates(lab: NDArrayi, n: int, shape_h: NDArrayf, heights: NDArrayf, sur
                 reason[k] = (f"a pile on {', '.join(by)} with the same heights, but here: {reason[k]}; "
                              f"{'counted (both neighbours)' if counted[k] else 'not counted (one neighbour)'}")  # fmt: skip
             elif cls[k] == UNCERTAIN and not counted[k]:
-                by = _vouched(lab == k, heights, neighbours, noise_m, confident=False)
+                by = _vouched(lab[win] == k, heights[win], neighbours, noise_m, confident=False, window=win)
                 if by:  # counted there, in doubt, with the same heights: not dropped here
                     counted[k] = True
                     reason[k] = f"counted on {', '.join(by)} with the same heights; here: {reason[k]}"
