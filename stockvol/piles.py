@@ -65,7 +65,7 @@ class ShapeParams:
     :ivar roof_fullness: an unchanged component too low for its slope to tell, whose volume fills at least
         this share of its area x top, is roof-like (flat-topped): not counted.
     :ivar convex_margin: a profile whose lower-band slope exceeds the upper band's by more than this share
-        (and 3 standard errors) is convex -- a dome, or a roof on walls -- not a heap.
+        (and 3 standard errors) is convex -- a dome, or a roof on walls -- not a heap (in doubt when it changed).
     :ivar max_slope_sigma_deg: a slope measured worse than this (too few flank cells) decides nothing, degrees.
     :ivar corr_length_m: correlation length of the gradient field (independent cells for the error).
     """
@@ -76,7 +76,7 @@ class ShapeParams:
     band: tuple[float, float] = (0.2, 0.6)
     roof_fullness: float = 0.7
     max_slope_sigma_deg: float = 5.0
-    convex_margin: float = 0.15
+    convex_margin: float = 0.5
     corr_length_m: float = 3.0
 
 
@@ -256,7 +256,10 @@ def classify(shape: Shape, dynamic: NDArrayb, params: ShapeParams = ShapeParams(
         elif se > params.max_slope_sigma_deg:
             c, ok, why = UNCERTAIN, bool(dynamic[k]), f"too few flank cells to measure its slope ({desc})"
         elif shape.top_m[k] >= h_convex and cvx > 1.0 + max(params.convex_margin, 3.0 * cvx_se):
-            c, ok, why = CONVEX, False, f"steeper at its foot than above: a dome or a roof on walls ({desc})"
+            if dynamic[k]:
+                c, ok, why = UNCERTAIN, True, f"steeper at its foot than above, but changing ({desc})"
+            else:
+                c, ok, why = CONVEX, False, f"steeper at its foot than above: a dome or a roof on walls ({desc})"
         elif s > rep + tol and (not dynamic[k] or s >= wall - tol):
             c, ok, why = WALL, False, f"steeper than any angle of repose ({desc})"
         elif s > rep + tol:

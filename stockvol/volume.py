@@ -753,10 +753,9 @@ def _candidates(lab: NDArrayi, n: int, shape_h: NDArrayf, heights: NDArrayf, sur
             if by and cls[k] == UNCERTAIN:  # the neighbour's clear verdict settles this date's doubt
                 cls[k], counted[k] = PILE, True
                 reason[k] = f"counted as a pile on {', '.join(by)} over the same footprint; here: {reason[k]}"
-            elif by:  # the same heights, a clear pile there and a clear rejection here: in doubt; the majority counts
-                cls[k], counted[k] = UNCERTAIN, len(by) >= 2
-                reason[k] = (f"a pile on {', '.join(by)} with the same heights, but here: {reason[k]}; "
-                             f"{'counted (both neighbours)' if counted[k] else 'not counted (one neighbour)'}")  # fmt: skip
+            elif by:  # the same heights, a clear pile there and a clear rejection here: in doubt, not dropped
+                cls[k], counted[k] = UNCERTAIN, True
+                reason[k] = f"a pile on {', '.join(by)} with the same heights, but here: {reason[k]}"
             elif cls[k] == UNCERTAIN and not counted[k]:
                 by = _vouched(lab[win] == k, heights[win], neighbours, noise_m, confident=False, window=win)
                 if by:  # counted there, in doubt, with the same heights: not dropped here
