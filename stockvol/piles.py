@@ -44,7 +44,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-import scipy.ndimage as ndi
 from scipy.special import ndtri
 
 from stockvol._typing import NDArrayb, NDArrayf, NDArrayi
@@ -301,13 +300,3 @@ def footprint_overlap(region: NDArrayb, other_piles: NDArrayb) -> float:
     """Share of ``region``'s cells that are pile cells of another date."""
     size = int(region.sum())
     return float((region & other_piles).sum()) / size if size else 0.0
-
-
-def component_sizes(labels: NDArrayi, n: int) -> NDArrayi:
-    """Cells of each label ``0..n``."""
-    return np.bincount(labels.ravel(), minlength=n + 1)
-
-
-def component_centres(labels: NDArrayi, n: int) -> list[tuple[float, float]]:
-    """``(row, col)`` centre of each label ``1..n``."""
-    return [tuple(c) for c in ndi.center_of_mass(np.ones_like(labels), labels, range(1, n + 1))] if n else []

@@ -474,6 +474,7 @@ class Pile:
     dynamic: bool = True
     cls: str = PILE
     reason: str = ""
+    candidate: int = 0  #: label of its :class:`Candidate` in :attr:`DateVolume.candidate_labels`
 
 
 @dataclass(frozen=True)
@@ -918,7 +919,8 @@ def _pile_records(labels: NDArrayi, n: int, heights: NDArrayf, hgt: NDArrayf, gr
         rstd = robust_std(vals)
         c = cands[k]
         piles.append(Pile(int(lbl), float(vol[k]), float(area[k]), float(hmax[k + 1]), float(cx[k]), float(cy[k]),
-                          med, rstd, int(vals.size), dynamic=c.dynamic, cls=c.cls, reason=c.reason))  # fmt: skip
+                          med, rstd, int(vals.size), dynamic=c.dynamic, cls=c.cls, reason=c.reason,
+                          candidate=c.label))  # fmt: skip
     return tuple(piles)
 
 
@@ -1350,11 +1352,7 @@ def piles_geojson(result: SeriesResult, grid: Grid) -> dict[str, Any]:
     for date, vol in zip(result.dates, result.volumes):
         if vol.candidate_labels is None or not vol.candidates:
             continue
-        pile_of = {}
-        for pl in vol.piles:  # the candidate under the pile (its toe ring lies outside every candidate)
-            under = vol.candidate_labels[(vol.labels == pl.label) & (vol.candidate_labels > 0)]
-            if under.size:
-                pile_of[int(np.bincount(under).argmax())] = pl
+        pile_of = {pl.candidate: pl for pl in vol.piles}
         by_label = {c.label: c for c in vol.candidates}
         geoms: dict[int, list[Any]] = {}
         labels = vol.candidate_labels.astype(np.int32)
