@@ -7,11 +7,19 @@ Members (``RUN_DIR`` is the working folder of the run, the one holding ``results
     requirements.lock             the lock file the environment was built from
     results/provenance/...        config, input checksums, versions, code state, as the run wrote them
     results/volumes.csv, results/validation/..., results/piles/piles.geojson,
-    results/dsm_merged/*.tif, results/volume/*.json        the final outputs
+    results/dsm_merged/{date}.tif (within 0.5 mm, see Rasters), {date}_count.tif,
+    results/volume/*.json         the final outputs
     inputs/<path in site_dir>     the input scenes, RPCs, metadata, AOI, measurements (not with --no-inputs)
 
 ``manifest.json`` lists every other member with its SHA-256, so an edited member is found; its
-``inputs`` list is there with or without the input files.  The inputs are those of the provenance
+``inputs`` list is there with or without the input files.
+
+Rasters.  A merged DSM is archived with LERC (GDAL's bounded-error codec), every height within
+:data:`RASTER_MAX_ERROR_M` (0.5 mm) of the run's: the low float32 bits are stereo noise, and lossless
+codecs gain < 4 % on them (BENCHMARKS.md, Archives).  Its member records the ``content_sha256`` of
+the run's own raster (:func:`raster_digest`: grid and every value), so verify still proves a re-run
+bit for bit.  The inter-pair std rasters (``*_std.tif``, summarised in ``qa/`` and ``volumes.csv``)
+are not archived; the manifest's ``digests`` hold their ``content_sha256`` for verify.  The inputs are those of the provenance
 record (what the run read), re-hashed here: an input changed since the run stops the archive.
 This module and :mod:`stockvol.verify` read and write files themselves (tar members, hashes):
 they are the audit's I/O, kept out of the stage modules.
@@ -21,19 +29,26 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
+import hashlib
 import io as _bytesio
 import json
 import logging
 import os
 import tarfile
+import tempfile
 from pathlib import Path, PurePosixPath
 from typing import Any
+
+import numpy as np
+import rasterio
 
 from stockvol import io, provenance
 
 log = logging.getLogger(__name__)
 
-FORMAT = "stockvol-archive/1"
+FORMAT = "stockvol-archive/2"
+#: formats this code reads (/1: rasters archived as the run wrote them, no digests)
+READABLE_FORMATS = ("stockvol-archive/1", FORMAT)
 MANIFEST = "manifest.json"
 CONFIG = "config.yaml"
 LOCK = "requirements.lock"
@@ -47,6 +62,14 @@ OUTPUT_GLOBS = (
 )  # fmt: skip
 
 
+#: the merged DSMs, archived within RASTER_MAX_ERROR_M of the run's heights (LERC)
+BOUNDED_GLOB = "results/dsm_merged/????-??-??.tif"
+#: largest |archived - run| of a bounded raster, metres
+RASTER_MAX_ERROR_M = 0.0005
+#: outputs not archived, checked by their content SHA-256 only
+DIGEST_ONLY_GLOB = "results/dsm_merged/*_std.tif"
+
+
 class ArchiveError(RuntimeError):
     """A run that cannot be archived (no provenance, inputs changed since the run), or a bad archive."""
 
@@ -55,6 +78,27 @@ def output_files(run_dir: Path) -> list[str]:
     """Final outputs of the run in ``run_dir``, as sorted POSIX paths relative to it."""
     found = {p for pattern in OUTPUT_GLOBS for p in run_dir.glob(pattern) if p.is_file() and p.name[0] != "."}
     return sorted(p.relative_to(run_dir).as_posix() for p in found)
+
+
+def raster_digest(path: str | Path) -> str:
+    """SHA-256 of what a raster says: its grid and every value (NaN for every void), not its encoding.
+
+    Two GeoTIFFs with the same grid and values have the same digest whatever their compression.
+    """
+    values, grid = io.read_raster(path)
+    h = hashlib.sha256(repr(grid).encode())
+    h.update(np.where(np.isnan(values), np.nan, values).astype("<f8").tobytes())
+    return h.hexdigest()
+
+
+def write_bounded(src: Path, dst: Path, max_error_m: float = RASTER_MAX_ERROR_M) -> None:
+    """Copy the raster ``src`` to ``dst`` with LERC+ZSTD, every value within ``max_error_m``, voids kept."""
+    with rasterio.open(src) as ds:
+        profile, values = ds.profile, ds.read(1)
+    profile.update(compress="lerc_zstd", max_z_error=max_error_m, zstd_level=19)
+    profile.pop("predictor", None)
+    with rasterio.open(dst, "w", **profile) as out:
+        out.write(values, 1)
 
 
 def input_member(path: str, site_dir: str) -> str:
@@ -126,47 +170,76 @@ def create_archive(run_dir: Path, out: Path, include_inputs: bool = True) -> dic
         log.warning("%s (sha256 %s) is not the lock the run recorded (%s)", provenance.LOCK_FILE, lock_sha,
                     code.get("lock_sha256"))  # fmt: skip
 
-    sources: dict[str, Path] = {CONFIG: config_path}
-    if lock_sha is not None:
-        sources[LOCK] = provenance.LOCK_FILE
-    for rel in sorted(p.relative_to(run_dir).as_posix() for p in (run_dir / PROVENANCE_DIR).rglob("*") if p.is_file()):
-        sources[rel] = run_dir / rel
-    for rel in output_files(run_dir):
-        sources[rel] = run_dir / rel
     inputs = input_records(checksums, site_dir)
     for rec in inputs:  # sizes when the files are at hand (always with inputs: they were checked above)
         if Path(rec["original"]).is_file():
             rec["size"] = Path(rec["original"]).stat().st_size
-    if include_inputs:
-        for rec in inputs:
-            sources[f"{INPUTS}/{rec['path']}"] = Path(rec["original"])
-
-    members = [{"name": n, "sha256": provenance.sha256(p), "size": p.stat().st_size} for n, p in sources.items()]
-    manifest = {
-        "format": FORMAT,
-        "created_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
-        "run_dir": str(run_dir.resolve()),
-        "code": code,
-        "lock_matches_run": lock_sha is not None and lock_sha == code.get("lock_sha256"),
-        "site_dir": site_dir,
-        "inputs_included": include_inputs,
-        "inputs": inputs,
-        "members": members,
-    }
+    sources = _sources(run_dir, config_path, lock_sha is not None, inputs if include_inputs else [])
+    digests = [{"name": rel, "content_sha256": raster_digest(run_dir / rel), "size": (run_dir / rel).stat().st_size}
+               for rel in _globbed(run_dir, DIGEST_ONLY_GLOB)]  # fmt: skip
     out = Path(out)
     part = io.ensure_parent(out).with_name(f".part_{out.name}")
-    with tarfile.open(part, "w:gz", compresslevel=6, dereference=True) as tar:
-        _add_bytes(tar, MANIFEST, json.dumps(manifest, indent=1).encode())
-        for name, path in sources.items():
-            tar.add(path, arcname=name, recursive=False)
+    with tempfile.TemporaryDirectory(prefix="stockvol_archive_") as tmp:
+        members = _members(sources, set(_globbed(run_dir, BOUNDED_GLOB)), Path(tmp))
+        manifest = {
+            "format": FORMAT,
+            "created_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+            "run_dir": str(run_dir.resolve()),
+            "code": code,
+            "lock_matches_run": lock_sha is not None and lock_sha == code.get("lock_sha256"),
+            "site_dir": site_dir,
+            "inputs_included": include_inputs,
+            "inputs": inputs,
+            "members": members,
+            "digests": digests,
+        }
+        with tarfile.open(part, "w:gz", compresslevel=6, dereference=True) as tar:
+            _add_bytes(tar, MANIFEST, json.dumps(manifest, indent=1).encode())
+            for name, path in sources.items():
+                tar.add(path, arcname=name, recursive=False)
     os.replace(part, out)
     in_mb = sum(r.get("size", 0) for r in inputs) / 1e6
-    out_mb = sum(m["size"] for m in members if m["name"].startswith("results/")) / 1e6
+    out_mb = (sum(m.get("run_size", m["size"]) for m in members if m["name"].startswith("results/"))
+              + sum(d["size"] for d in digests)) / 1e6  # fmt: skip
     size_mb = out.stat().st_size / 1e6
     log.info("%s: %d members, %.1f MB = %.3f x (inputs %.1f MB %s + outputs and provenance %.1f MB)", out,
              len(members) + 1, size_mb, size_mb / max(in_mb + out_mb, 1e-9), in_mb,
              "included" if include_inputs else "listed only", out_mb)  # fmt: skip
     return manifest
+
+
+def _globbed(run_dir: Path, pattern: str) -> list[str]:
+    return sorted(p.relative_to(run_dir).as_posix() for p in run_dir.glob(pattern) if p.is_file())
+
+
+def _sources(run_dir: Path, config_path: Path, with_lock: bool, inputs: list[dict[str, Any]]) -> dict[str, Path]:
+    """``member name -> file`` of everything archived (the digest-only outputs left out)."""
+    sources: dict[str, Path] = {CONFIG: config_path}
+    if with_lock:
+        sources[LOCK] = provenance.LOCK_FILE
+    for rel in _globbed(run_dir, f"{PROVENANCE_DIR}/**/*"):
+        sources[rel] = run_dir / rel
+    digest_only = set(_globbed(run_dir, DIGEST_ONLY_GLOB))
+    for rel in output_files(run_dir):
+        if rel not in digest_only:
+            sources[rel] = run_dir / rel
+    for rec in inputs:
+        sources[f"{INPUTS}/{rec['path']}"] = Path(rec["original"])
+    return sources
+
+
+def _members(sources: dict[str, Path], bounded: set[str], tmp: Path) -> list[dict[str, Any]]:
+    """The manifest's ``members``; a bounded raster is re-encoded into ``tmp`` and ``sources`` points there."""
+    members = []
+    for i, (name, path) in enumerate(list(sources.items())):
+        member: dict[str, Any] = {"name": name}
+        if name in bounded:
+            member.update(content_sha256=raster_digest(path), max_abs_error_m=RASTER_MAX_ERROR_M,
+                          run_size=path.stat().st_size)  # fmt: skip
+            sources[name] = tmp / f"{i}.tif"
+            write_bounded(path, sources[name])
+        members.append({**member, "sha256": provenance.sha256(sources[name]), "size": sources[name].stat().st_size})
+    return members
 
 
 def extract_archive(path: Path, dest: Path) -> dict[str, Any]:
@@ -183,8 +256,8 @@ def extract_archive(path: Path, dest: Path) -> dict[str, Any]:
     if not manifest_path.is_file():
         raise ArchiveError(f"{path}: no {MANIFEST}: not a stockvol archive")
     manifest: dict[str, Any] = io.read_json(manifest_path)
-    if manifest.get("format") != FORMAT:
-        raise ArchiveError(f"{path}: format {manifest.get('format')!r}, expected {FORMAT!r}")
+    if manifest.get("format") not in READABLE_FORMATS:
+        raise ArchiveError(f"{path}: format {manifest.get('format')!r}, expected one of {READABLE_FORMATS}")
     return manifest
 
 

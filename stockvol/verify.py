@@ -10,7 +10,10 @@
    or a lock file other than the run's is logged as a warning.
 4. Compares the re-run's outputs with the archived ones: numbers of ``volumes.csv`` cell by cell,
    rasters by their grid, voids and maximum absolute difference, JSON/GeoJSON leaf by leaf, other
-   files (the validation plot) by SHA-256.
+   files (the validation plot) by SHA-256.  A merged DSM archived within ±0.5 mm
+   (:data:`stockvol.archive.RASTER_MAX_ERROR_M`) is identical when the re-run's
+   :func:`~stockvol.archive.raster_digest` is the run's; otherwise the cells beyond that bound are
+   counted.  The std rasters, not archived, are compared by digest.
 
 Prints ``identical`` (exit 0) or a table of what differs and by how much (exit 1).
 """
@@ -97,8 +100,12 @@ def compare_tables(name: str, archived: list[dict[str, str]], rerun: list[dict[s
     return out
 
 
-def compare_arrays(name: str, archived: NDArrayf, rerun: NDArrayf) -> list[Difference]:
-    """Shape, void (NaN) cells and maximum absolute difference of two rasters."""
+def compare_arrays(name: str, archived: NDArrayf, rerun: NDArrayf, tolerance_m: float = 0.0) -> list[Difference]:
+    """Shape, void (NaN) cells and maximum absolute difference of two rasters.
+
+    :param tolerance_m: how far the archived values may be from the run's (its encoding's bound);
+        only cells further apart than that are counted.
+    """
     if archived.shape != rerun.shape:
         return [Difference(name, "shape", str(archived.shape), str(rerun.shape))]
     out = []
@@ -108,9 +115,10 @@ def compare_arrays(name: str, archived: NDArrayf, rerun: NDArrayf) -> list[Diffe
     both = ~va & ~vb
     if both.any():
         delta = np.abs(archived[both].astype(np.float64) - rerun[both].astype(np.float64))
-        if (worst := float(delta.max())) > 0:
-            n = int(np.count_nonzero(delta))
-            out.append(Difference(name, f"values: {n} of {int(both.sum())} cells", "", "", worst))
+        if (worst := float(delta.max())) > tolerance_m:
+            n = int(np.count_nonzero(delta > tolerance_m))
+            beyond = f" beyond the archive's ±{tolerance_m:g} m" if tolerance_m > 0 else ""
+            out.append(Difference(name, f"values: {n} of {int(both.sum())} cells{beyond}", "", "", worst))
     return out
 
 
@@ -146,28 +154,51 @@ def _read_rows(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-def compare_file(name: str, archived: Path, rerun: Path) -> list[Difference]:
-    """Differences between the archived output ``archived`` and the re-run's ``rerun`` (``name`` labels them)."""
+def compare_file(name: str, archived: Path, rerun: Path, member: dict[str, Any] | None = None) -> list[Difference]:
+    """Differences between the archived output ``archived`` and the re-run's ``rerun`` (``name`` labels them).
+
+    :param member: the file's manifest entry; a raster with a ``content_sha256`` (archived within
+        ``max_abs_error_m``) is identical when the re-run's digest is that one.
+    """
     if not rerun.is_file():
         return [Difference(name, "missing from the re-run")]
     if name.endswith(".csv"):
         return compare_tables(name, _read_rows(archived), _read_rows(rerun))
     if name.endswith(".tif"):
+        digest = (member or {}).get("content_sha256")
+        if digest is not None and archive.raster_digest(rerun) == digest:
+            return []
         (a, grid_a), (b, grid_b) = io.read_raster(archived), io.read_raster(rerun)
         if grid_a != grid_b:
             return [Difference(name, "grid", str(grid_a), str(grid_b))]
-        return compare_arrays(name, a, b)
+        tolerance = float((member or {}).get("max_abs_error_m", 0.0))
+        diffs = compare_arrays(name, a, b, tolerance)
+        if digest is not None and not diffs:  # the digest differs, by less than the archive can show
+            return [Difference(name, f"content SHA-256: values differ, all within the archive's ±{tolerance:g} m",
+                               digest[:12], archive.raster_digest(rerun)[:12])]  # fmt: skip
+        return diffs
     if name.endswith((".json", ".geojson")):
         return compare_json(name, io.read_json(archived), io.read_json(rerun))
     ha, hb = provenance.sha256(archived), provenance.sha256(rerun)
     return [] if ha == hb else [Difference(name, "sha256", ha[:12], hb[:12])]
 
 
-def compare_outputs(archived_root: Path, rerun_dir: Path) -> list[Difference]:
-    """Every final output of the archive against the re-run's, plus outputs only the re-run has."""
+def compare_outputs(archived_root: Path, rerun_dir: Path, manifest: dict[str, Any]) -> list[Difference]:
+    """Every final output of the archive (and every digest-only one) against the re-run's, plus outputs
+    only the re-run has."""
     archived, rerun = archive.output_files(archived_root), archive.output_files(rerun_dir)
-    diffs = [d for name in archived for d in compare_file(name, archived_root / name, rerun_dir / name)]
-    return diffs + [Difference(name, "only in the re-run") for name in rerun if name not in set(archived)]
+    members = {m["name"]: m for m in manifest["members"]}
+    diffs = [d for name in archived
+             for d in compare_file(name, archived_root / name, rerun_dir / name, members.get(name))]  # fmt: skip
+    for entry in manifest.get("digests", []):
+        path = rerun_dir / entry["name"]
+        if not path.is_file():
+            diffs.append(Difference(entry["name"], "missing from the re-run"))
+        elif (digest := archive.raster_digest(path)) != entry["content_sha256"]:
+            diffs.append(Difference(entry["name"], "content SHA-256 (not archived: no values to compare)",
+                                    entry["content_sha256"][:12], digest[:12]))  # fmt: skip
+    known = set(archived) | {e["name"] for e in manifest.get("digests", [])}
+    return diffs + [Difference(name, "only in the re-run") for name in rerun if name not in known]
 
 
 def format_table(diffs: list[Difference]) -> str:
@@ -244,7 +275,7 @@ def verify(path: Path, site: Path | None, workdir: Path, jobs: int = 2) -> tuple
     if proc.returncode:
         log.error("the re-run failed (exit %d):\n%s", proc.returncode, proc.stderr[-4000:])
         return False, edited + [Difference("(workflow)", f"re-run failed (exit {proc.returncode})", "", "see the log")]
-    diffs = edited + compare_outputs(root, workdir / "run")
+    diffs = edited + compare_outputs(root, workdir / "run", manifest)
     return not diffs, diffs
 
 

@@ -5,8 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
+from test_archive import _fake_run, _with_rasters
 
-from stockvol import verify
+from stockvol import archive, io, verify
 
 
 def test_tables_compare_numerically_nan_equals_nan() -> None:
@@ -91,3 +93,50 @@ def test_rerun_config_moves_the_site_and_an_external_aoi(tmp_path: Path) -> None
     assert out["site_dir"] == str((tmp_path / "inputs").resolve())
     assert out["aoi"] == str((tmp_path / "inputs/_external/aoi.geojson").resolve())
     assert out["measurements"] == "" and out["seed"] == 0 and config["site_dir"] == "/orig/site"
+
+
+def _archived_run(tmp_path: Path) -> tuple[Path, Path, dict]:
+    """A run with a merged DSM and its std raster, its archive unpacked, and the manifest."""
+    _, run = _fake_run(tmp_path)
+    _with_rasters(run)
+    manifest = archive.create_archive(run, tmp_path / "a.tar.gz", include_inputs=False)
+    root = tmp_path / "unpacked"
+    archive.extract_archive(tmp_path / "a.tar.gz", root)
+    return run, root, manifest
+
+
+@pytest.mark.allow_warnings  # the fake run records no lock file
+def test_a_rerun_equal_to_the_run_is_identical_to_its_bounded_archive(tmp_path: Path) -> None:
+    run, root, manifest = _archived_run(tmp_path)
+    assert verify.compare_outputs(root, run, manifest) == []
+
+
+@pytest.mark.allow_warnings
+def test_a_dsm_changed_below_or_beyond_the_archive_bound_is_reported(tmp_path: Path) -> None:
+    run, root, manifest = _archived_run(tmp_path)
+    name = "results/dsm_merged/2020-04-13.tif"
+    dsm, grid = io.read_raster(run / name)
+    dsm[50, 60] += 1e-4  # below the archive's precision: the digest still sees it
+    io.write_raster(run / name, dsm, grid)
+    (d,) = verify.compare_outputs(root, run, manifest)
+    assert d.file == name and d.what.startswith("content SHA-256: values differ, all within")
+    dsm[50:52, 60] += 0.25
+    io.write_raster(run / name, dsm, grid)
+    (d,) = verify.compare_outputs(root, run, manifest)
+    assert d.what == "values: 2 of 77400 cells beyond the archive's ±0.0005 m" and abs(d.max_abs_diff - 0.25) < 1e-3
+
+
+@pytest.mark.allow_warnings
+def test_a_std_raster_is_compared_by_digest_and_a_missing_one_named(tmp_path: Path) -> None:
+    run, root, manifest = _archived_run(tmp_path)
+    name = "results/dsm_merged/2020-04-13_std.tif"
+    std, grid = io.read_raster(run / name)
+    std[0, 0] = 5.0
+    io.write_raster(run / name, std, grid)
+    (d,) = verify.compare_outputs(root, run, manifest)
+    assert d.file == name and d.what.startswith("content SHA-256 (not archived")
+    (run / name).unlink()
+    assert [(d.file, d.what) for d in verify.compare_outputs(root, run, manifest)] == [(name, "missing from the re-run")]
+    io.write_raster(run / "results/dsm_merged/2020-05-01.tif", std, grid)
+    assert ("results/dsm_merged/2020-05-01.tif", "only in the re-run") in [
+        (d.file, d.what) for d in verify.compare_outputs(root, run, manifest)]

@@ -41,9 +41,13 @@ def test_archive_holds_the_run(archives: tuple[Path, Path], tiny_run: Path, tmp_
     names = {m["name"] for m in manifest["members"]}
     assert {"config.yaml", "requirements.lock", "results/provenance/provenance.json", "results/volumes.csv",
             "results/piles/piles.geojson", "results/validation/validation.json"} <= names  # fmt: skip
+    digests = {d["name"]: d["content_sha256"] for d in manifest["digests"]}
     for name in archive.output_files(tiny_run):
-        assert name in names, name
-    assert any(n.startswith("results/dsm_merged/") for n in names) and any(n.startswith("results/volume/") for n in names)
+        assert name in names or name in digests, name
+    assert digests and all(n.endswith("_std.tif") and archive.raster_digest(tiny_run / n) == d for n, d in digests.items())
+    dsms = [m for m in manifest["members"] if "content_sha256" in m]
+    assert dsms and all(m["content_sha256"] == archive.raster_digest(tiny_run / m["name"]) for m in dsms)
+    assert any(n.startswith("results/volume/") for n in names)
     scenes = [r for r in manifest["inputs"] if r["path"].endswith(".tif")]
     assert scenes and all(f"inputs/{r['path']}" in names for r in manifest["inputs"])
     assert manifest["code"]["commit"] and manifest["lock_matches_run"]
