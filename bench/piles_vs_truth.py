@@ -37,7 +37,7 @@ from stockvol.simulate.world import _paint
 def main(run: str, site: str, preset: str) -> None:
     dates = sorted(p.stem for p in Path(run, "results/aligned").glob("????-??-??.tif"))
     grid = Grid.from_dict(io.read_json(f"{run}/results/site/grid.json"))
-    aoi = aoi_cells(grid, io.read_aoi(f"{site}/aoi.geojson").lonlat)
+    aoi = aoi_cells(grid, io.read_aoi(f"{site}/aoi.geojson"))
     dsms = np.stack([io.read_raster(f"{run}/results/aligned/{d}.tif")[0] for d in dates])
     with rasterio.open(f"{run}/results/aligned/{dates[0]}.tif") as ds:
         transform, crs = ds.transform, ds.crs

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import rasterio
 
-from stockvol.polygon import AOI
+from stockvol.aoi import AOI
 from stockvol.rpc import RPCModel
 from stockvol.scenes import footprint, inspect_scene, list_candidates
 

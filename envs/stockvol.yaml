@@ -66,6 +66,7 @@ dependencies:
       - rpds-py==2026.9.1
       - scipy==1.17.1
       - setuptools==84.2.1
+      - shapely==2.2.0
       - smart-open==7.7.1
       - smmap==5.0.3
       - snakemake==9.27.1

@@ -28,6 +28,7 @@ from scipy.spatial import cKDTree
 
 from stockvol import camera, geo
 from stockvol._typing import NDArrayb, NDArrayf, NDArrayi
+from stockvol.aoi import AOI
 from stockvol.rpc import RPCModel
 
 log = logging.getLogger(__name__)
@@ -494,16 +495,22 @@ def match_date(
 
 
 def aoi_mask(
-    rpc: RPCModel, shape: tuple[int, int], aoi_lonlat: NDArrayf, alt_m: float, margin_px: float = 50.0
+    rpc: RPCModel, shape: tuple[int, int], aoi_lonlat: AOI | NDArrayf, alt_m: float, margin_px: float = 50.0
 ) -> NDArrayb:
-    """The AOI polygon (lon/lat ``(n, 2)``) projected into a scene at ``alt_m``, dilated by ``margin_px``.
+    """The AOI (or one lon/lat ring ``(n, 2)``) projected into a scene at ``alt_m``, dilated by ``margin_px``.
 
     The margin covers the scene's relief and the RPC pointing error (tens of pixels for SkySat).
+    An AOI's holes and the gaps between its parts are left out before the margin is added.
 
     :param shape: ``(height, width)`` of the scene, pixels.
     :returns: ``(h, w)`` bool mask.
     """
-    return polygon_mask(shape, aoi_pixel_polygon(rpc, aoi_lonlat, alt_m), margin_px)
+    if not isinstance(aoi_lonlat, AOI):
+        return polygon_mask(shape, aoi_pixel_polygon(rpc, aoi_lonlat, alt_m), margin_px)
+    inside = aoi_lonlat.rings_mask(lambda ring: polygon_mask(shape, aoi_pixel_polygon(rpc, ring, alt_m)))
+    if margin_px > 0 and inside.any():  # as polygon_mask: Euclidean distance, a cost independent of the margin
+        return cv2.distanceTransform((~inside).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE) <= margin_px
+    return inside
 
 
 def detect_in_aoi(

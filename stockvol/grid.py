@@ -9,11 +9,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from affine import Affine
 
 from stockvol._typing import NDArrayb, NDArrayf
+
+if TYPE_CHECKING:
+    from stockvol.aoi import AOI
 
 
 @dataclass(frozen=True)
@@ -109,8 +113,11 @@ def grid_for_aoi(aoi_lonlat: NDArrayf, gsd_m: float = 1.0, margin_m: float = 0.0
     )
 
 
-def aoi_cells(grid: Grid, aoi_lonlat: NDArrayf) -> NDArrayb:
-    """Cells of ``grid`` whose centre lies inside the AOI polygon (``(k, 2)`` lon/lat), bool ``(H, W)``.
+def aoi_cells(grid: Grid, aoi: AOI | NDArrayf) -> NDArrayb:
+    """Cells of ``grid`` whose centre lies inside the AOI, bool ``(H, W)``.
+
+    :param aoi: an :class:`~stockvol.aoi.AOI` (holes and the gaps between its parts are outside) or
+        one ``(k, 2)`` lon/lat ring.
 
     >>> g = Grid(32736, 0.0, 10.0, 1.0, 10, 10)
     >>> from stockvol import geo
@@ -118,12 +125,6 @@ def aoi_cells(grid: Grid, aoi_lonlat: NDArrayf) -> NDArrayb:
     >>> int(aoi_cells(g, np.stack([lon, lat], axis=1)).sum())
     36
     """
-    from rasterio.features import rasterize
+    from stockvol.aoi import AOI
 
-    from stockvol import geo
-
-    aoi = np.asarray(aoi_lonlat, dtype=np.float64)
-    x, y = geo.lonlat_to_utm(aoi[:, 0], aoi[:, 1], grid.epsg)
-    ring = [(float(a), float(b)) for a, b in zip(x, y)]
-    geom = {"type": "Polygon", "coordinates": [ring + [ring[0]]]}
-    return rasterize([(geom, 1)], out_shape=grid.shape, transform=grid.transform, fill=0, dtype="uint8").astype(bool)
+    return (aoi if isinstance(aoi, AOI) else AOI.from_ring(aoi)).cells(grid)

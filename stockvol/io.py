@@ -22,7 +22,7 @@ from rasterio.crs import CRS
 from stockvol._typing import NDArrayf
 from stockvol.errors import InputError
 from stockvol.grid import Grid
-from stockvol.polygon import AOI
+from stockvol.aoi import AOI
 from stockvol.rpc import RPCModel
 
 log = logging.getLogger(__name__)

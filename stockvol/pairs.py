@@ -8,11 +8,9 @@ A pair of scenes ``(A, B)`` is kept when
   ``min_overlap_m`` (default 200 m) in both dimensions.
 
 Footprints are the image borders localised by the RPC at a ground height (``alt_m``) in
-lon/lat, convex quadrilaterals.  The intersection is computed in UTM by Sutherland-Hodgman
-clipping of the AOI polygon by the two (convex) footprints: the AOI may be any simple polygon
-(the clipped result of a non-convex AOI may contain zero-width bridges along the footprint
-edges, which do not change its bounding box); the footprints must be convex, which RPC image
-borders over a few kilometres are.
+lon/lat.  The intersection is computed in UTM with the AOI as drawn (:meth:`stockvol.aoi.AOI.clip_utm`:
+holes and the gap between two yards are outside it), so two footprints that meet only in a hole
+or between the yards give no pair.
 """
 
 from __future__ import annotations
@@ -25,8 +23,8 @@ import numpy as np
 
 from stockvol import geo
 from stockvol._typing import NDArrayf
+from stockvol.aoi import AOI, outline
 from stockvol.rpc import RPCModel
-from stockvol.polygon import clip_polygon, signed_area
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +56,8 @@ class PairCandidate:
     :ivar bbox_height_m: northing extent, metres.
     :ivar kept: whether the pair passes the selection.
     :ivar reason: why it was rejected (empty when kept).
-    :ivar polygon_lonlat: ``(n, 2)`` lon/lat vertices of ``A ∩ B ∩ AOI`` (degrees), possibly empty.
+    :ivar polygon_lonlat: ``(n, 2)`` lon/lat vertices of the outline of ``A ∩ B ∩ AOI`` (degrees; the
+        convex hull when it has several parts), possibly empty; its bounding box is the intersection's.
     """
 
     a: str
@@ -132,7 +131,7 @@ def convergence_angle_deg(rpc_a: RPCModel, rpc_b: RPCModel, lon: float, lat: flo
 
 def select_pairs(
     scenes: list[Scene],
-    aoi_lonlat: NDArrayf,
+    aoi_lonlat: AOI | NDArrayf,
     alt_m: float,
     min_angle_deg: float = 5.0,
     max_angle_deg: float = 35.0,
@@ -141,7 +140,7 @@ def select_pairs(
     """Examine every unordered pair of ``scenes`` (in the given order, ``A`` before ``B``).
 
     :param scenes: the scenes of one date.
-    :param aoi_lonlat: ``(n, 2)`` AOI polygon, lon/lat degrees.
+    :param aoi_lonlat: the AOI, or one ``(n, 2)`` lon/lat ring.
     :param alt_m: ground height for the footprints and the convergence angle, metres (ellipsoid).
     :param min_angle_deg: minimum convergence angle, degrees.
     :param max_angle_deg: maximum convergence angle, degrees.
@@ -149,11 +148,10 @@ def select_pairs(
     :returns: every pair with its numbers and the reason of each rejection; ``flag`` says why
         the date has no pair when none passes.
     """
-    aoi = np.asarray(aoi_lonlat, float)
-    lon_c, lat_c = (float(v) for v in aoi.mean(axis=0))
+    aoi = aoi_lonlat if isinstance(aoi_lonlat, AOI) else AOI.from_ring(aoi_lonlat)
+    # AOI centre: the centroid of its (outline's) vertices (the paper's "at the AOI centre")
+    lon_c, lat_c = (float(v) for v in aoi.lonlat.mean(axis=0))
     epsg = geo.utm_epsg(lon_c, lat_c)
-    aoi_utm = np.stack(geo.lonlat_to_utm(aoi[:, 0], aoi[:, 1], epsg), -1)
-    # AOI centre: the centroid of its vertices (the paper's "at the AOI centre")
     feet = {}
     for s in scenes:
         fp = footprint(s.rpc, s.width, s.height, alt_m)
@@ -161,7 +159,7 @@ def select_pairs(
     out = []
     for sa, sb in itertools.combinations(scenes, 2):
         angle = convergence_angle_deg(sa.rpc, sb.rpc, lon_c, lat_c, alt_m)
-        poly = _clip_utm(aoi_utm, feet[sa.name], feet[sb.name])
+        poly = outline(aoi.clip_utm(epsg, feet[sa.name], feet[sb.name]))
         if len(poly) >= 3:
             bw, bh = (float(v) for v in poly.max(axis=0) - poly.min(axis=0))
             lon, lat = geo.utm_to_lonlat(poly[:, 0], poly[:, 1], epsg)
@@ -189,21 +187,18 @@ def select_pairs(
     return PairSelection(tuple(out), flag)
 
 
-def _clip_utm(aoi_utm: NDArrayf, foot_a: NDArrayf, foot_b: NDArrayf) -> NDArrayf:
-    return clip_polygon(clip_polygon(aoi_utm, foot_a), foot_b)
-
-
-def pair_polygon(scene_a: Scene, scene_b: Scene, aoi_lonlat: NDArrayf, alt_m: float) -> NDArrayf:
-    """``footprint A ∩ footprint B ∩ AOI`` as computed by :func:`select_pairs`.
+def pair_polygon(scene_a: Scene, scene_b: Scene, aoi_lonlat: AOI | NDArrayf, alt_m: float) -> NDArrayf:
+    """The outline (:func:`stockvol.aoi.outline`) of ``footprint A ∩ footprint B ∩ AOI`` as computed
+    by :func:`select_pairs`.
 
     :returns: ``(k, 2)`` lon/lat degrees (``k = 0`` when empty).
     """
-    aoi = np.asarray(aoi_lonlat, float)
-    epsg = geo.utm_epsg(*(float(v) for v in aoi.mean(axis=0)))
+    aoi = aoi_lonlat if isinstance(aoi_lonlat, AOI) else AOI.from_ring(aoi_lonlat)
+    epsg = geo.utm_epsg(*(float(v) for v in aoi.lonlat.mean(axis=0)))
     utm = [np.stack(geo.lonlat_to_utm(p[:, 0], p[:, 1], epsg), -1) for p in
-           (aoi, footprint(scene_a.rpc, scene_a.width, scene_a.height, alt_m),
+           (footprint(scene_a.rpc, scene_a.width, scene_a.height, alt_m),
             footprint(scene_b.rpc, scene_b.width, scene_b.height, alt_m))]  # fmt: skip
-    poly = _clip_utm(*utm)
+    poly = outline(aoi.clip_utm(epsg, *utm))
     if len(poly) == 0:
         return np.zeros((0, 2))
     return np.stack(geo.utm_to_lonlat(poly[:, 0], poly[:, 1], epsg), -1)

@@ -37,7 +37,7 @@ import numpy as np
 
 from stockvol import geo, io
 from stockvol._typing import NDArrayf
-from stockvol.polygon import AOI, as_ring
+from stockvol.aoi import AOI, as_ring
 from stockvol.provenance import sha256
 from stockvol.rpc import RPCError, RPCModel
 
@@ -398,7 +398,7 @@ def inspect_scene(candidate: SceneCandidate, aoi_lonlat: AOI | NDArrayf, ground_
     """Validate one scene and compute its footprint, view angles and AOI share.
 
     :param candidate: from :func:`list_candidates`.
-    :param aoi_lonlat: the AOI (an :class:`~stockvol.polygon.AOI` or a ``(k, 2)`` lon/lat ring).
+    :param aoi_lonlat: the AOI (an :class:`~stockvol.aoi.AOI` or a ``(k, 2)`` lon/lat ring).
     :param ground_alt_m: the site's ground height above the WGS84 ellipsoid, metres; the
         AOI's own ``ground_alt_m`` takes precedence when present.
     :raises io.InputError: naming the file and the reason: unreadable or truncated TIFF, not a

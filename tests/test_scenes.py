@@ -13,9 +13,11 @@ import pytest
 import rasterio
 from rasterio.rpc import RPC
 
-from stockvol import geo, io, polygon
+from shapely.geometry import Polygon
+
+from stockvol import geo, io
 from stockvol.camera import PinholeCamera
-from stockvol.polygon import AOI
+from stockvol.aoi import AOI
 from stockvol.rpc import RPCModel, fit_rpc
 from stockvol import scenes
 from stockvol.scenes import (
@@ -100,17 +102,22 @@ def only_candidate(site: Path):
 
 
 # ----------------------------------------------------------------------- polygons
-def test_polygon_clip_nonconvex_subject() -> None:
-    # an L-shaped (non-convex) subject clipped by a convex square
-    ell = np.array([[0, 0], [4, 0], [4, 1], [1, 1], [1, 4], [0, 4]], dtype=float)
-    assert polygon.polygon_area(ell) == pytest.approx(7.0)
-    sq = np.array([[0.5, 0.5], [3, 0.5], [3, 3], [0.5, 3]])
+def test_nonconvex_aoi_share_of_a_footprint() -> None:
+    # an L-shaped (non-convex) AOI, 100 m units, and a square footprint
+    epsg = geo.utm_epsg(LON0, LAT0)
+    e0, n0 = geo.lonlat_to_utm(LON0, LAT0, epsg)
+
+    def lonlat(xy: list[list[float]]) -> np.ndarray:
+        a = np.asarray(xy, float) * 100.0
+        return np.stack(geo.utm_to_lonlat(e0 + a[:, 0], n0 + a[:, 1], epsg), axis=-1)
+
+    ell = AOI.from_ring(lonlat([[0, 0], [4, 0], [4, 1], [1, 1], [1, 4], [0, 4]]))
+    assert ell.area_m2() == pytest.approx(7.0e4, rel=1e-6)
+    sq = [[0.5, 0.5], [3, 0.5], [3, 3], [0.5, 3]]
     # inside the square: the foot [0.5,3]x[0.5,1] (1.25) + the leg [0.5,1]x[1,3] (1.0)
-    assert polygon.intersection_area(ell, sq) == pytest.approx(2.25)
-    assert polygon.intersection_area(ell, sq[::-1]) == pytest.approx(2.25)
-    assert polygon.intersection_area(ell, sq + 10) == 0.0
-    hull = polygon.convex_hull(ell)
-    assert polygon.polygon_area(hull) == pytest.approx(16.0 - 4.5)
+    assert ell.intersection_area_m2(lonlat(sq)) == pytest.approx(2.25e4, rel=1e-6)
+    assert ell.intersection_area_m2(lonlat(sq[::-1])) == pytest.approx(2.25e4, rel=1e-6)
+    assert ell.share_covered(lonlat([[x + 10, y] for x, y in sq])) == 0.0
 
 
 def test_aoi_with_hole_and_share() -> None:
@@ -139,7 +146,7 @@ def test_footprint_matches_localized_corners(tmp_path: Path) -> None:
     assert np.max(on_border) < 1e-6
     # 1 m GSD frame camera: footprint about 64 m x 48 m
     e, n = geo.lonlat_to_utm(fp[:, 0], fp[:, 1], geo.utm_epsg(LON0, LAT0))
-    area = polygon.polygon_area(np.stack([e, n], axis=-1))
+    area = Polygon(np.stack([e, n], axis=-1)).area
     assert 0.9 * W * H < area < 1.3 * W * H
     assert 0.0 < scene.aoi_share < 1.0
     # the AOI (about 78 m x 89 m) ⊃ most of the footprint: share = footprint area / AOI area
@@ -163,7 +170,7 @@ def test_view_angles_real_skysat(shared_data: Path, name: str, expected_incidenc
     fp = footprint(rpc, 3199, 1349, 0.0)
     e, n = geo.lonlat_to_utm(fp[:, 0], fp[:, 1], geo.utm_epsg(rpc.lon_off, rpc.lat_off))
     # SkySat L1B pan: 3199 x 1349 px at ~0.8-1 m GSD (off-nadir) -> 2-6 km^2
-    assert 2e6 < polygon.polygon_area(np.stack([e, n], axis=-1)) < 6e6
+    assert 2e6 < Polygon(np.stack([e, n], axis=-1)).area < 6e6
 
 
 # ---------------------------------------------------------------- listing, grouping

@@ -22,7 +22,7 @@ else:
     aoi = io.read_aoi(snakemake.input.aoi)
     alt_m = aoi.ground_alt_m if aoi.ground_alt_m is not None else snakemake.params.ground_alt_m
     kp = features.detect_in_aoi(
-        image, rpc, aoi.lonlat, alt_m,
+        image, rpc, aoi, alt_m,
         max_keypoints=snakemake.params.max_keypoints,
         margin_px=snakemake.params.get("aoi_margin_px", 50.0),
     )

@@ -19,7 +19,7 @@ dates = [Path(p).stem for p in snakemake.input.aligned]
 dsms = np.stack([io.read_raster(p)[0].astype(np.float32) for p in snakemake.input.aligned])
 shifts = [AlignResult.from_dict(io.read_json(p)) for p in snakemake.input.shifts]
 qa = [DateQA.from_dict(io.read_json(p)) for p in snakemake.input.qa]
-aoi = aoi_cells(grid, io.read_aoi(snakemake.input.aoi).lonlat)
+aoi = aoi_cells(grid, io.read_aoi(snakemake.input.aoi))
 res = series_from_config(dsms, dates, grid, qa, shifts, dict(snakemake.params.volume), workers=snakemake.threads, aoi=aoi)
 bad = [r.date for r in res.rows if {"mostly_void", UNUSABLE} & set(r.flags)]
 if snakemake.params.strict and bad:
