@@ -59,16 +59,38 @@ def _extent(grid: Grid) -> tuple[float, float, float, float]:
     return (xmin, xmax, ymin, ymax)
 
 
+def colour_range(values: NDArrayf, from_zero: bool = False) -> tuple[float, float]:
+    """Colour range of a map: the 1st-99th percentiles of its finite cells, at least 1 cm wide.
+
+    :param from_zero: a height map that is 0 off the objects (an nDSM): the range starts at 0 and
+        its top is the 99th percentile of the cells above 0, so that piles covering a few percent of
+        the grid span the colours (the percentiles of the whole grid would both be 0).
+
+    >>> ndsm = np.zeros((100, 100)); ndsm[:5, :5] = 10.0
+    >>> colour_range(ndsm, from_zero=True)
+    (0.0, 10.0)
+    """
+    finite = np.asarray(values, np.float64)[np.isfinite(values)]
+    if from_zero:
+        finite = finite[finite > 0]
+    if finite.size == 0:
+        return 0.0, 1.0
+    lo, hi = (0.0, float(np.percentile(finite, 99))) if from_zero else (float(v) for v in np.percentile(finite, [1, 99]))
+    return lo, max(hi, lo + 0.01)
+
+
 def fig_maps(grid: Grid, dsm: NDArrayf, std_m: NDArrayf, ndsm: NDArrayf, title: str = "") -> Figure:
-    """Three maps side by side: a DSM (m), the height std over time (m) and an nDSM (m), UTM axes."""
+    """Three maps side by side: a DSM (m), the height std over time (m) and an nDSM (m), UTM axes.
+
+    Each is coloured over :func:`colour_range` (the nDSM from 0 to its piles' heights).
+    """
     fig = _figure(15, 4.8)
     ext = _extent(grid)
     for k, (arr, name, cmap) in enumerate(((dsm, "DSM (m)", "terrain"), (std_m, "height std over time (m)", "magma"),
                                            (ndsm, "nDSM: pile height (m)", "viridis"))):  # fmt: skip
         ax = fig.add_subplot(1, 3, k + 1)
-        finite = np.asarray(arr)[np.isfinite(arr)]
-        lo, hi = (np.percentile(finite, [1, 99]) if finite.size else (0, 1))
-        im = ax.imshow(arr, extent=ext, cmap=cmap, vmin=lo, vmax=max(hi, lo + 1e-6), interpolation="nearest")
+        lo, hi = colour_range(arr, from_zero=k == 2)
+        im = ax.imshow(arr, extent=ext, cmap=cmap, vmin=lo, vmax=hi, interpolation="nearest")
         ax.set_title(name)
         ax.set_xlabel("UTM x (m)")
         ax.tick_params(labelsize=7)

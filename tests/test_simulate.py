@@ -268,6 +268,18 @@ def test_config_errors_name_the_key(tmp_path):
 
 
 @pytest.mark.parametrize("preset", ["tiny", "small", "skysat"])
-def test_presets_load(preset):
+def test_presets_load_every_value_of_their_file(preset):
+    """Each preset's file reaches the config whole: every key it sets, not a default, with its type."""
+    import yaml
+
+    raw = yaml.safe_load((Path(__file__).parents[1] / "config" / "sim" / f"{preset}.yaml").read_text())
     cfg = load_config(preset)
-    assert cfg.name == preset
+    assert (cfg.name, cfg.seed) == (raw["name"], raw["seed"])
+    sections = {k: v for k, v in raw.items() if isinstance(v, dict)}
+    assert sections and sum(len(v) for v in sections.values()) > 10
+    for section, values in sections.items():
+        for key, value in values.items():
+            got = getattr(getattr(cfg, section), key)
+            expected = tuple(float(v) for v in value) if isinstance(value, list) else value
+            assert got == expected and (type(got) is type(expected) or (type(got), type(value)) == (float, int)), (
+                f"{preset}: {section}.{key} = {got!r}, the file says {value!r}")

@@ -40,12 +40,14 @@ def test_analytic_shapes_match_their_rasters() -> None:
     piles = default_piles()
     dsm, ground = render(g, piles, boxes=())
     assert float((dsm - ground).sum()) == pytest.approx(_truth(piles), rel=2e-3)
-    # the brief's figure: a triangular 10 m windrow at 36 deg loses ~9 % below 3 m
-    w = shapes.Windrow(0, 0, 1e6, 2 * 10 / math.tan(math.radians(36)), 10.0)
+    # the brief's figure, from the windrow's own heights: a triangular 10 m windrow at 36 deg holds ~9 %
+    # of its volume in the cells lower than 3 m (the foot the paper's clipping drops)
     s = math.tan(math.radians(36))
-    lost = 2 * 0.5 * 3 * (3 / s) / (10 * 10 / s)
-    assert lost == pytest.approx(0.09, abs=0.002)
-    assert w.volume_m3 == pytest.approx(1e6 * 100 / s, rel=1e-4)
+    w = shapes.Windrow(0, 0, 1e6, 2 * 10 / s, 10.0)
+    across = np.linspace(-10 / s, 10 / s, 200_001)
+    h = w.heights(np.zeros_like(across), across)
+    assert h.max() == pytest.approx(10.0, abs=1e-3) and float(h[h < 3.0].sum() / h.sum()) == pytest.approx(0.09, abs=0.002)
+    assert w.volume_m3 == pytest.approx(1e6 * float(h.mean()) * 20 / s, rel=1e-4)
 
 
 def test_toes_strict_clipping_loses_them_grown_volume_keeps_them() -> None:

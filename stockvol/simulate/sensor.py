@@ -85,9 +85,14 @@ def sun_position(when: dt.datetime, lon: float, lat: float) -> tuple[float, floa
 
     Accurate to a few tenths of a degree, plenty for shading.
 
-    >>> el, az = sun_position(dt.datetime(2020, 3, 20, 12, 0, tzinfo=dt.timezone.utc), 0.0, 0.0)
-    >>> round(el), 150 < az < 210 or az < 30 or az > 330
-    (88, True)
+    At the equinox, 45° N on the Greenwich meridian: due south at 45° at solar noon (12:07 UTC, the
+    equation of time), setting due west six hours later.
+
+    >>> noon = dt.datetime(2020, 3, 20, 12, 7, tzinfo=dt.timezone.utc)
+    >>> [round(v) for v in sun_position(noon, 0.0, 45.0)]
+    [45, 180]
+    >>> [round(v) for v in sun_position(noon + dt.timedelta(hours=6), 0.0, 45.0)]
+    [0, 270]
     """
     when = when.astimezone(dt.timezone.utc)
     doy = when.timetuple().tm_yday
