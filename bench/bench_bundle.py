@@ -61,7 +61,7 @@ def run_pipeline(date_dir: Path, aoi_path: Path, height_range_m: tuple[float, fl
         image = io.read_image(tifs[k])
         if mask_method == "dilate":  # the package's way: cv2.dilate with a (2r+1)^2 ellipse, O(r^2) per pixel
             return features.detect_in_aoi(image, rpcs[k], aoi.lonlat, ground, max_keypoints=max_keypoints,
-                                          margin_px=aoi_margin_px)
+                                          aoi_margin_px=aoi_margin_px)
         # the same mask (to ~1e-3 of its boundary pixels) in O(1) per pixel: Euclidean distance to the footprint
         mask = features.aoi_mask(rpcs[k], image.shape, aoi.lonlat, ground, 0.0)
         mask = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE) <= aoi_margin_px
@@ -72,7 +72,7 @@ def run_pipeline(date_dir: Path, aoi_path: Path, height_range_m: tuple[float, fl
         kps = list(pool.map(detect, range(len(tifs))))
     t_kp, c_kp = time.perf_counter() - t0, time.process_time() - c0
     alt_range = (ground + height_range_m[0], ground + height_range_m[1])
-    tracks, stats = tracks_for_date(kps, rpcs, ids, alt_range)
+    tracks, stats = tracks_for_date(kps, rpcs, ids, alt_range, aoi.lonlat, ground)
     t_tr, c_tr = time.perf_counter() - t0 - t_kp, time.process_time() - c0 - c_kp
     res = bundle.adjust_date(tracks, rpcs, [k.image_shape for k in kps], ids, date=date_dir.name,
                              gauge_sigma_m=gauge_sigma_m)

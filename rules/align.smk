@@ -12,7 +12,6 @@ rule align:
         shift="results/aligned/{date}.json",
     params:
         align=config["align"],
-        reference_date=config["align"]["reference_date"],
     log:
         "logs/align/{date}.log",
     benchmark:

@@ -25,8 +25,7 @@ rule grid:
     output:
         grid="results/site/grid.json",
     params:
-        gsd_m=config["grid"]["gsd_m"],
-        margin_m=config["grid"]["margin_m"],
+        grid=config["grid"],
     log:
         "logs/grid/site.log",
     conda:

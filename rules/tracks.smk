@@ -9,7 +9,7 @@ rule features:
     output:
         features="results/features/{date}/{scene}.npz",
     params:
-        max_keypoints=config["features"]["max_keypoints"],
+        features=config["features"],
         ground_alt_m=config["ground_alt_m"],
     log:
         "logs/features/{date}/{scene}.log",
@@ -29,6 +29,7 @@ rule tracks:
         features=get_date_features,
         rpcs=get_date_rpcs,
         inventory="results/inventory/{date}.json",
+        aoi=AOI,
     output:
         tracks="results/tracks/{date}/tracks.npz",
         stats="results/tracks/{date}/matches.json",

@@ -23,9 +23,9 @@ Method (slope-free, so flat yards do not defeat it the way they defeat Nuth-KÃ¤Ã
    DSMs, minimising their squared difference over the stable cells, i.e. climbing to the local NCC
    maximum (equal amplitudes); the reported ``ncc`` is the masked NCC at the final shift;
 4. robustness to change: cells whose height difference after alignment departs from the median by more
-   than ``max(change_k * 1.4826 * MAD, min_change_m)`` are *changed* when they form blobs (a 5 x 5
-   opening keeps the thin lines along static edges, which carry the sub-pixel signal); changed cells
-   and tall thin objects (high-pass above ``max_highpass_m``: cranes, booms) are excluded; steps 3-4
+   than ``max(change_k * 1.4826 * MAD, min_change_m)`` (:func:`stockvol.stats.robust_std`) are *changed*
+   when they form blobs (a 5 x 5 opening keeps the thin lines along static edges, which carry the
+   sub-pixel signal); changed cells and tall thin objects (high-pass above ``max_highpass_m``: cranes, booms) are excluded; steps 3-4
    are repeated ``n_robust_iter`` times;
 5. ``dz_m`` is the median height difference ``ref - shifted tba`` over the stable, agreeing cells.
 """
@@ -43,6 +43,8 @@ import scipy.fft
 
 from stockvol._typing import NDArrayb, NDArrayf
 from stockvol.errors import InputError
+from stockvol.params import AlignParams
+from stockvol.stats import robust_std
 
 log = logging.getLogger(__name__)
 
@@ -292,11 +294,85 @@ def consensus_surface(ref: NDArrayf, ref_ok: NDArrayb, tba: NDArrayf, tba_ok: ND
     return score
 
 
+def _integer_peak(ref_hp: NDArrayf, ref_ok: NDArrayb, tba_hp: NDArrayf, tba_ok: NDArrayb, m: int,
+                  consensus_tol_m: float) -> tuple[int, int]:  # fmt: skip
+    """Index ``(row, col)`` in the ``(2m+1, 2m+1)`` shift window of the best integer shift.
+
+    The consensus peak, ties broken by the NCC; with too few structured cells, the masked NCC's peak.
+    """
+    tba_okf = tba_ok.astype(np.float32)
+    cons = consensus_surface(ref_hp, ref_ok, tba_hp, tba_ok, m, consensus_tol_m)
+    if np.isfinite(cons).any():
+        best = np.nanmax(cons)
+        tied = np.argwhere(cons >= best - 1e-9)
+        if len(tied) > 1:  # ties broken by the NCC
+            nccs = [_ncc_at(ref_hp, ref_ok, tba_hp, tba_okf, float(i - m), float(j - m)) for i, j in tied[:25]]
+            ir, ic = tied[int(np.nanargmax(nccs))] if np.isfinite(nccs).any() else tied[0]
+        else:
+            ir, ic = tied[0]
+        return int(ir), int(ic)
+    # too few structured cells: the plain masked NCC (FFT)
+    surf = masked_ncc_surface(ref_hp, ref_ok.astype(np.float32), tba_hp, tba_okf, m)
+    if not np.isfinite(surf).any():
+        raise ValueError("no overlap between the DSMs within the search window")
+    ir, ic = np.unravel_index(np.nanargmax(surf), surf.shape)
+    return int(ir), int(ic)
+
+
+def _first_stable(ref_hp: NDArrayf, ref_ok: NDArrayb, tba_hp: NDArrayf, dr: float, dc: float, consensus_tol_m: float,
+                  max_highpass_m: float) -> tuple[NDArrayb, NDArrayb]:  # fmt: skip
+    """``(tall, stable)`` cells at the integer shift: tall thin objects, and the cells that agree."""
+    # tall thin objects (cranes, booms: high-pass above max_highpass_m in either DSM) are ignored
+    tall = (np.abs(ref_hp) > max_highpass_m) | (np.abs(shift_image(tba_hp, dr, dc, cv2.INTER_NEAREST)) > max_highpass_m)
+    tall = cv2.dilate(tall.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))).astype(bool)
+    # changed areas = disagreement blobs; the thin disagreement lines along static edges (the sub-pixel
+    # residual of the integer shift, the very signal of the refinement) are opened away
+    moved_hp = shift_image(tba_hp, dr, dc, cv2.INTER_NEAREST)
+    disagree = (np.abs(ref_hp - moved_hp) >= consensus_tol_m).astype(np.uint8)
+    changed = cv2.morphologyEx(disagree, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
+    stable = ref_ok & np.isfinite(moved_hp) & ~changed.astype(bool) & ~tall
+    if stable.sum() < 16:
+        stable = ref_ok.copy()
+    return tall, stable
+
+
+def _robust_refinement(ref: NDArrayf, tba: NDArrayf, ref_hp: NDArrayf, tba_hp: NDArrayf, tba_okf: NDArrayf,
+                       stable: NDArrayb, tall: NDArrayb, dr: float, dc: float, change_k: float, min_change_m: float,
+                       n_robust_iter: int) -> tuple[float, float, float, float, NDArrayb, NDArrayb]:  # fmt: skip
+    """Sub-pixel shift and height offset, the changed cells excluded again after each round.
+
+    :returns: ``(drow_px, dcol_px, dz_m, robust std of the difference m, stable cells, commonly valid cells)``.
+    """
+    ref_s = cv2.GaussianBlur(ref_hp, (0, 0), 1.0)
+    tba_s = cv2.GaussianBlur(tba_hp, (0, 0), 1.0)
+    grads = (*np.gradient(ref_s), *np.gradient(tba_s))
+    dz, mad = 0.0, float("nan")
+    for _ in range(max(1, n_robust_iter)):
+        dr, dc = _lucas_kanade(ref_s, stable, tba_s, tba_okf, dr, dc, grads)
+        diff = ref - shift_image(tba, dr, dc)
+        both = np.isfinite(diff)
+        sel = both & stable if (both & stable).sum() > 100 else both
+        d_sub = diff[sel][:: max(1, int(sel.sum()) // 200_000)]  # robust statistics on a regular subsample
+        if d_sub.size == 0:
+            raise ValueError("no commonly valid cells after the shift")
+        med = float(np.median(d_sub))
+        mad = robust_std(d_sub)
+        disagree = (np.abs(diff - med) > max(change_k * mad, min_change_m)).astype(np.uint8)
+        changed = cv2.morphologyEx(disagree, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
+        stable = both & ~changed.astype(bool) & ~tall
+        if stable.sum() < 16:
+            stable = both
+        d_sub = diff[stable & (disagree == 0)][:: max(1, int(stable.sum()) // 200_000)]
+        dz = float(np.median(d_sub)) if d_sub.size else med
+        mad = robust_std(d_sub, empty=mad)
+    return dr, dc, dz, mad, stable, both
+
+
 def align_dsm(
     ref: NDArrayf,
     tba: NDArrayf,
     gsd_m: float = 1.0,
-    max_shift_m: float = 15.0,
+    max_shift_m: float = AlignParams.max_shift_m,
     highpass_sigma_m: float = 5.0,
     change_k: float = 3.0,
     min_change_m: float = 1.0,
@@ -333,59 +409,15 @@ def align_dsm(
     ref_hp, ref_ok = highpass(ref, sigma_px)
     tba_hp, tba_ok = highpass(tba, sigma_px)
     flags: list[str] = []
-
     tba_okf = tba_ok.astype(np.float32)
     ncc_before = _ncc_at(ref_hp, ref_ok, tba_hp, tba_okf, 0.0, 0.0)
-    cons = consensus_surface(ref_hp, ref_ok, tba_hp, tba_ok, m, consensus_tol_m)
-    if np.isfinite(cons).any():
-        best = np.nanmax(cons)
-        tied = np.argwhere(cons >= best - 1e-9)
-        if len(tied) > 1:  # ties broken by the NCC
-            nccs = [_ncc_at(ref_hp, ref_ok, tba_hp, tba_okf, float(i - m), float(j - m)) for i, j in tied[:25]]
-            ir, ic = tied[int(np.nanargmax(nccs))] if np.isfinite(nccs).any() else tied[0]
-        else:
-            ir, ic = tied[0]
-    else:  # too few structured cells: the plain masked NCC (FFT)
-        surf = masked_ncc_surface(ref_hp, ref_ok.astype(np.float32), tba_hp, tba_okf, m)
-        if not np.isfinite(surf).any():
-            raise ValueError("no overlap between the DSMs within the search window")
-        ir, ic = np.unravel_index(np.nanargmax(surf), surf.shape)
+    ir, ic = _integer_peak(ref_hp, ref_ok, tba_hp, tba_ok, m, consensus_tol_m)
     if ir in (0, 2 * m) or ic in (0, 2 * m):
         flags.append("at_search_edge")
     dr, dc = float(ir - m), float(ic - m)
-    # tall thin objects (cranes, booms: high-pass above max_highpass_m in either DSM) are ignored
-    tall = (np.abs(ref_hp) > max_highpass_m) | (np.abs(shift_image(tba_hp, dr, dc, cv2.INTER_NEAREST)) > max_highpass_m)
-    tall = cv2.dilate(tall.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))).astype(bool)
-    # changed areas = disagreement blobs; the thin disagreement lines along static edges (the sub-pixel
-    # residual of the integer shift, the very signal of the refinement) are opened away
-    moved_hp = shift_image(tba_hp, dr, dc, cv2.INTER_NEAREST)
-    disagree = (np.abs(ref_hp - moved_hp) >= consensus_tol_m).astype(np.uint8)
-    changed = cv2.morphologyEx(disagree, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
-    stable = ref_ok & np.isfinite(moved_hp) & ~changed.astype(bool) & ~tall
-    if stable.sum() < 16:
-        stable = ref_ok.copy()
-    ref_s = cv2.GaussianBlur(ref_hp, (0, 0), 1.0)
-    tba_s = cv2.GaussianBlur(tba_hp, (0, 0), 1.0)
-    grads = (*np.gradient(ref_s), *np.gradient(tba_s))
-    dz, mad = 0.0, float("nan")
-    for _ in range(max(1, n_robust_iter)):
-        dr, dc = _lucas_kanade(ref_s, stable, tba_s, tba_okf, dr, dc, grads)
-        diff = ref - shift_image(tba, dr, dc)
-        both = np.isfinite(diff)
-        sel = both & stable if (both & stable).sum() > 100 else both
-        d_sub = diff[sel][:: max(1, int(sel.sum()) // 200_000)]  # robust statistics on a regular subsample
-        if d_sub.size == 0:
-            raise ValueError("no commonly valid cells after the shift")
-        med = float(np.median(d_sub))
-        mad = 1.4826 * float(np.median(np.abs(d_sub - med)))
-        disagree = (np.abs(diff - med) > max(change_k * mad, min_change_m)).astype(np.uint8)
-        changed = cv2.morphologyEx(disagree, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
-        stable = both & ~changed.astype(bool) & ~tall
-        if stable.sum() < 16:
-            stable = both
-        d_sub = diff[stable & (disagree == 0)][:: max(1, int(stable.sum()) // 200_000)]
-        dz = float(np.median(d_sub)) if d_sub.size else med
-        mad = 1.4826 * float(np.median(np.abs(d_sub - dz))) if d_sub.size else mad
+    tall, stable = _first_stable(ref_hp, ref_ok, tba_hp, dr, dc, consensus_tol_m, max_highpass_m)
+    dr, dc, dz, mad, stable, both = _robust_refinement(ref, tba, ref_hp, tba_hp, tba_okf, stable, tall, dr, dc,
+                                                       change_k, min_change_m, n_robust_iter)  # fmt: skip
     ncc = _ncc_at(ref_hp, stable, tba_hp, tba_okf, dr, dc)
     stable_fraction = float(stable.sum() / max(int(both.sum()), 1))
     if not np.isfinite(ncc) or ncc < 0.3:
@@ -425,7 +457,7 @@ class Align3D:
     :class:`AlignResult` (the shift applied to tba to match ref).
     """
 
-    def __init__(self, gsd_m: float = 1.0, max_shift_m: float = 15.0, highpass_sigma_m: float = 5.0,
+    def __init__(self, gsd_m: float = 1.0, max_shift_m: float = AlignParams.max_shift_m, highpass_sigma_m: float = 5.0,
                  change_k: float = 3.0, min_change_m: float = 1.0, n_robust_iter: int = 2,
                  consensus_tol_m: float = 1.0, max_highpass_m: float = 20.0) -> None:  # fmt: skip
         self.gsd_m = gsd_m
@@ -463,11 +495,12 @@ def is_usable(qa: dict[str, Any]) -> bool:
     return UNUSABLE not in (qa.get("flags") or ())
 
 
-def choose_reference(dates: list[str], qa: list[dict[str, Any]], configured: str = "") -> str | None:
+def choose_reference(dates: list[str], qa: list[dict[str, Any]],
+                     reference_date: str = AlignParams.reference_date) -> str | None:  # fmt: skip
     """The alignment reference: the configured date, else the first usable date (one that has a DSM).
 
     :param dates: ISO dates, in the order of ``qa``. :param qa: their per-date QA records.
-    :param configured: ``align.reference_date`` (``""``: choose).
+    :param reference_date: ``align.reference_date`` (``""``: choose).
     :returns: the reference date, or ``None`` when no date is usable.
     :raises InputError: when the configured date is not a date of the site or is unusable.
 
@@ -475,14 +508,14 @@ def choose_reference(dates: list[str], qa: list[dict[str, Any]], configured: str
     '2020-01-02'
     """
     usable = {d: is_usable(q) for d, q in zip(dates, qa)}
-    if configured:
-        if configured not in usable:
-            raise InputError(f"align.reference_date {configured}: not a date of the site ({', '.join(dates)})")
-        if not usable[configured]:
-            flags = ", ".join(qa[dates.index(configured)].get("flags") or ())
-            raise InputError(f"align.reference_date {configured}: the date is unusable ({flags}); "
+    if reference_date:
+        if reference_date not in usable:
+            raise InputError(f"align.reference_date {reference_date}: not a date of the site ({', '.join(dates)})")
+        if not usable[reference_date]:
+            flags = ", ".join(qa[dates.index(reference_date)].get("flags") or ())
+            raise InputError(f"align.reference_date {reference_date}: the date is unusable ({flags}); "
                              "choose another one or leave it empty (the first usable date)")  # fmt: skip
-        return configured
+        return reference_date
     return next((d for d in sorted(dates) if usable[d]), None)
 
 

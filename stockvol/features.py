@@ -1,4 +1,4 @@
-"""SIFT keypoints per scene, pair selection and pairwise matching (paper §3.1, feature tracks).
+"""SIFT keypoints per scene and pairwise matching (paper §3.1, feature tracks; the pairs: :mod:`stockvol.pairs`).
 
 Pixel convention (as :mod:`stockvol.rpc`): ``(col, row)`` floats with ``(0, 0)`` at the top-left
 **corner** of the top-left pixel.  OpenCV's ``KeyPoint.pt`` puts ``(0, 0)`` at the centre of that
@@ -23,12 +23,11 @@ from typing import Literal
 
 import cv2
 import numpy as np
-from matplotlib.path import Path as MplPath
 from scipy.spatial import cKDTree
 
-from stockvol import camera, geo
 from stockvol._typing import NDArrayb, NDArrayf, NDArrayi
 from stockvol.aoi import AOI
+from stockvol.params import FeaturesParams, MatchingParams
 from stockvol.rpc import RPCModel
 
 log = logging.getLogger(__name__)
@@ -133,7 +132,7 @@ def aoi_pixel_polygon(rpc: RPCModel, aoi_lonlat: NDArrayf, alt_m: float | None =
 def detect_sift(
     image: NDArrayf,
     mask: NDArrayb | NDArrayf | None = None,
-    max_keypoints: int = 8000,
+    max_keypoints: int = FeaturesParams.max_keypoints,
     low_pct: float = 0.5,
     high_pct: float = 99.5,
     contrast_threshold: float = 0.02,
@@ -179,110 +178,6 @@ def detect_sift(
         xy[order], np.asarray(desc, dtype=np.float32)[order], resp[order], size[order], ang[order],
         (int(image.shape[0]), int(image.shape[1])),
     )  # fmt: skip
-
-
-# ------------------------------------------------------------------------- pair selection
-@dataclass(frozen=True)
-class PairInfo:
-    """Geometry of a candidate pair of scenes.
-
-    :ivar i: first scene index.
-    :ivar j: second scene index (``j > i``).
-    :ivar overlap_m2: area of the intersection of both footprints with the AOI, m².
-    :ivar convergence_deg: angle between the two viewing directions at the overlap centre, degrees.
-    """
-
-    i: int
-    j: int
-    overlap_m2: float
-    convergence_deg: float
-
-
-def _inside_image(rpc: RPCModel, shape: tuple[int, int], lon: NDArrayf, lat: NDArrayf, alt: float) -> NDArrayb:
-    col, row = rpc.projection(lon, lat, np.full(np.shape(lon), alt))
-    return (col >= 0) & (col <= shape[1]) & (row >= 0) & (row <= shape[0])
-
-
-def select_pairs(
-    rpcs: list[RPCModel],
-    shapes: list[tuple[int, int]],
-    aoi_lonlat: NDArrayf | None = None,
-    alt_m: float | None = None,
-    min_overlap_m2: float = 0.0,
-    min_angle_deg: float = 0.0,
-    max_angle_deg: float = 90.0,
-    n_samples: int = 60,
-) -> list[PairInfo]:
-    """Pairs of scenes whose footprints overlap on the AOI with a convergence angle in range.
-
-    The overlap is measured on a regular lon/lat grid over the AOI's bounding box (or the union of
-    footprints when no AOI is given): a grid point counts when it lies in the AOI polygon and
-    projects inside both images at ``alt_m``.
-
-    :param rpcs: the scenes' RPCs.
-    :param shapes: the scenes' ``(height, width)``, pixels.
-    :param aoi_lonlat: ``(n, 2)`` AOI polygon, WGS84 ``lon, lat`` degrees (default: no restriction).
-    :param alt_m: ground height, metres (default: mean of the RPCs' height offsets).
-    :param min_overlap_m2: minimum overlap area, m² (pairs with no overlap are always dropped).
-    :param min_angle_deg: minimum convergence angle, degrees.
-    :param max_angle_deg: maximum convergence angle, degrees.
-    :param n_samples: grid points per side of the sampling grid.
-    :returns: the selected pairs ``(i < j)``.
-    """
-    alt = float(np.mean([r.alt_off for r in rpcs])) if alt_m is None else float(alt_m)
-    if aoi_lonlat is not None:
-        aoi = np.asarray(aoi_lonlat, dtype=np.float64)
-        lon_min, lat_min = aoi.min(axis=0)
-        lon_max, lat_max = aoi.max(axis=0)
-    else:
-        corners = []
-        for rpc, (h, w) in zip(rpcs, shapes):
-            lon, lat = rpc.localization(np.array([0.0, w, w, 0.0]), np.array([0.0, 0.0, h, h]), np.full(4, alt))
-            corners.append(np.stack([lon, lat], axis=1))
-        allc = np.concatenate(corners)
-        lon_min, lat_min = allc.min(axis=0)
-        lon_max, lat_max = allc.max(axis=0)
-    lon_g, lat_g = np.meshgrid(np.linspace(lon_min, lon_max, n_samples), np.linspace(lat_min, lat_max, n_samples))
-    lon_g, lat_g = lon_g.ravel(), lat_g.ravel()
-    in_aoi = (
-        MplPath(aoi).contains_points(np.stack([lon_g, lat_g], axis=1))
-        if aoi_lonlat is not None
-        else np.ones(lon_g.size, dtype=bool)
-    )
-    e, n = geo.lonlat_to_utm(
-        np.array([lon_min, lon_max]), np.array([lat_min, lat_max]), geo.utm_epsg(float(lon_g.mean()), float(lat_g.mean()))
-    )
-    cell_m2 = abs(float(e[1] - e[0]) * float(n[1] - n[0])) / max(n_samples - 1, 1) ** 2
-    inside = [_inside_image(r, s, lon_g, lat_g, alt) & in_aoi for r, s in zip(rpcs, shapes)]
-    pairs = []
-    for i in range(len(rpcs)):
-        for j in range(i + 1, len(rpcs)):
-            both = inside[i] & inside[j]
-            if not np.any(both):
-                continue
-            area = float(both.sum()) * cell_m2
-            lon_c, lat_c = float(lon_g[both].mean()), float(lat_g[both].mean())
-            angle = convergence_angle_deg(rpcs[i], rpcs[j], lon_c, lat_c, alt)
-            if area >= min_overlap_m2 and min_angle_deg <= angle <= max_angle_deg:
-                pairs.append(PairInfo(i, j, area, angle))
-            else:
-                log.debug("pair (%d, %d) dropped: overlap %.0f m2, angle %.2f deg", i, j, area, angle)
-    return pairs
-
-
-def viewing_direction_ecef(rpc: RPCModel, lon: float, lat: float, alt: float, dz_m: float = 100.0) -> NDArrayf:
-    """Unit ECEF vector from the ground point towards the satellite along the RPC ray."""
-    col, row = rpc.projection(np.array([lon]), np.array([lat]), np.array([alt]))
-    p0, p1 = camera.rpc_rays_ecef(rpc, col, row, (alt, alt + dz_m))
-    d = (p1 - p0)[0]
-    return d / np.linalg.norm(d)
-
-
-def convergence_angle_deg(rpc_a: RPCModel, rpc_b: RPCModel, lon: float, lat: float, alt: float) -> float:
-    """Angle between the viewing rays of two RPCs through one ground point, degrees."""
-    da = viewing_direction_ecef(rpc_a, lon, lat, alt)
-    db = viewing_direction_ecef(rpc_b, lon, lat, alt)
-    return float(np.degrees(np.arccos(np.clip(da @ db, -1.0, 1.0))))
 
 
 # -------------------------------------------------------------------------------- matching
@@ -397,11 +292,11 @@ def match_pair(
     rpc2: RPCModel | None = None,
     alt_range: tuple[float, float] | None = None,
     mode: Literal["epipolar", "exhaustive"] = "epipolar",
-    ratio: float = 0.6,
-    band_px: float = 20.0,
-    ransac_px: float = 1.0,
+    ratio: float = MatchingParams.ratio,
+    band_px: float = MatchingParams.epipolar_band_px,
+    ransac_px: float = MatchingParams.ransac_px,
     ransac_confidence: float = 0.9999,
-    coarse_band_px: float = 150.0,
+    coarse_band_px: float = MatchingParams.coarse_band_px,
     n_coarse: int = 300,
     ends_lonlat: NDArrayf | None = None,
     min_matches: int = 10,
@@ -468,21 +363,21 @@ def match_pair(
 def match_date(
     keypoints: list[Keypoints],
     rpcs: list[RPCModel],
-    pairs: list[PairInfo] | list[tuple[int, int]],
+    pairs: list[tuple[int, int]],
     alt_range: tuple[float, float],
     mode: Literal["epipolar", "exhaustive"] = "epipolar",
-    ratio: float = 0.6,
-    band_px: float = 20.0,
-    ransac_px: float = 1.0,
+    ratio: float = MatchingParams.ratio,
+    band_px: float = MatchingParams.epipolar_band_px,
+    ransac_px: float = MatchingParams.ransac_px,
     min_matches: int = 10,
     seed: int = 0,
-    coarse_band_px: float = 150.0,
+    coarse_band_px: float = MatchingParams.coarse_band_px,
 ) -> list[PairMatches]:
-    """:func:`match_pair` over the selected pairs of one date (same parameters)."""
+    """:func:`match_pair` over the pairs ``(i, j)`` of one date (same parameters)."""
     out = []
     ends: dict[int, NDArrayf] = {}
     for p in pairs:
-        i, j = (p.i, p.j) if isinstance(p, PairInfo) else (int(p[0]), int(p[1]))
+        i, j = int(p[0]), int(p[1])
         if mode == "epipolar" and i not in ends:
             ends[i] = ray_ends_lonlat(keypoints[i].xy_colrow, rpcs[i], alt_range)
         out.append(
@@ -495,8 +390,9 @@ def match_date(
 
 
 def aoi_mask(
-    rpc: RPCModel, shape: tuple[int, int], aoi_lonlat: AOI | NDArrayf, alt_m: float, margin_px: float = 50.0
-) -> NDArrayb:
+    rpc: RPCModel, shape: tuple[int, int], aoi_lonlat: AOI | NDArrayf, alt_m: float,
+    margin_px: float = FeaturesParams.aoi_margin_px,
+) -> NDArrayb:  # fmt: skip
     """The AOI (or one lon/lat ring ``(n, 2)``) projected into a scene at ``alt_m``, dilated by ``margin_px``.
 
     The margin covers the scene's relief and the RPC pointing error (tens of pixels for SkySat).
@@ -518,11 +414,15 @@ def detect_in_aoi(
     rpc: RPCModel,
     aoi_lonlat: NDArrayf,
     alt_m: float,
-    max_keypoints: int = 8000,
-    margin_px: float = 50.0,
+    max_keypoints: int = FeaturesParams.max_keypoints,
+    aoi_margin_px: float = FeaturesParams.aoi_margin_px,
 ) -> Keypoints:
-    """:func:`detect_sift` restricted to the AOI footprint (:func:`aoi_mask`)."""
-    mask = aoi_mask(rpc, np.shape(image), aoi_lonlat, alt_m, margin_px)
+    """:func:`detect_sift` restricted to the AOI footprint (:func:`aoi_mask`), the ``features:`` stage.
+
+    :param aoi_lonlat: ``(n, 2)`` AOI polygon, lon/lat degrees. :param alt_m: its height, metres (ellipsoid).
+    :param max_keypoints: keypoints kept (strongest). :param aoi_margin_px: dilation of the AOI footprint, pixels.
+    """
+    mask = aoi_mask(rpc, np.shape(image), aoi_lonlat, alt_m, aoi_margin_px)
     if not np.any(mask):
         log.warning("%s: the AOI does not project into the image; no keypoint", rpc.source)
     return detect_sift(image, mask=mask, max_keypoints=max_keypoints)

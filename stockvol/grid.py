@@ -15,6 +15,7 @@ import numpy as np
 from affine import Affine
 
 from stockvol._typing import NDArrayb, NDArrayf
+from stockvol.params import GridParams
 
 if TYPE_CHECKING:
     from stockvol.aoi import AOI
@@ -92,14 +93,15 @@ class Grid:
                    int(d["height"]))  # fmt: skip
 
 
-def grid_for_aoi(aoi_lonlat: NDArrayf, gsd_m: float = 1.0, margin_m: float = 0.0) -> Grid:
+def grid_for_aoi(aoi_lonlat: NDArrayf, gsd_m: float = GridParams.gsd_m,
+                 margin_m: float = GridParams.margin_m) -> Grid:  # fmt: skip
     """The site-wide grid: the AOI's bounding box in its UTM zone, plus a margin, snapped to the GSD.
 
     :param aoi_lonlat: ``(k, 2)`` AOI polygon vertices, ``lon, lat`` degrees.
     :param gsd_m: cell size, metres (the paper uses 1 m).
     :param margin_m: margin added on every side, metres.
 
-    >>> g = grid_for_aoi(np.array([[32.0, -28.8], [32.01, -28.8], [32.01, -28.79], [32.0, -28.79]]), 1.0)
+    >>> g = grid_for_aoi(np.array([[32.0, -28.8], [32.01, -28.8], [32.01, -28.79], [32.0, -28.79]]), 1.0, 0.0)
     >>> g.epsg, g.width, g.height
     (32736, 986, 1117)
     """

@@ -1,9 +1,12 @@
-"""Selection of the stereo pairs of a date (paper section 3.2).
+"""Pair geometry: scene footprints, convergence angles, the overlap of a pair and the pair selection.
 
-A pair of scenes ``(A, B)`` is kept when
+The one definition of a pair's **overlap** is ``footprint A ∩ footprint B ∩ AOI`` (a polygon,
+:func:`pair_polygon`); the feature matching (:func:`stockvol.tracks.tracks_for_date`: every pair
+with an overlap) and the stereo (paper section 3.2) choose their pairs with :func:`select_pairs`.
+For the stereo a pair of scenes ``(A, B)`` is kept when
 
 * its **convergence angle** -- the angle between the two viewing rays at the AOI centre,
-  computed from the RPCs -- lies in ``[min_angle_deg, max_angle_deg]`` (default 5-35 deg), and
+  computed from the RPCs -- lies in ``[min_convergence_deg, max_convergence_deg]`` (default 5-35 deg), and
 * the **bounding box** (UTM frame) of ``footprint A ∩ footprint B ∩ AOI`` is larger than
   ``min_overlap_m`` (default 200 m) in both dimensions.
 
@@ -23,6 +26,7 @@ import numpy as np
 
 from stockvol import geo
 from stockvol._typing import NDArrayf
+from stockvol.params import PairsParams
 from stockvol.aoi import AOI, outline
 from stockvol.rpc import RPCModel
 
@@ -100,14 +104,32 @@ class PairSelection:
                 "n_kept": len(self.kept), "flag": self.flag}  # fmt: skip
 
 
-def footprint(rpc: RPCModel, width: int, height: int, alt_m: float) -> NDArrayf:
-    """Ground footprint of an image: its four corners localised at ``alt_m``.
+def border_points(width: int, height: int, n_per_edge: int = 1) -> tuple[NDArrayf, NDArrayf]:
+    """``(col, row)`` points along the image border, corner convention, ``4 * n_per_edge`` of them.
 
-    :returns: ``(4, 2)`` lon/lat degrees, in the order top-left, top-right, bottom-right, bottom-left.
+    Order: top edge left to right, right edge top to bottom, bottom edge right to left, left
+    edge bottom to top; each edge starts at its corner (``n_per_edge = 1``: the four corners).
+
+    >>> c, r = border_points(4, 2, 2)
+    >>> c.tolist(), r.tolist()
+    ([0.0, 2.0, 4.0, 4.0, 4.0, 2.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0, 2.0, 2.0, 2.0, 1.0])
     """
-    cols = np.array([0.0, width, width, 0.0])
-    rows = np.array([0.0, 0.0, height, height])
-    lon, lat = rpc.localization(cols, rows, np.full(4, float(alt_m)))
+    t = np.arange(n_per_edge) / n_per_edge
+    w, h = float(width), float(height)
+    col = np.concatenate([t * w, np.full(n_per_edge, w), w - t * w, np.zeros(n_per_edge)])
+    row = np.concatenate([np.zeros(n_per_edge), t * h, np.full(n_per_edge, h), h - t * h])
+    return col, row
+
+
+def footprint(rpc: RPCModel, width: int, height: int, alt_m: float, n_per_edge: int = 1) -> NDArrayf:
+    """Ground footprint of an image: its border localised on the ellipsoid-height surface ``alt_m``.
+
+    :param n_per_edge: points per edge (:func:`border_points`); 1 = the four corners, the convex
+        quadrilateral the pair overlap is clipped with.
+    :returns: ``(4 * n_per_edge, 2)`` lon/lat degrees, from the top-left corner clockwise.
+    """
+    col, row = border_points(width, height, n_per_edge)
+    lon, lat = rpc.localization(col, row, np.full(col.shape, float(alt_m)))
     return np.stack([lon, lat], -1)
 
 
@@ -133,17 +155,17 @@ def select_pairs(
     scenes: list[Scene],
     aoi_lonlat: AOI | NDArrayf,
     alt_m: float,
-    min_angle_deg: float = 5.0,
-    max_angle_deg: float = 35.0,
-    min_overlap_m: float = 200.0,
+    min_convergence_deg: float = PairsParams.min_convergence_deg,
+    max_convergence_deg: float = PairsParams.max_convergence_deg,
+    min_overlap_m: float = PairsParams.min_overlap_m,
 ) -> PairSelection:
     """Examine every unordered pair of ``scenes`` (in the given order, ``A`` before ``B``).
 
     :param scenes: the scenes of one date.
     :param aoi_lonlat: the AOI, or one ``(n, 2)`` lon/lat ring.
     :param alt_m: ground height for the footprints and the convergence angle, metres (ellipsoid).
-    :param min_angle_deg: minimum convergence angle, degrees.
-    :param max_angle_deg: maximum convergence angle, degrees.
+    :param min_convergence_deg: minimum convergence angle at the AOI centre, degrees.
+    :param max_convergence_deg: maximum convergence angle, degrees.
     :param min_overlap_m: minimum width and height of the bbox of ``A ∩ B ∩ AOI`` (UTM), metres.
     :returns: every pair with its numbers and the reason of each rejection; ``flag`` says why
         the date has no pair when none passes.
@@ -168,8 +190,9 @@ def select_pairs(
             bw = bh = 0.0
             poly_ll = ()
         reasons = []
-        if not min_angle_deg <= angle <= max_angle_deg:
-            reasons.append(f"convergence angle {angle:.2f} deg outside [{min_angle_deg:g}, {max_angle_deg:g}]")
+        if not min_convergence_deg <= angle <= max_convergence_deg:
+            reasons.append(f"convergence angle {angle:.2f} deg outside "
+                           f"[{min_convergence_deg:g}, {max_convergence_deg:g}]")
         if min(bw, bh) <= min_overlap_m:
             reasons.append(f"overlap bbox {bw:.0f} x {bh:.0f} m not larger than {min_overlap_m:g} m")
         out.append(PairCandidate(sa.name, sb.name, angle, bw, bh, not reasons, "; ".join(reasons), poly_ll))

@@ -37,6 +37,7 @@ import numpy as np
 
 from stockvol import geo, io
 from stockvol._typing import NDArrayf
+from stockvol.pairs import footprint
 from stockvol.aoi import AOI, as_ring
 from stockvol.provenance import sha256
 from stockvol.rpc import RPCError, RPCModel
@@ -52,6 +53,8 @@ IGNORED_FOLDERS = frozenset({"truth"})
 RPC_SUFFIXES = ("_rpc.txt", ".rpc", ".rpb")
 #: a share of the AOI below this counts as "outside the AOI"
 MIN_AOI_SHARE = 1e-9
+#: the inventory's footprints: the image border localised at this many points per edge
+FOOTPRINT_POINTS_PER_EDGE = 10
 #: scene ids become file names and Snakemake wildcards (pairs are ``<a>__<b>``): no space, no ``__``
 SCENE_ID_RE = re.compile(r"^[A-Za-z0-9](?:[A-Za-z0-9.\-]|_(?!_))*$")
 
@@ -291,12 +294,14 @@ def list_candidates(site_dir: str | Path, read_metadata: bool = True) -> SiteLis
 
 
 @dataclass(frozen=True)
-class Scene:
-    """A valid scene: its image, RPC, footprint and viewing geometry.
+class InventoryScene:
+    """A valid scene of the inventory: its image, RPC, footprint and viewing geometry.
+
+    (The geometry the pairs are chosen from is :class:`stockvol.pairs.Scene`.)
 
     :ivar footprint_lonlat: ``(k, 2)`` lon/lat degrees of the image border localized at
         ``ground_alt_m`` (corner convention: from (0, 0) to (width, height)), in the order
-        top edge, right edge, bottom edge, left edge.
+        top edge, right edge, bottom edge, left edge (:func:`stockvol.pairs.footprint`).
     :ivar incidence_deg: angle between the local vertical and the direction to the satellite
         at the footprint centre, degrees.
     :ivar azimuth_deg: azimuth of the satellite seen from the ground, degrees clockwise from north.
@@ -332,7 +337,7 @@ class Scene:
         }  # fmt: skip
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> Scene:
+    def from_dict(cls, d: dict[str, Any]) -> InventoryScene:
         """Inverse of :meth:`to_dict` (the RPC is not loaded: read ``rpc_path`` with :mod:`stockvol.io`)."""
         return cls(
             d["scene_id"], d["date"], d["acquired"], Path(d["image"]), Path(d["rpc_path"]), int(d["width"]),
@@ -340,33 +345,6 @@ class Scene:
             float(d["azimuth_deg"]), float(d["aoi_share"]), d.get("folder_date", ""), d.get("date_source", "folder"),
             None if d.get("metadata_path") is None else Path(d["metadata_path"]), float(d.get("ground_alt_m", 0.0)),
         )  # fmt: skip
-
-
-def border_points(width: int, height: int, n_per_edge: int = 10) -> tuple[NDArrayf, NDArrayf]:
-    """``(col, row)`` points along the image border, corner convention, ``4 * n_per_edge`` of them.
-
-    Order: top edge left to right, right edge top to bottom, bottom edge right to left, left
-    edge bottom to top; each edge starts at its corner.
-
-    >>> c, r = border_points(4, 2, 2)
-    >>> c.tolist(), r.tolist()
-    ([0.0, 2.0, 4.0, 4.0, 4.0, 2.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0, 2.0, 2.0, 2.0, 1.0])
-    """
-    t = np.arange(n_per_edge) / n_per_edge
-    w, h = float(width), float(height)
-    col = np.concatenate([t * w, np.full(n_per_edge, w), w - t * w, np.zeros(n_per_edge)])
-    row = np.concatenate([np.zeros(n_per_edge), t * h, np.full(n_per_edge, h), h - t * h])
-    return col, row
-
-
-def footprint(rpc: RPCModel, width: int, height: int, ground_alt_m: float, n_per_edge: int = 10) -> NDArrayf:
-    """The image border localized on the ellipsoid-height surface ``ground_alt_m``.
-
-    :returns: ``(4 * n_per_edge, 2)`` lon/lat degrees (order of :func:`border_points`).
-    """
-    col, row = border_points(width, height, n_per_edge)
-    lon, lat = rpc.localization(col, row, np.full(col.shape, float(ground_alt_m)))
-    return np.stack([lon, lat], axis=-1)
 
 
 def view_angles(
@@ -394,7 +372,8 @@ def _as_aoi(aoi_lonlat: AOI | NDArrayf) -> AOI:
     return aoi_lonlat if isinstance(aoi_lonlat, AOI) else AOI.from_ring(aoi_lonlat)
 
 
-def inspect_scene(candidate: SceneCandidate, aoi_lonlat: AOI | NDArrayf, ground_alt_m: float = 0.0) -> Scene:
+def inspect_scene(candidate: SceneCandidate, aoi_lonlat: AOI | NDArrayf,
+                  ground_alt_m: float = 0.0) -> InventoryScene:  # fmt: skip
     """Validate one scene and compute its footprint, view angles and AOI share.
 
     :param candidate: from :func:`list_candidates`.
@@ -430,14 +409,14 @@ def inspect_scene(candidate: SceneCandidate, aoi_lonlat: AOI | NDArrayf, ground_
         rpc = io.read_rpc(rpc_path)
     except RPCError as exc:
         raise SceneRejected(KIND_RPC, f"malformed RPC for {image.name}: {exc}") from exc
-    fp = footprint(rpc, info.width, info.height, alt_m)
+    fp = footprint(rpc, info.width, info.height, alt_m, FOOTPRINT_POINTS_PER_EDGE)
     if not np.all(np.isfinite(fp)):
         raise SceneRejected(KIND_RPC, f"{rpc_path}: RPC localization of the image border failed (non-finite footprint)")
     share = aoi.share_covered(fp)
     if share <= MIN_AOI_SHARE:
         raise SceneRejected(KIND_AOI, f"{image}: scene outside the AOI (its footprint does not intersect {aoi.source})")
     incidence, azimuth = view_angles(rpc, info.width / 2.0, info.height / 2.0, alt_m)
-    return Scene(
+    return InventoryScene(
         candidate.scene_id, candidate.date, candidate.acquired, image, rpc_path, info.width, info.height, fp,
         incidence, azimuth, share, candidate.folder_date, candidate.date_source, candidate.metadata_path, alt_m, rpc,
     )  # fmt: skip
@@ -457,7 +436,7 @@ class Inventory:
     """
 
     date: str
-    scenes: tuple[Scene, ...]
+    scenes: tuple[InventoryScene, ...]
     excluded: tuple[Problem, ...] = ()
     flags: tuple[str, ...] = ()
     ground_alt_m: float = 0.0
@@ -474,19 +453,19 @@ class Inventory:
     def from_dict(cls, d: dict[str, Any]) -> Inventory:
         """Inverse of :meth:`to_dict`."""
         return cls(
-            d["date"], tuple(Scene.from_dict(s) for s in d["scenes"]),
+            d["date"], tuple(InventoryScene.from_dict(s) for s in d["scenes"]),
             tuple(Problem(p["path"], p["reason"], p.get("kind", "")) for p in d.get("excluded", [])),
             tuple(d.get("flags", [])), float(d.get("ground_alt_m", 0.0)),
             tuple(Problem(p["path"], p["reason"], p.get("kind", "")) for p in d.get("notes", [])),
         )  # fmt: skip
 
 
-def duplicate_rpcs(scenes: list[Scene]) -> tuple[Problem, ...]:
+def duplicate_rpcs(scenes: list[InventoryScene]) -> tuple[Problem, ...]:
     """Scenes of one date sharing an RPC: each image has its own pointing, so one RPC is another scene's.
 
     Which one is wrong cannot be told from the RPCs; the bundle stage's sanity flags catch the date.
     """
-    first: dict[tuple[float, ...], Scene] = {}
+    first: dict[tuple[float, ...], InventoryScene] = {}
     notes = []
     for sc in scenes:
         if sc.rpc is None:
@@ -514,7 +493,7 @@ def build_inventory(
     """
     aoi = _as_aoi(aoi_lonlat)
     alt_m = float(aoi.ground_alt_m if aoi.ground_alt_m is not None else ground_alt_m)
-    scenes: list[Scene] = []
+    scenes: list[InventoryScene] = []
     excluded: list[Problem] = []
     for cand in candidates:
         try:
@@ -531,7 +510,7 @@ def build_inventory(
     notes = duplicate_rpcs(scenes)
     if notes:
         flags.append("duplicate_rpc")
-    # the candidates' (data) order is kept; Scene.acquired is already the first key
+    # the candidates' (data) order is kept; InventoryScene.acquired is already the first key
     return Inventory(date, tuple(scenes), tuple(excluded), tuple(flags), alt_m, notes)
 
 

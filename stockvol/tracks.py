@@ -19,15 +19,19 @@ import numpy as np
 import scipy.sparse
 from scipy.sparse.csgraph import connected_components
 
-from stockvol import camera
+from stockvol import camera, features
 from stockvol._typing import NDArrayf, NDArrayi
 from stockvol.features import Keypoints, PairMatches
+from stockvol.pairs import PairCandidate, Scene, select_pairs
+from stockvol.params import MatchingParams
 from stockvol.rpc import RPCModel
 
 log = logging.getLogger(__name__)
 
 _KP_CODE = 1 << 24  # keypoint codes: image * 2**24 + keypoint (< 2**31 for <= 128 images)
 _PAIR_CODE = 1 << 31
+#: pairs converging more than this are not matched, degrees (none do: satellites see the site from above)
+MAX_CONVERGENCE_DEG = 90.0
 
 
 @dataclass(frozen=True)
@@ -212,7 +216,7 @@ class DateMatchStats:
 
     :ivar scene_ids: the scenes, in index order.
     :ivar n_keypoints: keypoints per scene.
-    :ivar pairs: per selected pair: indices, overlap (m²), convergence (deg), matches.
+    :ivar pairs: per matched pair: indices, overlap bbox (m, m), convergence (deg), matches.
     :ivar n_tracks: tracks kept.
     :ivar n_obs: observations in the kept tracks.
     :ivar track_length_counts: ``{length: number of tracks}``.
@@ -242,63 +246,71 @@ def tracks_for_date(
     rpcs: list[RPCModel],
     scene_ids: list[str],
     alt_range: tuple[float, float],
-    epipolar: bool = True,
-    ratio: float = 0.6,
-    band_px: float = 20.0,
-    coarse_band_px: float = 150.0,
-    ransac_px: float = 1.0,
-    min_convergence_deg: float = 0.0,
-    max_convergence_deg: float = 90.0,
+    aoi_lonlat: NDArrayf,
+    ground_alt_m: float,
+    ratio: float = MatchingParams.ratio,
+    ransac_px: float = MatchingParams.ransac_px,
+    epipolar: bool = MatchingParams.epipolar,
+    epipolar_band_px: float = MatchingParams.epipolar_band_px,
+    coarse_band_px: float = MatchingParams.coarse_band_px,
+    min_convergence_deg: float = MatchingParams.min_convergence_deg,
     min_matches: int = 10,
     seed: int = 0,
 ) -> tuple[Tracks, DateMatchStats]:
-    """Pair selection, matching, union-find tracks and tie-point initialisation of one date.
+    """Pair choice, matching, union-find tracks and tie-point initialisation of one date (``matching:``).
+
+    The pairs matched are those whose footprints overlap on the AOI (:func:`stockvol.pairs.select_pairs`
+    with no overlap threshold: the keypoints lie in the AOI) and converge by ``min_convergence_deg``
+    or more.
 
     :param keypoints: per-scene keypoints (already restricted to the AOI).
     :param rpcs: per-scene input RPCs.
     :param scene_ids: per-scene identifiers.
     :param alt_range: ``(min, max)`` scene heights above the ellipsoid, metres: bounds of the
         epipolar segments and the heights at which RPC rays are sampled.
-    :param epipolar: search along the RPC-predicted epipolar band (else exhaustive matching).
+    :param aoi_lonlat: the AOI, as :func:`stockvol.pairs.select_pairs` takes it (``(n, 2)`` lon/lat degrees).
+    :param ground_alt_m: ground height of the footprints, metres above the ellipsoid.
     :param ratio: Lowe ratio.
-    :param band_px: epipolar band half-width, pixels.
-    :param coarse_band_px: band of the coarse offset pass, pixels (see :func:`features.match_pair`).
     :param ransac_px: RANSAC fundamental-matrix threshold, pixels.
+    :param epipolar: search along the RPC-predicted epipolar band (else exhaustive matching).
+    :param epipolar_band_px: epipolar band half-width, pixels.
+    :param coarse_band_px: band of the coarse offset pass, pixels (see :func:`features.match_pair`).
     :param min_convergence_deg: minimum convergence angle of a matched pair, degrees.
-    :param max_convergence_deg: maximum convergence angle of a matched pair, degrees.
     :param min_matches: minimum ratio-test matches for a pair to be kept.
     :param seed: RANSAC seed.
     :returns: the initialised tracks and the statistics.
     """
     import time
 
-    from stockvol import features
-
     t0 = time.perf_counter()
     shapes = [k.image_shape for k in keypoints]
     if not len(keypoints) == len(rpcs) == len(scene_ids):
         raise ValueError(f"{len(keypoints)} keypoint sets, {len(rpcs)} RPCs, {len(scene_ids)} scene ids")
-    pairs, matches = [], []
+    chosen: list[PairCandidate] = []
+    matches: list[PairMatches] = []
     if len(keypoints) >= 2:  # fewer: no pair, empty tracks
-        pairs = features.select_pairs(rpcs, shapes, alt_m=float(np.mean(alt_range)),
-                                      min_angle_deg=min_convergence_deg, max_angle_deg=max_convergence_deg)  # fmt: skip
+        geometry = [Scene(str(k), r, int(shp[1]), int(shp[0])) for k, (r, shp) in enumerate(zip(rpcs, shapes))]
+        chosen = list(select_pairs(geometry, aoi_lonlat, ground_alt_m, min_convergence_deg, MAX_CONVERGENCE_DEG,
+                                   0.0).kept)  # fmt: skip
         matches = features.match_date(
-            keypoints, rpcs, pairs, alt_range, mode="epipolar" if epipolar else "exhaustive", ratio=ratio,
-            band_px=band_px, ransac_px=ransac_px, min_matches=min_matches, seed=seed, coarse_band_px=coarse_band_px,
+            keypoints, rpcs, [(int(p.a), int(p.b)) for p in chosen], alt_range,
+            mode="epipolar" if epipolar else "exhaustive", ratio=ratio, band_px=epipolar_band_px,
+            ransac_px=ransac_px, min_matches=min_matches, seed=seed, coarse_band_px=coarse_band_px,
         )  # fmt: skip
     tracks = build_tracks(matches, keypoints, scene_ids=scene_ids)
     tracks = initialise_points(tracks, rpcs, alt_range, matches)
     lengths, counts = np.unique(tracks.track_lengths(), return_counts=True)
     pair_stats = tuple(
-        {"i": p.i, "j": p.j, "scenes": f"{scene_ids[p.i]}__{scene_ids[p.j]}", "overlap_m2": p.overlap_m2,
-         "convergence_deg": p.convergence_deg, "n_candidates": m.n_candidates, "n_matches": int(len(m.idx))}
-        for p, m in zip(pairs, matches)
+        {"i": m.i, "j": m.j, "scenes": f"{scene_ids[m.i]}__{scene_ids[m.j]}", "overlap_bbox_m": [p.bbox_width_m,
+         p.bbox_height_m], "convergence_deg": p.convergence_deg, "n_candidates": m.n_candidates,
+         "n_matches": int(len(m.idx))}
+        for p, m in zip(chosen, matches)
     )  # fmt: skip
     stats = DateMatchStats(
         tuple(scene_ids), tuple(len(k) for k in keypoints), pair_stats, tracks.n_tracks, tracks.n_obs,
         {int(a): int(b) for a, b in zip(lengths, counts)}, tuple(int(v) for v in tracks.tracks_per_image()),
         time.perf_counter() - t0,
     )  # fmt: skip
-    log.info("%d pairs matched, %d tracks, %d observations (%.1f s)", len(pairs), tracks.n_tracks, tracks.n_obs,
+    log.info("%d pairs matched, %d tracks, %d observations (%.1f s)", len(chosen), tracks.n_tracks, tracks.n_obs,
              stats.time_s)  # fmt: skip
     return tracks, stats

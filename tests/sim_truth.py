@@ -46,7 +46,7 @@ def load_date(site: Path, date: str, ideal: bool) -> tuple[dict, list[pairs.Scen
             rpc = ideal_rpc(truth[s.scene_id], rpc, s.width, s.height, (ground - 30.0, ground + 60.0))
         images[s.scene_id] = io.read_image(s.image)
         scenes.append(pairs.Scene(s.scene_id, rpc, s.width, s.height))
-    return images, scenes, aoi.lonlat, ground, grid_for_aoi(aoi.lonlat, 1.0)
+    return images, scenes, aoi.lonlat, ground, grid_for_aoi(aoi.lonlat, 1.0, 0.0)
 
 
 def on_grid(values: np.ndarray, src: Grid, grid: Grid) -> np.ndarray:

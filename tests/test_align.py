@@ -29,7 +29,7 @@ def _pair(gx: float, gy: float, seed: int = 0, sigma_m: float = 0.25):
 @pytest.mark.parametrize(("gx", "gy"), [(0.0, 0.0), (0.03, -0.02)], ids=["flat", "tilted"])
 def test_recovers_injected_shift(gx: float, gy: float) -> None:
     g, ref, tba = _pair(gx, gy)
-    res = Align3D(g.gsd_m).fit(ref, tba).result
+    res = Align3D(g.gsd_m, max_shift_m=15.0).fit(ref, tba).result
     # the shift applied to tba to match ref undoes the injected one
     assert res.dx_m == pytest.approx(-SHIFT[0], abs=0.1)
     assert res.dy_m == pytest.approx(-SHIFT[1], abs=0.1)
@@ -41,7 +41,7 @@ def test_recovers_injected_shift(gx: float, gy: float) -> None:
 
 def test_apply_reduces_height_differences() -> None:
     g, ref, tba = _pair(0.0, 0.0, seed=1)
-    al = Align3D(g.gsd_m).fit(ref, tba)
+    al = Align3D(g.gsd_m, max_shift_m=15.0).fit(ref, tba)
     out = al.apply(tba)
     assert out.shape == ref.shape and out.dtype == np.float32
     before = np.nanmedian(np.abs(ref - tba))
@@ -70,7 +70,7 @@ def test_voids_and_flat_site_with_structures_only() -> None:
     tba, _ = render(g, [], offset_m=(-1.4, 0.9))
     tba = noisy(tba - 0.4, 0.2, rng)
     tba[:, 260:] = np.nan
-    res = align_dsm(noisy(ref, 0.2, rng), tba, g.gsd_m)
+    res = align_dsm(noisy(ref, 0.2, rng), tba, g.gsd_m, max_shift_m=15.0)
     assert (res.dx_m, res.dy_m, res.dz_m) == pytest.approx((1.4, -0.9, 0.4), abs=0.1)
 
 

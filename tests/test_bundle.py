@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from ba_fixtures import make_date, make_tracks
-from stockvol import bundle, camera, geo, io
+from stockvol import bundle, bundle_solver, camera, geo, io
+from stockvol.params import BundleParams
 from stockvol.rpc import RPCModel
 from stockvol.tracks import initialise_points
 
@@ -31,7 +32,7 @@ def test_jacobian_matches_finite_differences(date_exact_ref) -> None:
     tr = tracks.subset_observations(tracks.track_id < 5)
     free = np.array([-1, 0, 1, 2])
     centers = np.stack([camera.approximate_rpc(r, 3199, 1349).center_ecef for r in d.rpcs])
-    prob = bundle._Problem(d.rpcs, centers, free, tr.image_index, tr.track_id, np.stack([tr.col, tr.row], 1),
+    prob = bundle_solver._Problem(d.rpcs, centers, free, tr.image_index, tr.track_id, np.stack([tr.col, tr.row], 1),
                            tr.xyz_ecef, 3)  # fmt: skip
     x = np.concatenate([np.full(9, 20e-6), np.full(3 * tr.n_tracks, 0.3)])
     j = prob.jacobian(x).toarray()
@@ -142,13 +143,13 @@ def test_gauge_prior_residual_and_jacobian() -> None:
     anchor = rng.normal(0, 100.0, (5, 3)) + np.array([5e6, 3e6, -3e6])
     xyz0 = anchor + rng.normal(0, 2.0, (5, 3))
     c_ref = np.array([5.3e6, 3.2e6, -3.2e6])
-    u, r0 = bundle.gauge_prior(xyz0, anchor, c_ref, sigma_m=30.0)
+    u, r0 = bundle_solver.gauge_prior(xyz0, anchor, c_ref, sigma_m=30.0)
     ray = (anchor - c_ref) / np.linalg.norm(anchor - c_ref, axis=1, keepdims=True)
     dx = rng.normal(0, 5.0, (5, 3))
     slide = np.mean(np.sum((xyz0 + dx - anchor) * ray, axis=1))
     assert r0 + np.sum(u * dx) == pytest.approx(slide / 30.0, rel=1e-6)
     with pytest.raises(ValueError, match="sigma"):
-        bundle.gauge_prior(xyz0, anchor, c_ref, sigma_m=0.0)
+        bundle_solver.gauge_prior(xyz0, anchor, c_ref, sigma_m=0.0)
 
 
 def test_single_scene_copies_rpc(date_exact_ref) -> None:
@@ -257,7 +258,7 @@ def test_simulated_tiny_date_end_to_end(tiny_site) -> None:
     ids = [t.name.replace("_basic_panchromatic_dn.tif", "") for t in tifs]
     kps = [features.detect_in_aoi(io.read_image(t), r, aoi.lonlat, ground, max_keypoints=3000) for t, r in zip(tifs, rpcs)]
     alt_range = (ground - 20.0, ground + 60.0)
-    tracks, stats = tracks_for_date(kps, rpcs, ids, alt_range)
+    tracks, stats = tracks_for_date(kps, rpcs, ids, alt_range, aoi.lonlat, ground)
     assert stats.n_tracks > 300 and len(stats.pairs) == 3
     res = bundle.adjust_date(tracks, rpcs, [k.image_shape for k in kps], ids, date=date)
     assert res.report.flags == ()
@@ -324,9 +325,9 @@ def test_a_neighbours_rpc_is_found_and_left_out(date_exact_ref) -> None:
     rpcs = list(d.rpcs)
     rpcs[2] = d.rpcs[1]
     swapped = initialise_points(tracks, rpcs, d.alt_range)
-    assert bundle.reprojection_rms_px(swapped, rpcs) > bundle.MAX_RMS_BEFORE_PX
+    assert bundle.reprojection_rms_px(swapped, rpcs) > BundleParams.max_rms_before_px
     bad, rms = bundle.inconsistent_scene(swapped, rpcs, d.alt_range)
-    assert bad == 2 and rms[2] < 20.0 and min(r for m, r in enumerate(rms) if m != 2) > bundle.MAX_RMS_BEFORE_PX
+    assert bad == 2 and rms[2] < 20.0 and min(r for m, r in enumerate(rms) if m != 2) > BundleParams.max_rms_before_px
     res, left_out, rms_px = bundle.adjust_date_isolating(swapped, rpcs, d.shapes, ["a", "b", "c", "d"], d.alt_range)
     assert left_out == 2 and rms_px == rms[2]
     assert not {bundle.FLAG_RMS_IMPLAUSIBLE, bundle.FLAG_HEIGHT_SHIFT_IMPLAUSIBLE} & set(res.report.flags)

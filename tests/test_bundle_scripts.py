@@ -36,11 +36,12 @@ def _date_chain(site: Path, date: str, work: Path) -> tuple[dict, Path]:
     for c in cands:
         f = work / "features" / f"{c.scene_id}.npz"
         _run("features", work / f"f_{c.scene_id}.log", {"image": str(c.image), "rpc": str(c.rpc or c.image),
-             "aoi": str(site / "aoi.geojson")}, {"features": str(f)}, {"max_keypoints": 2000, "ground_alt_m": 0.0},
-             date)  # fmt: skip
+             "aoi": str(site / "aoi.geojson")}, {"features": str(f)},
+             {"features": {"max_keypoints": 2000}, "ground_alt_m": 0.0}, date)  # fmt: skip
         feats.append(str(f))
     rpcs = [str(c.rpc or c.image) for c in cands]
-    _run("tracks", work / "tracks.log", {"features": feats, "rpcs": rpcs, "inventory": str(inv_path)},
+    _run("tracks", work / "tracks.log", {"features": feats, "rpcs": rpcs, "inventory": str(inv_path),
+                                         "aoi": str(site / "aoi.geojson")},
          {"tracks": str(work / "tracks.npz"), "stats": str(work / "matches.json")},
          {"matching": {}, "height_range_m": [-20.0, 60.0], "ground_alt_m": 0.0, "seed": 0}, date)  # fmt: skip
     _run("bundle", work / "bundle.log", {"tracks": str(work / "tracks.npz"), "rpcs": rpcs, "inventory": str(inv_path)},

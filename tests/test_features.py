@@ -1,4 +1,4 @@
-"""SIFT keypoints (pixel convention, mask, cap), epipolar/exhaustive matching, pair selection."""
+"""SIFT keypoints (pixel convention, mask, cap), epipolar/exhaustive matching."""
 
 from __future__ import annotations
 
@@ -77,19 +77,6 @@ def test_bad_mode_and_missing_rpcs(scenes) -> None:
         features.match_pair(kps[0], kps[1], mode="brute")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="needs both RPCs"):
         features.match_pair(kps[0], kps[1])
-
-
-def test_select_pairs(scenes) -> None:
-    d, _, _ = scenes
-    pairs = features.select_pairs(d.rpcs, d.shapes, alt_m=0.0)
-    assert [(p.i, p.j) for p in pairs] == [(0, 1), (0, 2), (1, 2)]
-    angles = {(p.i, p.j): p.convergence_deg for p in pairs}
-    assert 10.0 < angles[(0, 1)] < 12.5 and 21.0 < angles[(0, 2)] < 24.0
-    wide = features.select_pairs(d.rpcs, d.shapes, alt_m=0.0, min_angle_deg=15.0)
-    assert [(p.i, p.j) for p in wide] == [(0, 2)]
-    # an AOI far away from every footprint: no pair
-    far = np.array([[10.0, 10.0], [10.01, 10.0], [10.01, 10.01], [10.0, 10.01]])
-    assert features.select_pairs(d.rpcs, d.shapes, aoi_lonlat=far, alt_m=0.0) == []
 
 
 def test_keypoints_round_trip(scenes, tmp_path) -> None:

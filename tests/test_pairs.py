@@ -77,7 +77,7 @@ def test_aoi_limits_overlap_and_thresholds_are_parameters():
     assert p.bbox_width_m == pytest.approx(180, abs=1) and p.bbox_height_m == pytest.approx(180, abs=1)
     assert not p.kept
     assert pairs.select_pairs([sa, sb], square_aoi(90.0), 0.0, min_overlap_m=150.0).pairs[0].kept
-    assert not pairs.select_pairs([sa, sb], square_aoi(2000.0), 0.0, max_angle_deg=10.0).pairs[0].kept
+    assert not pairs.select_pairs([sa, sb], square_aoi(2000.0), 0.0, max_convergence_deg=10.0).pairs[0].kept
 
 
 @pytest.mark.allow_warnings
@@ -106,3 +106,31 @@ def test_pair_polygon_matches_selection():
     sel = pairs.select_pairs([sa, sb], aoi, 0.0)
     poly = pairs.pair_polygon(sa, sb, aoi, 0.0)
     assert np.allclose(poly, np.array(sel.pairs[0].polygon_lonlat))
+
+
+@pytest.mark.allow_warnings  # the far AOI: no pair
+def test_matching_pairs_are_the_pairs_overlapping_on_the_aoi() -> None:
+    """The tracks stage's pair choice (0 m overlap, 0-90 deg): every pair meeting on the AOI, none elsewhere."""
+    from ba_fixtures import make_date
+
+    d = make_date(3, width=500, height=360, offsets_e_m=[-20.0, 0.0, 20.0], sigma_urad=20.0, seed=2,
+                  tilts=[(-0.2, 0.2), (0.0, 0.2), (0.2, 0.2)])  # fmt: skip
+    scenes = [pairs.Scene(str(k), r, s[1], s[0]) for k, (r, s) in enumerate(zip(d.rpcs, d.shapes))]
+    feet = np.concatenate([pairs.footprint(s.rpc, s.width, s.height, 0.0) for s in scenes])
+    (lo_lon, lo_lat), (hi_lon, hi_lat) = feet.min(axis=0), feet.max(axis=0)
+    aoi = np.array([[lo_lon, lo_lat], [hi_lon, lo_lat], [hi_lon, hi_lat], [lo_lon, hi_lat]])
+    sel = pairs.select_pairs(scenes, aoi, 0.0, 0.0, 90.0, 0.0)
+    assert [p.name for p in sel.kept] == ["0__1", "0__2", "1__2"]
+    angles = {p.name: p.convergence_deg for p in sel.pairs}
+    assert 10.0 < angles["0__1"] < 12.5 and 21.0 < angles["0__2"] < 24.0
+    assert [p.name for p in pairs.select_pairs(scenes, aoi, 0.0, 15.0, 90.0, 0.0).kept] == ["0__2"]
+    far = np.array([[10.0, 10.0], [10.01, 10.0], [10.01, 10.01], [10.0, 10.01]])
+    assert pairs.select_pairs(scenes, far, 0.0, 0.0, 90.0, 0.0).kept == ()
+
+
+def test_footprint_corners_are_the_border_points() -> None:
+    sa, _ = frame_scene("a", -0.15)
+    corners = pairs.footprint(sa.rpc, sa.width, sa.height, 0.0)
+    border = pairs.footprint(sa.rpc, sa.width, sa.height, 0.0, n_per_edge=10)
+    assert corners.shape == (4, 2) and border.shape == (40, 2)
+    np.testing.assert_array_equal(corners, border[::10])

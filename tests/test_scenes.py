@@ -20,10 +20,11 @@ from stockvol.camera import PinholeCamera
 from stockvol.aoi import AOI
 from stockvol.rpc import RPCModel, fit_rpc
 from stockvol import scenes
+from stockvol.pairs import footprint
 from stockvol.scenes import (
+    FOOTPRINT_POINTS_PER_EDGE,
     Inventory,
     build_inventory,
-    footprint,
     inspect_scene,
     list_candidates,
     view_angles,
@@ -300,7 +301,7 @@ def test_rpc_from_geotiff_tags_and_rpb(tmp_path: Path) -> None:
     write_tif(day / "tagged.tif", rpc=rpc)
     scene = inspect_scene(only_candidate(tmp_path), aoi_around())
     assert scene.rpc_path == day / "tagged.tif"
-    ref = footprint(rpc, W, H, ALT0)
+    ref = footprint(rpc, W, H, ALT0, FOOTPRINT_POINTS_PER_EDGE)
     np.testing.assert_allclose(scene.footprint_lonlat, ref, atol=1e-9)
 
 

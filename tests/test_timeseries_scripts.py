@@ -51,7 +51,7 @@ def test_scripts_end_to_end(tmp_path: Path) -> None:
                                        "candidates": [str(tmp_path / "merged" / f"{d}.tif") for d in dates[: k + 1]]},
              output={"dsm": str(tmp_path / "aligned" / f"{date}.tif"),
                      "shift": str(tmp_path / "aligned" / f"{date}.json")},
-             params={"align": {"reference_date": "", "max_shift_m": 10.0}, "reference_date": ""},
+             params={"align": {"reference_date": "", "max_shift_m": 10.0}},
              wildcards=SimpleNamespace(date=date))  # fmt: skip
     assert io.read_json(tmp_path / "aligned" / f"{dates[2]}.json")["reference_date"] == dates[0]
     sh = io.read_json(tmp_path / "aligned" / f"{dates[2]}.json")

@@ -65,7 +65,7 @@ def test_tracks_from_rendered_images_and_round_trip(tmp_path) -> None:
                   tilts=[(-0.2, 0.2), (0.0, 0.2), (0.2, 0.2)])  # fmt: skip
     tex = texture()
     kps = [features.detect_sift(render(c, 400, 300, tex), max_keypoints=1000) for c in d.cams_true]
-    matches = features.match_date(kps, d.rpcs, features.select_pairs(d.rpcs, d.shapes, alt_m=0.0), (-10.0, 40.0))
+    matches = features.match_date(kps, d.rpcs, [(0, 1), (0, 2), (1, 2)], (-10.0, 40.0))
     tr = initialise_points(build_tracks(matches, kps), d.rpcs, d.alt_range, matches)
     assert tr.n_tracks > 200
     assert np.sum(tr.track_lengths() == 3) > 100
@@ -93,7 +93,9 @@ def test_date_with_fewer_than_two_scenes_gives_empty_tracks(n_scenes: int, tmp_p
 
     d = make_date(1)
     kps = [_kps(5)][:n_scenes]
-    tracks, stats = tracks_for_date(kps, d.rpcs[:n_scenes], ["a"][:n_scenes], d.alt_range)
+    aoi = np.array([[LON0 - 0.01, LAT0 - 0.01], [LON0 + 0.01, LAT0 - 0.01], [LON0 + 0.01, LAT0 + 0.01],
+                    [LON0 - 0.01, LAT0 + 0.01]])  # fmt: skip
+    tracks, stats = tracks_for_date(kps, d.rpcs[:n_scenes], ["a"][:n_scenes], d.alt_range, aoi, 0.0)
     assert tracks.n_tracks == 0 and tracks.n_obs == 0 and tracks.n_images == n_scenes
     assert stats.pairs == () and stats.n_tracks == 0
     io.write_tracks(tmp_path / "t.npz", tracks)

@@ -9,10 +9,12 @@ stage leaves it out) and the others are adjusted without it.
 """
 
 import logging
+from dataclasses import asdict
 from pathlib import Path
 
 from stockvol import io
 from stockvol.bundle import adjust_date_isolating
+from stockvol.params import BundleParams, from_config
 from stockvol.scenes import Inventory
 
 logging.basicConfig(filename=snakemake.log[0], level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -28,15 +30,13 @@ if missing:
         f"{snakemake.input.tracks}: scenes {missing} are not valid scenes of {snakemake.input.inventory}"
     )
 rpcs = [io.read_rpc(rpc_of[s]) for s in tracks.scene_ids]
-b = snakemake.params.bundle
-kw = dict(date=snakemake.wildcards.date, reference=b.get("reference") or None, min_tracks=b.get("min_tracks", 30),
-          f_scale_px=b.get("loss_scale_px", 1.0), outlier_px=b.get("outlier_px", 2.0),
-          gauge_sigma_m=b.get("gauge_sigma_m", 30.0), acquired=[acquired_of[s] for s in tracks.scene_ids],
-          max_rms_before_px=b.get("max_rms_before_px", 100.0),
-          max_height_shift_m=snakemake.params.height_range_m[1] - snakemake.params.height_range_m[0])
-ground, (lo, hi) = snakemake.params.ground_alt_m, snakemake.params.height_range_m
-result, bad, rms_px = adjust_date_isolating(tracks, rpcs, list(tracks.image_shapes), list(tracks.scene_ids),
-                                            (ground + lo, ground + hi), **kw)  # fmt: skip
+params = from_config(BundleParams, snakemake.params.bundle)
+ground, (low_m, high_m) = snakemake.params.ground_alt_m, snakemake.params.height_range_m
+result, bad, rms_px = adjust_date_isolating(
+    tracks, rpcs, list(tracks.image_shapes), list(tracks.scene_ids), (ground + low_m, ground + high_m),
+    date=snakemake.wildcards.date, acquired=[acquired_of[s] for s in tracks.scene_ids],
+    max_height_shift_m=high_m - low_m, **asdict(params),
+)  # fmt: skip
 excluded = []
 if bad is not None:
     scene = tracks.scene_ids[bad]

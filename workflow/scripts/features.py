@@ -6,7 +6,10 @@ recording the reason is written (the tracks stage leaves the scene out) and the 
 
 import logging
 
+from dataclasses import asdict
+
 from stockvol import features, io
+from stockvol.params import FeaturesParams, from_config
 
 logging.basicConfig(filename=snakemake.log[0], level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 log = logging.getLogger("stockvol.workflow.features")
@@ -21,10 +24,7 @@ except io.InputError as exc:
 else:
     aoi = io.read_aoi(snakemake.input.aoi)
     alt_m = aoi.ground_alt_m if aoi.ground_alt_m is not None else snakemake.params.ground_alt_m
-    kp = features.detect_in_aoi(
-        image, rpc, aoi, alt_m,
-        max_keypoints=snakemake.params.max_keypoints,
-        margin_px=snakemake.params.get("aoi_margin_px", 50.0),
-    )
+    params = from_config(FeaturesParams, snakemake.params.features)
+    kp = features.detect_in_aoi(image, rpc, aoi, alt_m, **asdict(params))
     log.info("%s: %d keypoints", snakemake.input.image, len(kp))
     io.write_keypoints(snakemake.output.features, kp)

@@ -4,10 +4,12 @@ A date whose bundle adjustment failed gets no pair (it is unusable, its stereo w
 """
 
 import logging
+from dataclasses import asdict
 from pathlib import Path
 
 from stockvol import io
 from stockvol.pairs import PairSelection, Scene, select_pairs
+from stockvol.params import PairsParams, from_config
 from stockvol.qa import bundle_failure
 
 logging.basicConfig(filename=snakemake.log[0], level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -25,11 +27,10 @@ for s in (s for s in inv["scenes"] if s["scene_id"] not in left_out):
     refined = rpc_dir / f"{s['scene_id']}.rpc"
     rpc = io.read_rpc(refined if refined.exists() else s["rpc_path"])
     scenes.append(Scene(s["scene_id"], rpc, int(s["width"]), int(s["height"])))
-cfg = snakemake.params.pairs
+params = from_config(PairsParams, snakemake.params.pairs)
 failure = bundle_failure(report)  # the date is unusable: no stereo on it
-sel = PairSelection((), f"bundle {failure}: no stereo pair") if failure else select_pairs(
-    scenes, aoi, ground, cfg.get("min_convergence_deg", 5.0), cfg.get("max_convergence_deg", 35.0),
-    cfg.get("min_overlap_m", 200.0))
+sel = (PairSelection((), f"bundle {failure}: no stereo pair") if failure
+       else select_pairs(scenes, aoi.lonlat, ground, **asdict(params)))  # fmt: skip
 out = sel.to_dict()
 out.update(date=inv["date"], ground_alt_m=ground)
 io.write_json(snakemake.output.pairs, out)

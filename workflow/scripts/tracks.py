@@ -5,9 +5,11 @@ take part; with fewer than two, the tracks are empty (the bundle stage flags the
 """
 
 import logging
+from dataclasses import asdict
 from pathlib import Path
 
 from stockvol import io
+from stockvol.params import MatchingParams, from_config
 from stockvol.scenes import Inventory
 from stockvol.tracks import tracks_for_date
 
@@ -30,14 +32,13 @@ for f in snakemake.input.features:
         continue
     items.append((scene, io.read_keypoints(f), io.read_rpc(rpc_of[scene])))
 log.info("%d scenes take part in the tracks: %s", len(items), [s for s, _, _ in items])
-m = snakemake.params.matching
+params = from_config(MatchingParams, snakemake.params.matching)
 ground = snakemake.params.ground_alt_m
+low_m, high_m = snakemake.params.height_range_m
+# the pairs' footprints at the inventory's ground height (the AOI's own wins), as the pairs stage takes them
 tracks, stats = tracks_for_date(
-    [k for _, k, _ in items], [r for _, _, r in items], [s for s, _, _ in items],
-    alt_range=(ground + snakemake.params.height_range_m[0], ground + snakemake.params.height_range_m[1]),
-    epipolar=m.get("epipolar", True), ratio=m.get("ratio", 0.6), band_px=m.get("epipolar_band_px", 20.0),
-    coarse_band_px=m.get("coarse_band_px", 150.0), ransac_px=m.get("ransac_px", 1.0),
-    min_convergence_deg=m.get("min_convergence_deg", 0.0), seed=snakemake.params.seed,
-)
+    [k for _, k, _ in items], [r for _, _, r in items], [s for s, _, _ in items], (ground + low_m, ground + high_m),
+    io.read_aoi(snakemake.input.aoi).lonlat, inventory.ground_alt_m, **asdict(params), seed=snakemake.params.seed,
+)  # fmt: skip
 io.write_tracks(snakemake.output.tracks, tracks)
 io.write_json(snakemake.output.stats, stats.to_dict())

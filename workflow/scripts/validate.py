@@ -5,9 +5,11 @@ figure with the reason, not a failed run; ``strict: true`` stops instead.
 """
 
 import logging
+from dataclasses import asdict
 from pathlib import Path
 
 from stockvol import io, report
+from stockvol.params import ValidateParams, from_config
 from stockvol.validate import validate_series
 
 logging.basicConfig(filename=snakemake.log[0], level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -15,10 +17,8 @@ log = logging.getLogger("stockvol.workflow.validate")
 
 v_dates, volumes, flags = io.read_volumes_csv(snakemake.input.table)
 s_dates, tonnes = io.read_measurements_csv(snakemake.input.measurements)
-cfg = snakemake.params.validate
-record, res = validate_series(v_dates, volumes, flags, s_dates, tonnes, train_share=float(cfg.get("train_share", 0.85)),
-                              split=cfg.get("split", "chronological"), seed=int(snakemake.params.seed),
-                              step_days=float(cfg.get("step_days", 1.0)), sampling=cfg.get("sampling", "measurements"))
+params = from_config(ValidateParams, snakemake.params.validate)
+record, res = validate_series(v_dates, volumes, flags, s_dates, tonnes, seed=int(snakemake.params.seed), **asdict(params))
 if res is None and snakemake.params.strict:
     raise io.InputError(f"{snakemake.input.table}: no validation against {snakemake.input.measurements}: "
                         f"{record['reason']}")

@@ -1,0 +1,414 @@
+"""The least-squares problem of the date-wise bundle adjustment and its two solvers (paper eq. 1).
+
+:class:`_Problem` holds the observations, the cameras' rotation centres and the gauge prior;
+its parameters are the free cameras' Euler angles (radians) followed by the tie points' offsets
+(metres, ECEF axes) from their initial triangulation.  :func:`solve_schur` (Levenberg-Marquardt
+on the reduced camera system) is the default, :func:`solve` the same problem through
+``scipy.optimize.least_squares``.  :mod:`stockvol.bundle` builds the problem and reports.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse
+from scipy.optimize import least_squares
+
+from stockvol import camera, geo
+from stockvol._typing import NDArrayf, NDArrayi
+from stockvol.rpc import RPCModel
+
+log = logging.getLogger(__name__)
+
+#: Step of the central differences of the RPC projection w.r.t. ECEF, metres.
+_JAC_STEP_M = 1.0
+
+
+def _euler_derivatives(phi: float, theta: float, alpha: float) -> tuple[NDArrayf, NDArrayf, NDArrayf]:
+    """Partial derivatives of :func:`camera.euler_to_matrix` w.r.t. ``phi, theta, alpha``."""
+    cp, sp = np.cos(phi), np.sin(phi)
+    ct, st = np.cos(theta), np.sin(theta)
+    ca, sa = np.cos(alpha), np.sin(alpha)
+    rx, ry, rz = camera.axis_rotations(phi, theta, alpha)
+    drx = np.array([[0, 0, 0], [0, -sp, -cp], [0, cp, -sp]])
+    dry = np.array([[-st, 0, ct], [0, 0, 0], [-ct, 0, -st]])
+    drz = np.array([[-sa, -ca, 0], [ca, -sa, 0], [0, 0, 0]])
+    return drx @ ry @ rz, rx @ dry @ rz, rx @ ry @ drz
+
+
+def project_ecef(rpc: RPCModel, xyz_ecef: NDArrayf) -> tuple[NDArrayf, NDArrayf]:
+    """RPC projection of ECEF points ``(n, 3)`` (metres) to ``(col, row)`` pixels."""
+    lon, lat, alt = geo.ecef_to_lonlatalt(xyz_ecef[:, 0], xyz_ecef[:, 1], xyz_ecef[:, 2])
+    return rpc.projection(lon, lat, alt)
+
+
+@dataclass(frozen=True)
+class _Problem:
+    rpcs: list[RPCModel]
+    centers: NDArrayf  # (M, 3) ECEF
+    free_cam: NDArrayi  # (M,) index of the camera's angle block, -1 for fixed cameras
+    image_index: NDArrayi  # (n_obs,)
+    track_id: NDArrayi  # (n_obs,)
+    obs: NDArrayf  # (n_obs, 2) col, row
+    xyz0: NDArrayf  # (n_tracks, 3) ECEF initial points
+    n_free: int
+    # gauge prior (see :func:`gauge_prior`): r = gauge_r0 + sum_k gauge_u_k . dX_k, cost 0.5 r^2
+    gauge_u: NDArrayf | None = None  # (n_tracks, 3) whitened weights, 1/m; None: no prior
+    gauge_r0: float = 0.0  # value of r at params = 0 (xyz0 may differ from the prior's anchor)
+
+    @property
+    def n_tracks(self) -> int:
+        return int(self.xyz0.shape[0])
+
+    def prior_residual(self, params: NDArrayf) -> float:
+        """The whitened gauge-prior residual (0 without a prior)."""
+        if self.gauge_u is None:
+            return 0.0
+        return float(self.gauge_r0 + np.sum(self.gauge_u * params[3 * self.n_free :].reshape(-1, 3)))
+
+    def residuals_with_prior(self, params: NDArrayf) -> NDArrayf:
+        """:meth:`residuals` (pixels) followed by the gauge-prior residual when there is one."""
+        r = self.residuals(params)
+        return r if self.gauge_u is None else np.append(r, self.prior_residual(params))
+
+    def jacobian_with_prior(self, params: NDArrayf) -> scipy.sparse.csr_matrix:
+        """Jacobian of :meth:`residuals_with_prior`: the prior adds one dense row over the points."""
+        j = self.jacobian(params)
+        if self.gauge_u is None:
+            return j
+        row = np.concatenate([np.zeros(3 * self.n_free), self.gauge_u.ravel()])
+        return scipy.sparse.vstack([j, scipy.sparse.csr_matrix(row[None, :])], format="csr")
+
+    def unpack(self, params: NDArrayf) -> tuple[NDArrayf, NDArrayf]:
+        """``params -> (angles (M, 3) rad, points (n_tracks, 3) ECEF)``."""
+        angles = np.zeros((len(self.rpcs), 3))
+        free = self.free_cam >= 0
+        angles[free] = params[: 3 * self.n_free].reshape(-1, 3)[self.free_cam[free]]
+        return angles, self.xyz0 + params[3 * self.n_free :].reshape(-1, 3)
+
+    def rotated_points(self, angles: NDArrayf, xyz: NDArrayf) -> tuple[NDArrayf, NDArrayf]:
+        """Per observation: ``Y = R_m (X_k - C_m) + C_m`` and ``X_k - C_m`` (both ``(n_obs, 3)``)."""
+        rots = np.stack([camera.euler_to_matrix(*a) for a in angles])
+        d = xyz[self.track_id] - self.centers[self.image_index]
+        y = np.einsum("nij,nj->ni", rots[self.image_index], d) + self.centers[self.image_index]
+        return y, d
+
+    def project(self, y: NDArrayf) -> NDArrayf:
+        """``(n_obs, 2)`` RPC projections of the (rotated) ECEF points of the observations."""
+        out = np.empty((y.shape[0], 2))
+        lon, lat, alt = geo.ecef_to_lonlatalt(y[:, 0], y[:, 1], y[:, 2])
+        for m, rpc in enumerate(self.rpcs):
+            sel = self.image_index == m
+            if np.any(sel):
+                out[sel, 0], out[sel, 1] = rpc.projection(lon[sel], lat[sel], alt[sel])
+        return out
+
+    def residuals(self, params: NDArrayf) -> NDArrayf:
+        angles, xyz = self.unpack(params)
+        y, _ = self.rotated_points(angles, xyz)
+        return (self.project(y) - self.obs).ravel()
+
+    def blocks(self, params: NDArrayf) -> tuple[NDArrayf, NDArrayf]:
+        """Per-observation Jacobian blocks: ``(j_angle, j_point)``, each ``(n_obs, 2, 3)``.
+
+        ``j_angle`` is zero for observations of fixed cameras.  ``d(col,row)/dY`` comes from
+        central differences of the RPC projection along the ECEF axes (1 m steps).
+        """
+        angles, xyz = self.unpack(params)
+        y, d = self.rotated_points(angles, xyz)
+        n = y.shape[0]
+        jy = np.empty((n, 2, 3))
+        for c in range(3):
+            step = np.zeros(3)
+            step[c] = _JAC_STEP_M
+            jy[:, :, c] = (self.project(y + step) - self.project(y - step)) / (2 * _JAC_STEP_M)
+        rots = np.stack([camera.euler_to_matrix(*a) for a in angles])
+        j_point = np.einsum("nkj,nji->nki", jy, rots[self.image_index])
+        j_ang = np.zeros((n, 2, 3))
+        for m in np.flatnonzero(self.free_cam >= 0):
+            om = self.image_index == m
+            derivs = _euler_derivatives(*angles[m])
+            for c in range(3):
+                j_ang[om, :, c] = np.einsum("nkj,nj->nk", jy[om], d[om] @ derivs[c].T)
+        return j_ang, j_point
+
+    def jacobian(self, params: NDArrayf) -> scipy.sparse.csr_matrix:
+        """Sparse ``(2 n_obs, 3 n_free + 3 n_tracks)`` Jacobian of :meth:`residuals`."""
+        j_ang, j_point = self.blocks(params)
+        n = j_ang.shape[0]
+        obs_rows = np.broadcast_to(np.arange(n)[:, None, None] * 2 + np.arange(2)[None, :, None], (n, 2, 3))
+        base = 3 * self.n_free
+        pcols = np.broadcast_to(base + 3 * self.track_id[:, None, None] + np.arange(3)[None, None, :], (n, 2, 3))
+        fc = self.free_cam[self.image_index]
+        sel = fc >= 0
+        acols = np.broadcast_to(3 * fc[:, None, None] + np.arange(3)[None, None, :], (n, 2, 3))
+        return scipy.sparse.csr_matrix(
+            (np.concatenate([j_point.ravel(), j_ang[sel].ravel()]),
+             (np.concatenate([obs_rows.ravel(), obs_rows[sel].ravel()]),
+              np.concatenate([pcols.ravel(), acols[sel].ravel()]))),
+            shape=(2 * n, base + 3 * self.n_tracks),
+        )  # fmt: skip
+
+    def sparsity(self) -> scipy.sparse.csr_matrix:
+        """The Jacobian's sparsity pattern (for reference and tests)."""
+        j = self.jacobian(np.zeros(3 * self.n_free + 3 * self.n_tracks))
+        return (j != 0).astype(np.int8)
+
+
+def gauge_prior(
+    xyz0_ecef: NDArrayf, anchor_ecef: NDArrayf, reference_center_ecef: NDArrayf, sigma_m: float
+) -> tuple[NDArrayf, float]:
+    """Weak prior pinning the tie points' mean depth along the reference camera's rays.
+
+    With the reference camera fixed and the others free to rotate, the tie-point cloud can
+    slide along the reference camera's rays (every point ``X_k`` by ``s d_k``, ``d_k`` the unit
+    ray from ``C_ref`` to ``X_k``) while the other cameras rotate to follow: for a small site seen
+    from ~500 km the reprojection errors hardly change, so keypoint noise can drive the cloud
+    hundreds of metres off (the paper fixes a reference camera "to avoid large drifts in object
+    space"; this closes the drift it leaves).  The prior is on that one mode only: the mean slide
+    ``s = mean_k d_k . (X_k - A_k)`` away from the tie points' initial triangulation ``A`` with the
+    delivered RPCs, whose geolocation error it is, ``s ~ N(0, sigma_m^2)``.  Its whitened residual
+    ``r = s / sigma_m`` enters the cost as ``r^2 / 2``, beside the reprojection errors in pixels
+    (unit weight: one sigma of slide costs as much as a 1 px residual).  The prior is linear in the
+    points: ``r = r0 + sum_k u_k . (X_k - X0_k)``.
+
+    :param xyz0_ecef: ``(n, 3)`` tie points from which the problem's offsets are counted, ECEF m.
+    :param anchor_ecef: ``(n, 3)`` initial triangulation of the same tracks, ECEF metres.
+    :param reference_center_ecef: ``(3,)`` centre ``C_ref`` of the reference camera, ECEF metres.
+    :param sigma_m: standard deviation of the mean slide, metres (the RPCs' geolocation error).
+    :returns: ``(u, r0)``: ``(n, 3)`` weights, 1/m, and the residual at the offsets' origin.
+    """
+    if not sigma_m > 0 or not np.isfinite(sigma_m):
+        raise ValueError(f"gauge prior sigma must be a positive number of metres, got {sigma_m}")
+    d = anchor_ecef - np.asarray(reference_center_ecef, dtype=np.float64)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    u = d / (len(d) * sigma_m)
+    return u, float(np.sum(u * (xyz0_ecef - anchor_ecef)))
+
+
+def _obs_errors_px(problem: _Problem, params: NDArrayf) -> NDArrayf:
+    """``(n_obs,)`` reprojection error norms, pixels."""
+    return np.hypot(*problem.residuals(params).reshape(-1, 2).T)
+
+
+def solve(
+    problem: _Problem,
+    params0: NDArrayf,
+    loss: str = "soft_l1",
+    f_scale_px: float = 1.0,
+    max_nfev: int = 100,
+    xtol: float = 1e-10,
+) -> tuple[NDArrayf, bool]:
+    """One robust sparse least-squares solve (scipy TRF + LSMR); returns ``(params, converged)``.
+
+    The gauge prior, when the problem has one, is one more residual (its robust loss is the
+    same, but it stays in the quadratic part: its value is a fraction of a sigma).
+    """
+    res = least_squares(
+        problem.residuals_with_prior, params0, jac=problem.jacobian_with_prior, method="trf", tr_solver="lsmr",
+        loss=loss, f_scale=f_scale_px, x_scale="jac", max_nfev=max_nfev, xtol=xtol, ftol=1e-12, gtol=1e-12,
+        tr_options={"atol": 1e-12, "btol": 1e-12},  # precise steps: the rotation about the boresight is weak
+    )  # fmt: skip
+    log.debug("least_squares: %s (%d evaluations, cost %.4g)", res.message, res.nfev, res.cost)
+    return res.x, bool(res.status > 0)
+
+
+def _robust_weights(err_px: NDArrayf, loss: str, f_scale_px: float) -> NDArrayf:
+    """IRLS weights ``rho'(z)`` of scipy's losses on ``z = (err / f_scale)^2`` (per observation)."""
+    z = (err_px / f_scale_px) ** 2
+    if loss == "linear":
+        return np.ones_like(z)
+    if loss == "soft_l1":
+        return 1.0 / np.sqrt(1.0 + z)
+    if loss == "huber":
+        return np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(z, 1.0)))
+    if loss == "cauchy":
+        return 1.0 / (1.0 + z)
+    if loss == "arctan":
+        return 1.0 / (1.0 + z**2)
+    raise ValueError(f"unknown loss {loss!r}")
+
+
+def _robust_cost(err_px: NDArrayf, loss: str, f_scale_px: float) -> float:
+    z = (err_px / f_scale_px) ** 2
+    rho = {
+        "linear": lambda: z, "soft_l1": lambda: 2.0 * (np.sqrt(1.0 + z) - 1.0),
+        "huber": lambda: np.where(z <= 1.0, z, 2.0 * np.sqrt(np.maximum(z, 1.0)) - 1.0),
+        "cauchy": lambda: np.log1p(z), "arctan": lambda: np.arctan(z),
+    }[loss]()  # fmt: skip
+    return float(0.5 * f_scale_px**2 * np.sum(rho))
+
+
+def _track_pairs(problem: _Problem) -> tuple[NDArrayi, NDArrayi]:
+    """Pairs of observations of one track (including ``i == j``) whose cameras are both free.
+
+    They are the blocks of the reduced camera system, ``(n_pairs,)`` observation indices each.
+    """
+    cam = problem.free_cam[problem.image_index]
+    tid = problem.track_id
+    order = np.argsort(tid, kind="stable")
+    lengths = np.bincount(tid, minlength=problem.n_tracks)
+    start = np.concatenate([[0], np.cumsum(lengths)])[:-1]
+    pi, pj = [], []
+    for length in np.unique(lengths):
+        ks = np.flatnonzero(lengths == length)
+        ii, jj = np.meshgrid(np.arange(length), np.arange(length), indexing="ij")
+        pi.append(order[(start[ks][:, None] + ii.ravel()[None, :]).ravel()])
+        pj.append(order[(start[ks][:, None] + jj.ravel()[None, :]).ravel()])
+    pair_i, pair_j = np.concatenate(pi), np.concatenate(pj)
+    keep = (cam[pair_i] >= 0) & (cam[pair_j] >= 0)
+    return pair_i[keep], pair_j[keep]
+
+
+@dataclass(frozen=True)
+class _Normal:
+    """The re-weighted normal equations at one iterate, by blocks (:func:`_normal_equations`).
+
+    :ivar u: ``(n_free, 3, 3)`` camera blocks. :ivar v: ``(n_tracks, 3, 3)`` point blocks.
+    :ivar w_obs: ``(n_obs, 3, 3)`` camera-point coupling per observation.
+    :ivar g_a: ``(n_free, 3)`` camera gradient. :ivar g_p: ``(n_tracks, 3)`` point gradient (with the prior's).
+    """
+
+    u: NDArrayf
+    v: NDArrayf
+    w_obs: NDArrayf
+    g_a: NDArrayf
+    g_p: NDArrayf
+
+
+def _normal_equations(problem: _Problem, params: NDArrayf, res: NDArrayf, loss: str, f_scale_px: float) -> _Normal:
+    """IRLS normal equations at ``params`` (``res``: its ``(n_obs, 2)`` residuals, pixels)."""
+    nf, nt = problem.n_free, problem.n_tracks
+    cam = problem.free_cam[problem.image_index]
+    tid = problem.track_id
+    w = _robust_weights(np.hypot(res[:, 0], res[:, 1]), loss, f_scale_px)
+    ja, jp = problem.blocks(params)
+    jaw, jpw = ja * w[:, None, None], jp * w[:, None, None]
+    u_obs = np.einsum("nki,nkj->nij", jaw, ja)
+    v_obs = np.einsum("nki,nkj->nij", jpw, jp)
+    w_obs = np.einsum("nki,nkj->nij", jaw, jp)  # (n, 3 angle, 3 point)
+    ga = np.einsum("nki,nk->ni", jaw, res)
+    gp = np.einsum("nki,nk->ni", jpw, res)
+    v = np.zeros((nt, 3, 3))
+    np.add.at(v, tid, v_obs)
+    g_p = np.zeros((nt, 3))
+    np.add.at(g_p, tid, gp)
+    if problem.gauge_u is not None:
+        g_p += problem.gauge_u * problem.prior_residual(params)
+    u = np.zeros((nf, 3, 3))
+    g_a = np.zeros((nf, 3))
+    fsel = cam >= 0
+    np.add.at(u, cam[fsel], u_obs[fsel])
+    np.add.at(g_a, cam[fsel], ga[fsel])
+    return _Normal(u, v, w_obs, g_a, g_p)
+
+
+def _damped_step(problem: _Problem, ne: _Normal, lam: float, pair_i: NDArrayi,
+                 pair_j: NDArrayi) -> tuple[NDArrayf, NDArrayf]:  # fmt: skip
+    """The Levenberg-Marquardt step ``(d_angles (3 n_free,), d_points (n_tracks, 3))`` at damping ``lam``.
+
+    The point blocks are eliminated (Schur complement), the reduced camera system solved, then the
+    points back-substituted; the gauge prior's rank-one point term by Sherman-Morrison.
+
+    :raises numpy.linalg.LinAlgError: when the reduced system is singular (raise the damping).
+    """
+    nf = problem.n_free
+    cam = problem.free_cam[problem.image_index]
+    tid = problem.track_id
+    fsel = cam >= 0
+    gu, w_obs, g_p = problem.gauge_u, ne.w_obs, ne.g_p
+    vd = ne.v + lam * np.einsum("nii->ni", ne.v)[:, :, None] * np.eye(3) + 1e-12 * np.eye(3)
+    v_inv = np.linalg.inv(vd)
+    ud = ne.u + lam * np.einsum("nii->ni", ne.u)[:, :, None] * np.eye(3)
+    s_mat = np.zeros((3 * nf, 3 * nf))
+    for m in range(nf):
+        s_mat[3 * m : 3 * m + 3, 3 * m : 3 * m + 3] = ud[m]
+    y_obs = np.einsum("nij,njk->nik", w_obs, v_inv[tid])  # W V^-1 (n, 3, 3)
+    blocks = np.einsum("nij,nkj->nik", y_obs[pair_i], w_obs[pair_j])
+    idx_r = 3 * cam[pair_i][:, None, None] + np.arange(3)[None, :, None]
+    idx_c = 3 * cam[pair_j][:, None, None] + np.arange(3)[None, None, :]
+    flat = np.broadcast_to(idx_r * 3 * nf + idx_c, blocks.shape).ravel()
+    s_mat -= np.bincount(flat, weights=blocks.ravel(), minlength=9 * nf * nf).reshape(3 * nf, 3 * nf)
+    b = ne.g_a.ravel().copy()
+    vg = np.einsum("nij,nj->ni", v_inv, g_p)  # V^-1 g_p per track
+    yb = np.einsum("nij,nj->ni", w_obs, vg[tid])
+    b_sub = np.zeros((nf, 3))
+    np.add.at(b_sub, cam[fsel], yb[fsel])
+    b -= b_sub.ravel()
+    if gu is not None:
+        # (V + u u^T)^-1 = V^-1 - z z^T / beta with z = V^-1 u, beta = 1 + u^T z
+        z = np.einsum("nij,nj->ni", v_inv, gu)
+        beta = 1.0 + float(np.sum(gu * z))
+        wz = np.zeros((nf, 3))
+        np.add.at(wz, cam[fsel], np.einsum("nij,nj->ni", w_obs[fsel], z[tid[fsel]]))
+        wz = wz.ravel()
+        s_mat += np.outer(wz, wz) / beta
+        b += wz * (float(np.sum(z * g_p)) / beta)
+    da = -np.linalg.solve(s_mat, b) if nf else np.zeros(0)
+    # back-substitution: dp_k = -V_k^-1 (g_p_k + sum_i W_i^T da_cam(i))
+    wt_da = np.zeros((tid.size, 3))
+    wt_da[fsel] = np.einsum("nij,ni->nj", w_obs[fsel], da.reshape(-1, 3)[cam[fsel]])
+    acc = g_p.copy()
+    np.add.at(acc, tid, wt_da)
+    dp = -np.einsum("nij,nj->ni", v_inv, acc)
+    if gu is not None:
+        dp += z * (float(np.sum(z * acc)) / beta)
+    return da, dp
+
+
+def _cost(problem: _Problem, params: NDArrayf, res: NDArrayf, loss: str, f_scale_px: float) -> float:
+    """Robust reprojection cost plus the gauge prior's ``r^2 / 2`` (``res``: ``(n_obs, 2)`` pixels)."""
+    return _robust_cost(np.hypot(res[:, 0], res[:, 1]), loss, f_scale_px) + 0.5 * problem.prior_residual(params) ** 2
+
+
+def solve_schur(
+    problem: _Problem,
+    params0: NDArrayf,
+    loss: str = "soft_l1",
+    f_scale_px: float = 1.0,
+    max_iter: int = 50,
+    rtol: float = 1e-6,
+) -> tuple[NDArrayf, bool]:
+    """Levenberg-Marquardt with the Schur complement on the points (Triggs et al. 2000, §6.1).
+
+    Each iteration eliminates the ``3 x 3`` point blocks and solves the small reduced camera
+    system exactly (:func:`_damped_step`), so it converges in a few iterations even along the
+    weakly observed rotation about each boresight (where an iterative sparse solver crawls).  The
+    robust loss (one of scipy's, on each observation's error norm) enters by iteratively re-weighted
+    least squares (:func:`_normal_equations`).  The gauge prior (:func:`gauge_prior`), which couples
+    all the points, is a rank-one term of the point block, inverted by the Sherman-Morrison formula
+    (the reduced system gets a rank-one update).  Returns ``(params, converged)``.
+    """
+    pair_i, pair_j = _track_pairs(problem)
+    params = params0.copy()
+    res = problem.residuals(params).reshape(-1, 2)
+    cost = _cost(problem, params, res, loss, f_scale_px)
+    lam, converged = 1e-3, False
+    for it in range(max_iter):
+        ne = _normal_equations(problem, params, res, loss, f_scale_px)
+        while True:
+            try:
+                da, dp = _damped_step(problem, ne, lam, pair_i, pair_j)
+            except np.linalg.LinAlgError:
+                lam *= 10.0
+                continue
+            new_params = params + np.concatenate([da, dp.ravel()])
+            new_res = problem.residuals(new_params).reshape(-1, 2)
+            new_cost = _cost(problem, new_params, new_res, loss, f_scale_px)
+            if new_cost <= cost:
+                break
+            lam *= 4.0
+            if lam > 1e12:
+                log.debug("solve_schur: damping exhausted at iteration %d", it)
+                return params, converged
+        rel = (cost - new_cost) / max(cost, 1e-300)
+        params, res, cost = new_params, new_res, new_cost
+        lam = max(lam / 3.0, 1e-9)
+        log.info("solve_schur: iteration %d cost %.6g (rel. decrease %.2e, damping %.1e)", it, cost, rel, lam)
+        tiny_step = (da.size == 0 or np.max(np.abs(da)) < 1e-11) and np.max(np.abs(dp)) < 1e-5
+        if rel < rtol or tiny_step:  # relative cost decrease, or steps below 1e-11 rad and 10 um
+            converged = True
+            break
+    return params, converged

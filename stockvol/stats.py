@@ -1,0 +1,26 @@
+"""Robust statistics shared by the stages."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stockvol._typing import NDArrayf
+
+#: 1 / Phi^-1(3/4): the MAD of a normal sample times this is its standard deviation
+MAD_TO_STD = 1.4826
+
+
+def robust_std(values: NDArrayf, empty: float = float("nan"), max_n: int = 200_000) -> float:
+    """1.4826 x MAD of ``values`` (a regular subsample of at most ~``max_n``); ``empty`` when there are none.
+
+    :param values: any shape, same unit as the result; NaNs are not removed (pass finite values).
+    :param max_n: beyond about this many values, every ``size // max_n``-th one is used (same result
+        within sampling noise, a fraction of the time).
+
+    >>> round(robust_std(np.array([0.0, 1.0, 2.0, 3.0, 4.0])), 3)
+    1.483
+    >>> robust_std(np.zeros(0), empty=0.0)
+    0.0
+    """
+    sub = np.asarray(values).ravel()[:: max(1, np.size(values) // max_n)]
+    return MAD_TO_STD * float(np.median(np.abs(sub - np.median(sub)))) if sub.size else empty
