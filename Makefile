@@ -35,7 +35,7 @@ lock: .venv
 	$(BIN)/stockvol lock $(if $(UPGRADE),--upgrade)
 
 lint: .venv
-	$(BIN)/snakemake --lint
+	$(BIN)/snakemake --lint --config site_dir=$(or $(SITE_DIR),demo/$(SITE)/site)
 
 clean:
 	rm -rf results logs benchmarks demo

@@ -2,15 +2,16 @@
 # workflow/schemas/config.schema.yaml, which also holds the defaults; Snakemake validates this
 # file against it before building the DAG.
 
-# Input site folder: one sub-folder per acquisition date (YYYY-MM-DD) of SkySat scenes.
-site_dir: demo/small/site
+# Input site folder (one sub-folder per acquisition date, YYYY-MM-DD, of SkySat scenes): no default,
+# give it with --config site_dir=DIR (`stockvol demo` does for the demo sites).
 # AOI polygon (GeoJSON, lon/lat).  Empty: <site_dir>/aoi.geojson.
 aoi: ""
 # On-site stock measurements (CSV: date,tonnes).  Empty: <site_dir>/measurements.csv if it exists.
 measurements: ""
-# Ground height of the site above the WGS84 ellipsoid, metres (used for footprints).  The AOI
-# GeoJSON property "ground_alt_m" takes precedence when present.
-ground_alt_m: 0.0
+# Ground height of the site above the WGS84 ellipsoid, metres (not above the geoid / sea level): it
+# places the footprints, the AOI in the images and the stereo height range.  The AOI GeoJSON property
+# "ground_alt_m" takes precedence; with neither, the run stops and says so (README, "Ground height").
+ground_alt_m: null
 # Height range of the scene above ground, metres (bounds disparity search and RPC fitting volumes).
 height_range_m: [-20.0, 60.0]
 # Stop the workflow on the first unusable date instead of flagging it in volumes.csv.

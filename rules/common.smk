@@ -5,9 +5,13 @@ from pathlib import Path
 from snakemake.utils import validate
 
 from stockvol import io
+from stockvol.aoi import site_ground_alt_m
 from stockvol.scenes import list_candidates, valid_scene_id
 
 
+if not config.get("site_dir"):
+    raise io.InputError("config: site_dir is not set: give the site folder with --config site_dir=DIR "
+                        "(or a --configfile that sets it); `stockvol demo` sets it for the demo sites")
 validate(config, schema="../workflow/schemas/config.schema.yaml")
 
 SITE = Path(config["site_dir"])
@@ -16,13 +20,31 @@ MEASUREMENTS = config["measurements"] or (
     str(SITE / "measurements.csv") if (SITE / "measurements.csv").exists() else ""
 )
 # the site-wide inputs are checked before anything runs: a bad row stops here, naming file and row
-io.read_aoi(AOI)
+_AOI = io.read_aoi(AOI)
 if MEASUREMENTS:
     io.read_measurements_csv(MEASUREMENTS)
 LISTING = list_candidates(SITE)
 DATES = sorted(LISTING.dates)
 # scenes whose id cannot be a file-name wildcard are excluded by the inventory (with the reason)
 SCENES = {d: {c.scene_id: c for c in LISTING.dates[d] if valid_scene_id(c.scene_id)} for d in DATES}
+
+
+def _rpc_height_offsets():
+    """The RPC height offset of the first readable scene of each date (for the message of a missing ground)."""
+    out = []
+    for d in DATES:
+        for c in LISTING.dates[d][:1]:
+            try:
+                out.append(io.read_rpc(c.rpc or c.image).alt_off)
+            except io.InputError:
+                pass
+    return tuple(out)
+
+
+# the ground height above the WGS84 ellipsoid: the AOI's property, else the config's; never a silent 0
+if _AOI.ground_alt_m is None and config["ground_alt_m"] is None:
+    site_ground_alt_m(_AOI, None, _rpc_height_offsets())  # raises, naming the AOI file
+config["ground_alt_m"] = site_ground_alt_m(_AOI, config["ground_alt_m"])
 REFERENCE_DATE = config["align"]["reference_date"]
 if REFERENCE_DATE and REFERENCE_DATE not in DATES:
     raise io.InputError(f"align.reference_date {REFERENCE_DATE}: not a date of {SITE} ({', '.join(DATES)})")

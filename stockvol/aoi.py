@@ -27,6 +27,7 @@ from shapely.validation import explain_validity
 
 from stockvol import geo
 from stockvol._typing import NDArrayb, NDArrayf
+from stockvol.errors import InputError
 
 if TYPE_CHECKING:
     from stockvol.grid import Grid
@@ -188,3 +189,31 @@ def outline(geom: shapely.Geometry) -> NDArrayf:
         return np.zeros((0, 2))
     ring = geom if isinstance(geom, Polygon) else geom.convex_hull
     return as_ring(np.asarray(ring.exterior.coords))
+
+
+def site_ground_alt_m(aoi: AOI, configured: float | None, rpc_height_offsets_m: tuple[float, ...] = ()) -> float:
+    """The site's ground height above the WGS84 ellipsoid, metres: the AOI's ``ground_alt_m``
+    property, else ``configured`` (config key ``ground_alt_m``); there is no silent default.
+
+    The RPCs do not say it: an RPC's height offset is the middle of the heights it was fitted over,
+    not the site's ground (SkySat L1B: 3500 m for every scene; the Pléiades pair of ``tests/data``:
+    1295 m over terrain at 2340 m; the simulator: the ground plus 20 m).  They are named in the
+    message, to show how far off they are.
+
+    :param rpc_height_offsets_m: the scenes' RPC height offsets, for the message only.
+    :raises InputError: naming the AOI file, when neither gives a height.
+
+    >>> site_ground_alt_m(AOI.from_ring([[0, 0], [1, 0], [1, 1]], ground_alt_m=31.5), 0.0)
+    31.5
+    >>> site_ground_alt_m(AOI.from_ring([[0, 0], [1, 0], [1, 1]]), 12.0)
+    12.0
+    """
+    if aoi.ground_alt_m is not None:
+        return float(aoi.ground_alt_m)
+    if configured is not None:
+        return float(configured)
+    offsets = sorted(set(rpc_height_offsets_m))
+    said = f"; the scenes' RPC height offsets ({', '.join(f'{h:g}' for h in offsets[:5])} m) are the middle of " \
+           "their fitting range, not the ground" if offsets else ""  # fmt: skip
+    raise InputError(f"{aoi.source}: no ground height: add the property \"ground_alt_m\" (metres above the WGS84 "
+                     f"ellipsoid) to the AOI, or set ground_alt_m in the config{said}")  # fmt: skip

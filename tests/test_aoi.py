@@ -12,7 +12,7 @@ from test_pairs import LAT0, LON0, frame_scene
 from yard_fixtures import X0, Y0, grid
 
 from stockvol import features, geo, io, pairs, shapes
-from stockvol.aoi import AOI, outline
+from stockvol.aoi import AOI, outline, site_ground_alt_m
 from stockvol.volume import measure_volume
 
 EPSG = 32631  # the yard fixtures' UTM zone
@@ -140,3 +140,13 @@ def test_outline_is_the_exterior_or_the_hull_of_the_parts() -> None:
     assert Polygon(hull).area > 1.2 * aoi.geometry.area  # the gap and the hole are in the outline
     assert aoi.bounds_lonlat() == pytest.approx((hull[:, 0].min(), hull[:, 1].min(), hull[:, 0].max(), hull[:, 1].max()))
     assert len(outline(aoi.geometry.intersection(AOI.from_ring(_rect_lonlat(X0 + 200, Y0 - 50, X0 + 250, Y0 - 20)).geometry))) == 0
+
+
+def test_ground_height_is_the_aois_then_the_configs_and_never_a_silent_zero() -> None:
+    ring = _rect_lonlat(X0, Y0 - 100, X0 + 100, Y0)
+    assert site_ground_alt_m(AOI.from_ring(ring, ground_alt_m=31.5), 12.0) == 31.5
+    assert site_ground_alt_m(AOI.from_ring(ring), 12.0) == 12.0
+    assert site_ground_alt_m(AOI.from_ring(ring), 0.0) == 0.0  # a configured 0 is a value
+    with pytest.raises(io.InputError, match=r"<memory>: no ground height: add the property \"ground_alt_m\"") as err:
+        site_ground_alt_m(AOI.from_ring(ring), None, (3500.0, 3500.0))
+    assert "RPC height offsets (3500 m)" in str(err.value)

@@ -15,6 +15,8 @@ import csv
 import json
 import math
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -290,3 +292,27 @@ def test_bad_aoi_stops_the_dag(wf_site: Path, tmp_path: Path) -> None:
     out = proc.stdout + proc.stderr
     assert proc.returncode != 0 and str(bad) in out and "Polygon" in out, out[-2000:]
 
+
+
+def test_no_ground_height_stops_the_dag_and_a_configured_one_is_used(wf_site: Path, tmp_path: Path) -> None:
+    aoi = json.loads((wf_site / "aoi.geojson").read_text())
+    for feat in aoi["features"]:
+        feat["properties"].pop("ground_alt_m")
+    bare = tmp_path / "aoi.geojson"
+    bare.write_text(json.dumps(aoi))
+    proc = snakemake(wf_site, tmp_path / "work", "tiny", "-n", config=[f"aoi={bare}"], check=False)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode != 0 and f"{bare}: no ground height" in out, out[-2000:]
+    assert "RPC height offsets (55 m)" in out  # the simulator's RPCs: the ground (30 m) plus 20 m
+    planned = snakemake(wf_site, tmp_path / "work", "tiny", "-n", config=[f"aoi={bare}", "ground_alt_m=30.0"])
+    assert "inventory" in planned.stdout + planned.stderr
+
+
+def test_no_site_dir_stops_with_how_to_give_it(tmp_path: Path) -> None:
+    from stockvol.demo import REPO
+
+    proc = subprocess.run([sys.executable, "-m", "snakemake", "-n", "--snakefile", str(REPO / "Snakefile"),
+                           "--directory", str(tmp_path), "--configfile", str(REPO / "config" / "config.yaml")],
+                          capture_output=True, text=True)  # fmt: skip
+    out = proc.stdout + proc.stderr
+    assert proc.returncode != 0 and "site_dir is not set: give the site folder with --config site_dir=DIR" in out, out
