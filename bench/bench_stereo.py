@@ -1,33 +1,50 @@
-"""Benchmark of the stereo stage: one pair DSM and one full date (stereo + merge).
+"""Benchmark of the stereo stage: the real Pléiades pair against s2p (and CARS), simulated dates.
 
 Usage (from the repository root)::
 
-    .venv/bin/python bench/bench_stereo.py                 # the real Pléiades pair only
-    .venv/bin/python bench/bench_stereo.py --site SITE_DIR --date YYYY-MM-DD [--truth TRUTH_DSM.tif]
+    .venv/bin/python bench/bench_stereo.py [--cars /tmp/cars_venv/bin/cars]     # the Pléiades pair
+    .venv/bin/python bench/bench_stereo.py --no-pleiades --site SITE_DIR --date YYYY-MM-DD --rpcs ideal \\
+        --truth SITE_DIR/truth/dsm/YYYY-MM-DD.tif --preset skysat                # one date in memory
+    .venv/bin/python bench/bench_stereo.py --no-pleiades --run RUN_DIR --site SITE_DIR --preset small
+                                                                                 # a workflow run's DSMs
 
-``SITE_DIR`` is a simulated site (``stockvol simulate config/sim/skysat.yaml OUT`` writes it to
-``OUT``); the date's scenes are read with :mod:`stockvol.scenes`, the grid is built from the AOI,
-and the whole date is run in memory with :func:`stockvol.dsm.stereo_date` (pairs on ``--workers``
-threads) with ``--rpcs``: ``delivered`` (the site's), ``ideal`` (the truth's ``rpc_true``, for
-measurement), ``refined`` (bundle stage run first, untimed) or ``--rpc-dir``.  With ``--truth``
-the pair and merged DSMs are compared with the true DSM (``--preset``: on the true pile cells
-too).  OpenCV is limited
-to 2 threads.  Peak memory is the process's maximum resident set size.
+**Pléiades** (``tests/data/s2p_pair``): stockvol's pair DSM on s2p's ROI and 0.5 m grid, and, when the
+``cars`` executable is given or on the PATH, CARS on the whole scene pair (``pip install cars`` in
+its own venv; a flat initial DEM at the site's height, from stockvol's SIFT height range).  Both are
+timed (wall and CPU of the process / of the child process) and compared with s2p's DSM after one
+vertical offset each (CARS writes heights above the EGM96 geoid): median ``|dh|`` and the share of
+s2p's valid cells that hold a height.
+
+**A date in memory** (``--site --date``): the scenes of the date, pairs selected, stereo + merge with
+:func:`stockvol.dsm.stereo_date` on ``--workers`` threads, with ``--rpcs`` ``delivered``, ``ideal``
+(the truth's ``rpc_true``, measurement only) or ``refined`` (the bundle stage first, untimed).
+
+**A workflow run** (``--run RUN_DIR --site SITE``): every merged DSM of the run (refined RPCs) is
+registered on the truth by a 3-D translation (the bundle's frame is free) and measured.
+
+Fidelity (the truth only measures): ``k`` of the fit ``dh = k h`` on the pure pile cells (``h`` the
+true pile height, ``k < 0`` = compressed heights), the error of each cone's volume (the heights above
+the true ground over the cone's footprint grown by 3 m, against the truth's on the same cells), the
+NMAD on the flat bare ground, and median ``|dh|`` on the piles.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import logging
+import os
 import resource
+import shutil
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import cv2
 import numpy as np
+import scipy.ndimage as ndi
 
 from stockvol import dsm, io, pairs, stereo
 from stockvol._typing import NDArrayb, NDArrayf
@@ -41,21 +58,68 @@ def peak_rss_gb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
 
 
-def bench_pleiades(shared: Path) -> dict[str, float]:
-    d = shared / "s2p_pair"
+def vs_reference(dsm_m: NDArrayf, ref_m: NDArrayf) -> dict[str, float]:
+    """Median ``|dh|`` after one vertical offset, and the share of the reference's valid cells covered."""
+    dh = dsm_m - ref_m
+    off = float(np.nanmedian(dh))
+    ok = np.isfinite(ref_m)
+    return {"median_abs_dh_m": float(np.nanmedian(np.abs(dh - off))), "offset_m": off,
+            "share_of_s2p_cells": float(np.isfinite(dsm_m[ok]).mean())}  # fmt: skip
+
+
+def bench_pleiades(data: Path, params: stereo.StereoParams) -> dict[str, object]:
+    d = data / "s2p_pair"
+    cfg = json.loads((d / "s2p_config.json").read_text())
+    roi = tuple(cfg["roi"][k] for k in ("x", "y", "w", "h"))
     img_a, img_b = io.read_image(d / "img_01.tif"), io.read_image(d / "img_02.tif")
     rpc_a, rpc_b = io.read_rpc(d / "img_01.tif"), io.read_rpc(d / "img_02.tif")
     ref, grid = io.read_raster(d / "dsm_s2p_reference.tif")
-    roi = (150, 150, 700, 700)
+    t0, c0 = time.perf_counter(), time.process_time()
+    coarse = (rpc_a.alt_off - rpc_a.alt_scale, rpc_a.alt_off + rpc_a.alt_scale)
+    alts = stereo.alt_range_from_sift(img_a, img_b, rpc_a, rpc_b, roi, coarse)
+    out, info = stereo.pair_dsm(img_a, img_b, rpc_a, rpc_b, roi, alts, grid, params)
+    t1, c1 = time.perf_counter(), time.process_time()
+    return {"roi": list(roi), "alt_range_m": list(alts), "wall_s": t1 - t0, "cpu_s": c1 - c0,
+            **vs_reference(out, ref)}  # fmt: skip
+
+
+def bench_cars(data: Path, cars: str, site_alt_m: float, workdir: Path) -> dict[str, object]:
+    """CARS on the whole scene pair at s2p's resolution and EPSG; its DSM resampled on s2p's grid."""
+    import rasterio
+    from rasterio.transform import from_origin
+    from rasterio.warp import Resampling, reproject
+
+    d = (data / "s2p_pair").resolve()
+    ref, grid = io.read_raster(d / "dsm_s2p_reference.tif")
+    rpc = io.read_rpc(d / "img_01.tif")
+    lon, lat = rpc.localization(np.array([0.0, 1024, 0, 1024]), np.array([0.0, 0, 1024, 1024]), np.full(4, site_alt_m))
+    dem = workdir / "flat_dem.tif"  # CARS needs an initial elevation; SRTM is not here: the site's height
+    n, step = 64, (float(lon.max() - lon.min()) + 0.1) / 64
+    with rasterio.open(dem, "w", driver="GTiff", width=n, height=n, count=1, dtype="float32", crs="EPSG:4326",
+                       transform=from_origin(float(lon.min()) - 0.05, float(lat.max()) + 0.05, step, step)) as f:
+        f.write(np.full((1, n, n), site_alt_m, np.float32))  # fmt: skip
+    sensor = {k: {"image": str(d / f"img_0{i}.tif"), "geomodel": {"path": str(d / f"img_0{i}.tif"), "model_type": "RPC"}}
+              for i, k in ((1, "one"), (2, "two"))}  # fmt: skip
+    conf = {"input": {"sensors": sensor, "pairing": [["one", "two"]], "initial_elevation": {"dem": str(dem)}},
+            "output": {"directory": str(workdir / "out"), "resolution": grid.gsd_m, "epsg": grid.epsg}}  # fmt: skip
+    (workdir / "cars.json").write_text(json.dumps(conf, indent=1))
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    alts = stereo.alt_range_from_sift(img_a, img_b, rpc_a, rpc_b, roi, (rpc_a.alt_off - 1315, rpc_a.alt_off + 1315))
-    t1 = time.perf_counter()
-    out, info = stereo.pair_dsm(img_a, img_b, rpc_a, rpc_b, roi, alts, grid)
-    t2 = time.perf_counter()
-    dh = out - ref
-    off = float(np.nanmedian(dh))
-    return {"height_range_s": t1 - t0, "pair_dsm_s": t2 - t1, "median_abs_dh_m": float(np.nanmedian(np.abs(dh - off))),
-            "offset_m": off, "valid_ratio_vs_s2p": float(np.isfinite(out).sum() / np.isfinite(ref).sum())}  # fmt: skip
+    proc = subprocess.run([cars, str(workdir / "cars.json")], capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    out = {"wall_s": wall, "cpu_s": cpu, "returncode": proc.returncode}
+    dsm_path = workdir / "out" / "dsm" / "dsm.tif"
+    if proc.returncode != 0 or not dsm_path.exists():
+        out["error"] = proc.stderr[-2000:]
+        return out
+    est = np.full(ref.shape, np.nan, np.float32)
+    with rasterio.open(dsm_path) as f:
+        reproject(f.read(1, masked=True).filled(np.nan).astype(np.float32), est, src_transform=f.transform,
+                  src_crs=f.crs, dst_transform=grid.transform, dst_crs=f"EPSG:{grid.epsg}", src_nodata=np.nan,
+                  dst_nodata=np.nan, resampling=Resampling.bilinear)  # fmt: skip
+    return {**out, **vs_reference(est.astype(np.float64), ref)}
 
 
 def truth_on_grid(truth_path: Path, grid: Grid) -> NDArrayf:
@@ -68,9 +132,9 @@ def truth_on_grid(truth_path: Path, grid: Grid) -> NDArrayf:
     return out
 
 
-def pile_mask(preset: str, date: str, grid: Grid, pile_min_m: float = 3.0) -> NDArrayb:
-    """Cells of ``grid`` that are stockpile more than ``pile_min_m`` high with nothing on top
-    (no machine boom, structure), from the simulator's world re-built from the preset (truth)."""
+def world_masks(preset: str, date: str, grid: Grid, pile_min_m: float = 3.0) -> tuple[NDArrayb, list[NDArrayb]]:
+    """From the simulator's world (truth, measurement only), on ``grid``: the cells that are stockpile
+    more than ``pile_min_m`` high with nothing on top, and each cone's footprint grown by 3 m."""
     from stockvol.simulate import load_config, plan_site, static_ground_albedo
     from stockvol.simulate.world import build_world
 
@@ -80,35 +144,71 @@ def pile_mask(preset: str, date: str, grid: Grid, pile_min_m: float = 3.0) -> ND
                         np.random.default_rng(0))  # fmt: skip
     pure = (world.pile_h > pile_min_m) & (np.abs(world.dsm - world.ground - world.pile_h) < 0.05)
     xx, yy = world.grid.cell_centers()
-    frac, _ = stereo.rasterize_points(xx.ravel(), yy.ravel(), pure.ravel().astype(float), grid)
-    return np.nan_to_num(frac) >= 1.0
+
+    def on_grid(v: NDArrayf) -> NDArrayf:
+        return np.nan_to_num(stereo.rasterize_points(xx.ravel(), yy.ravel(), v.ravel().astype(float), grid)[0])
+
+    lab, _ = ndi.label(world.pile_h > 0)
+    cones = []
+    for slot in plan.layout.slots:
+        if slot.kind != "cone":
+            continue
+        r, c = world.grid.index(np.array([slot.base.x_m]), np.array([slot.base.y_m]))
+        cid = lab[int(r[0]), int(c[0])]
+        if cid == 0:  # the slot is empty on this date
+            continue
+        cones.append(ndi.binary_dilation(on_grid(lab == cid) > 0, iterations=3))
+    return on_grid(pure) >= 1.0, cones
 
 
-def accuracy(dsm_m: NDArrayf, truth_m: NDArrayf, ground_m: NDArrayf, pile_min_m: float = 3.0,
-             piles_mask: NDArrayb | None = None) -> dict[str, float]:  # fmt: skip
-    """Median ``|dh|`` overall and on the piles (truth > ``pile_min_m`` above ground, or the true
-    pile cells when ``piles_mask`` is given), NMAD on the flat ground."""
+def fidelity(dsm_m: NDArrayf, truth_m: NDArrayf, ground_m: NDArrayf, piles: NDArrayb,
+             cones: list[NDArrayb]) -> dict[str, object]:  # fmt: skip
+    """``k`` of ``dh = k h`` on the pile cells, cone volume errors, flat NMAD, median |dh| on the piles."""
     dh = dsm_m - truth_m
-    piles = (truth_m - ground_m) > pile_min_m
-    flat = np.abs(truth_m - ground_m) < 0.05
-    out = {"median_abs_dh_m": float(np.nanmedian(np.abs(dh))), "median_dh_m": float(np.nanmedian(dh))}
-    if piles_mask is not None:
-        pd = dh[piles_mask & np.isfinite(dh)]
-        out["true_piles_median_abs_dh_m"] = float(np.median(np.abs(pd))) if pd.size else float("nan")
-    pd = dh[piles & np.isfinite(dh)]
-    out["piles_median_abs_dh_m"] = float(np.median(np.abs(pd))) if pd.size else float("nan")
-    out["piles_coverage"] = float(np.isfinite(dh[piles]).mean()) if piles.any() else float("nan")
-    fd = dh[flat & np.isfinite(dh)]
-    out["flat_nmad_m"] = float(1.4826 * np.median(np.abs(fd - np.median(fd)))) if fd.size else float("nan")
+    h = truth_m - ground_m
+    sel = piles & np.isfinite(dh)
+    flat = (np.abs(h) < 0.05) & np.isfinite(dh)
+    k = float("nan")
+    if sel.any() and flat.any():  # dh = b + k h on the pile and flat cells: the flat ground fixes b
+        both = sel | flat
+        k = float(np.linalg.lstsq(np.c_[np.ones(both.sum()), h[both]], dh[both], rcond=None)[0][1])
+    fd = dh[flat]
+    errs = []
+    for m in cones:
+        true_v = float(np.nansum(h[m]))
+        if true_v < 500.0 or np.isnan(dsm_m[m]).mean() > 0.02:
+            continue  # empty slot or voids in the footprint: not a measure of the stereo's shape
+        errs.append(float(np.nansum(dsm_m[m] - ground_m[m])) / true_v - 1.0)
+    e = np.array(errs)
+    return {"k_dh_per_h": k, "piles_median_abs_dh_m": float(np.median(np.abs(dh[sel]))) if sel.any() else None,
+            "piles_coverage": float(np.isfinite(dh[piles]).mean()) if piles.any() else None,
+            "flat_nmad_m": float(1.4826 * np.median(np.abs(fd - np.median(fd)))) if fd.size else None,
+            "n_cones": len(errs), "cone_volume_err_median": float(np.median(e)) if len(e) else None,
+            "cone_volume_err_worst": float(e[np.argmax(np.abs(e))]) if len(e) else None,
+            "cone_volume_within_2pct": float(np.mean(np.abs(e) <= 0.02)) if len(e) else None}  # fmt: skip
+
+
+def bench_run(run: Path, site: Path, preset: str) -> dict[str, object]:
+    """Every merged DSM of a workflow run, registered on the truth (3-D translation), then measured."""
+    from stockvol.align import align_dsm, apply_shift
+
+    grid = Grid.from_dict(io.read_json(run / "results" / "site" / "grid.json"))
+    out: dict[str, object] = {}
+    for p in sorted((run / "results" / "dsm_merged").glob("????-??-??.tif")):
+        date = p.stem
+        est, _ = io.read_raster(p)
+        truth = truth_on_grid(site / "truth" / "dsm" / f"{date}.tif", grid)
+        ground = truth_on_grid(site / "truth" / "ground" / f"{date}.tif", grid)
+        shift = align_dsm(truth, est, grid.gsd_m, max_shift_m=60.0)
+        piles, cones = world_masks(preset, date, grid)
+        out[date] = {"shift_m": [shift.dx_m, shift.dy_m, shift.dz_m],
+                     **fidelity(apply_shift(est, shift, grid.gsd_m), truth, ground, piles, cones)}  # fmt: skip
     return out
 
 
-def bench_site(site: Path, date: str, rpcs: str, rpc_dir: Path | None, truth: Path | None,
-               alt_margins_m: tuple[float, float], kwargs: dict[str, object], preset: str | None = None,
-               ) -> dict[str, object]:  # fmt: skip
-    """One date of a simulated site.  ``rpcs``: ``delivered``, ``ideal`` (the truth's ``rpc_true``,
-    measurement only), ``refined`` (the bundle stage on the delivered data, run first, not timed)
-    or ``dir`` (``rpc_dir/<scene>.rpc``)."""
+def bench_site(site: Path, date: str, rpcs: str, truth: Path | None, alt_margins_m: tuple[float, float],
+               params: stereo.StereoParams, n_workers: int, preset: str | None = None) -> dict[str, object]:  # fmt: skip
+    """One date of a simulated site in memory (``rpcs``: ``delivered``, ``ideal`` or ``refined``)."""
     from stockvol.grid import grid_for_aoi
     from stockvol.rpc import RPCModel
     from stockvol.scenes import build_inventory, list_candidates
@@ -116,28 +216,24 @@ def bench_site(site: Path, date: str, rpcs: str, rpc_dir: Path | None, truth: Pa
     aoi = io.read_aoi(site / "aoi.geojson")
     ground = float(aoi.ground_alt_m or 0.0)
     inv = build_inventory(date, list_candidates(site).dates[date], aoi, ground)
-    true_rpcs = {}
+    chosen: dict[str, RPCModel] = {}
     if rpcs == "refined":  # the bundle stage on the delivered data (bench/bench_bundle.py's pipeline)
         sys.path.insert(0, str(Path(__file__).resolve().parent))
         import bench_bundle
 
         ba = bench_bundle.run_pipeline(site / date, site / "aoi.geojson")
-        true_rpcs = dict(zip(ba["ids"], ba["result"].rpcs))
+        chosen = dict(zip(ba["ids"], ba["result"].rpcs))
     if rpcs == "ideal":
         cams = io.read_json(site / "truth" / "cameras" / f"{date}.json")
-        true_rpcs = {c["id"]: RPCModel.from_dict(c["rpc_true"]) for c in cams["scenes"]}
+        chosen = {c["id"]: RPCModel.from_dict(c["rpc_true"]) for c in cams["scenes"]}
     images, scenes = {}, []
     for s in inv.scenes:
-        if rpcs in ("ideal", "refined"):
-            rpc = true_rpcs[s.scene_id]
-        else:
-            rpc = io.read_rpc(rpc_dir / f"{s.scene_id}.rpc" if rpcs == "dir" else s.rpc_path)
         images[s.scene_id] = io.read_image(s.image)
-        scenes.append(pairs.Scene(s.scene_id, rpc, s.width, s.height))
-    grid = grid_for_aoi(aoi.lonlat, 1.0)
+        scenes.append(pairs.Scene(s.scene_id, chosen.get(s.scene_id) or io.read_rpc(s.rpc_path), s.width, s.height))
+    grid = grid_for_aoi(aoi.lonlat, 1.0, 0.0)
     alts = (ground + alt_margins_m[0], ground + alt_margins_m[1])
     t0, c0 = time.perf_counter(), time.process_time()
-    res = dsm.stereo_date(images, scenes, aoi.lonlat, ground, alts, grid, **kwargs)
+    res = dsm.stereo_date(images, scenes, aoi.lonlat, ground, alts, grid, params, n_workers=n_workers)
     t1, c1 = time.perf_counter(), time.process_time()
     out: dict[str, object] = {
         "rpcs": rpcs, "n_scenes": len(scenes), "n_pairs": len(res.pair_dsms), "date_s": t1 - t0,
@@ -145,46 +241,49 @@ def bench_site(site: Path, date: str, rpcs: str, rpc_dir: Path | None, truth: Pa
         "pair_s": {k: round(v.seconds, 2) for k, v in res.pair_infos.items()},
         "pair_valid_fraction": {k: round(v.valid_fraction, 3) for k, v in res.pair_infos.items()},
         "pair_row_offsets_px": {k: [round(t.row_offset_px, 2) for t in v.tiles] for k, v in res.pair_infos.items()},
-        "pair_disp_ranges_px": {k: [[round(x, 1) for x in t.disp_range_px] for t in v.tiles]
-                                for k, v in res.pair_infos.items()},
         "date_info": res.info.to_dict(),
     }  # fmt: skip
     if truth is not None and res.filled is not None:
         t = truth_on_grid(truth, grid)
         g = truth_on_grid(truth.parent.parent / "ground" / truth.name, grid)
-        pm = pile_mask(preset, date, grid) if preset else None
-        out["merged_vs_truth"] = accuracy(res.merged.mean, t, g, piles_mask=pm)
-        out["filled_vs_truth"] = accuracy(res.filled, t, g, piles_mask=pm)
-        out["pairs_vs_truth"] = {k: accuracy(v, t, g, piles_mask=pm) for k, v in res.pair_dsms.items()}
+        piles, cones = world_masks(preset, date, grid) if preset else ((t - g) > 3.0, [])
+        out["merged_vs_truth"] = fidelity(res.merged.mean, t, g, piles, cones)
+        out["pairs_vs_truth"] = {k: fidelity(v, t, g, piles, []) for k, v in res.pair_dsms.items()}
     return out
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--shared", type=Path, default=REPO / "tests" / "data")
+    p.add_argument("--data", type=Path, default=REPO / "tests" / "data", help="holds s2p_pair/")
+    p.add_argument("--cars", help="the cars executable (default: `cars` on the PATH, if any)")
+    p.add_argument("--no-pleiades", action="store_true")
     p.add_argument("--site", type=Path)
     p.add_argument("--date")
-    p.add_argument("--rpcs", choices=("delivered", "ideal", "refined", "dir"), default="delivered",
-                   help="delivered RPCs, ideal ones (truth cameras' rpc_true, measurement only), refined by the "
-                        "bundle stage run first (not timed), or --rpc-dir")
-    p.add_argument("--rpc-dir", type=Path)
+    p.add_argument("--run", type=Path, help="a workflow run folder (with results/): measure its merged DSMs")
+    p.add_argument("--rpcs", choices=("delivered", "ideal", "refined"), default="delivered")
     p.add_argument("--truth", type=Path)
     p.add_argument("--alt-margins", type=float, nargs=2, default=(-20.0, 60.0),
                    help="scene heights relative to the AOI ground height, metres")
-    p.add_argument("--no-pleiades", action="store_true")
-    p.add_argument("--preset", help="simulator preset of SITE (true pile cells for the accuracy)")
-    p.add_argument("--min-overlap", type=float, default=200.0, help="pair selection, metres")
-    p.add_argument("--tile-size", type=int, default=1200)
+    p.add_argument("--preset", help="simulator preset of SITE (true pile cells and cones for the fidelity)")
     p.add_argument("--workers", type=int, default=2, help="pairs processed concurrently (threads)")
+    p.add_argument("--stereo", default="{}", help="JSON of stereo config keys overriding the schema's defaults")
     args = p.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     cv2.setNumThreads(2)
-    result: dict[str, object] = {} if args.no_pleiades else {"pleiades": bench_pleiades(args.shared)}
-    if args.site:
-        rpcs = "dir" if args.rpc_dir else args.rpcs
-        result["site"] = bench_site(args.site, args.date, rpcs, args.rpc_dir, args.truth, tuple(args.alt_margins),
-                                    {"tile_size_px": args.tile_size, "n_workers": args.workers,
-                                     "min_overlap_m": args.min_overlap}, args.preset)  # fmt: skip
+    params = stereo.StereoParams.from_config(json.loads(args.stereo))
+    result: dict[str, object] = {"stereo_params": params.__dict__}
+    if not args.no_pleiades:
+        result["pleiades_stockvol"] = ours = bench_pleiades(args.data, params)
+        cars = args.cars or shutil.which("cars")
+        if cars:
+            with tempfile.TemporaryDirectory(prefix="bench_cars_") as tmp:
+                result["pleiades_cars"] = c = bench_cars(args.data, cars, float(np.mean(ours["alt_range_m"])), Path(tmp))
+            result["cars_over_stockvol_wall"] = c["wall_s"] / ours["wall_s"]
+    if args.run:
+        result["run"] = bench_run(args.run, args.site, args.preset)
+    elif args.site:
+        result["site"] = bench_site(args.site, args.date, args.rpcs, args.truth, tuple(args.alt_margins), params,
+                                    args.workers, args.preset)  # fmt: skip
     result["peak_rss_gb"] = peak_rss_gb()
     sys.stdout.write(json.dumps(result, indent=2) + "\n")
     return 0

@@ -54,6 +54,7 @@ wildcard_constraints:
     date=r"\d{4}-\d{2}-\d{2}",
     scene=r"[A-Za-z0-9][A-Za-z0-9_.\-]*?",
     pair=r"[A-Za-z0-9][A-Za-z0-9_.\-]*__[A-Za-z0-9][A-Za-z0-9_.\-]*",
+    rpcset=r"dsm|dsm_noba",
 
 
 def get_final_output():
@@ -103,9 +104,19 @@ def get_pair_images(wildcards):
     return [str(a.image), str(b.image)]
 
 
-def get_pair_rpcs_delivered(wildcards):
+def get_pair_rpc_files(wildcards):
+    """The RPC files of the pair: refined (``rpcset`` dsm) or delivered (dsm_noba)."""
     a, b = _pair_scenes(wildcards)
+    if wildcards.rpcset == "dsm":
+        return [f"results/bundle/{wildcards.date}/rpc/{s.scene_id}.rpc" for s in (a, b)]
     return [str(a.rpc or a.image), str(b.rpc or b.image)]
+
+
+def get_pair_rpc_inputs(wildcards):
+    """What the pair's RPCs come from: the bundle's RPC folder (dsm), or the delivered files (dsm_noba)."""
+    if wildcards.rpcset == "dsm":
+        return [f"results/bundle/{wildcards.date}/rpc"]
+    return get_pair_rpc_files(wildcards)
 
 
 def _pairs_of(date):
@@ -116,15 +127,11 @@ def _pairs_of(date):
 
 
 def get_date_pair_dsms(wildcards):
-    return [f"results/dsm/{wildcards.date}/{p}.tif" for p in _pairs_of(wildcards.date)]
+    return [f"results/{wildcards.rpcset}/{wildcards.date}/{p}.tif" for p in _pairs_of(wildcards.date)]
 
 
 def get_date_pair_infos(wildcards):
-    return [f"results/dsm/{wildcards.date}/{p}.json" for p in _pairs_of(wildcards.date)]
-
-
-def get_date_pair_dsms_noba(wildcards):
-    return [f"results/dsm_noba/{wildcards.date}/{p}.tif" for p in _pairs_of(wildcards.date)]
+    return [f"results/{wildcards.rpcset}/{wildcards.date}/{p}.json" for p in _pairs_of(wildcards.date)]
 
 
 def _reference_candidates(date):

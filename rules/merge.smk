@@ -2,44 +2,25 @@
 
 
 rule merge:
+    # rpcset: "dsm" = the pair DSMs of the refined RPCs, "dsm_noba" = of the delivered ones
     input:
         dsms=get_date_pair_dsms,
         infos=get_date_pair_infos,
         pairs="results/pairs/{date}/pairs.json",
         grid="results/site/grid.json",
     output:
-        dsm="results/dsm_merged/{date}.tif",
-        counts="results/dsm_merged/{date}_count.tif",
-        std="results/dsm_merged/{date}_std.tif",
-        info="results/dsm_merged/{date}.json",
+        dsm="results/{rpcset}_merged/{date}.tif",
+        counts="results/{rpcset}_merged/{date}_count.tif",
+        std="results/{rpcset}_merged/{date}_std.tif",
+        info="results/{rpcset}_merged/{date}.json",
     params:
         merge=config["merge"],
     log:
-        "logs/merge/{date}.log",
+        "logs/merge/{rpcset}/{date}.log",
     benchmark:
-        "benchmarks/merge/{date}.tsv"
+        "benchmarks/merge/{rpcset}/{date}.tsv"
     resources:
         mem_mb=2000,
-    conda:
-        "../envs/stockvol.yaml"
-    script:
-        "../workflow/scripts/merge.py"
-
-
-rule merge_noba:
-    input:
-        dsms=get_date_pair_dsms_noba,
-        pairs="results/pairs/{date}/pairs.json",
-        grid="results/site/grid.json",
-    output:
-        dsm="results/dsm_noba_merged/{date}.tif",
-        counts="results/dsm_noba_merged/{date}_count.tif",
-        std="results/dsm_noba_merged/{date}_std.tif",
-        info="results/dsm_noba_merged/{date}.json",
-    params:
-        merge=config["merge"],
-    log:
-        "logs/merge_noba/{date}.log",
     conda:
         "../envs/stockvol.yaml"
     script:

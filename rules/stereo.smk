@@ -21,50 +21,25 @@ checkpoint pairs:
 
 
 rule stereo:
+    # rpcset: "dsm" = the date's refined RPCs, "dsm_noba" = the delivered ones (noba_std: true)
     input:
         images=get_pair_images,
-        rpc_dir="results/bundle/{date}/rpc",
+        rpcs=get_pair_rpc_inputs,
         report="results/bundle/{date}/report.json",
         grid="results/site/grid.json",
         aoi=AOI,
     output:
-        dsm="results/dsm/{date}/{pair}.tif",
-        info="results/dsm/{date}/{pair}.json",
+        dsm="results/{rpcset}/{date}/{pair}.tif",
+        info="results/{rpcset}/{date}/{pair}.json",
     params:
+        rpcs=get_pair_rpc_files,
         stereo=config["stereo"],
         height_range_m=config["height_range_m"],
         ground_alt_m=config["ground_alt_m"],
     log:
-        "logs/stereo/{date}/{pair}.log",
+        "logs/stereo/{rpcset}/{date}/{pair}.log",
     benchmark:
-        "benchmarks/stereo/{date}/{pair}.tsv"
-    threads: 2
-    resources:
-        mem_mb=4000,
-    conda:
-        "../envs/stockvol.yaml"
-    script:
-        "../workflow/scripts/stereo.py"
-
-
-rule stereo_noba:
-    input:
-        images=get_pair_images,
-        rpcs=get_pair_rpcs_delivered,
-        report="results/bundle/{date}/report.json",
-        grid="results/site/grid.json",
-        aoi=AOI,
-    output:
-        dsm="results/dsm_noba/{date}/{pair}.tif",
-        info="results/dsm_noba/{date}/{pair}.json",
-    params:
-        stereo=config["stereo"],
-        height_range_m=config["height_range_m"],
-        ground_alt_m=config["ground_alt_m"],
-    log:
-        "logs/stereo_noba/{date}/{pair}.log",
-    benchmark:
-        "benchmarks/stereo_noba/{date}/{pair}.tsv"
+        "benchmarks/stereo/{rpcset}/{date}/{pair}.tsv"
     threads: 2
     resources:
         mem_mb=4000,

@@ -227,11 +227,21 @@ def rpc_rays_ecef(
 def intersect_rays(points: NDArrayf, directions: NDArrayf) -> tuple[NDArrayf, NDArrayf]:
     """Least-squares intersection of ``m`` rays, for ``n`` independent points at once.
 
-    :param points: ``(n, m, 3)`` a point on each ray (ECEF metres).
+    With two rays the point is the middle of their common perpendicular (closed form, no 3 x 3
+    solves: the stereo stage intersects millions of pixel pairs); with more, the normal equations
+    of the sum of squared distances are solved point by point.
+
+    :param points: ``(n, m, 3)`` a point on each ray (any Cartesian frame, e.g. ECEF metres).
     :param directions: ``(n, m, 3)`` ray directions (need not be unit).
     :returns: ``(xyz, dist)``: ``(n, 3)`` the point minimising the sum of squared distances to the
         rays, and ``(n,)`` the RMS distance from it to the rays, metres.
+
+    >>> xyz, dist = intersect_rays(np.array([[[0.0, 0, 0], [0, 2, 1]]]), np.array([[[1.0, 0, 0], [0, 0, 1]]]))
+    >>> xyz.round(6).tolist(), dist.round(6).tolist()
+    ([[0.0, 1.0, 0.0]], [1.0])
     """
+    if points.shape[1] == 2:
+        return _intersect_two(points[:, 0], directions[:, 0], points[:, 1], directions[:, 1])
     d = directions / np.linalg.norm(directions, axis=-1, keepdims=True)
     proj = np.eye(3) - d[..., :, None] * d[..., None, :]  # (n, m, 3, 3)
     a = proj.sum(axis=1)
@@ -240,6 +250,24 @@ def intersect_rays(points: NDArrayf, directions: NDArrayf) -> tuple[NDArrayf, ND
     resid = np.einsum("nmij,nmj->nmi", proj, xyz[:, None, :] - points)
     dist = np.sqrt(np.mean(np.sum(resid**2, axis=-1), axis=1))
     return xyz, dist
+
+
+def _intersect_two(p_a: NDArrayf, d_a: NDArrayf, p_b: NDArrayf, d_b: NDArrayf) -> tuple[NDArrayf, NDArrayf]:
+    """Two rays per point: the middle of the common perpendicular and half the rays' distance."""
+
+    def dot(u: NDArrayf, v: NDArrayf) -> NDArrayf:
+        return u[:, 0] * v[:, 0] + u[:, 1] * v[:, 1] + u[:, 2] * v[:, 2]
+
+    w = p_a - p_b
+    a, b, c, d, e = dot(d_a, d_a), dot(d_a, d_b), dot(d_b, d_b), dot(d_a, w), dot(d_b, w)
+    den = a * c - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (b * e - c * d) / den
+        t = (a * e - b * d) / den
+    qa = p_a + s[:, None] * d_a
+    qb = p_b + t[:, None] * d_b
+    diff = qa - qb
+    return 0.5 * (qa + qb), 0.5 * np.sqrt(dot(diff, diff))
 
 
 def triangulate_rpc(

@@ -25,8 +25,25 @@ import scipy.ndimage
 from stockvol import pairs, stereo
 from stockvol._typing import NDArrayf
 from stockvol.grid import Grid
+from stockvol.stereo import StereoParams
 
 log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class MergeParams:
+    """Parameters of the merge (config ``merge:``; the schema's defaults, checked by a test).
+
+    :ivar max_hole_area_m2: holes of the merged DSM up to this area are filled (5 x 5 median, then
+        cubic); larger voids stay NaN, square metres.
+    """
+
+    max_hole_area_m2: float = 400.0
+
+    @classmethod
+    def from_config(cls, cfg: dict[str, Any]) -> MergeParams:
+        """The params of the validated ``merge:`` config section (keys missing take the defaults)."""
+        return cls(**dict(cfg))
 
 
 @dataclass(frozen=True)
@@ -126,7 +143,7 @@ class FillInfo:
 
 
 def fill_holes(
-    dsm: NDArrayf, gsd_m: float, max_hole_area_m2: float = 100.0, median_size: int = 5, min_median_support: int = 8
+    dsm: NDArrayf, gsd_m: float, max_hole_area_m2: float, median_size: int = 5, min_median_support: int = 8
 ) -> tuple[NDArrayf, FillInfo]:
     """Fill the small holes of a DSM: 5 x 5 median of valid neighbours, then cubic interpolation.
 
@@ -211,7 +228,7 @@ class DateDSMInfo:
     def to_dict(self) -> dict[str, object]:
         return {"n_pairs": self.n_pairs, "used": list(self.used), "dropped": [list(d) for d in self.dropped],
                 "n_valid_cells": self.n_valid_cells, "n_valid_filled": self.n_valid_filled,
-                "inter_pair_std_m": _finite_or_none(self.inter_pair_std_m), "n_overlap_cells": self.n_overlap_cells,
+                "inter_pair_std_m": self.inter_pair_std_m, "n_overlap_cells": self.n_overlap_cells,
                 "fill": None if self.fill is None else self.fill.__dict__, "flag": self.flag}  # fmt: skip
 
 
@@ -219,10 +236,15 @@ def date_dsm(
     dsms: list[NDArrayf],
     flags: list[tuple[str, ...]] | None,
     gsd_m: float,
-    max_hole_area_m2: float = 100.0,
+    params: MergeParams | None = None,
     min_valid_cells: int = 1,
 ) -> tuple[MergedDSM | None, NDArrayf | None, DateDSMInfo]:
     """Merge, measure and fill one date.
+
+    :param dsms: the pair DSMs, ``(H, W)`` metres, NaN = no data.
+    :param flags: their ``PairDSMInfo.flags`` (a flagged pair is dropped), or ``None``.
+    :param gsd_m: cell size, metres.
+    :param params: :class:`MergeParams` (the defaults when ``None``).
 
     :returns: ``(merge or None, filled DSM or None, info)``; ``None`` and a ``flag`` when no
         usable pair DSM remains (no pair, all flagged, all empty).
@@ -239,15 +261,10 @@ def date_dsm(
         log.warning("date DSM: %s", info.flag)
         return merged, None, info
     std, n_ov = inter_pair_std(merged)
-    filled, fill = fill_holes(merged.mean, gsd_m, max_hole_area_m2)
+    filled, fill = fill_holes(merged.mean, gsd_m, (params or MergeParams()).max_hole_area_m2)
     info = DateDSMInfo(len(dsms), merged.used, merged.dropped, n_valid, int(np.isfinite(filled).sum()), std, n_ov,
                        fill, "")  # fmt: skip
     return merged, filled, info
-
-
-def _finite_or_none(v: float) -> float | None:
-    """JSON has no NaN: missing numbers are ``null``."""
-    return float(v) if np.isfinite(v) else None
 
 
 @dataclass(frozen=True)
@@ -272,8 +289,9 @@ class DateStereoResult:
 
 def stereo_date(
     images: dict[str, NDArrayf], scenes: list[pairs.Scene], aoi_lonlat: NDArrayf, ground_alt_m: float,
-    alt_range_m: tuple[float, float], grid: Grid, max_hole_area_m2: float = 400.0, min_angle_deg: float = 5.0,
-    max_angle_deg: float = 35.0, min_overlap_m: float = 200.0, n_workers: int = 1, **stereo_kwargs: Any,
+    alt_range_m: tuple[float, float], grid: Grid, params: StereoParams | None = None,
+    merge_params: MergeParams | None = None, min_angle_deg: float = 5.0, max_angle_deg: float = 35.0,
+    min_overlap_m: float = 200.0, n_workers: int = 1,
 ) -> DateStereoResult:  # fmt: skip
     """Pair selection, every pair DSM and the merge of one date, in memory (bench and tests).
 
@@ -285,7 +303,8 @@ def stereo_date(
     :param grid: the site :class:`~stockvol.grid.Grid`.
     :param min_angle_deg, max_angle_deg, min_overlap_m: pair selection thresholds (degrees, metres).
     :param n_workers: pairs processed concurrently (threads).
-    :param stereo_kwargs: passed to :func:`stockvol.stereo.pair_dsm`.
+    :param params: the stereo :class:`~stockvol.stereo.StereoParams` of every pair.
+    :param merge_params: the :class:`MergeParams` of the merge.
     """
     sel = pairs.select_pairs(scenes, aoi_lonlat, ground_alt_m, min_angle_deg, max_angle_deg, min_overlap_m)
     by_name = {s.name: s for s in scenes}
@@ -294,7 +313,7 @@ def stereo_date(
         sa, sb = by_name[p.a], by_name[p.b]
         roi = pairs.roi_in_image(sa.rpc, np.array(p.polygon_lonlat), alt_range_m, sa.width, sa.height)
         try:
-            return stereo.pair_dsm(images[p.a], images[p.b], sa.rpc, sb.rpc, roi, alt_range_m, grid, **stereo_kwargs)
+            return stereo.pair_dsm(images[p.a], images[p.b], sa.rpc, sb.rpc, roi, alt_range_m, grid, params)
         except stereo.StereoError as exc:
             log.warning("pair %s: %s", p.name, exc)
             return None
@@ -308,5 +327,5 @@ def stereo_date(
             dsms[p.name], infos[p.name] = r
     names = list(dsms)
     merged, filled, info = date_dsm([dsms[n] for n in names], [infos[n].flags for n in names], grid.gsd_m,
-                                    max_hole_area_m2)  # fmt: skip
+                                    merge_params)  # fmt: skip
     return DateStereoResult(sel, dsms, infos, merged, filled, info)

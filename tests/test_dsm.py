@@ -66,10 +66,10 @@ def test_fill_small_holes_median_and_cubic_leave_large_voids():
 
 def test_fill_all_nan_and_no_hole():
     nan = np.full((10, 10), np.nan)
-    out, info = dsm.fill_holes(nan, 1.0)
+    out, info = dsm.fill_holes(nan, 1.0, 100.0)
     assert np.isnan(out).all() and info.void_area_m2 == 100.0
     ok = cone_on_plane()
-    out, info = dsm.fill_holes(ok, 1.0)
+    out, info = dsm.fill_holes(ok, 1.0, 100.0)
     assert np.array_equal(out, ok) and info.n_large_voids == 0
 
 

@@ -1,8 +1,10 @@
-"""Tests of stockvol.stereo: rectification, rays, rasterisation, and the real Pléiades pair vs s2p."""
+"""Tests of stockvol.stereo: rectification, matching, rays, rasterisation, params, and the real Pléiades pair vs s2p."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -10,8 +12,10 @@ import pytest
 
 import sim_truth
 from stockvol import geo, io, stereo
-from stockvol.camera import intersect_rays, triangulate_rpc
+from stockvol.camera import _intersect_two, intersect_rays, triangulate_rpc
 from stockvol.grid import Grid
+from stockvol.stereo.rectify import apply_affine
+from stockvol.stereo.triangulate import approx_height
 
 ROI_DEFAULT = (150, 150, 700, 700)
 
@@ -34,7 +38,7 @@ def test_rectification_aligns_rows_and_orders_disparity_by_height(pleiades):
     assert rect.row_rms_px < 0.05
     # independent correspondences (other grid, other heights): same row, disparity linear in height
     pa, pb, alt = stereo.rpc_correspondences(ra, rb, (200, 180, 600, 640), (2260.0, 2390.0), n_xy=7, n_alt=4)
-    ua, ub = stereo._apply(rect.h_a, pa), stereo._apply(rect.h_b, pb)
+    ua, ub = apply_affine(rect.h_a, pa), apply_affine(rect.h_b, pb)
     assert np.max(np.abs(ub[:, 1] - ua[:, 1])) < 0.1
     disp = ub[:, 0] - ua[:, 0]
     pred = (alt - rect.alt_ref_m) * rect.disp_per_m
@@ -88,14 +92,14 @@ def test_lr_check_rejects_inconsistent_matches():
     left = base.copy()
     right = np.roll(base, -7, axis=1)  # left(x) = right(x - 7)
     valid = np.ones(base.shape, bool)
-    d = stereo.match_rectified(left, right, valid, valid, 32, stereo.SGBMParams())
+    d = stereo.match_rectified(left, right, valid, valid, 32, stereo.StereoParams())
     sel = np.isfinite(d[:, 40:-40])
     assert sel.mean() > 0.9
     assert np.median(np.abs(d[:, 40:-40][sel] - 7.0)) < 0.1
     # occluded band: a region of the left image that does not exist in the right one
     left2 = left.copy()
     left2[:, 100:130] = (rng.random((120, 30)) * 255).astype(np.uint8)
-    d2 = stereo.match_rectified(left2, right, valid, valid, 32, stereo.SGBMParams())
+    d2 = stereo.match_rectified(left2, right, valid, valid, 32, stereo.StereoParams())
     assert np.isfinite(d2[:, 105:125]).mean() < 0.3
 
 
@@ -126,7 +130,7 @@ def test_textureless_pair_is_flagged(pleiades):
     flat = np.full_like(p["img_a"], 300)
     _, grid = p["ref"]
     dsm, info = stereo.pair_dsm(flat, flat, p["rpc_a"], p["rpc_b"], (300, 300, 200, 200), (2270.0, 2380.0), grid,
-                                sift_correction=False)  # fmt: skip
+                                stereo.StereoParams(sift_correction=False))  # fmt: skip
     assert "few_matches" in info.flags
     assert info.n_valid_cells == int(np.isfinite(dsm).sum())
 
@@ -147,12 +151,19 @@ def test_search_range_trusts_consistent_rpcs_and_shifts_biased_ones():
     assert lo <= 32.0 - 20.0 and hi >= 30.0 + 20.0  # any 20 px window holding the matches fits
 
 
-def test_intersect_two_rays_equals_least_squares():
+def test_two_ray_closed_form_equals_least_squares():
+    """camera.intersect_rays takes a closed form for two rays: the same point as the normal equations."""
     rng = np.random.default_rng(3)
     pa, da, pb, db = (rng.normal(size=(50, 3)) * 100 for _ in range(4))
-    x1, d1 = stereo.intersect_two_rays(pa, da, pb, db)
-    x2, d2 = intersect_rays(np.stack([pa, pb], 1), np.stack([da, db], 1))
-    assert np.allclose(x1, x2, atol=1e-6) and np.allclose(d1, d2, atol=1e-9)
+    x1, d1 = intersect_rays(np.stack([pa, pb], 1), np.stack([da, db], 1))
+    x3, d3 = intersect_rays(np.stack([pa, pb, pb], 1), np.stack([da, db, db], 1))  # B twice: normal equations
+    assert np.all(d1 > 0) and np.allclose(_intersect_two(pa, da, pb, db)[0], x1)
+    # weight 1:2 moves the point towards B along the common perpendicular: 1/3 of the way from its middle
+    dist_a = np.linalg.norm(np.cross(x1 - pa, da / np.linalg.norm(da, axis=1)[:, None]), axis=1)
+    dist_b = np.linalg.norm(np.cross(x1 - pb, db / np.linalg.norm(db, axis=1)[:, None]), axis=1)
+    assert np.allclose(dist_a, dist_b) and np.allclose(d1, dist_a)
+    dist_b3 = np.linalg.norm(np.cross(x3 - pb, db / np.linalg.norm(db, axis=1)[:, None]), axis=1)
+    assert np.allclose(dist_b3, dist_a * 2 / 3)
 
 
 def test_refinement_removes_pixel_locking():
@@ -165,7 +176,7 @@ def test_refinement_removes_pixel_locking():
     right = cv2.remap(base, xs + true_d, ys, cv2.INTER_CUBIC)  # left(x) = right(x - d)
     valid = np.ones(base.shape, bool)
     l8, r8 = stereo.to_uint8(base, valid), stereo.to_uint8(right, valid)
-    raw = stereo.match_rectified(l8, r8, valid, valid, 32, stereo.SGBMParams())
+    raw = stereo.match_rectified(l8, r8, valid, valid, 32, stereo.StereoParams())
     ref = stereo.refine_disparity(base, right, raw, valid, smooth_px=15)
     core = (slice(20, -20), slice(60, -60))
     err_raw = abs(float(np.nanmedian(raw[core])) - true_d)
@@ -207,7 +218,7 @@ def test_sim_pair_with_delivered_rpcs_finds_the_row_offset(tiny_date):
     tile = info.tiles[0]
     rect = stereo.rectify_affine(sa.rpc, sb.rpc, tile.roi_a, info.alt_range_m)
     pa, pb, _ = stereo.rpc_correspondences(ia, ib, tile.roi_a, (ground, ground + 5.0))
-    dv_true = float(np.median(stereo._apply(rect.h_b, pb)[:, 1] - stereo._apply(rect.h_a, pa)[:, 1]))
+    dv_true = float(np.median(apply_affine(rect.h_b, pb)[:, 1] - apply_affine(rect.h_a, pa)[:, 1]))
     assert abs(dv_true) > 2.0  # the case that used to fail: several pixels
     assert tile.row_offset_px == pytest.approx(dv_true, abs=0.15)
     # heights are biased (no bundle adjustment) but the shape is right: flat ground stays flat
@@ -240,5 +251,89 @@ def test_ecef_to_utm_pipeline_matches_geo():
     e, n, h = stereo.ecef_to_utm(xyz, 32736)
     e2, n2 = geo.lonlat_to_utm(lon, lat, 32736)
     assert np.abs(e - e2).max() < 1e-4 and np.abs(n - n2).max() < 1e-4 and np.abs(h - alt).max() < 1e-4
-    h_approx = stereo._approx_height(xyz, xyz[0])
+    h_approx = approx_height(xyz, xyz[0])
     assert np.abs(h_approx - alt).max() < 0.05
+
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _schema_section(name: str) -> dict:
+    import yaml
+
+    schema = yaml.safe_load((REPO / "workflow" / "schemas" / "config.schema.yaml").read_text())
+    return schema["properties"][name]["properties"]
+
+
+def _other_value(spec: dict) -> object:
+    """A valid value different from the schema default."""
+    if spec["type"] == "boolean":
+        return not spec["default"]
+    if spec["type"] == "integer":
+        return spec["default"] + 1 if spec.get("maximum", 10**9) > spec["default"] else spec["default"] - 1
+    return spec["default"] + 0.5
+
+
+def test_every_stereo_schema_key_reaches_the_params_with_the_schema_default():
+    props = _schema_section("stereo")
+    assert set(props) == {f.name for f in dataclasses.fields(stereo.StereoParams)}
+    defaults = {k: v["default"] for k, v in props.items()}
+    assert stereo.StereoParams.from_config(defaults) == stereo.StereoParams() == stereo.StereoParams.from_config({})
+    for key, spec in props.items():
+        assert getattr(stereo.StereoParams.from_config({key: _other_value(spec)}), key) == _other_value(spec), key
+    with pytest.raises(ValueError, match="unknown"):
+        stereo.StereoParams.from_config({"blocksize": 5})
+
+
+def test_every_merge_schema_key_reaches_the_params_with_the_schema_default():
+    from stockvol.dsm import MergeParams
+
+    props = _schema_section("merge")
+    assert set(props) == {f.name for f in dataclasses.fields(MergeParams)}
+    assert MergeParams.from_config({k: v["default"] for k, v in props.items()}) == MergeParams()
+    for key, spec in props.items():
+        assert getattr(MergeParams.from_config({key: _other_value(spec)}), key) == _other_value(spec), key
+
+
+def test_config_yaml_stereo_and_merge_values_are_valid_keys():
+    import yaml
+
+    cfg = yaml.safe_load((REPO / "config" / "config.yaml").read_text())
+    stereo.StereoParams.from_config(cfg["stereo"])
+    from stockvol.dsm import MergeParams
+
+    MergeParams.from_config(cfg["merge"])
+
+
+def test_rasterize_fills_sampling_gaps_only():
+    """A cell between points (8 neighbours with data) is filled; a hole of 3 x 3 empty cells is not."""
+    grid = Grid(32740, 0.0, 9.0, 1.0, 9, 9)
+    yy, xx = np.mgrid[0:9, 0:9]
+    keep = (xx % 2 == 0) | (yy % 2 == 0)  # every other cell of odd rows and columns empty
+    keep[3:6, 3:6] = False
+    x, y, z = xx[keep] + 0.5, 9.0 - (yy[keep] + 0.5), xx[keep].astype(float)
+    plain, cnt = stereo.rasterize_points(x, y, z, grid)
+    filled, cnt2 = stereo.rasterize_points(x, y, z, grid, fill_min_neighbours=6)
+    assert np.isnan(plain[1, 1]) and filled[1, 1] == pytest.approx(1.0)  # mean of columns 0, 1, 2
+    assert np.isnan(filled[4, 4]) and (cnt == cnt2).all()
+    assert np.isfinite(filled).sum() > np.isfinite(plain).sum()
+
+
+def test_guided_smoothing_restores_compressed_relief_and_keeps_the_edge():
+    """SGBM's disparities flattened by 10 % with a sharp step, the refinement's unbiased but noisy:
+    both smoothings restore the gain, only the guided filter keeps the step sharp."""
+    from stockvol.stereo.matching import smooth_refinement
+
+    rng = np.random.default_rng(4)
+    yy, xx = np.mgrid[0:120, 0:160]
+    true = 10.0 + 0.05 * xx + np.where(xx >= 80, 4.0, 0.0)  # a ramp with a 4 px step
+    d0 = 10.0 + 0.9 * (true - 10.0)
+    d = true + rng.normal(0.0, 0.3, true.shape)
+    keep = np.ones(true.shape, bool)
+    guided = smooth_refinement(d0, d, keep, 15, 0.1)
+    plain = smooth_refinement(d0, d, keep, 15, 0.0)
+    core = (slice(10, -10), slice(10, -10))
+    assert np.median(np.abs(guided - true)[core]) < 0.03 and np.median(np.abs(plain - true)[core]) < 0.03
+    # at the step the mean correction mixes the two sides, the guided filter does not
+    assert np.median(np.abs(guided - true)[:, 78:82]) < 0.05 < 0.1 < np.median(np.abs(plain - true)[:, 78:82])
+    assert np.std((guided - true)[core]) < 0.3 / 5  # the refinement's noise is averaged

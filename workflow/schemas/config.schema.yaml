@@ -16,9 +16,9 @@ properties:
     default: ""
     description: on-site tonnage CSV (date,tonnes); empty means <site_dir>/measurements.csv when present
   ground_alt_m:
-    type: [number, "null"]
-    default: null
-    description: ground height of the site above the WGS84 ellipsoid, metres; the AOI's property ground_alt_m wins; null (the default) with no AOI property stops the run with a message (stockvol/aoi.py site_ground_alt_m, rules/common.smk)
+    type: number
+    default: 0.0
+    description: ground height above the WGS84 ellipsoid, metres (AOI property ground_alt_m wins)
   height_range_m:
     type: array
     items: {type: number}
@@ -147,28 +147,118 @@ properties:
     type: object
     additionalProperties: false
     default: {}
+    description: stereo DSM of one pair; stockvol/stereo/params.py StereoParams, used by stockvol/stereo/pair.py pair_dsm (rule stereo, rules/stereo.smk)
     properties:
       block_size:
         type: integer
         minimum: 1
         default: 5
         description: SGBM matching block size, pixels (odd)
+      p1:
+        type: integer
+        minimum: 0
+        default: 8
+        description: SGM penalty of a 1 px disparity change between neighbours, per block pixel (OpenCV P1 / block_size^2)
+      p2:
+        type: integer
+        minimum: 0
+        default: 32
+        description: SGM penalty of a larger disparity change, per block pixel (OpenCV P2 / block_size^2), > p1
+      sgm_8_paths:
+        type: boolean
+        default: false
+        description: aggregate the SGM costs over 8 paths (OpenCV MODE_HH, about 1.5x the time) instead of 3 (MODE_SGBM_3WAY)
+      uniqueness_pct:
+        type: integer
+        minimum: 0
+        default: 5
+        description: the best matching cost must beat the second best by this margin, percent
+      speckle_window_px:
+        type: integer
+        minimum: 0
+        default: 100
+        description: disparity blobs up to this size that differ from their surroundings are removed, pixels (0 = off)
+      speckle_range_px:
+        type: integer
+        minimum: 0
+        default: 2
+        description: largest disparity variation inside one blob of the speckle filter, pixels
       lr_max_diff_px:
         type: number
         minimum: 0
         default: 1.0
         description: left-right consistency tolerance, pixels
-      min_valid_share:
+      refine_iters:
+        type: integer
+        minimum: 0
+        default: 3
+        description: Gauss-Newton iterations of the sub-pixel refinement that removes SGBM's pixel locking (0 = off)
+      refine_window_px:
+        type: integer
+        minimum: 1
+        default: 5
+        description: window of the sub-pixel refinement, pixels
+      refine_smooth_px:
+        type: integer
+        minimum: 0
+        default: 15
+        description: the refined disparities are denoised over this window, pixels (0 or 1 = not denoised)
+      refine_guided_eps_px:
         type: number
         minimum: 0
-        maximum: 1
-        default: 0.02
-        description: a pair DSM covering less than this share of its overlap is dropped from the merge (flagged)
+        default: 0.1
+        description: "> 0: the denoising is a guided filter on SGBM's disparities with this regularisation, pixels (restores the relief SGM flattened, keeps its edges; flat NMAD 0.10 -> 0.07 m on the small site); 0: the window's mean correction is added to SGBM's disparities"
       tile_size_px:
         type: integer
         minimum: 200
         default: 1200
         description: stereo tiles of image A are at most this many pixels on a side (local affine epipolar rectification)
+      margin_px:
+        type: integer
+        minimum: 0
+        default: 16
+        description: context added around each tile for matching, rectified pixels
+      disp_margin_px:
+        type: number
+        minimum: 0
+        default: 4.0
+        description: margin added on both sides of the RPC-derived disparity range, pixels
+      alt_margin_m:
+        type: number
+        minimum: 0
+        default: 10.0
+        description: the scene's height range (ground_alt_m + height_range_m) is widened by this on both sides, metres
+      sift_correction:
+        type: boolean
+        default: true
+        description: per tile, SIFT matches measure and remove the residual row offset (relative pointing error) and move the disparity range when it misses them
+      max_offset_px:
+        type: integer
+        minimum: 0
+        default: 100
+        description: largest relative pointing error (rows and disparity) the SIFT search window allows, pixels
+      ray_step_px:
+        type: number
+        exclusiveMinimum: 0
+        default: 32.0
+        description: the RPC rays are computed exactly on a grid of this step and interpolated bilinearly, pixels
+      max_ray_miss_m:
+        type: number
+        exclusiveMinimum: 0
+        default: 2.0
+        description: points whose two rays miss each other by more than the tile's median miss plus this are dropped, metres
+      fill_empty_cells:
+        type: integer
+        minimum: 0
+        maximum: 8
+        default: 5
+        description: a DSM cell no point falls in takes the mean of its 3x3 neighbourhood's points when at least this many of its 8 neighbours hold points (a sampling gap on a grid as fine as the pixels), 0 = never
+      min_valid_share:
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.02
+        description: a pair DSM covering less than this share of its overlap is dropped from the merge (flagged few_matches)
   grid:
     type: object
     additionalProperties: false
@@ -188,6 +278,7 @@ properties:
     type: object
     additionalProperties: false
     default: {}
+    description: merged DSM of a date; stockvol/dsm.py MergeParams, used by stockvol/dsm.py date_dsm (rule merge, rules/merge.smk)
     properties:
       max_hole_area_m2:
         type: number

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from stockvol import io
-from stockvol.dsm import date_dsm
+from stockvol.dsm import MergeParams, date_dsm
 from stockvol.grid import Grid
 
 logging.basicConfig(filename=snakemake.log[0], level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -15,11 +15,10 @@ log = logging.getLogger("stockvol.workflow.merge")
 grid = Grid.from_dict(io.read_json(snakemake.input.grid))
 sel = io.read_json(snakemake.input.pairs)
 dsm_paths = list(snakemake.input.dsms)
-info_paths = list(snakemake.input.get("infos", [])) or [Path(p).with_suffix(".json") for p in dsm_paths]
+info_paths = list(snakemake.input.infos)
 dsms = [io.read_raster(p)[0] for p in dsm_paths]
 flags = [tuple(io.read_json(p).get("flags", ())) for p in info_paths]
-cfg = snakemake.params.merge
-merged, filled, info = date_dsm(dsms, flags, grid.gsd_m, cfg.get("max_hole_area_m2", 400.0))
+merged, filled, info = date_dsm(dsms, flags, grid.gsd_m, MergeParams.from_config(snakemake.params.merge))
 nan = np.full(grid.shape, np.nan)
 io.write_raster(snakemake.output.dsm, nan if filled is None else filled, grid)
 io.write_raster(snakemake.output.counts, np.zeros(grid.shape, np.uint8) if merged is None else

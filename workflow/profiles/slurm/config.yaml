@@ -14,10 +14,6 @@ set-resources:
     mem_mb: 4000
     cpus_per_task: 2
     runtime: 30
-  stereo_noba:
-    mem_mb: 4000
-    cpus_per_task: 2
-    runtime: 30
   tracks:
     mem_mb: 3000
     cpus_per_task: 2

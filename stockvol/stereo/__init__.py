@@ -1,0 +1,28 @@
+"""Stereo DSM of one RPC pair (paper section 3.2), in four modules along the stage's seams:
+
+- :mod:`stockvol.stereo.rectify`: affine epipolar rectification of a tile from the RPCs, resampling,
+  the disparity search range;
+- :mod:`stockvol.stereo.matching`: semi-global matching, left-right check, sub-pixel refinement, and
+  the SIFT matches that measure a tile's residual row offset;
+- :mod:`stockvol.stereo.triangulate`: RPC rays on a coarse grid, their intersection, ECEF -> UTM,
+  rasterisation on the site grid;
+- :mod:`stockvol.stereo.pair`: the tiling of image A and :func:`pair_dsm`, which runs the three above.
+
+:class:`StereoParams` (:mod:`stockvol.stereo.params`) holds every parameter, built from the validated
+``stereo:`` config.  Pixel convention everywhere: ``(col, row)`` floats, ``(0, 0)`` = top-left corner
+of the top-left pixel (the centre of ``img[r, c]`` is ``(c + 0.5, r + 0.5)``).  Heights are metres
+above the WGS84 ellipsoid.
+"""
+
+from stockvol.stereo.matching import match_rectified, rectified_sift, refine_disparity, sift_matches
+from stockvol.stereo.pair import PairDSMInfo, TileInfo, alt_range_from_sift, pair_dsm, split_roi
+from stockvol.stereo.params import StereoError, StereoParams
+from stockvol.stereo.rectify import Rectification, rectify_affine, rpc_correspondences, search_range, to_uint8, warp
+from stockvol.stereo.triangulate import RayGrid, ecef_to_utm, rasterize_points, triangulate_pixels
+
+__all__ = [
+    "PairDSMInfo", "RayGrid", "Rectification", "StereoError", "StereoParams", "TileInfo", "alt_range_from_sift",
+    "ecef_to_utm", "match_rectified", "pair_dsm", "rasterize_points", "rectified_sift", "rectify_affine",
+    "refine_disparity", "rpc_correspondences", "search_range", "sift_matches", "split_roi", "to_uint8",
+    "triangulate_pixels", "warp",
+]  # fmt: skip

@@ -1,0 +1,225 @@
+"""Dense matching of a rectified pair: semi-global matching, left-right check, sub-pixel
+refinement; and the SIFT matches that measure the residual row offset of a tile.
+
+Disparity convention: ``d >= 0`` with ``left(x) ~ right(x - d)`` on the SGBM frame.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from stockvol._typing import NDArrayb, NDArrayf
+from stockvol.stereo.params import StereoParams
+
+
+def _sgbm(left: NDArrayf, right: NDArrayf, num_disp: int, params: StereoParams) -> NDArrayf:
+    """One direction of OpenCV's semi-global matching, speckles filtered; NaN = no match."""
+    bs2 = params.block_size**2
+    matcher = cv2.StereoSGBM_create(
+        minDisparity=0, numDisparities=num_disp, blockSize=params.block_size, P1=params.p1 * bs2,
+        P2=params.p2 * bs2, disp12MaxDiff=-1, preFilterCap=63, uniquenessRatio=params.uniqueness_pct,
+        speckleWindowSize=0, speckleRange=0,
+        mode=cv2.STEREO_SGBM_MODE_HH if params.sgm_8_paths else cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+    )  # fmt: skip
+    disp = matcher.compute(left, right).astype(np.int16)
+    if params.speckle_window_px > 0:
+        cv2.filterSpeckles(disp, -16, params.speckle_window_px, params.speckle_range_px * 16)
+    out = disp.astype(np.float32) / 16.0
+    out[disp < 0] = np.nan
+    return out
+
+
+def match_rectified(
+    left: NDArrayf, right: NDArrayf, valid_left: NDArrayb, valid_right: NDArrayb, num_disp: int, params: StereoParams
+) -> NDArrayf:
+    """Dense disparity ``d >= 0`` with ``left(x) ~ right(x - d)``, left-right checked.
+
+    :param left: ``uint8`` rectified left image ``(rows, cols)``.
+    :param right: ``uint8`` rectified right image, same shape.
+    :param num_disp: search range ``[0, num_disp)``, pixels (rounded up to a multiple of 16).
+    :returns: float32 disparities (1/16 px sub-pixel), NaN where rejected.
+    """
+    num_disp = int(16 * math.ceil(max(num_disp, 16) / 16))
+    d_lr = _sgbm(left, right, num_disp, params)
+    d_rl = _sgbm(right[:, ::-1].copy(), left[:, ::-1].copy(), num_disp, params)[:, ::-1]
+    rows, cols = d_lr.shape
+    jj = np.arange(cols)[None, :] - np.nan_to_num(d_lr, nan=0.0)
+    jr = np.clip(np.rint(jj).astype(np.int64), 0, cols - 1)
+    back = d_rl[np.arange(rows)[:, None], jr]
+    ok = np.isfinite(d_lr) & np.isfinite(back) & (np.abs(d_lr - back) <= params.lr_max_diff_px)
+    ok &= valid_left & valid_right[np.arange(rows)[:, None], jr] & (jj >= 0)
+    out = np.where(ok, d_lr, np.nan).astype(np.float32)
+    return out
+
+
+def refine_disparity(
+    left: NDArrayf, right: NDArrayf, disp: NDArrayf, valid_right: NDArrayb, window_px: int = 5, n_iter: int = 3,
+    max_change_px: float = 1.0, smooth_px: int = 0, guided_eps_px: float = 0.0,
+) -> NDArrayf:  # fmt: skip
+    """Gradient-based sub-pixel refinement of disparities (1-D Lucas-Kanade with a brightness offset).
+
+    SGBM's parabolic sub-pixel fit is biased towards integer disparities ("pixel locking", up to
+    ~0.2 px); on flat ground every pixel has the same fractional disparity, so the bias does not
+    average out (0.7 m on a 10 degree pair).  Here, at every pixel, ``d`` minimises
+    ``sum_w (left(x) - right(x - d) - b)^2`` over a ``window_px`` square window (Gauss-Newton,
+    each window pixel sampled at its own current disparity, bicubic), starting from SGBM's value.
+
+    :param left: float rectified left image ``(rows, cols)``.
+    :param right: float rectified right image, same shape and radiometry.
+    :param disp: ``(rows, cols)`` disparities, ``left(x) ~ right(x - d)``, NaN = none.
+    :param valid_right: valid pixels of ``right``.
+    :param max_change_px: pixels moved farther than this from SGBM's value are rejected (NaN).
+    :param smooth_px: window of :func:`smooth_refinement` (0 or 1: the refined values as they are).
+    :param guided_eps_px: its guided filter's regularisation, pixels (0 = mean correction only).
+    :returns: refined float32 disparities, NaN where ``disp`` is NaN or the refinement failed.
+    """
+    rows, cols = disp.shape
+    ok = np.isfinite(disp)
+    if not ok.any():
+        return disp.astype(np.float32)
+    d0 = np.where(ok, disp, 0.0).astype(np.float32)
+    d = d0.copy()
+    left32 = left.astype(np.float32)
+    right32 = right.astype(np.float32)
+    grad = cv2.Sobel(right32, cv2.CV_32F, 1, 0, ksize=1, scale=0.5)  # central difference, per pixel
+    jj = np.broadcast_to(np.arange(cols, dtype=np.float32)[None, :], (rows, cols))
+    ii = np.broadcast_to(np.arange(rows, dtype=np.float32)[:, None], (rows, cols))
+    win = (int(window_px), int(window_px))
+
+    def box(x: NDArrayf) -> NDArrayf:
+        return cv2.boxFilter(x, cv2.CV_32F, win, normalize=False, borderType=cv2.BORDER_CONSTANT)
+
+    for _ in range(n_iter):
+        mx = np.ascontiguousarray(jj - d)
+        r_w = cv2.remap(right32, mx, np.ascontiguousarray(ii), cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+        g_w = cv2.remap(grad, mx, np.ascontiguousarray(ii), cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+        inside = cv2.remap(valid_right.astype(np.uint8), mx, np.ascontiguousarray(ii), cv2.INTER_NEAREST,
+                           borderMode=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)  # fmt: skip
+        w = (ok & inside).astype(np.float32)
+        e = (left32 - r_w) * w
+        g = g_w * w
+        # residual e ~ -delta g + b: 2 x 2 normal equations per pixel from window sums
+        sgg, sg, s1, seg, se = box(g * g), box(g), box(w), box(e * g), box(e)
+        det = sgg * s1 - sg * sg
+        good = det > 1e-6 * np.maximum(sgg * s1, 1e-12)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            delta = np.where(good, -(s1 * seg - sg * se) / np.where(good, det, 1.0), 0.0)
+        d = d + np.clip(delta, -0.5, 0.5).astype(np.float32)
+    keep = ok & (np.abs(d - d0) <= max_change_px)
+    if smooth_px > 1:
+        d = smooth_refinement(d0, d, keep, int(smooth_px), guided_eps_px)
+        keep = ok  # pixels whose own refinement failed take their neighbours' estimate
+    out = np.where(keep, d, np.nan)
+    return out.astype(np.float32)
+
+
+def smooth_refinement(d0: NDArrayf, d: NDArrayf, keep: NDArrayb, smooth_px: int, guided_eps_px: float) -> NDArrayf:
+    """Denoise the refined disparities ``d`` over ``smooth_px`` windows, keeping the edges of SGBM's ``d0``.
+
+    The refinement is unbiased but noisy (a 5 x 5 window); SGBM's disparities are smooth but
+    biased: pixel locking, and relief compressed where SGM's smoothness term outweighs a weak
+    texture.  With ``guided_eps_px = 0`` the mean correction ``d - d0`` of the window is added to
+    ``d0``: it removes the locking and a compression that is linear over the window, but mixes the
+    corrections of both sides of an edge or a crest (measured: 0.17 px at a 4 px step).  With
+    ``guided_eps_px > 0``, a guided filter (He et al. 2013) with ``d0`` as the guide: in each
+    window ``d ~ a d0 + b`` by least squares, ``a = cov(d0, d) / (var(d0) + eps^2)``; the output is
+    ``mean(a) d0 + mean(b)``.  Where the window holds relief (``var(d0) >> eps^2``) the gain ``a``
+    measured by the refinement restores SGBM's compressed heights and the edges of ``d0`` stay
+    where they are; on flat ground (``var(d0) << eps^2``) it is the mean of the refined values.
+
+    :param d0: ``(rows, cols)`` SGBM disparities (0 where none), pixels.
+    :param d: ``(rows, cols)`` refined disparities, pixels.
+    :param keep: where ``d`` is valid.
+    :returns: float64 ``(rows, cols)`` smoothed disparities (meaningless where no valid neighbour).
+    """
+    k = (smooth_px, smooth_px)
+    w = keep.astype(np.float64)
+    ref = float(np.median(d0[keep])) if keep.any() else 0.0  # centred: no float cancellation in var
+    i0 = np.where(keep, d0 - ref, 0.0)
+    p0 = np.where(keep, d - ref, 0.0)
+
+    def mean(x: NDArrayf) -> NDArrayf:
+        return cv2.boxFilter(x, cv2.CV_64F, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+
+    n = np.maximum(mean(w), 1.0)
+    m_i, m_p = mean(i0) / n, mean(p0) / n
+    if guided_eps_px <= 0:
+        return d0 + (m_p - m_i)
+    var = mean(i0 * i0) / n - m_i * m_i
+    cov = mean(i0 * p0) / n - m_i * m_p
+    a = cov / (np.maximum(var, 0.0) + guided_eps_px**2)
+    b = m_p - a * m_i
+    has = mean(w) > 0
+    n2 = np.maximum(mean(has.astype(np.float64)), 1.0)
+    a_m = mean(np.where(has, a, 0.0)) / n2
+    b_m = mean(np.where(has, b, 0.0)) / n2
+    return a_m * (d0 - ref) + b_m + ref
+
+
+# --------------------------------------------------------------------------- SIFT helpers
+def sift_matches(
+    img_a: NDArrayf, img_b: NDArrayf, valid_a: NDArrayb | None = None, valid_b: NDArrayb | None = None,
+    ratio: float = 0.75, max_features: int = 4000,
+) -> tuple[NDArrayf, NDArrayf]:  # fmt: skip
+    """SIFT matches (Lowe ratio test) between two ``uint8`` images.
+
+    :returns: ``(pts_a (n, 2), pts_b (n, 2))`` in ``(col, row)`` corner convention.
+    """
+    sift = cv2.SIFT_create(nfeatures=max_features)
+    ma = None if valid_a is None else valid_a.astype(np.uint8)
+    mb = None if valid_b is None else valid_b.astype(np.uint8)
+    ka, da = sift.detectAndCompute(img_a, ma)
+    kb, db = sift.detectAndCompute(img_b, mb)
+    if da is None or db is None or len(ka) < 2 or len(kb) < 2:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2)
+    good = [m[0] for m in knn if len(m) == 2 and m[0].distance < ratio * m[1].distance]
+    pa = np.array([ka[m.queryIdx].pt for m in good], dtype=np.float64).reshape(-1, 2) + 0.5
+    pb = np.array([kb[m.trainIdx].pt for m in good], dtype=np.float64).reshape(-1, 2) + 0.5
+    return pa, pb
+
+
+def _shrink(img: NDArrayf, valid: NDArrayb, factor: int) -> tuple[NDArrayf, NDArrayb]:
+    """``img`` reduced by an integer ``factor`` (area mean) and its valid mask (all valid pixels)."""
+    h, w = img.shape[0] // factor, img.shape[1] // factor
+    small = cv2.resize(img[: h * factor, : w * factor], (w, h), interpolation=cv2.INTER_AREA)
+    v = cv2.resize(valid[: h * factor, : w * factor].astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)
+    return small, v >= 1.0
+
+
+def rectified_sift(
+    left: NDArrayf, right: NDArrayf, valid_left: NDArrayb, valid_right: NDArrayb,
+    origin_left: tuple[float, float] = (0.0, 0.0), origin_right: tuple[float, float] = (0.0, 0.0),
+    max_row_err_px: float = 1.5, downsample: int = 2, max_features: int = 2000,
+) -> tuple[NDArrayf, NDArrayf]:  # fmt: skip
+    """SIFT matches between rectified images, kept when their row offset is the consensus one.
+
+    The images are reduced by ``downsample`` first (OpenCV's SIFT doubles its input: at full
+    resolution the scale space costs 4 times more for keypoints the median does not need); the
+    consensus offset is a median over hundreds of matches, precise to a few hundredths of a pixel.
+
+    The two images may be different windows of the rectified frame (``origin_*`` = rectified
+    ``(u, v)`` of their top-left corners).  The consensus row offset is the median of all the
+    matches' ``v_right - v_left``; matches farther than ``max_row_err_px`` from it are dropped.
+
+    :returns: ``(disp_px (n,), dv_px (n,))``: ``u_right - u_left`` and ``v_right - v_left``,
+        rectified pixels.
+    """
+    if downsample > 1:
+        (sl, svl), (sr, svr) = _shrink(left, valid_left, downsample), _shrink(right, valid_right, downsample)
+        pa, pb = sift_matches(sl, sr, svl, svr, max_features=max_features)
+        pa, pb = pa * downsample, pb * downsample  # corner convention: coordinates scale exactly
+    else:
+        pa, pb = sift_matches(left, right, valid_left, valid_right, max_features=max_features)
+    if len(pa) == 0:
+        return np.zeros(0), np.zeros(0)
+    pa = pa + np.asarray(origin_left, float)
+    pb = pb + np.asarray(origin_right, float)
+    dv = pb[:, 1] - pa[:, 1]
+    keep = np.abs(dv - np.median(dv)) <= max_row_err_px
+    return pb[keep, 0] - pa[keep, 0], dv[keep]
+
+
