@@ -16,16 +16,16 @@ properties:
     default: ""
     description: on-site tonnage CSV (date,tonnes); empty means <site_dir>/measurements.csv when present
   ground_alt_m:
-    type: number
-    default: 0.0
-    description: ground height above the WGS84 ellipsoid, metres (AOI property ground_alt_m wins)
+    type: [number, "null"]
+    default: null
+    description: ground height of the site above the WGS84 ellipsoid, metres; the AOI's property ground_alt_m wins; null (the default) with no AOI property stops the run with a message (stockvol/aoi.py site_ground_alt_m, rules/common.smk); used by the rules inventory, features, tracks, bundle, pairs and stereo (stockvol/scenes.py, features.py, tracks.py, bundle.py, pairs.py)
   height_range_m:
     type: array
     items: {type: number}
     minItems: 2
     maxItems: 2
     default: [-20.0, 60.0]
-    description: scene heights relative to ground_alt_m, metres [min, max]; bounds stereo search and RPC fits
+    description: scene heights relative to ground_alt_m, metres [min, max]; bounds the epipolar segments (stockvol/tracks.py), the bundle's sanity check and leave-one-out (stockvol/bundle.py), the stereo search and RPC fits
   strict:
     type: boolean
     default: false
@@ -38,9 +38,10 @@ properties:
     type: integer
     minimum: 0
     default: 0
-    description: seed of every random step (RANSAC, train/test split, bootstrap)
+    description: seed of every random step (RANSAC in stockvol/features.py, train/test split in stockvol/validate.py)
   features:
     type: object
+    description: SIFT keypoints per scene; stockvol/params.py FeaturesParams, used by stockvol/features.py detect_in_aoi (rule features, rules/tracks.smk)
     additionalProperties: false
     default: {}
     properties:
@@ -56,6 +57,7 @@ properties:
         description: keypoints are searched within the AOI footprint dilated by this, pixels
   matching:
     type: object
+    description: pairwise matching of a date; stockvol/params.py MatchingParams, used by stockvol/tracks.py tracks_for_date (rule tracks, rules/tracks.smk)
     additionalProperties: false
     default: {}
     properties:
@@ -77,7 +79,7 @@ properties:
       epipolar_band_px:
         type: number
         exclusiveMinimum: 0
-        default: 30.0
+        default: 20.0
         description: half-width of the fine epipolar search band after the coarse offset, pixels
       coarse_band_px:
         type: number
@@ -91,6 +93,7 @@ properties:
         description: minimum convergence angle for a pair to be matched, degrees
   bundle:
     type: object
+    description: date-wise bundle adjustment; stockvol/params.py BundleParams, used by stockvol/bundle.py adjust_date (rule bundle, rules/bundle.smk)
     additionalProperties: false
     default: {}
     properties:
@@ -125,6 +128,7 @@ properties:
         description: reprojection RMS with the delivered RPCs beyond which the date is flagged rms_before_implausible and unusable (a wrong or swapped RPC; SkySat pointing is good to ~40 px), pixels
   pairs:
     type: object
+    description: stereo pair selection; stockvol/params.py PairsParams, used by stockvol/pairs.py select_pairs (checkpoint pairs, rules/stereo.smk)
     additionalProperties: false
     default: {}
     properties:
@@ -261,6 +265,7 @@ properties:
         description: a pair DSM covering less than this share of its overlap is dropped from the merge (flagged few_matches)
   grid:
     type: object
+    description: the site's output grid; stockvol/params.py GridParams, used by stockvol/grid.py grid_for_aoi (rule grid, rules/scenes.smk)
     additionalProperties: false
     default: {}
     properties:
@@ -287,6 +292,7 @@ properties:
         description: holes up to this area are filled (5x5 median + cubic); larger voids stay NaN, square metres
   align:
     type: object
+    description: multi-date alignment; stockvol/params.py AlignParams, used by stockvol/align.py choose_reference and align_dsm (rule align, rules/align.smk)
     additionalProperties: false
     default: {}
     properties:
@@ -408,6 +414,7 @@ properties:
         description: flag uncertain_classes when components of uncertain class hold this share of the date's volume or more
   validate:
     type: object
+    description: fit of the on-site weights; stockvol/params.py ValidateParams, used by stockvol/validate.py validate_series (rule validate, rules/volume.smk)
     additionalProperties: false
     default: {}
     properties:
