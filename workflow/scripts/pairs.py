@@ -30,7 +30,7 @@ for s in (s for s in inv["scenes"] if s["scene_id"] not in left_out):
 params = from_config(PairsParams, snakemake.params.pairs)
 failure = bundle_failure(report)  # the date is unusable: no stereo on it
 sel = (PairSelection((), f"bundle {failure}: no stereo pair") if failure
-       else select_pairs(scenes, aoi.lonlat, ground, **asdict(params)))  # fmt: skip
+       else select_pairs(scenes, aoi, ground, **asdict(params)))  # fmt: skip
 out = sel.to_dict()
 out.update(date=inv["date"], ground_alt_m=ground)
 io.write_json(snakemake.output.pairs, out)
