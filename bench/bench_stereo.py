@@ -233,7 +233,8 @@ def bench_site(site: Path, date: str, rpcs: str, truth: Path | None, alt_margins
     grid = grid_for_aoi(aoi.lonlat, 1.0, 0.0)
     alts = (ground + alt_margins_m[0], ground + alt_margins_m[1])
     t0, c0 = time.perf_counter(), time.process_time()
-    res = dsm.stereo_date(images, scenes, aoi.lonlat, ground, alts, grid, params, n_workers=n_workers)
+    res = dsm.stereo_date(images, scenes, aoi.lonlat, ground, alts, grid, params, n_workers=n_workers,
+                          refined_rpcs=rpcs != "delivered")
     t1, c1 = time.perf_counter(), time.process_time()
     out: dict[str, object] = {
         "rpcs": rpcs, "n_scenes": len(scenes), "n_pairs": len(res.pair_dsms), "date_s": t1 - t0,

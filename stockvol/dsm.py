@@ -291,7 +291,7 @@ def stereo_date(
     images: dict[str, NDArrayf], scenes: list[pairs.Scene], aoi_lonlat: NDArrayf, ground_alt_m: float,
     alt_range_m: tuple[float, float], grid: Grid, params: StereoParams | None = None,
     merge_params: MergeParams | None = None, min_angle_deg: float = 5.0, max_angle_deg: float = 35.0,
-    min_overlap_m: float = 200.0, n_workers: int = 1,
+    min_overlap_m: float = 200.0, n_workers: int = 1, refined_rpcs: bool = False,
 ) -> DateStereoResult:  # fmt: skip
     """Pair selection, every pair DSM and the merge of one date, in memory (bench and tests).
 
@@ -305,6 +305,7 @@ def stereo_date(
     :param n_workers: pairs processed concurrently (threads).
     :param params: the stereo :class:`~stockvol.stereo.StereoParams` of every pair.
     :param merge_params: the :class:`MergeParams` of the merge.
+    :param refined_rpcs: the scenes' RPCs are the bundle's (see :func:`stockvol.stereo.pair_dsm`).
     """
     sel = pairs.select_pairs(scenes, aoi_lonlat, ground_alt_m, min_angle_deg, max_angle_deg, min_overlap_m)
     by_name = {s.name: s for s in scenes}
@@ -313,7 +314,7 @@ def stereo_date(
         sa, sb = by_name[p.a], by_name[p.b]
         roi = pairs.roi_in_image(sa.rpc, np.array(p.polygon_lonlat), alt_range_m, sa.width, sa.height)
         try:
-            return stereo.pair_dsm(images[p.a], images[p.b], sa.rpc, sb.rpc, roi, alt_range_m, grid, params)
+            return stereo.pair_dsm(images[p.a], images[p.b], sa.rpc, sb.rpc, roi, alt_range_m, grid, params, refined_rpcs)
         except stereo.StereoError as exc:
             log.warning("pair %s: %s", p.name, exc)
             return None

@@ -15,7 +15,6 @@ from stockvol import geo, io, stereo
 from stockvol.camera import _intersect_two, intersect_rays, triangulate_rpc
 from stockvol.grid import Grid
 from stockvol.stereo.rectify import apply_affine
-from stockvol.stereo.triangulate import approx_height
 
 ROI_DEFAULT = (150, 150, 700, 700)
 
@@ -48,25 +47,30 @@ def test_rectification_aligns_rows_and_orders_disparity_by_height(pleiades):
     assert abs(rect.disp_per_m) > 0.1  # a 15 deg pair: ~0.27 px per metre
 
 
-def test_ray_grid_interpolation_is_mm_accurate(pleiades):
+def test_lattice_triangulation_is_mm_accurate(pleiades):
+    """The trilinear lattice against the exact intersection of the RPC rays, and the true point."""
     ra, rb = pleiades["rpc_a"], pleiades["rpc_b"]
-    alts = (2200.0, 2450.0)
+    rect = stereo.rectify_affine(ra, rb, ROI_DEFAULT, (2250.0, 2400.0))
     rng = np.random.default_rng(0)
     pa = rng.uniform(150, 850, size=(400, 2))
-    lon, lat = ra.localization(pa[:, 0], pa[:, 1], rng.uniform(2270, 2380, 400))
     h = rng.uniform(2270, 2380, 400)
     lon, lat = ra.localization(pa[:, 0], pa[:, 1], h)
     cb, rbw = rb.projection(lon, lat, h)
     pb = np.stack([cb, rbw], -1)
-    ga = stereo.RayGrid.build(ra, (150, 150, 850, 850), alts, 32.0)
-    gb = stereo.RayGrid.build(rb, (pb[:, 0].min(), pb[:, 1].min(), pb[:, 0].max(), pb[:, 1].max()), alts, 32.0,
-                              ga.origin_ecef)  # fmt: skip
-    xyz, miss = stereo.triangulate_pixels(ga, gb, pa, pb)
-    exact, _ = triangulate_rpc([ra, rb], np.stack([pa[:, 0], pb[:, 0]], 1), np.stack([pa[:, 1], pb[:, 1]], 1), alts)
-    assert np.max(np.linalg.norm(xyz - exact, axis=1)) < 0.005  # metres
-    truth = np.stack(geo.lonlatalt_to_ecef(lon, lat, h), -1)
-    assert np.max(np.linalg.norm(xyz - truth, axis=1)) < 0.01
-    assert np.median(miss) < 0.005
+    ua, ub = apply_affine(rect.h_a, pa), apply_affine(rect.h_b, pb)
+    u, v, d = ua[:, 0], ua[:, 1], ua[:, 0] - ub[:, 0]
+    bounds = ((v.min(), v.max()), (u.min(), u.max()), (d.min(), d.max()))
+    inv_b = np.linalg.inv(rect.h_b)
+    lat_ = stereo.RectifiedLattice.build(ra, rb, np.linalg.inv(rect.h_a), inv_b, bounds, 32.0, (2200.0, 2450.0), 32740)
+    x, y, alt, miss = lat_.points(u, v, d)
+    # exact: the same pixels (A, and B at the rectified (u - d, v)) triangulated ray by ray
+    qb = apply_affine(inv_b, np.stack([u - d, v], -1))
+    exact, _ = triangulate_rpc([ra, rb], np.stack([pa[:, 0], qb[:, 0]], 1), np.stack([pa[:, 1], qb[:, 1]], 1),
+                               (2200.0, 2450.0))  # fmt: skip
+    ex, ey, eh = stereo.ecef_to_utm(exact, 32740)
+    assert np.max(np.hypot(x - ex, y - ey)) < 0.002 and np.max(np.abs(alt - eh)) < 0.002  # metres
+    # and against the truth: the row error of the affine model is the only departure (a few mm)
+    assert np.median(np.abs(alt - h)) < 0.02 and np.median(miss) < 0.02
 
 
 def test_rasterize_points_means_and_nan():
@@ -130,7 +134,7 @@ def test_textureless_pair_is_flagged(pleiades):
     flat = np.full_like(p["img_a"], 300)
     _, grid = p["ref"]
     dsm, info = stereo.pair_dsm(flat, flat, p["rpc_a"], p["rpc_b"], (300, 300, 200, 200), (2270.0, 2380.0), grid,
-                                stereo.StereoParams(sift_correction=False))  # fmt: skip
+                                stereo.StereoParams(sift_correction="never"))  # fmt: skip
     assert "few_matches" in info.flags
     assert info.n_valid_cells == int(np.isfinite(dsm).sum())
 
@@ -251,8 +255,6 @@ def test_ecef_to_utm_pipeline_matches_geo():
     e, n, h = stereo.ecef_to_utm(xyz, 32736)
     e2, n2 = geo.lonlat_to_utm(lon, lat, 32736)
     assert np.abs(e - e2).max() < 1e-4 and np.abs(n - n2).max() < 1e-4 and np.abs(h - alt).max() < 1e-4
-    h_approx = approx_height(xyz, xyz[0])
-    assert np.abs(h_approx - alt).max() < 0.05
 
 
 REPO = Path(__file__).resolve().parents[1]
@@ -267,6 +269,8 @@ def _schema_section(name: str) -> dict:
 
 def _other_value(spec: dict) -> object:
     """A valid value different from the schema default."""
+    if "enum" in spec:
+        return next(v for v in spec["enum"] if v != spec["default"])
     if spec["type"] == "boolean":
         return not spec["default"]
     if spec["type"] == "integer":
@@ -283,6 +287,8 @@ def test_every_stereo_schema_key_reaches_the_params_with_the_schema_default():
         assert getattr(stereo.StereoParams.from_config({key: _other_value(spec)}), key) == _other_value(spec), key
     with pytest.raises(ValueError, match="unknown"):
         stereo.StereoParams.from_config({"blocksize": 5})
+    with pytest.raises(ValueError, match="sift_correction"):
+        stereo.StereoParams(sift_correction="sometimes")
 
 
 def test_every_merge_schema_key_reaches_the_params_with_the_schema_default():

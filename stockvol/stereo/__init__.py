@@ -4,8 +4,8 @@
   the disparity search range;
 - :mod:`stockvol.stereo.matching`: semi-global matching, left-right check, sub-pixel refinement, and
   the SIFT matches that measure a tile's residual row offset;
-- :mod:`stockvol.stereo.triangulate`: RPC rays on a coarse grid, their intersection, ECEF -> UTM,
-  rasterisation on the site grid;
+- :mod:`stockvol.stereo.triangulate`: RPC triangulation on a coarse lattice of the rectified frame
+  and disparity, rasterisation on the site grid;
 - :mod:`stockvol.stereo.pair`: the tiling of image A and :func:`pair_dsm`, which runs the three above.
 
 :class:`StereoParams` (:mod:`stockvol.stereo.params`) holds every parameter, built from the validated
@@ -18,11 +18,11 @@ from stockvol.stereo.matching import match_rectified, rectified_sift, refine_dis
 from stockvol.stereo.pair import PairDSMInfo, TileInfo, alt_range_from_sift, pair_dsm, split_roi
 from stockvol.stereo.params import StereoError, StereoParams
 from stockvol.stereo.rectify import Rectification, rectify_affine, rpc_correspondences, search_range, to_uint8, warp
-from stockvol.stereo.triangulate import RayGrid, ecef_to_utm, rasterize_points, triangulate_pixels
+from stockvol.stereo.triangulate import RectifiedLattice, ecef_to_utm, rasterize_points
 
 __all__ = [
-    "PairDSMInfo", "RayGrid", "Rectification", "StereoError", "StereoParams", "TileInfo", "alt_range_from_sift",
+    "PairDSMInfo", "Rectification", "RectifiedLattice", "StereoError", "StereoParams", "TileInfo", "alt_range_from_sift",
     "ecef_to_utm", "match_rectified", "pair_dsm", "rasterize_points", "rectified_sift", "rectify_affine",
     "refine_disparity", "rpc_correspondences", "search_range", "sift_matches", "split_roi", "to_uint8",
-    "triangulate_pixels", "warp",
+    "warp",
 ]  # fmt: skip

@@ -133,16 +133,17 @@ def smooth_refinement(d0: NDArrayf, d: NDArrayf, keep: NDArrayb, smooth_px: int,
     :param d0: ``(rows, cols)`` SGBM disparities (0 where none), pixels.
     :param d: ``(rows, cols)`` refined disparities, pixels.
     :param keep: where ``d`` is valid.
-    :returns: float64 ``(rows, cols)`` smoothed disparities (meaningless where no valid neighbour).
+    :returns: float32 ``(rows, cols)`` smoothed disparities (meaningless where no valid neighbour).
     """
     k = (smooth_px, smooth_px)
-    w = keep.astype(np.float64)
-    ref = float(np.median(d0[keep])) if keep.any() else 0.0  # centred: no float cancellation in var
-    i0 = np.where(keep, d0 - ref, 0.0)
-    p0 = np.where(keep, d - ref, 0.0)
+    w = keep.astype(np.float32)
+    # centred on the median: float32 keeps var(d0) to ~1e-5 px^2 for disparities within +-100 px of it
+    ref = float(np.median(d0[keep])) if keep.any() else 0.0
+    i0 = np.where(keep, d0 - ref, 0.0).astype(np.float32)
+    p0 = np.where(keep, d - ref, 0.0).astype(np.float32)
 
     def mean(x: NDArrayf) -> NDArrayf:
-        return cv2.boxFilter(x, cv2.CV_64F, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+        return cv2.boxFilter(x, cv2.CV_32F, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
 
     n = np.maximum(mean(w), 1.0)
     m_i, m_p = mean(i0) / n, mean(p0) / n
@@ -153,7 +154,7 @@ def smooth_refinement(d0: NDArrayf, d: NDArrayf, keep: NDArrayb, smooth_px: int,
     a = cov / (np.maximum(var, 0.0) + guided_eps_px**2)
     b = m_p - a * m_i
     has = mean(w) > 0
-    n2 = np.maximum(mean(has.astype(np.float64)), 1.0)
+    n2 = np.maximum(mean(has.astype(np.float32)), 1.0)
     a_m = mean(np.where(has, a, 0.0)) / n2
     b_m = mean(np.where(has, b, 0.0)) / n2
     return a_m * (d0 - ref) + b_m + ref

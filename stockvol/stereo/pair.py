@@ -10,9 +10,9 @@ of A over the AOI and B's footprint), split into tiles of at most ``tile_size_px
    which shifts B, and check the disparity range (:func:`~stockvol.stereo.rectify.search_range`);
 2. semi-global matching both ways, left-right check, sub-pixel refinement
    (:mod:`stockvol.stereo.matching`);
-3. the matched pixels of the tile's core are triangulated with the two RPCs
-   (:mod:`stockvol.stereo.triangulate`); points whose ray miss departs from the tile's median, or
-   whose height lies outside the searched range, are dropped.
+3. the matches of the tile's core are triangulated with the two RPCs on a lattice of the rectified
+   frame and disparity (:mod:`stockvol.stereo.triangulate`); points whose ray miss departs from
+   the tile's median, or whose height lies outside the searched range, are dropped.
 
 The points of all tiles are rasterised on the site grid (mean per cell, NaN = no data).
 """
@@ -44,7 +44,7 @@ from stockvol.stereo.rectify import (
     warp,
     with_row_offset,
 )
-from stockvol.stereo.triangulate import RayGrid, approx_height, ecef_to_utm, rasterize_points, triangulate_pixels
+from stockvol.stereo.triangulate import RectifiedLattice, rasterize_points
 
 log = logging.getLogger(__name__)
 
@@ -119,24 +119,25 @@ def split_roi(roi: tuple[float, float, float, float], tile_size_px: int) -> list
 
 @dataclass(frozen=True)
 class _Pair:
-    """What every tile of a pair shares: images, RPCs, searched heights, local origin, params."""
+    """What every tile of a pair shares: images, RPCs, searched heights, the output's UTM zone, params."""
 
     img_a: NDArrayf
     img_b: NDArrayf
     rpc_a: RPCModel
     rpc_b: RPCModel
     alt_range_m: tuple[float, float]
-    origin_ecef: NDArrayf
+    epsg: int
     params: StereoParams
+    use_sift: bool
 
 
 def _tile_rectification(pair: _Pair, roi: tuple[int, int, int, int]) -> tuple[Rectification, tuple[float, float], int]:
     """The tile's rectification, its disparity search range (``u_b - u_a``, no margin) and the
-    number of SIFT matches that corrected them (0 without ``sift_correction``)."""
+    number of SIFT matches that corrected them (0 without the SIFT check)."""
     p = pair.params
     rect = rectify_affine(pair.rpc_a, pair.rpc_b, roi, pair.alt_range_m)
     drange = rect.disp_range_px
-    if not p.sift_correction:
+    if not pair.use_sift:
         return rect, drange, 0
     # A on its frame, B on the frame widened by max_offset_px (pointing errors of tens of px)
     u0, v0, wu, hv = frame(rect, roi, p.margin_px)
@@ -160,8 +161,8 @@ def _tile_rectification(pair: _Pair, roi: tuple[int, int, int, int]) -> tuple[Re
 
 def _tile_matches(
     pair: _Pair, roi: tuple[int, int, int, int], rect: Rectification, dmin: float, dmax: float
-) -> tuple[NDArrayf, NDArrayf]:
-    """Matched pixels of the tile's core: ``(pts_a (n, 2), pts_b (n, 2))`` ``(col, row)`` in A and B.
+) -> tuple[NDArrayf, NDArrayf, NDArrayf]:
+    """Matches of the tile's core: ``(u, v, d)`` rectified pixel of A and disparity ``d = u_a - u_b``.
 
     SGBM's disparity is ``d' = (u_a - u_b) + dmax >= 0``: B is warped with ``u' = u_b - dmax``.
     """
@@ -188,19 +189,16 @@ def _tile_matches(
     ca = inv_a[0, 0] * uc + inv_a[0, 1] * vc + inv_a[0, 2]
     ra = inv_a[1, 0] * uc + inv_a[1, 1] * vc + inv_a[1, 2]
     core = (ca >= c0) & (ca < c0 + w) & (ra >= r0) & (ra < r0 + h) & np.isfinite(disp)
-    pts_a = np.stack([ca[core], ra[core]], -1)
-    ub = uc[core] - disp[core] - shift
-    pts_b = apply_affine(np.linalg.inv(rect.h_b), np.stack([ub, vc[core]], -1))
-    return pts_a, pts_b
+    return uc[core], vc[core], disp[core] + shift
 
 
 def _tile_points(pair: _Pair, roi: tuple[int, int, int, int]) -> tuple[NDArrayf, NDArrayf, TileInfo]:
-    """Match and triangulate one tile; returns ``(xyz_ecef (n, 3), miss_m (n,), info)``."""
+    """Match and triangulate one tile: ``(xyh (n, 3) UTM metres and height, miss_m (n,), info)``."""
     p = pair.params
     rect, drange, n_sift = _tile_rectification(pair, roi)
     dmin, dmax = drange[0] - p.disp_margin_px, drange[1] + p.disp_margin_px
-    pa, pb = _tile_matches(pair, roi, rect, dmin, dmax)
-    n_matched = len(pa)
+    u, v, d = _tile_matches(pair, roi, rect, dmin, dmax)
+    n_matched = len(u)
 
     def info(n_points: int) -> TileInfo:
         return TileInfo(roi, (dmin, dmax), rect.row_rms_px, rect.row_offset_px, n_sift, n_matched, n_points)
@@ -211,15 +209,14 @@ def _tile_points(pair: _Pair, roi: tuple[int, int, int, int]) -> tuple[NDArrayf,
     slope = rect.disp_per_m if abs(rect.disp_per_m) > 1e-9 else 1e-9
     ext_m = max(rect.disp_range_px[0] - dmin, dmax - rect.disp_range_px[1], 0.0) / abs(slope) + 1.0
     alt_ok = (min(pair.alt_range_m) - ext_m, max(pair.alt_range_m) + ext_m)
-    ray_alts = (alt_ok[0] - 10.0, alt_ok[1] + 10.0)
-    ga = RayGrid.build(pair.rpc_a, (*pa.min(0), *pa.max(0)), ray_alts, p.ray_step_px, pair.origin_ecef)
-    gb = RayGrid.build(pair.rpc_b, (*pb.min(0), *pb.max(0)), ray_alts, p.ray_step_px, pair.origin_ecef)
-    xyz, miss = triangulate_pixels(ga, gb, pa, pb)
+    bounds = ((float(v.min()), float(v.max())), (float(u.min()), float(u.max())), (float(d.min()), float(d.max())))
+    lattice = RectifiedLattice.build(pair.rpc_a, pair.rpc_b, np.linalg.inv(rect.h_a), np.linalg.inv(rect.h_b), bounds,
+                                     p.ray_step_px, (alt_ok[0] - 10.0, alt_ok[1] + 10.0), pair.epsg)  # fmt: skip
+    x, y, alt, miss = lattice.points(u, v, d)
     # the miss distance is systematic (the row offset applied to B when the RPCs are biased)
     keep = np.abs(miss - float(np.median(miss))) <= p.max_ray_miss_m
-    alt = approx_height(xyz, pair.origin_ecef)  # a filter with metres of margin: cm accuracy is plenty
     keep &= (alt >= alt_ok[0]) & (alt <= alt_ok[1])
-    return xyz[keep], miss[keep], info(int(keep.sum()))
+    return np.stack([x[keep], y[keep], alt[keep]], -1), miss[keep], info(int(keep.sum()))
 
 
 def _clip_roi(roi_a: tuple[float, float, float, float], shape: tuple[int, int]) -> tuple[float, float, float, float]:
@@ -234,7 +231,7 @@ def _clip_roi(roi_a: tuple[float, float, float, float], shape: tuple[int, int]) 
 
 def pair_dsm(
     img_a: NDArrayf, img_b: NDArrayf, rpc_a: RPCModel, rpc_b: RPCModel, roi_a: tuple[float, float, float, float],
-    alt_range_m: tuple[float, float], grid: Grid, params: StereoParams | None = None,
+    alt_range_m: tuple[float, float], grid: Grid, params: StereoParams | None = None, refined_rpcs: bool = False,
 ) -> tuple[NDArrayf, PairDSMInfo]:  # fmt: skip
     """DSM of the pair ``(A, B)`` over ``roi_a``, on ``grid``.
 
@@ -247,6 +244,9 @@ def pair_dsm(
         ellipsoid; widened by ``params.alt_margin_m`` on both sides; bounds the disparity search.
     :param grid: site-wide UTM grid of the output.
     :param params: :class:`~stockvol.stereo.params.StereoParams` (the defaults when ``None``).
+    :param refined_rpcs: the RPCs come from the date's bundle adjustment: with
+        ``params.sift_correction == "delivered"`` the tiles skip the SIFT row-offset check (the
+        residual offsets are below 0.01 px after the adjustment, BENCHMARKS "Stereo").
     :returns: ``(dsm (grid.height, grid.width) float64, NaN = no data; info)``.
     :raises StereoError: when the ROI misses image A or the views are parallel.
     """
@@ -254,22 +254,19 @@ def pair_dsm(
     p = params or StereoParams()
     c0, r0, w, h = _clip_roi(roi_a, img_a.shape)
     alts = (float(min(alt_range_m)) - p.alt_margin_m, float(max(alt_range_m)) + p.alt_margin_m)
-    lonc, latc = rpc_a.localization(c0 + w / 2, r0 + h / 2, float(np.mean(alts)))
-    origin = np.array(geo.lonlatalt_to_ecef(lonc, latc, float(np.mean(alts))), float).ravel()
-    pair = _Pair(img_a, img_b, rpc_a, rpc_b, alts, origin, p)
-    xyz_all, miss_all, tiles = [], [], []
+    use_sift = p.sift_correction == "always" or (p.sift_correction == "delivered" and not refined_rpcs)
+    pair = _Pair(img_a, img_b, rpc_a, rpc_b, alts, grid.epsg, p, use_sift)
+    xyh_all, miss_all, tiles = [], [], []
     all_tiles = split_roi((c0, r0, w, h), p.tile_size_px)
     for k, tile in enumerate(all_tiles, start=1):
-        xyz, miss, info = _tile_points(pair, tile)
-        xyz_all.append(xyz)
+        xyh, miss, info = _tile_points(pair, tile)
+        xyh_all.append(xyh)
         miss_all.append(miss)
         tiles.append(info)
         log.info("tile %d/%d %s: %d matched, %d points (%.0f s)", k, len(all_tiles), tile, info.n_matched,
                  info.n_points, time.perf_counter() - t0)  # progress in the rule's log
-    xyz, miss = np.concatenate(xyz_all), np.concatenate(miss_all)
-    x_m, y_m, alt = ecef_to_utm(xyz, grid.epsg)
-    inside = np.isfinite(alt)  # the tiles filtered the heights by their searched range
-    dsm, _ = rasterize_points(x_m[inside], y_m[inside], alt[inside], grid, p.fill_empty_cells)
+    xyh, miss = np.concatenate(xyh_all), np.concatenate(miss_all)
+    dsm, _ = rasterize_points(xyh[:, 0], xyh[:, 1], xyh[:, 2], grid, p.fill_empty_cells)
     n_valid = int(np.isfinite(dsm).sum())
     # footprint of the ROI on the grid (at the mean height) to normalise the valid count
     frac = n_valid / max(_roi_area_cells(rpc_a, (c0, r0, w, h), float(np.mean(alts)), grid), 1)
@@ -277,8 +274,8 @@ def pair_dsm(
     if "few_matches" in flags:
         log.warning("pair DSM has only %d valid cells (%.1f %% of the ROI footprint)", n_valid, 100 * frac)
     drng = (min(t.disp_range_px[0] for t in tiles), max(t.disp_range_px[1] for t in tiles))
-    miss_med = float(np.median(miss[inside])) if inside.any() else float("nan")
-    info = PairDSMInfo(n_valid, float(frac), int(inside.sum()), alts, drng, miss_med, time.perf_counter() - t0,
+    miss_med = float(np.median(miss)) if len(miss) else float("nan")
+    info = PairDSMInfo(n_valid, float(frac), len(miss), alts, drng, miss_med, time.perf_counter() - t0,
                        tuple(tiles), tuple(flags))  # fmt: skip
     log.info("pair DSM: %d valid cells (%.1f %%), %d points, %.1f s", n_valid, 100 * frac, info.n_points, info.seconds)
     return dsm, info

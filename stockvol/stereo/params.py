@@ -11,6 +11,9 @@ from dataclasses import dataclass
 from typing import Any
 
 
+SIFT_CORRECTION = ("always", "delivered", "never")
+
+
 class StereoError(ValueError):
     """The pair cannot be processed (no overlap, degenerate geometry); the message says why."""
 
@@ -42,8 +45,9 @@ class StereoParams:
     :ivar margin_px: context added around each tile for matching, rectified pixels.
     :ivar disp_margin_px: margin on both sides of the RPC-derived disparity range, pixels.
     :ivar alt_margin_m: the height range is widened by this on both sides, metres.
-    :ivar sift_correction: per tile, measure and remove the residual row offset with SIFT matches
-        and move the disparity range when the matches fall outside the RPC-derived one.
+    :ivar sift_correction: ``"always"``, ``"delivered"`` (only for RPCs that no bundle adjustment
+        refined) or ``"never"``: per tile, measure and remove the residual row offset with SIFT
+        matches and move the disparity range when the matches fall outside the RPC-derived one.
     :ivar max_offset_px: largest relative pointing error the SIFT search window allows, pixels.
     :ivar ray_step_px: spacing of the exact-ray grid interpolated bilinearly, pixels.
     :ivar max_ray_miss_m: points whose ray miss differs from the tile's median by more are rejected, metres.
@@ -69,12 +73,16 @@ class StereoParams:
     margin_px: int = 16
     disp_margin_px: float = 4.0
     alt_margin_m: float = 10.0
-    sift_correction: bool = True
+    sift_correction: str = "delivered"
     max_offset_px: int = 100
     ray_step_px: float = 32.0
     max_ray_miss_m: float = 2.0
-    fill_empty_cells: int = 5
+    fill_empty_cells: int = 4
     min_valid_share: float = 0.02
+
+    def __post_init__(self) -> None:
+        if self.sift_correction not in SIFT_CORRECTION:
+            raise ValueError(f"sift_correction {self.sift_correction!r}: one of {', '.join(SIFT_CORRECTION)}")
 
     @classmethod
     def from_config(cls, cfg: dict[str, Any]) -> StereoParams:

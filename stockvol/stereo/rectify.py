@@ -148,8 +148,9 @@ def with_row_offset(rect: Rectification, offset_px: float) -> Rectification:
 
 # --------------------------------------------------------------------------- images
 def to_uint8(img: NDArrayf, valid: NDArrayb, percentiles: tuple[float, float] = (0.5, 99.5)) -> NDArrayf:
-    """Linear stretch of ``img`` to ``uint8`` between percentiles of its ``valid`` pixels."""
-    vals = img[valid]
+    """Linear stretch of ``img`` to ``uint8`` between percentiles of its ``valid`` pixels (taken on
+    every third row and column: a million pixels do not need to be sorted for two percentiles)."""
+    vals = img[::3, ::3][valid[::3, ::3]]
     if vals.size == 0:
         return np.zeros(img.shape, np.uint8)
     lo, hi = np.percentile(vals, percentiles)

@@ -1,9 +1,10 @@
 """RPC triangulation of matched pixels and rasterisation of the points on the site grid.
 
 Both pixels of every match are mapped back to the original images and their two RPC rays are
-intersected (:func:`stockvol.camera.intersect_rays`).  The rays are evaluated exactly on a coarse
-grid of each image and interpolated bilinearly (:class:`RayGrid`; millimetre error, tested),
-because RPC localisation is the bottleneck.  Heights are metres above the WGS84 ellipsoid.
+intersected (:func:`stockvol.camera.intersect_rays`), exactly on a coarse lattice of the
+rectified frame and disparity and trilinearly in between (:class:`RectifiedLattice`; sub-millimetre
+error, tested), because RPC localisation is the bottleneck.  Heights are metres above the WGS84
+ellipsoid.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 import pyproj
+import scipy.ndimage
 
 from stockvol import geo
 from stockvol._typing import NDArrayf, NDArrayi
@@ -23,88 +25,57 @@ from stockvol.grid import Grid
 from stockvol.rpc import RPCModel
 
 @dataclass(frozen=True)
-class RayGrid:
-    """RPC rays on a coarse grid of an image, interpolated bilinearly elsewhere.
+class RectifiedLattice:
+    """Exact RPC triangulation of a rectified tile on a coarse ``(v, u, d)`` lattice, trilinear in between.
 
-    :ivar cols: ``(nc,)`` grid columns, pixels (corner convention).
-    :ivar rows: ``(nr,)`` grid rows, pixels.
-    :ivar p0: ``(nr, nc, 3)`` ray points at ``alt_range_m[0]``, ECEF metres minus ``origin_ecef``.
-    :ivar p1: ``(nr, nc, 3)`` ray points at ``alt_range_m[1]``, same frame.
-    :ivar origin_ecef: ``(3,)`` local origin, ECEF metres.
+    A match is a pixel ``(u, v)`` of the rectified frame of A and its disparity ``d = u_a - u_b``:
+    its pixels are ``inv_a (u, v)`` in A and ``inv_b (u - d, v)`` in B.  Over a tile the ground
+    point is a smooth, nearly affine function of ``(u, v, d)`` (the RPCs are), so it is computed
+    exactly (RPC rays at two heights, :func:`stockvol.camera.intersect_rays`, ECEF -> UTM) on the
+    lattice nodes only and interpolated trilinearly for the million matches of a tile (error
+    below a millimetre on the Pléiades pair, tested): RPC localisation is the bottleneck.
+
+    :ivar start: ``(v0, u0, d0)`` of the first node, rectified pixels.
+    :ivar step: ``(dv, du, dd)`` node spacing, rectified pixels.
+    :ivar fields: ``(4, nv, nu, nd)`` UTM easting and northing, height above the ellipsoid and
+        the rays' RMS miss distance, metres.
     """
 
-    cols: NDArrayf
-    rows: NDArrayf
-    p0: NDArrayf
-    p1: NDArrayf
-    origin_ecef: NDArrayf
+    start: tuple[float, float, float]
+    step: tuple[float, float, float]
+    fields: NDArrayf
 
     @classmethod
     def build(
-        cls, rpc: RPCModel, bbox: tuple[float, float, float, float], alt_range_m: tuple[float, float],
-        step_px: float = 32.0, origin_ecef: NDArrayf | None = None,
-    ) -> RayGrid:  # fmt: skip
-        """Exact rays on a grid of step ``<= step_px`` covering ``bbox = (col0, row0, col1, row1)``."""
-        c0, r0, c1, r1 = bbox
-        nc = max(int(math.ceil((c1 - c0) / step_px)), 1) + 1
-        nr = max(int(math.ceil((r1 - r0) / step_px)), 1) + 1
-        cols, rows = np.linspace(c0, c1, nc), np.linspace(r0, r1, nr)
-        cg, rg = np.meshgrid(cols, rows)
-        pts = rpc_rays_ecef(rpc, cg, rg, alt_range_m)
-        origin = pts[0].reshape(-1, 3).mean(0) if origin_ecef is None else np.asarray(origin_ecef, np.float64)
-        return cls(cols, rows, pts[0] - origin, pts[1] - origin, origin)
+        cls, rpc_a: RPCModel, rpc_b: RPCModel, inv_a: NDArrayf, inv_b: NDArrayf,
+        bounds: tuple[tuple[float, float], tuple[float, float], tuple[float, float]], step_px: float,
+        alt_range_m: tuple[float, float], epsg: int,
+    ) -> RectifiedLattice:  # fmt: skip
+        """The lattice over ``bounds = ((v_min, v_max), (u_min, u_max), (d_min, d_max))``.
 
-    def rays(self, col: NDArrayf, row: NDArrayf) -> tuple[NDArrayf, NDArrayf]:
-        """``(p0, p1)`` ``(n, 3)`` points (local frame) of the rays through ``(col, row)``, bilinear.
-
-        Points slightly outside the grid are extrapolated linearly from its border cells (the grid
-        is built over the points' bounding box, so this only concerns rounding).
+        :param inv_a: ``(3, 3)`` affine, rectified ``(u, v)`` -> image A ``(col, row)``.
+        :param inv_b: ``(3, 3)`` affine, rectified ``(u_b, v)`` -> image B ``(col, row)``.
+        :param step_px: largest node spacing, rectified pixels.
+        :param alt_range_m: the two heights of the rays, metres (any two that bracket the scene).
+        :param epsg: UTM zone of the output coordinates.
         """
-        fc = (np.asarray(col, np.float64) - self.cols[0]) / (self.cols[1] - self.cols[0]) if len(self.cols) > 1 \
-            else np.zeros(np.shape(col))
-        fr = (np.asarray(row, np.float64) - self.rows[0]) / (self.rows[1] - self.rows[0]) if len(self.rows) > 1 \
-            else np.zeros(np.shape(row))
-        nr, nc = len(self.rows), len(self.cols)
-        ic = np.clip(np.floor(fc).astype(np.int64), 0, max(nc - 2, 0))
-        ir = np.clip(np.floor(fr).astype(np.int64), 0, max(nr - 2, 0))
-        wc = fc - ic
-        wr = fr - ir
-        dc, dr = (1 if nc > 1 else 0), (nc if nr > 1 else 0)
-        k = ir * nc + ic
-        out = []
-        for p in (self.p0, self.p1):
-            xyz = np.empty((len(k), 3))
-            for j in range(3):  # explicit gathers: much faster than (n, 3) fancy indexing
-                f = np.ascontiguousarray(p[..., j]).ravel()
-                f00, f01, f10, f11 = f[k], f[k + dc], f[k + dr], f[k + dr + dc]
-                top = f00 + wc * (f01 - f00)
-                bot = f10 + wc * (f11 - f10)
-                xyz[:, j] = top + wr * (bot - top)
-            out.append(xyz)
-        return out[0], out[1]
+        axes = [np.linspace(lo, hi, max(int(math.ceil((hi - lo) / step_px)), 1) + 1) for lo, hi in bounds]
+        vv, uu, dd = np.meshgrid(*axes, indexing="ij")
+        ca, ra = (inv_a[k, 0] * uu + inv_a[k, 1] * vv + inv_a[k, 2] for k in range(2))
+        cb, rb = (inv_b[k, 0] * (uu - dd) + inv_b[k, 1] * vv + inv_b[k, 2] for k in range(2))
+        a0, a1 = rpc_rays_ecef(rpc_a, ca.ravel(), ra.ravel(), alt_range_m)
+        b0, b1 = rpc_rays_ecef(rpc_b, cb.ravel(), rb.ravel(), alt_range_m)
+        xyz, miss = intersect_rays(np.stack([a0, b0], 1), np.stack([a1 - a0, b1 - b0], 1))
+        x, y, h = ecef_to_utm(xyz, epsg)
+        fields = np.stack([x, y, h, miss]).reshape(4, *vv.shape)
+        step = tuple(float(ax[1] - ax[0]) if len(ax) > 1 else 1.0 for ax in axes)
+        return cls((float(axes[0][0]), float(axes[1][0]), float(axes[2][0])), step, fields)  # type: ignore[arg-type]
 
-
-def triangulate_pixels(
-    rays_a: RayGrid, rays_b: RayGrid, pts_a: NDArrayf, pts_b: NDArrayf, chunk: int = 500_000
-) -> tuple[NDArrayf, NDArrayf]:
-    """Intersect the rays of matched pixels (:func:`stockvol.camera.intersect_rays`, closed form).
-
-    :param pts_a: ``(n, 2)`` ``(col, row)`` in image A.
-    :param pts_b: ``(n, 2)`` ``(col, row)`` in image B.
-    :returns: ``(xyz_ecef (n, 3), dist_m (n,))`` points (ECEF metres) and RMS ray miss distance.
-    """
-    if not np.allclose(rays_a.origin_ecef, rays_b.origin_ecef):
-        raise ValueError("the two ray grids must share their local origin")
-    n = len(pts_a)
-    xyz = np.empty((n, 3))
-    dist = np.empty(n)
-    for s in range(0, n, chunk):
-        e = min(s + chunk, n)
-        a0, a1 = rays_a.rays(pts_a[s:e, 0], pts_a[s:e, 1])
-        b0, b1 = rays_b.rays(pts_b[s:e, 0], pts_b[s:e, 1])
-        x, d = intersect_rays(np.stack([a0, b0], 1), np.stack([a1 - a0, b1 - b0], 1))
-        xyz[s:e], dist[s:e] = x + rays_a.origin_ecef, d
-    return xyz, dist
+    def points(self, u: NDArrayf, v: NDArrayf, d: NDArrayf) -> tuple[NDArrayf, NDArrayf, NDArrayf, NDArrayf]:
+        """``(x_m, y_m, h_m, miss_m)`` of the matches ``(u, v, d)`` (trilinear; clamped at the lattice's border)."""
+        coords = np.stack([(np.asarray(c, np.float64) - o) / s for c, o, s in zip((v, u, d), self.start, self.step)])
+        out = [scipy.ndimage.map_coordinates(f, coords, order=1, mode="nearest") for f in self.fields]
+        return out[0], out[1], out[2], out[3]
 
 
 @functools.lru_cache(maxsize=8)
@@ -171,12 +142,3 @@ def rasterize_points(
         gap = (cnt == 0) & (box3(cnt > 0) >= fill_min_neighbours)
         dsm[gap] = (box3(tot) / np.maximum(box3(cnt), 1))[gap]
     return dsm, cnt
-
-
-def approx_height(xyz_ecef: NDArrayf, origin_ecef: NDArrayf) -> NDArrayf:
-    """Ellipsoidal heights of ECEF points near ``origin_ecef`` from the local vertical and the
-    sphere curvature correction (error ~1 cm over 2 km), metres."""
-    lon, lat, alt0 = (float(v) for v in geo.ecef_to_lonlatalt(*np.asarray(origin_ecef, float)))
-    d = [xyz_ecef[:, k] - origin_ecef[k] for k in range(3)]
-    east, north, up = (b[0] * d[0] + b[1] * d[1] + b[2] * d[2] for b in geo.enu_basis(lon, lat))
-    return alt0 + up + (east**2 + north**2) / (2.0 * 6371000.0)

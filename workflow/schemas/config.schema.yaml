@@ -233,9 +233,10 @@ properties:
         default: 10.0
         description: the scene's height range (ground_alt_m + height_range_m) is widened by this on both sides, metres
       sift_correction:
-        type: boolean
-        default: true
-        description: per tile, SIFT matches measure and remove the residual row offset (relative pointing error) and move the disparity range when it misses them
+        type: string
+        enum: [always, delivered, never]
+        default: delivered
+        description: per tile, SIFT matches measure and remove the residual row offset (relative pointing error) and move the disparity range when it misses them; "delivered" = only with the delivered RPCs (rpcset dsm_noba; after the bundle adjustment the offsets are below 0.01 px)
       max_offset_px:
         type: integer
         minimum: 0
@@ -255,8 +256,8 @@ properties:
         type: integer
         minimum: 0
         maximum: 8
-        default: 5
-        description: a DSM cell no point falls in takes the mean of its 3x3 neighbourhood's points when at least this many of its 8 neighbours hold points (a sampling gap on a grid as fine as the pixels), 0 = never
+        default: 4
+        description: a DSM cell no point falls in takes the mean of its 3x3 neighbourhood's points when at least this many of its 8 neighbours hold points (a sampling gap on a grid as fine as the pixels; the border cells of a real void have at most 3 along a straight edge), 0 = never
       min_valid_share:
         type: number
         minimum: 0

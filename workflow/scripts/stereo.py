@@ -22,6 +22,8 @@ ground = float(aoi.ground_alt_m if aoi.ground_alt_m is not None else snakemake.p
 alts = (ground + snakemake.params.height_range_m[0], ground + snakemake.params.height_range_m[1])
 sa, sb = (Scene(n, r, i.shape[1], i.shape[0]) for n, r, i in zip(names, rpcs, imgs))
 roi = roi_in_image(rpcs[0], pair_polygon(sa, sb, aoi.lonlat, ground), alts, sa.width, sa.height)
-dsm, info = pair_dsm(imgs[0], imgs[1], rpcs[0], rpcs[1], roi, alts, grid, StereoParams.from_config(snakemake.params.stereo))
+params = StereoParams.from_config(snakemake.params.stereo)
+refined = snakemake.wildcards.rpcset == "dsm"
+dsm, info = pair_dsm(imgs[0], imgs[1], rpcs[0], rpcs[1], roi, alts, grid, params, refined_rpcs=refined)
 io.write_raster(snakemake.output.dsm, dsm, grid)
 io.write_json(snakemake.output.info, {"pair": snakemake.wildcards.pair, "roi_a": list(roi), **info.to_dict()})
