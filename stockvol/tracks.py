@@ -21,6 +21,7 @@ from scipy.sparse.csgraph import connected_components
 
 from stockvol import camera, features
 from stockvol._typing import NDArrayf, NDArrayi
+from stockvol.aoi import AOI
 from stockvol.features import Keypoints, PairMatches
 from stockvol.pairs import PairCandidate, Scene, select_pairs
 from stockvol.params import MatchingParams
@@ -246,7 +247,7 @@ def tracks_for_date(
     rpcs: list[RPCModel],
     scene_ids: list[str],
     alt_range: tuple[float, float],
-    aoi_lonlat: NDArrayf,
+    aoi: AOI | NDArrayf,
     ground_alt_m: float,
     ratio: float = MatchingParams.ratio,
     ransac_px: float = MatchingParams.ransac_px,
@@ -268,7 +269,7 @@ def tracks_for_date(
     :param scene_ids: per-scene identifiers.
     :param alt_range: ``(min, max)`` scene heights above the ellipsoid, metres: bounds of the
         epipolar segments and the heights at which RPC rays are sampled.
-    :param aoi_lonlat: the AOI, as :func:`stockvol.pairs.select_pairs` takes it (``(n, 2)`` lon/lat degrees).
+    :param aoi: the AOI (holes and the gaps between its parts are outside), or one ``(n, 2)`` lon/lat ring.
     :param ground_alt_m: ground height of the footprints, metres above the ellipsoid.
     :param ratio: Lowe ratio.
     :param ransac_px: RANSAC fundamental-matrix threshold, pixels.
@@ -290,7 +291,7 @@ def tracks_for_date(
     matches: list[PairMatches] = []
     if len(keypoints) >= 2:  # fewer: no pair, empty tracks
         geometry = [Scene(str(k), r, int(shp[1]), int(shp[0])) for k, (r, shp) in enumerate(zip(rpcs, shapes))]
-        chosen = list(select_pairs(geometry, aoi_lonlat, ground_alt_m, min_convergence_deg, MAX_CONVERGENCE_DEG,
+        chosen = list(select_pairs(geometry, aoi, ground_alt_m, min_convergence_deg, MAX_CONVERGENCE_DEG,
                                    0.0).kept)  # fmt: skip
         matches = features.match_date(
             keypoints, rpcs, [(int(p.a), int(p.b)) for p in chosen], alt_range,

@@ -38,7 +38,7 @@ low_m, high_m = snakemake.params.height_range_m
 # the pairs' footprints at the inventory's ground height (the AOI's own wins), as the pairs stage takes them
 tracks, stats = tracks_for_date(
     [k for _, k, _ in items], [r for _, _, r in items], [s for s, _, _ in items], (ground + low_m, ground + high_m),
-    io.read_aoi(snakemake.input.aoi).lonlat, inventory.ground_alt_m, **asdict(params), seed=snakemake.params.seed,
+    io.read_aoi(snakemake.input.aoi), inventory.ground_alt_m, **asdict(params), seed=snakemake.params.seed,
 )  # fmt: skip
 io.write_tracks(snakemake.output.tracks, tracks)
 io.write_json(snakemake.output.stats, stats.to_dict())

@@ -1,0 +1,146 @@
+"""The time series' tables and cubes: ``volumes.csv``, ``measurements.csv``, the NetCDF series."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from stockvol._typing import NDArrayf
+from stockvol.errors import InputError
+from stockvol.io.files import _atomic_replace, ensure_parent
+
+log = logging.getLogger(__name__)
+
+
+def write_volumes_csv(path: str | Path, rows: Any) -> None:
+    """Write ``volumes.csv`` from :class:`stockvol.volume.VolumeRow` rows (``VOLUME_COLUMNS`` order)."""
+    import csv
+    import io as _io
+
+    from stockvol.volume import VOLUME_COLUMNS
+
+    def fmt(v: Any) -> str:
+        if isinstance(v, (float, np.floating)):
+            return "" if not np.isfinite(v) else repr(round(float(v), 4))
+        return str(v)
+
+    buf = _io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(VOLUME_COLUMNS)
+    writer.writerows([fmt(v) for v in r.values()] for r in rows)
+    path = ensure_parent(path)
+    tmp = path.with_name(f".tmp_{path.name}")
+    tmp.write_text(buf.getvalue())
+    _atomic_replace(tmp, path)
+
+
+def read_table_csv(path: str | Path, required: tuple[str, ...]) -> dict[str, list[str]]:
+    """Read a small CSV as ``{column: [str values]}``; :class:`InputError` naming the file when it is
+    missing, empty or lacks a ``required`` column."""
+    import csv
+
+    path = Path(path)
+    try:
+        with path.open(newline="") as f:
+            reader = csv.DictReader(f)
+            if reader.fieldnames is None:
+                raise InputError(f"{path}: empty CSV")
+            names = [n.strip() for n in reader.fieldnames]
+            missing = [c for c in required if c not in names]
+            if missing:
+                raise InputError(f"{path}: missing column(s) {', '.join(missing)} (has {', '.join(names)})")
+            cols: dict[str, list[str]] = {n: [] for n in names}
+            for row in reader:
+                for k, v in row.items():
+                    if k is not None:
+                        cols[k.strip()].append((v or "").strip())
+    except FileNotFoundError as exc:
+        raise InputError(f"{path}: file not found") from exc
+    return cols
+
+
+def _floats(path: Path, name: str, values: list[str]) -> NDArrayf:
+    try:
+        return np.array([float(v) if v not in ("", "nan", "NaN", "None") else np.nan for v in values])
+    except ValueError as exc:
+        raise InputError(f"{path}: column {name} is not numeric ({exc})") from exc
+
+
+def _iso_dates(path: Path, values: list[str]) -> list[str]:
+    out = []
+    for k, v in enumerate(values):
+        try:
+            out.append(str(np.datetime64(v[:10], "D")))
+        except ValueError as exc:
+            raise InputError(f"{path}: row {k + 2}: bad date {v!r} (expected YYYY-MM-DD)") from exc
+    return out
+
+
+def read_volumes_csv(path: str | Path) -> tuple[list[str], NDArrayf, list[str]]:
+    """Read ``volumes.csv``: ``(dates, volume_m3, flags)``."""
+    path = Path(path)
+    cols = read_table_csv(path, ("date", "volume_m3"))
+    return _iso_dates(path, cols["date"]), _floats(path, "volume_m3", cols["volume_m3"]), cols.get("flags", [])
+
+
+def read_measurements_csv(path: str | Path) -> tuple[list[str], NDArrayf]:
+    """Read the on-site stock weights (``date,tonnes``): ``(dates, tonnes)``, checked row by row.
+
+    :raises InputError: naming the file and the row (the header is row 1) of a bad date, a missing,
+        non-numeric, non-finite or negative tonnage, or a date given twice.
+    """
+    path = Path(path)
+    cols = read_table_csv(path, ("date", "tonnes"))
+    if not cols["date"]:
+        raise InputError(f"{path}: no measurements")
+    dates = _iso_dates(path, cols["date"])
+    tonnes, first_row = [], {}
+    for k, (date, text) in enumerate(zip(dates, cols["tonnes"])):
+        row = k + 2
+        try:
+            value = float(text)
+        except ValueError:
+            raise InputError(f"{path}: row {row}: tonnes {text!r} is not a number") from None
+        if not np.isfinite(value) or value < 0:
+            raise InputError(f"{path}: row {row}: tonnes {text!r} must be a finite number >= 0")
+        if date in first_row:
+            raise InputError(f"{path}: row {row}: date {date} already given on row {first_row[date]}")
+        first_row[date] = row
+        tonnes.append(value)
+    return dates, np.asarray(tonnes, dtype=np.float64)
+
+
+def write_netcdf(path: str | Path, dataset: Any) -> None:
+    """Write an ``xarray.Dataset`` as compressed NetCDF4 atomically (CF grid mapping from rioxarray).
+
+    Height cubes (3-D float variables in metres) are CF-packed as int16 centimetres about their median
+    (``scale_factor`` 0.01, range +-327 m): half the size, and readers unpack them transparently.
+    """
+    path = ensure_parent(path)
+    tmp = path.with_name(f".tmp_{path.name}")
+    dataset = dataset.copy()
+    for var in dataset.data_vars.values():  # keep rioxarray's grid_mapping in the encoding
+        if var.ndim >= 2:
+            var.encoding.update(zlib=True, complevel=1, shuffle=True)
+        if var.ndim == 3 and var.dtype.kind == "f" and var.attrs.get("units") == "m":
+            # CF packing: int16 centimetres about the median (+-327 m), NaN -> _FillValue
+            finite = var.values[np.isfinite(var.values)]
+            offset = float(np.round(np.median(finite[:: max(1, finite.size // 100_000)]), 2)) if finite.size else 0.0
+            var.encoding.update(dtype="int16", scale_factor=0.01, add_offset=offset, _FillValue=np.int16(-32768))
+    dataset.to_netcdf(tmp, engine="netcdf4")
+    _atomic_replace(tmp, path)
+
+
+def read_netcdf(path: str | Path) -> Any:
+    """Open a NetCDF series fully into memory (``xarray.Dataset``, with the ``.rio`` accessor)."""
+    import rioxarray  # noqa: F401
+    import xarray as xr
+
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: file not found")
+    with xr.open_dataset(path, engine="netcdf4", decode_coords="all") as ds:
+        return ds.load()
