@@ -50,6 +50,12 @@ def test_schema_and_dataclass_have_the_same_keys_and_defaults(section: str) -> N
     assert re.search(r"stockvol/\w+\.py", SCHEMA[section]["description"]), section
 
 
+@pytest.mark.parametrize("key", sorted(k for k, v in SCHEMA.items() if v["type"] != "object"))
+def test_top_level_key_descriptions_name_their_users(key: str) -> None:
+    """A reader finds where a top-level key is used from its schema entry."""
+    assert re.search(r"(stockvol|rules|workflow)/[\w/]+\.(py|smk)", SCHEMA[key]["description"]), key
+
+
 def test_unknown_key_is_refused() -> None:
     with pytest.raises(ValueError, match="unknown config key.*loss_scale"):
         from_config(BundleParams, {"loss_scale": 1.0})

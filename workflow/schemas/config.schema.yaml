@@ -6,15 +6,15 @@ properties:
   site_dir:
     type: string
     minLength: 1
-    description: input site folder holding one sub-folder per acquisition date (YYYY-MM-DD)
+    description: input site folder holding one sub-folder per acquisition date (YYYY-MM-DD); listed by stockvol/scenes.py list_candidates (rules/common.smk)
   aoi:
     type: string
     default: ""
-    description: AOI polygon GeoJSON in lon/lat; empty means <site_dir>/aoi.geojson
+    description: AOI polygon GeoJSON in lon/lat; empty means <site_dir>/aoi.geojson; read by stockvol/io/site.py read_aoi (rules/common.smk AOI), an input of the inventory, features, tracks, pairs, stereo and volume rules
   measurements:
     type: string
     default: ""
-    description: on-site tonnage CSV (date,tonnes); empty means <site_dir>/measurements.csv when present
+    description: on-site tonnage CSV (date,tonnes); empty means <site_dir>/measurements.csv when present; read by stockvol/io/tables.py read_measurements_csv, fitted by stockvol/validate.py (rule validate)
   ground_alt_m:
     type: [number, "null"]
     default: null
@@ -29,11 +29,11 @@ properties:
   strict:
     type: boolean
     default: false
-    description: fail the workflow on an unusable date instead of writing a flagged row
+    description: fail the workflow on an unusable date instead of writing a flagged row (workflow/scripts/volume.py and validate.py)
   noba_std:
     type: boolean
     default: false
-    description: also compute the pair DSMs with the delivered RPCs, for the no-BA inter-pair std (paper Fig. 2d) in the QA
+    description: also compute the pair DSMs with the delivered RPCs, for the no-BA inter-pair std (paper Fig. 2d) in the QA (rules/common.smk get_noba_info, stockvol/qa.py)
   seed:
     type: integer
     minimum: 0
