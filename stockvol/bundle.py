@@ -403,8 +403,7 @@ def adjust_date(
     :param reference: index or identifier of the fixed camera (``None`` or ``""``: :func:`choose_reference`,
         the one in most tracks).
     :param min_tracks: fewer tracks than this: input RPCs kept, flagged ``too_few_tracks``.
-    :param loss: robust loss of :func:`scipy.optimize.least_squares`.
-    :param loss_scale_px: scale of the robust loss (scipy's ``f_scale``), pixels.
+    :param loss: robust loss (one of :func:`scipy.optimize.least_squares`'s), scale ``loss_scale_px`` pixels.
     :param outlier_px: after the first solve, observations with a larger error are rejected, pixels.
     :param max_nfev: maximum iterations (``schur``) or function evaluations (``scipy``) per solve.
     :param alt_margin_m: margin added to the tie points' height range for the refined RPCs' volume, m.

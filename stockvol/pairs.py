@@ -26,8 +26,8 @@ import numpy as np
 
 from stockvol import geo
 from stockvol._typing import NDArrayf
-from stockvol.params import PairsParams
 from stockvol.aoi import AOI, outline
+from stockvol.params import PairsParams
 from stockvol.rpc import RPCModel
 
 log = logging.getLogger(__name__)

@@ -194,3 +194,19 @@ def test_every_schema_key_reaches_the_function_that_uses_it(section: str, key: s
         assert seen["reference"] == "b"
     else:
         assert seen[key] == pytest.approx(value) if isinstance(value, float) else seen[key] == value
+
+
+def test_nan_is_written_as_null_by_the_json_writers(tmp_path: Path) -> None:
+    """NaN -> null is done once, in stockvol.io, for JSON and GeoJSON (the stages keep NaN)."""
+    import json
+
+    from stockvol import io
+
+    io.write_json(tmp_path / "a.json", {"a": float("nan"), "b": [1.0, np.float32("inf")], "c": np.nan})
+    assert json.loads((tmp_path / "a.json").read_text()) == {"a": None, "b": [1.0, None], "c": None}
+    feature = {"type": "Feature", "geometry": None, "properties": {"dtm_bias_m": float("nan")}}
+    io.write_geojson(tmp_path / "a.geojson", {"type": "FeatureCollection", "features": [feature]})
+    assert json.loads((tmp_path / "a.geojson").read_text())["features"][0]["properties"] == {"dtm_bias_m": None}
+    report = bundle.BundleReport("d", 0, 0, 0, 0, "", float("nan"), float("nan"), 0.0, ())
+    io.write_json(tmp_path / "r.json", report.to_dict())
+    assert json.loads((tmp_path / "r.json").read_text())["rms_after_px"] is None

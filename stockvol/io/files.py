@@ -227,10 +227,13 @@ def read_yaml(path: str | Path) -> Any:
 
 
 def write_geojson(path: str | Path, collection: dict[str, Any]) -> None:
-    """Write a GeoJSON FeatureCollection atomically (RFC 7946: lon/lat WGS84, no ``crs`` member)."""
+    """Write a GeoJSON FeatureCollection atomically (RFC 7946: lon/lat WGS84, no ``crs`` member).
+
+    NaN and infinities are written as ``null``, as by :func:`write_json`.
+    """
     path = ensure_parent(path)
     tmp = path.with_name(f".tmp_{path.name}")
-    tmp.write_text(json.dumps(collection, default=_json_default, allow_nan=False) + "\n")
+    tmp.write_text(json.dumps(json_safe(collection), default=_json_default, allow_nan=False) + "\n")
     _atomic_replace(tmp, path)
 
 
