@@ -38,7 +38,7 @@ import numpy as np
 from stockvol import geo, io
 from stockvol._typing import NDArrayf
 from stockvol.pairs import footprint
-from stockvol.aoi import AOI, as_ring
+from stockvol.aoi import AOI, as_ring, site_ground_alt_m
 from stockvol.provenance import sha256
 from stockvol.rpc import RPCError, RPCModel
 
@@ -373,19 +373,20 @@ def _as_aoi(aoi_lonlat: AOI | NDArrayf) -> AOI:
 
 
 def inspect_scene(candidate: SceneCandidate, aoi_lonlat: AOI | NDArrayf,
-                  ground_alt_m: float = 0.0) -> InventoryScene:  # fmt: skip
+                  ground_alt_m: float | None = None) -> InventoryScene:  # fmt: skip
     """Validate one scene and compute its footprint, view angles and AOI share.
 
     :param candidate: from :func:`list_candidates`.
     :param aoi_lonlat: the AOI (an :class:`~stockvol.aoi.AOI` or a ``(k, 2)`` lon/lat ring).
-    :param ground_alt_m: the site's ground height above the WGS84 ellipsoid, metres; the
-        AOI's own ``ground_alt_m`` takes precedence when present.
-    :raises io.InputError: naming the file and the reason: unreadable or truncated TIFF, not a
+    :param ground_alt_m: the site's ground height above the WGS84 ellipsoid, metres (config key
+        ``ground_alt_m``); the AOI's own ``ground_alt_m`` takes precedence, and one of the two is
+        needed (:func:`stockvol.aoi.site_ground_alt_m`).
+    :raises io.InputError: naming the file and the reason: no ground height, unreadable or truncated TIFF, not a
         single-band uint16 image, missing or malformed RPC, footprint outside the AOI, a scene id
         that cannot be a file name (:func:`valid_scene_id`).
     """
     aoi = _as_aoi(aoi_lonlat)
-    alt_m = float(aoi.ground_alt_m if aoi.ground_alt_m is not None else ground_alt_m)
+    alt_m = site_ground_alt_m(aoi, ground_alt_m)
     image = candidate.image
     if not valid_scene_id(candidate.scene_id):
         raise SceneRejected(KIND_NAME, f"{image}: scene id {candidate.scene_id!r} has characters other than letters, "
@@ -482,17 +483,17 @@ def duplicate_rpcs(scenes: list[InventoryScene]) -> tuple[Problem, ...]:
 
 def build_inventory(
     date: str, candidates: tuple[SceneCandidate, ...] | list[SceneCandidate], aoi_lonlat: AOI | NDArrayf,
-    ground_alt_m: float = 0.0,
+    ground_alt_m: float | None = None,
 ) -> Inventory:  # fmt: skip
     """Inspect every candidate of one date; a bad scene is excluded with its reason, never raised.
 
     :param date: ``YYYY-MM-DD``.
     :param candidates: the date's candidates (``SiteListing.dates[date]``).
     :param aoi_lonlat: the AOI (see :func:`inspect_scene`).
-    :param ground_alt_m: ground height, metres above the ellipsoid (the AOI's own wins).
+    :param ground_alt_m: ground height, metres above the ellipsoid (the AOI's own wins; see :func:`inspect_scene`).
     """
     aoi = _as_aoi(aoi_lonlat)
-    alt_m = float(aoi.ground_alt_m if aoi.ground_alt_m is not None else ground_alt_m)
+    alt_m = site_ground_alt_m(aoi, ground_alt_m)
     scenes: list[InventoryScene] = []
     excluded: list[Problem] = []
     for cand in candidates:
@@ -520,8 +521,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("site_dir", type=Path, help="site folder: one YYYY-MM-DD folder per date")
     parser.add_argument("--aoi", type=Path, help="AOI GeoJSON, lon/lat (default: SITE_DIR/aoi.geojson)")
     parser.add_argument(
-        "--ground-alt-m", type=float, default=0.0,
-        help="site ground height above the WGS84 ellipsoid, metres (the AOI's ground_alt_m property wins)",
+        "--ground-alt-m", type=float, default=None,
+        help="site ground height above the WGS84 ellipsoid, metres (the AOI's ground_alt_m property wins; "
+        "one of the two is needed)",
     )  # fmt: skip
     parser.add_argument("--date", action="append", help="only this date (repeatable)")
     parser.add_argument(
@@ -531,9 +533,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Write one inventory JSON per date; returns 0 unless the site or AOI cannot be read."""
+    """Write one inventory JSON per date; 0 unless the site or AOI cannot be read or there is no ground height."""
     try:
         aoi = io.read_aoi(args.aoi or args.site_dir / "aoi.geojson")
+        ground_alt_m = site_ground_alt_m(aoi, args.ground_alt_m)
         listing = list_candidates(args.site_dir)
     except io.InputError as exc:
         log.error("%s", exc)
@@ -547,7 +550,7 @@ def run(args: argparse.Namespace) -> int:
         },
     )  # fmt: skip
     for date in dates:
-        inv = build_inventory(date, listing.dates.get(date, ()), aoi, args.ground_alt_m)
+        inv = build_inventory(date, listing.dates.get(date, ()), aoi, ground_alt_m)
         io.write_json(args.out_dir / date / "inventory.json", inv.to_dict())
         log.info("%s: %d scenes, %d excluded, flags %s", date, len(inv.scenes), len(inv.excluded), list(inv.flags))
     return 0

@@ -410,3 +410,13 @@ def test_two_scenes_with_the_same_rpc_are_noted(tmp_path: Path) -> None:
     assert note.path == str(day / f"{copied.stem}_RPC.TXT") and note.kind == "bad_rpc"
     assert note.reason.startswith(f"same RPC as {day / '20200413_151408_ssc4d2_0001_basic_panchromatic_dn_RPC.TXT'}")
     assert Inventory.from_dict(json.loads(json.dumps(inv.to_dict()))).notes == inv.notes
+
+
+def test_no_ground_height_is_refused_naming_the_aoi(tmp_path: Path) -> None:
+    """No silent 0: without the AOI's ground_alt_m nor a configured one, the inventory stops."""
+    make_scene(tmp_path / "2020-04-13")
+    cands = list_candidates(tmp_path).dates["2020-04-13"]
+    bare = AOI.from_ring(aoi_around().lonlat)
+    with pytest.raises(io.InputError, match="no ground height"):
+        build_inventory("2020-04-13", cands, bare)
+    assert build_inventory("2020-04-13", cands, bare, ALT0).ground_alt_m == ALT0
