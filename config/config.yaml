@@ -64,6 +64,7 @@ volume:
   std_threshold_m: 0.0
   max_void_share: 0.5
   toe_max_m: 10.0
+  low_seed_m: 1.5
   min_pile_area_m2: 50.0
   mask_dilate_m: 5.0
   static_piles: true

@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import cv2
 import numpy as np
@@ -208,6 +208,13 @@ def flank_slopes(h_m: NDArrayf, labels: NDArrayi, n: int, surface: NDArrayb, gro
     area = np.bincount(labels[inside], minlength=n + 1)
     fullness = vol / np.maximum(area * top, 1e-9)
     return Shape(slope, slope_se, top, wall, ridge, fullness, convexity, convexity_se, n_band, g_noise)
+
+
+def merge_shapes(a: Shape, b: Shape, take_b: NDArrayb) -> Shape:
+    """The :class:`Shape` of ``b`` for the components where ``take_b`` (``(n + 1,)`` bool), else of ``a``."""
+    out = {f.name: (np.where(take_b, getattr(b, f.name), getattr(a, f.name)) if f.name != "grad_noise"
+                    else a.grad_noise) for f in fields(Shape)}  # fmt: skip
+    return Shape(**out)
 
 
 @dataclass(frozen=True)

@@ -31,6 +31,10 @@ Heights are metres on the site grid (NaN = void); volumes are m^3, areas m^2.
   the pile's heights.  ``volume_m3``
   integrates the full height above the DTM over the grown piles; ``volume_strict_m3`` is the
   paper's strict clipping (sum of the nDSM cells within 3-30 m inside the mask), which drops the toes.
+* **Below the band** (``low_seed_m``): components from ``low_seed_m`` (and 4 ground noises) up that
+  hold no band core are candidates too (a low heap whose blurred top barely reaches 3 m); an unchanged
+  one is only counted on a neighbour's evidence.  **Unchanged components** are measured on the series'
+  per-cell median heights (:func:`_median_heights`), which carry less noise than any one date.
 * **Uncertainty** (documented in :func:`volume_uncertainty`): random height noise over the piles'
   area with a correlation length, plus each pile's local DTM error measured on a ground ring around it.
 """
@@ -39,6 +43,7 @@ from __future__ import annotations
 
 import logging
 import math
+import warnings
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -59,6 +64,7 @@ from stockvol.piles import (
     classify,
     flank_slopes,
     footprint_overlap,
+    merge_shapes,
     robust_std,
     same_heap,
 )
@@ -624,6 +630,7 @@ class PileParams:
     max_height_m: float = 30.0
     toe_tol_m: float | None = None
     toe_max_m: float = 10.0
+    low_seed_m: float | None = 1.5
     seed_open_m: float = 1.0
     min_pile_area_m2: float = 50.0
     min_mask_share: float = 0.2
@@ -721,11 +728,25 @@ def _vouched(region: NDArrayb, heights: NDArrayf, neighbours: tuple[Neighbour, .
 def _candidates(lab: NDArrayi, n: int, shape_h: NDArrayf, heights: NDArrayf, surface: NDArrayb, ground: NDArrayb,
                 machinery: NDArrayb, dynamic: NDArrayb,
                 gsd_m: float, origin_xy_m: tuple[float, float], p: PileParams, neighbours: tuple[Neighbour, ...],
-                noise_m: float) -> tuple[Candidate, ...]:  # fmt: skip
-    """Shape, class and reason of every component ``1..n`` of ``lab`` (:mod:`stockvol.piles`)."""
+                noise_m: float, static: tuple[NDArrayf, NDArrayb, NDArrayb] | None = None,
+                low: NDArrayb | None = None) -> tuple[Candidate, ...]:  # fmt: skip
+    """Shape, class and reason of every component ``1..n`` of ``lab`` (:mod:`stockvol.piles`).
+
+    ``static``: ``(heights, surface, ground)`` of the series' median heights, on which the unchanged
+    components are measured.  ``low``: ``(n + 1,)`` bool, components below the height band."""
     if not n:
         return ()
     shape = flank_slopes(shape_h, lab, n, surface, ground, gsd_m, p.shape)
+    if static is not None and not dynamic[1:].all():
+        # an unchanged component looks the same on every date: its shape is measured on the series'
+        # median heights, whose noise is the dates' noise over about sqrt(T)
+        # (only where this date has the same heights: machinery left out of the change mask, or a pile
+        # standing there on most dates, is not this component)
+        pooled = flank_slopes(static[0], lab, n, static[1], static[2], gsd_m, p.shape)
+        both = surface & static[1] & (lab > 0)
+        dh = label_quantile(np.abs(static[0] - shape_h)[both], lab[both], n, 0.5)
+        same = np.nan_to_num(dh, nan=np.inf) <= max(3.0 * math.sqrt(2.0) * noise_m, 0.5)
+        shape = merge_shapes(shape, pooled, ~dynamic & same)
     if p.classify:
         verdict = classify(shape, dynamic, p.shape)
         cls, counted, reason = list(verdict.cls), verdict.counted.copy(), list(verdict.reason)
@@ -736,6 +757,11 @@ def _candidates(lab: NDArrayi, n: int, shape_h: NDArrayf, heights: NDArrayf, sur
             if k:
                 cls[k], counted[k] = MACHINERY, False
                 reason[k] = f"{100 * share[k]:.0f} % of it stands above the granular envelope: machinery or a structure"
+        # below the paper's band only change says stock: an unchanged low mound (a berm, an embankment,
+        # rail ballast) looks like a blurred low heap, and is left out in doubt
+        for k in np.nonzero(low & ~dynamic & counted)[0] if low is not None else ():
+            cls[k], counted[k] = UNCERTAIN, False
+            reason[k] = f"below the {p.min_height_m:g} m band and unchanged: nothing says it is stock; {reason[k]}"
     else:  # the paper: every band component is stock
         cls, counted, reason = [PILE] * (n + 1), np.ones(n + 1, bool), ["not classified (volume.classify: false)"] * (n + 1)
     cell = gsd_m * gsd_m
@@ -772,7 +798,8 @@ def _candidates(lab: NDArrayi, n: int, shape_h: NDArrayf, heights: NDArrayf, sur
 
 def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 1.0,
                    origin_xy_m: tuple[float, float] = (0.0, 0.0), params: PileParams = PileParams(),
-                   aoi: NDArrayb | None = None, neighbours: tuple[Neighbour, ...] = ()) -> DateVolume:  # fmt: skip
+                   aoi: NDArrayb | None = None, neighbours: tuple[Neighbour, ...] = (),
+                   static_h: NDArrayf | None = None) -> DateVolume:  # fmt: skip
     """Piles and volumes of one date (see the module docstring and :mod:`stockvol.piles`).
 
     Steps: the band 3-30 m finds the candidates (opened by ``seed_open_m``, at least
@@ -792,6 +819,8 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
     :param aoi: ``(H, W)`` bool, the AOI's cells (``None`` = all): a candidate is counted when most of
         its band lies inside; the grid's margin beyond the AOI only gives shifted dates room.
     :param neighbours: evidence of the neighbouring dates (:class:`Neighbour`).
+    :param static_h: ``(H, W)`` the series' per-cell median of the heights above each date's DTM
+        (NaN where never valid): the shape of a component that did not change is measured on it.
     :returns: the :class:`DateVolume`.
     """
     p = params
@@ -808,6 +837,7 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
                              _disk(round(p.seed_open_m / gsd_m))).astype(bool)  # fmt: skip
     lab, n = ndi.label(seeds, structure=np.ones((3, 3)))
     dynamic = np.zeros(n + 1, bool)
+    n_band = n
     if n:  # candidates: band components large enough and mostly in the AOI
         size = np.bincount(lab.ravel(), minlength=n + 1)
         inside = np.bincount(lab.ravel(), weights=mask.ravel().astype(np.float64), minlength=n + 1)
@@ -816,12 +846,36 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
         dynamic = big & (inside >= p.min_mask_share * np.maximum(size, 1))
         big[0] = dynamic[0] = False
         seeds = (big if p.static_piles else dynamic)[lab]
+    near_band = cv2.dilate(in_band.astype(np.uint8), _disk(max(1, round(p.toe_max_m / gsd_m)))).astype(bool)
+    sigma = robust_std(h0[valid & ~near_band & ~machinery & (np.abs(h0) < 1.0)], 0.15)
     toe_tol_m = p.toe_tol_m
     if toe_tol_m is None:
-        near_band = cv2.dilate(in_band.astype(np.uint8), _disk(max(1, round(p.toe_max_m / gsd_m)))).astype(bool)
-        sigma = robust_std(h0[valid & ~near_band & ~machinery & (np.abs(h0) < 1.0)], 0.15)
         toe_tol_m = max(0.1, 2.0 * sigma)
         log.debug("toe tolerance %.2f m (ground noise %.3f m)", toe_tol_m, sigma)
+    if p.low_seed_m is not None and p.low_seed_m < p.min_height_m:
+        # a heap lower than the band (a remnant, a new heap, a low pile whose blurred top barely reaches
+        # the band) is stock too: a component from low_seed_m up (and 4 ground noises up: no noise blob
+        # gets there) is a candidate, changed or (static_piles) not
+        low_m = max(p.low_seed_m, 4.0 * sigma)
+        low = valid & (hgt >= low_m) & (hgt <= p.max_height_m) & (mask | p.static_piles) & aoi & ~machinery
+        low = cv2.morphologyEx(low.astype(np.uint8), cv2.MORPH_OPEN, _disk(round(p.seed_open_m / gsd_m))).astype(bool)
+        llab, ln = ndi.label(low | seeds, structure=np.ones((3, 3)))
+        if ln:
+            lsize = np.bincount(llab.ravel(), minlength=ln + 1)
+            touches = np.zeros(ln + 1, bool)
+            touches[np.unique(llab[seeds])] = True  # the skirt of a band seed grows with it anyway
+            new_low = (lsize * cell >= p.min_pile_area_m2) & ~touches
+            new_low[0] = False
+            add = new_low[llab] & low
+            if add.any():
+                alab, an = ndi.label(add, structure=np.ones((3, 3)))
+                log.debug("%d low component(s) from %.1f m", an, low_m)
+                lab = np.where(add, alab + n, lab).astype(lab.dtype)
+                share = np.bincount(alab.ravel(), mask.ravel().astype(np.float64), an + 1)[1:]
+                size = np.bincount(alab.ravel(), minlength=an + 1)[1:]
+                dynamic = np.r_[dynamic, share >= p.min_mask_share * np.maximum(size, 1)]
+                n += an
+                seeds = seeds | add
     grown, region = _grow_region(seeds, hgt, valid, machinery, toe_tol_m, gsd_m, p)
     bad = region & (~valid | machinery)  # enclosed voids and machinery: interpolate the pile's heights
     heights = np.where(region, h0, 0.0).astype(np.float32)
@@ -834,17 +888,28 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
     # one candidate per band component: each grows its own territory, so that objects whose toes
     # touch (a dome beside a gallery, two neighbouring heaps) are measured and decided one by one
     clab, cn = _territories(np.where(seeds, lab, 0), region)
-    c_dyn = np.zeros(cn + 1, bool)
+    c_dyn, c_low = np.zeros(cn + 1, bool), np.zeros(cn + 1, bool)
     if cn:
         np.logical_or.at(c_dyn, clab[seeds], dynamic[lab[seeds]])
+        np.logical_or.at(c_low, clab[seeds], lab[seeds] > n_band)
     quiet = ground & (np.abs(hgt) < 1.0)
     # the shape is measured on the DSM's own heights: walls cut as machinery belong to their object,
     # only what stands above the component's top (a boom, a mast over a pile) is left out
     own_top = label_quantile(h0[region & ~bad], clab[region & ~bad], cn, 0.95) if cn else np.zeros(1)
     own = region & valid & ~(machinery & (h0 > np.nan_to_num(own_top)[clab] + 0.5))
     shape_h = np.where(own, h0, heights).astype(np.float32)
+    static = None
+    if static_h is not None:
+        s_ok = np.isfinite(static_h)
+        s_own = own | (region & s_ok & ~machinery)
+        # a cell whose median differs from this date's heights (machinery kept out of the change mask,
+        # something standing there on most dates) keeps this date's height
+        tol_m = max(3.0 * math.sqrt(2.0) * float(noise_m), 0.5)
+        s_ok &= np.abs(np.nan_to_num(static_h) - shape_h) <= tol_m
+        s_h = np.where(s_own & s_ok, np.nan_to_num(static_h), shape_h).astype(np.float32)
+        static = (s_h, s_own, ground & s_ok & (np.abs(np.nan_to_num(static_h)) < 1.0))
     cands = _candidates(clab, cn, shape_h, heights, own, quiet, machinery & region, c_dyn, gsd_m, origin_xy_m, p,
-                        neighbours, noise_m)  # fmt: skip
+                        neighbours, noise_m, static, c_low)  # fmt: skip
     filled = np.where(clab > 0, heights, h0).astype(np.float32)
     keep = np.zeros(cn + 1, bool)
     for c in cands:
@@ -1202,8 +1267,10 @@ def volume_series(dsms: NDArrayf, dates: list[str] | tuple[str, ...], gsd_m: flo
         cov_std = np.where(usable, coverage, 0.0)
         dm = dynamic_mask(still, cov_std, gsd_m, p.std_threshold_m, p.min_coverage_pct, dilate_m=p.mask_dilate_m)
 
+        static_h = _median_heights(dsms, dtms, use) if len(use) > 1 else None
+
         def vol_of(t: int, neighbours: tuple[Neighbour, ...] = ()) -> DateVolume:
-            return measure_volume(dsms[t], dtms[t], dm.mask, gsd_m, origin_xy_m, p.piles, aoi, neighbours)
+            return measure_volume(dsms[t], dtms[t], dm.mask, gsd_m, origin_xy_m, p.piles, aoi, neighbours, static_h)
 
         vols: list[DateVolume | None] = [None] * n_t
         for t, v in zip(use, pool.map(vol_of, use)):
@@ -1281,6 +1348,17 @@ def volume_series(dsms: NDArrayf, dates: list[str] | tuple[str, ...], gsd_m: flo
                               sh.dz_m if sh else nan, tuple(dict.fromkeys(flags)), vals[3], len(v.piles), v.noise_m,
                               vals[4], vals[5]))  # fmt: skip
     return SeriesResult(tuple(dates), tuple(rows), dm, tuple(final))
+
+
+def _median_heights(dsms: NDArrayf, dtms: list[NDArrayf | None], use: list[int]) -> NDArrayf:
+    """``(H, W)`` per-cell median over the dates ``use`` of the heights above their DTMs (NaN: never valid).
+
+    Where nothing changed it is the same surface measured ``len(use)`` times, with less noise than any
+    one date; machinery present on a minority of the dates drops out."""
+    stack = np.stack([dsms[t] - dtms[t] for t in use]).astype(np.float32)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN cells stay NaN
+        return np.nanmedian(stack, axis=0).astype(np.float32)
 
 
 def _empty_volume(shape: tuple[int, ...]) -> DateVolume:
@@ -1399,7 +1477,7 @@ def date_summary(result: SeriesResult, index: int) -> dict[str, Any]:
 
 
 VOLUME_KEYS = frozenset({"dtm", "dtm_percentile", "min_height_m", "max_height_m", "toe_tolerance_m", "std_threshold_m",
-                         "max_void_share", "toe_max_m", "min_pile_area_m2", "mask_dilate_m", "static_piles", "classify",
+                         "max_void_share", "toe_max_m", "low_seed_m", "min_pile_area_m2", "mask_dilate_m", "static_piles", "classify",
                          "max_repose_deg", "dsm_blur_m", "envelope_slope_deg", "stereo_bias_pct", "band_ratio_tol",
                          "jump_share", "uncertain_share", "toe_ring"})  # fmt: skip
 
@@ -1426,6 +1504,7 @@ def params_from_config(cfg: dict[str, Any]) -> SeriesParams:
     piles = replace(d_p, min_height_m=get("min_height_m", d_p.min_height_m),
                     max_height_m=get("max_height_m", d_p.max_height_m), toe_tol_m=toe if toe > 0 else None,
                     toe_max_m=get("toe_max_m", d_p.toe_max_m), min_pile_area_m2=get("min_pile_area_m2", d_p.min_pile_area_m2),
+                    low_seed_m=(low if (low := get("low_seed_m", d_p.low_seed_m or 0.0)) > 0 else None),
                     static_piles=get("static_piles", d_p.static_piles), classify=get("classify", d_p.classify),
                     envelope_slope_deg=get("envelope_slope_deg", d_p.envelope_slope_deg),
                     stereo_bias_pct=get("stereo_bias_pct", d_p.stereo_bias_pct),

@@ -389,3 +389,47 @@ def test_every_volume_schema_key_reaches_the_params_with_the_schema_default() ->
         other = {"dtm": "csf"}.get(key) if spec["type"] == "string" else (
             not spec["default"] if spec["type"] == "boolean" else spec["default"] + 0.5)
         assert params_from_config({key: other}) != SeriesParams(), key
+
+
+def test_a_low_heap_below_the_band_is_a_candidate_and_noise_is_not() -> None:
+    """A 3.4 m windrow at 34 deg, blurred by the stereo, tops out below the 3 m band: the paper's band
+    alone loses it, the low seeds find it and count its whole volume; a noisy flat yard (0.5 m) yields
+    no low candidate, since the seeds start at 4 ground noises."""
+    yy, xx = np.mgrid[0:80, 0:120] + 0.5
+    t34 = np.tan(np.radians(34))
+    ridge = np.clip(t34 * (3.4 / t34 - np.abs(yy - 40)), 0, None) * ((xx > 30) & (xx < 90))
+    dsm = ndimage.gaussian_filter(ridge, 2.0)
+    truth = float(dsm.sum())
+    ground, changed = np.zeros(dsm.shape), (np.abs(yy - 40) < 10) & (xx > 25) & (xx < 95)
+    band_only = measure_volume(dsm, ground, changed, 1.0, params=PileParams(low_seed_m=None))
+    assert band_only.volume_m3 == 0 and not band_only.candidates
+    vol = measure_volume(dsm, ground, changed, 1.0)
+    assert [(c.cls, c.counted, c.dynamic) for c in vol.candidates] == [("pile", True, True)]
+    assert abs(vol.volume_m3 / truth - 1) < 0.02
+    rng = np.random.default_rng(5)
+    flat = noisy(np.zeros((200, 200)), 0.5, rng, corr_px=3.0)
+    none = measure_volume(flat, np.zeros(flat.shape), np.ones(flat.shape, bool), 1.0)
+    assert not none.candidates and none.volume_m3 == 0
+
+
+def test_an_unchanged_component_is_measured_on_the_series_median() -> None:
+    """Five noisy dates of an unchanged 8 m windrow at 40 deg: measured on the median heights of the
+    series, its flank slope's standard error is about sqrt(5) smaller than on one date, and the slope
+    is still the windrow's."""
+    from stockvol.volume import _median_heights
+
+    rng = np.random.default_rng(11)
+    yy, xx = np.mgrid[0:120, 0:200] + 0.5
+    t40 = np.tan(np.radians(40))
+    ridge = np.clip(t40 * (8 / t40 + 1 - np.abs(yy - 60)), 0, 8.0) * ((xx > 40) & (xx < 160))
+    clean = ndimage.gaussian_filter(ridge, 1.6)
+    dsms = np.stack([noisy(clean, 0.5, rng, corr_px=2.0) for _ in range(5)])
+    zero = [np.zeros(clean.shape, np.float32)] * 5
+    static_h = _median_heights(dsms, zero, list(range(5)))
+    outside = np.zeros(clean.shape, bool)
+    one = measure_volume(dsms[0], zero[0], outside, 1.0)
+    pooled = measure_volume(dsms[0], zero[0], outside, 1.0, static_h=static_h)
+    (c1,), (c5,) = one.candidates, pooled.candidates
+    assert c5.slope_sigma_deg < 0.6 * c1.slope_sigma_deg, (c1.slope_sigma_deg, c5.slope_sigma_deg)
+    assert abs(c5.slope_deg - 40) < 2.0 and c5.counted
+    assert pooled.volume_m3 == one.volume_m3  # the volume is this date's own heights

@@ -354,6 +354,11 @@ properties:
         minimum: 0
         default: 10.0
         description: farthest a pile is grown from its 3-30 m core towards its toe, metres
+      low_seed_m:
+        type: number
+        minimum: 0
+        default: 1.5
+        description: "components lower than min_height_m are candidates too from this height above the DTM (and 4 ground noises) up: a remnant, a low heap whose blurred top barely reaches the band; they are classified like the others (stockvol.volume.measure_volume); 0 = the paper's band only, metres"
       min_pile_area_m2:
         type: number
         minimum: 0

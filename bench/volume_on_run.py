@@ -1,0 +1,57 @@
+"""The volume stage alone, with the code of the working tree, on a finished run's aligned DSMs.
+
+Reads ``RUN/results/{aligned,qa,site}`` and the run's config (``results/provenance/config.yaml``),
+runs :func:`stockvol.volume.series_from_config` and prints each date's volume, its error against the
+simulator's truth (``SITE/truth/volumes.csv``, when there is one) and its flags.  Nothing is written:
+the run's own outputs stay as they are.
+
+    .venv/bin/python bench/volume_on_run.py /tmp/demo_small/small/run /tmp/demo_small/small/site
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import yaml  # noqa: E402
+
+from stockvol import io  # noqa: E402
+from stockvol.align import AlignResult  # noqa: E402
+from stockvol.grid import Grid, aoi_cells  # noqa: E402
+from stockvol.volume import DateQA, series_from_config  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run", type=Path, help="the run folder (holds results/)")
+    ap.add_argument("site", type=Path, help="the site folder (holds aoi.geojson, truth/)")
+    args = ap.parse_args()
+    res_dir = args.run / "results"
+    cfg = yaml.safe_load((res_dir / "provenance" / "config.yaml").read_text())
+    grid = Grid.from_dict(io.read_json(res_dir / "site" / "grid.json"))
+    tifs = sorted((res_dir / "aligned").glob("*.tif"))
+    dates = [p.stem for p in tifs]
+    dsms = np.stack([io.read_raster(p)[0].astype(np.float32) for p in tifs])
+    shifts = [AlignResult.from_dict(io.read_json(p.with_suffix(".json"))) for p in tifs]
+    qa = [DateQA.from_dict(io.read_json(res_dir / "qa" / f"{d}.json")) for d in dates]
+    aoi = aoi_cells(grid, io.read_aoi(args.site / "aoi.geojson"))
+    res = series_from_config(dsms, dates, grid, qa, shifts, dict(cfg.get("volume", {})), workers=2, aoi=aoi)
+    truth: dict[str, float] = {}
+    tcsv = args.site / "truth" / "volumes.csv"
+    if tcsv.exists():
+        with open(tcsv) as f:
+            truth = {r["date"]: float(r["volume_m3"]) for r in csv.DictReader(f)}
+    for r in res.rows:
+        t = truth.get(r.date)
+        err = f"{100 * (r.volume_m3 - t) / t:+7.2f} %" if t else "      -"
+        print(f"{r.date}  {r.volume_m3:10.0f} +- {r.uncertainty_m3:8.0f} m3  truth {t or float('nan'):10.0f}  {err}  "
+              f"{';'.join(r.flags)}")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()

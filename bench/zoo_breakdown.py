@@ -1,0 +1,120 @@
+"""Where the yard zoo's volume error comes from: classification or measurement (measurement only).
+
+For each date of each yard, the error of :func:`stockvol.volume.volume_series` against the truth is
+split, with the zoo's truth (``stock_m``: true stock heights), into
+- ``missed``: true stock inside candidates that were not counted,
+- ``outside``: true stock in no candidate (too low for the band, or lost to the DTM),
+- ``false``: counted volume of candidates that are mostly not stock (truth < half their volume),
+- ``measure``: counted volume minus true stock on the candidates that are stock (blur, compression,
+  DTM, toe).
+``oracle`` is the error had exactly the stock candidates been counted, with the same measurement:
+the floor that a better classification alone can reach; ``oracle_nc`` is that floor without the height
+compression the zoo draws for the stereo (0-1.5 %), which the volume stage cannot know.
+
+    .venv/bin/python bench/zoo_breakdown.py --seeds heldout --n 30
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from yard_zoo import GSD_M, KINDS, SIZE_PX, make_yard  # noqa: E402
+
+from stockvol.volume import SeriesParams, volume_series  # noqa: E402
+
+
+def seeds_of(spec: str, n: int) -> list[int]:
+    from yard_zoo import DEV_SEEDS, HELD_OUT_SEEDS
+
+    if spec in ("dev", "heldout"):
+        return list((DEV_SEEDS if spec == "dev" else HELD_OUT_SEEDS)[:n])
+    out: list[int] = []
+    for part in spec.split(","):
+        a, _, b = part.partition("-")
+        out += list(range(int(a), int(b) + 1)) if b else [int(a)]
+    return out
+
+
+def breakdown(seed: int, params: SeriesParams) -> list[dict[str, float]]:
+    yard = make_yard(seed)
+    res = volume_series(yard.dsms, yard.dates, GSD_M, (0.0, SIZE_PX * GSD_M), aoi=yard.aoi, workers=2, params=params)
+    cell = GSD_M * GSD_M
+    out = []
+    for t, v in enumerate(res.volumes):
+        truth = float(yard.truth_m3[t])
+        stock = np.where(yard.aoi, yard.stock_m[t], 0.0).astype(np.float64)
+        clab = v.candidate_labels
+        n_c = len(v.candidates)
+        truth_c = np.bincount(clab.ravel(), stock.ravel(), n_c + 1)
+        # a counted pile's cells (toe ring included) belong to its candidate
+        pile_cand = np.zeros(int(v.labels.max()) + 1, np.int64)
+        for pl in v.piles:
+            pile_cand[pl.label] = pl.candidate
+        owner = np.where(v.labels > 0, pile_cand[v.labels], clab)
+        truth_o = np.bincount(owner.ravel(), stock.ravel(), n_c + 1)
+        meas_o = np.bincount(owner.ravel(), np.where(v.labels > 0, v.ndsm, 0.0).ravel().astype(np.float64), n_c + 1) * cell
+        missed = false = measure = oracle = 0.0
+        kind = yard.kind_m[t]
+        by: dict[str, float] = {}
+        for c in v.candidates:
+            k = c.label
+            is_stock = truth_c[k] * cell >= 0.5 * max(c.volume_m3, 1e-9)
+            if c.counted:
+                if is_stock:
+                    measure += meas_o[k] - truth_o[k] * cell
+                    oracle += meas_o[k]
+                else:
+                    false += meas_o[k] - truth_o[k] * cell
+                    ks = np.bincount(kind[clab == k].astype(np.int64) + 1, minlength=len(KINDS) + 1)[1:]
+                    key = "false:" + (KINDS[int(np.argmax(ks))] if ks.any() else "ground") + f"/{c.cls}"
+                    by[key] = by.get(key, 0.0) + 100 * (meas_o[k] - truth_o[k] * cell) / truth
+            elif is_stock:
+                missed += truth_c[k] * cell
+                key = f"missed:{c.cls}"
+                by[key] = by.get(key, 0.0) - 100 * truth_c[k] * cell / truth
+                oracle += c.volume_m3
+        inside = float(truth_o[1:].sum()) * cell
+        outside = truth - inside
+        out.append({"seed": seed, "t": t, "err": 100 * (v.volume_m3 - truth) / truth,
+                    "missed": -100 * missed / truth, "outside": -100 * outside / truth,
+                    "false": 100 * false / truth, "measure": 100 * measure / truth,
+                    "oracle": 100 * (oracle - truth) / truth, "oracle_nc": 100 * ((oracle / truth) / (1 + yard.meta["compress_pct"] / 100) - 1), "flags": ";".join(res.rows[t].flags), "by": by})  # fmt: skip
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="heldout")
+    ap.add_argument("--n", type=int, default=30)
+    ap.add_argument("--dtm", default="plane", help="volume.dtm method")
+    args = ap.parse_args()
+    rows = []
+    keys = ("err", "missed", "outside", "false", "measure", "oracle", "oracle_nc")
+    print("yard date " + " ".join(f"{k:>8s}" for k in keys) + "  flags")
+    for seed in seeds_of(args.seeds, args.n):
+        for r in breakdown(seed, SeriesParams(dtm_method=args.dtm)):
+            rows.append(r)
+            print(f"{seed:4d} {r['t']:4d} " + " ".join(f"{r[k]:+8.2f}" for k in keys) + f"  {r['flags']}", flush=True)
+    print(f"\n{len(rows)} dates; median |.| / mean of each term (% of the truth):")
+    for k in keys:
+        a = np.array([r[k] for r in rows])
+        print(f"  {k:8s} median |.| {np.median(np.abs(a)):6.2f}  mean {a.mean():+7.2f}  worst {a[np.argmax(np.abs(a))]:+7.2f}")
+    tot: dict[str, list[float]] = {}
+    for r in rows:
+        for key, val in r["by"].items():
+            tot.setdefault(key, []).append(val)
+    print("classification errors by kind / class (dates, sum over dates / number of dates, % of the truth):")
+    for key, vals in sorted(tot.items(), key=lambda kv: -abs(sum(kv[1]))):
+        print(f"  {key:28s} {len(vals):4d} dates  {sum(vals) / len(rows):+7.2f}")
+
+
+if __name__ == "__main__":
+    main()
