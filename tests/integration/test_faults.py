@@ -40,6 +40,7 @@ from wf_utils import read_volumes, snakemake
 pytestmark = pytest.mark.slow
 GOOD = ("2020-04-13", "2020-04-25")  # the tiny site's dates
 EMPTY, BLACK, ONE, RPCS, SWAPPED = "2020-04-01", "2020-05-01", "2020-05-02", "2020-05-03", "2020-05-04"
+CUT = "2021-01-01"  # every scene truncated, after the good dates
 
 
 def _strict_json(path: Path) -> dict:
@@ -76,6 +77,7 @@ def faulty_run(wf_site: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple
     - ``2020-05-02``: one scene left, plus one whose file name has a space;
     - ``2020-05-03``: an RPC without one coefficient line, one with a NaN coefficient, one missing;
     - ``2020-05-04``: a neighbour's RPC copied onto the first scene;
+    - ``2021-01-01``: every scene truncated to 1000 bytes, after the good dates;
     - ``2020-13-45`` (with a scene inside) and ``latest``: folders that are not dates.
     """
     assert site_dates(wf_site) == list(GOOD)
@@ -95,6 +97,8 @@ def faulty_run(wf_site: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple
     rpc_of(bad[2]).unlink()
     swapped = scenes(site, copy_date(site, GOOD[1], SWAPPED).name)
     rpc_of(swapped[0]).write_text(rpc_of(swapped[1]).read_text())
+    for tif in scenes(site, copy_date(site, GOOD[1], CUT).name):
+        tif.write_bytes(tif.read_bytes()[:1000])
     (site / "2020-13-45").mkdir()
     shutil.copy2(scenes(site, GOOD[0])[0], site / "2020-13-45")
     (site / "latest").mkdir()
@@ -172,6 +176,17 @@ def test_swapped_rpc_flags_the_bundle(faulty_run: tuple[Path, Path], tiny_run: P
     _assert_isolated(work, tiny_run, GOOD)
 
 
+# --- row: a date whose every scene is corrupt: a flagged row with an unknown volume, not a failed run ---
+def test_unusable_date_is_a_flagged_row(faulty_run: tuple[Path, Path], tiny_run: Path) -> None:
+    site, work = faulty_run
+    vols = read_volumes(work)
+    assert set(vols) == {*GOOD, EMPTY, BLACK, ONE, RPCS, SWAPPED, CUT}
+    assert _unknown(vols[CUT]) and "no_valid_scene" in vols[CUT]["flags"] and "no_dsm" in vols[CUT]["flags"]
+    assert {"unusable", "no_scene", "bad_image"} <= set(_qa_flags(work, CUT))
+    assert all(float(vols[d]["volume_m3"]) > 0 for d in GOOD)
+    _assert_isolated(work, tiny_run, GOOD)
+
+
 # --- row: a date folder named 2020-13-45 or latest ---
 def test_skipped_folders_are_recorded(faulty_run: tuple[Path, Path]) -> None:
     site, work = faulty_run
@@ -189,7 +204,7 @@ def test_no_bare_nan_no_zero_shift_for_unaligned_dates(faulty_run: tuple[Path, P
         for f in (work / "results" / sub).glob("*.json"):
             _strict_json(f)
     vols = read_volumes(work)
-    for date in (EMPTY, BLACK, ONE, RPCS, SWAPPED):  # not aligned: shifts unknown, not 0.0
+    for date in (EMPTY, BLACK, ONE, RPCS, SWAPPED, CUT):  # not aligned: shifts unknown, not 0.0
         assert all(vols[date][k] == "" for k in ("shift_x_m", "shift_y_m", "shift_z_m")), vols[date]
     assert "align_align" not in (work / "results/volumes.csv").read_text()
 
@@ -199,7 +214,7 @@ def test_strict_stops_on_the_unusable_dates(faulty_run: tuple[Path, Path], tmp_p
     strict = tmp_path / "strict"
     shutil.copytree(work, strict, ignore=shutil.ignore_patterns("locks"))  # only the series jobs rerun
     proc = snakemake(site, strict, "tiny", config=["strict=True"], check=False)
-    assert proc.returncode != 0 and BLACK in proc.stdout + proc.stderr
+    assert proc.returncode != 0 and BLACK in proc.stdout + proc.stderr and CUT in proc.stdout + proc.stderr
 
 
 # --- rows: every date unusable; the AOI outside every scene (validation cannot sink the run) ---
@@ -242,7 +257,8 @@ def test_scene_faults_on_usable_dates_equal_the_site_without_those_scenes(wf_sit
     assert "bad_image" in vols[GOOD[0]]["flags"] and "bad_rpc" in vols[GOOD[1]]["flags"]
     assert all("unusable" not in vols[d]["flags"] for d in GOOD)
     inventory = _strict_json(work / f"results/inventory/{GOOD[0]}.json")
-    assert "truncated" in inventory["excluded"][0]["reason"]
+    assert [Path(e["path"]).name for e in inventory["excluded"]] == [scenes(faulty, GOOD[0])[2].name]
+    assert "truncated" in inventory["excluded"][0]["reason"] and "excluded" in vols[GOOD[0]]["flags"]
     with open(work / "results/volumes_revisions.csv") as f:
         revisions = {r["date"]: r for r in csv.DictReader(f)}
     for date in GOOD:
@@ -270,11 +286,11 @@ def test_renaming_every_scene_leaves_volumes_byte_identical(wf_site: Path, tmp_p
 
 
 # --- row: measurements.csv with negative tonnes, or malformed: refused before anything runs ---
+# (every message of the row checks is tested on io.read_measurements_csv in tests/test_validate.py;
+# here, that a bad value and a bad date stop the DAG with it)
 @pytest.mark.parametrize(("text", "message"), [
     ("date,tonnes\n2020-04-13,100\n2020-04-25,-5\n", "row 3: tonnes '-5'"),
-    ("date,tonnes\n2020-04-13,lots\n", "row 2: tonnes 'lots' is not a number"),
     ("date,tonnes\n2020-04-13,1\n2020-04-31,2\n", "row 3: bad date '2020-04-31'"),
-    ("date,tonnes\n2020-04-13,1\n2020-04-13,2\n", "row 3: date 2020-04-13 already given on row 2"),
 ])  # fmt: skip
 def test_bad_measurements_stop_the_dag(wf_site: Path, tmp_path: Path, text: str, message: str) -> None:
     bad = tmp_path / "measurements.csv"

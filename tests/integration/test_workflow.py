@@ -155,43 +155,6 @@ def test_sigkill_during_stereo_then_resume_is_identical(tiny_run: Path, wf_site:
             np.testing.assert_array_equal(x.read(1), y.read(1))
 
 
-def test_corrupt_scene_excluded_other_dates_complete(wf_site: Path, tmp_path: Path) -> None:
-    site = tmp_path / "site"
-    shutil.copytree(wf_site, site)
-    dates = sorted(p.name for p in site.iterdir() if p.name[:2] == "20")
-    bad = sorted((site / dates[0]).glob("*.tif"))[0]
-    bad.write_bytes(bad.read_bytes()[: bad.stat().st_size // 2])
-    work = tmp_path / "work"
-    snakemake(site, work, "tiny")
-    vols = read_volumes(work)
-    assert sorted(vols) == dates
-    inventory = json.loads((work / f"results/inventory/{dates[0]}.json").read_text())
-    assert [Path(e["path"]).name for e in inventory["excluded"]] == [bad.name]
-    assert "truncated" in inventory["excluded"][0]["reason"]
-    assert "excluded" in vols[dates[0]]["flags"]
-    assert float(vols[dates[1]]["volume_m3"]) > 0
-
-
-def test_unusable_date_is_a_flagged_row(wf_site: Path, tmp_path: Path) -> None:
-    """A date whose every scene is corrupt ends as a flagged row with an unknown volume, not a failed run."""
-    site = tmp_path / "site"
-    shutil.copytree(wf_site, site)
-    dates = sorted(p.name for p in site.iterdir() if p.name[:2] == "20")
-    new = "2021-01-01"
-    _copy_date(site, dates[-1], new)
-    for tif in (site / new).glob("*.tif"):
-        tif.write_bytes(tif.read_bytes()[:1000])
-    work = tmp_path / "work"
-    snakemake(site, work, "tiny")
-    vols = read_volumes(work)
-    assert sorted(vols) == dates + [new]
-    assert vols[new]["volume_m3"] in ("", "nan")
-    assert "no_valid_scene" in vols[new]["flags"] and "no_dsm" in vols[new]["flags"]
-    assert all(float(vols[d]["volume_m3"]) > 0 for d in dates)
-    proc = snakemake(site, work, "tiny", config=["strict=True"], check=False)  # only the series jobs rerun
-    assert proc.returncode != 0 and new in proc.stdout + proc.stderr
-
-
 def test_read_only_output_folder_gives_a_clear_error(wf_site: Path, tmp_path: Path) -> None:
     if os.geteuid() == 0:
         # root ignores permission bits: use a path under a regular file instead (ENOTDIR)
