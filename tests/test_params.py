@@ -210,3 +210,11 @@ def test_nan_is_written_as_null_by_the_json_writers(tmp_path: Path) -> None:
     report = bundle.BundleReport("d", 0, 0, 0, 0, "", float("nan"), float("nan"), 0.0, ())
     io.write_json(tmp_path / "r.json", report.to_dict())
     assert json.loads((tmp_path / "r.json").read_text())["rms_after_px"] is None
+
+
+def test_top_level_defaults_are_the_schemas_in_the_signatures() -> None:
+    """ground_alt_m has no silent default (null): the scene functions take None and ask the AOI."""
+    from stockvol import scenes
+
+    for fn in (scenes.inspect_scene, scenes.build_inventory):
+        assert inspect.signature(fn).parameters["ground_alt_m"].default == SCHEMA["ground_alt_m"]["default"]
