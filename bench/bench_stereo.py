@@ -20,7 +20,8 @@ s2p's valid cells that hold a height.
 (the truth's ``rpc_true``, measurement only) or ``refined`` (the bundle stage first, untimed).
 
 **A workflow run** (``--run RUN_DIR --site SITE``): every merged DSM of the run (refined RPCs) is
-registered on the truth by a 3-D translation (the bundle's frame is free) and measured.
+registered on the truth by a 3-D translation (the bundle's frame is free) and measured.  With
+``--date`` too: what each extra pair of that date buys (:func:`pair_value`).
 
 Fidelity (the truth only measures): ``k`` of the fit ``dh = k h`` on the pure pile cells (``h`` the
 true pile height, ``k < 0`` = compressed heights), the error of each cone's volume (the heights above
@@ -206,6 +207,36 @@ def bench_run(run: Path, site: Path, preset: str) -> dict[str, object]:
     return out
 
 
+def pair_value(run: Path, site: Path, date: str, preset: str) -> list[dict[str, object]]:
+    """What each extra pair of a workflow run's date buys: the pairs are added one at a time, each
+    time the one that adds the most cells to the merge (then, once everything is covered, the one
+    whose cells are seen by the fewest pairs so far), and the merge (NaN-aware mean) is measured
+    against the truth after one 3-D registration (that of the whole date's merge)."""
+    from stockvol.align import align_dsm, apply_shift
+
+    grid = Grid.from_dict(io.read_json(run / "results" / "site" / "grid.json"))
+    paths = sorted((run / "results" / "dsm" / date).glob("*.tif"))
+    stack = np.stack([io.read_raster(q)[0] for q in paths])
+    truth = truth_on_grid(site / "truth" / "dsm" / f"{date}.tif", grid)
+    ground = truth_on_grid(site / "truth" / "ground" / f"{date}.tif", grid)
+    full = dsm.merge_pair_dsms(list(stack)).mean
+    shift = align_dsm(truth, full, grid.gsd_m, max_shift_m=60.0)
+    piles, cones = world_masks(preset, date, grid)
+    count = np.zeros(grid.shape)
+    left, out = list(range(len(paths))), []
+    while left:
+        gains = [float(np.sum(np.isfinite(stack[i]) & (count == 0))) or -float(np.nanmean(
+            np.where(np.isfinite(stack[i]), count, np.nan))) for i in left]  # fmt: skip
+        best = left.pop(int(np.argmax(gains)))
+        count += np.isfinite(stack[best])
+        merged = dsm.merge_pair_dsms([stack[i] for i in range(len(paths)) if i not in left]).mean
+        m = fidelity(apply_shift(merged, shift, grid.gsd_m), truth, ground, piles, cones)
+        out.append({"n_pairs": len(paths) - len(left), "added": paths[best].stem,
+                    "aoi_cells_covered": int(np.sum(count > 0)), "median_pairs_per_cell": float(np.median(count[count > 0])),
+                    **{k: m[k] for k in ("k_dh_per_h", "piles_median_abs_dh_m", "flat_nmad_m", "cone_volume_err_median")}})  # fmt: skip
+    return out
+
+
 def bench_site(site: Path, date: str, rpcs: str, truth: Path | None, alt_margins_m: tuple[float, float],
                params: stereo.StereoParams, n_workers: int, preset: str | None = None) -> dict[str, object]:  # fmt: skip
     """One date of a simulated site in memory (``rpcs``: ``delivered``, ``ideal`` or ``refined``)."""
@@ -280,7 +311,9 @@ def main(argv: list[str] | None = None) -> int:
             with tempfile.TemporaryDirectory(prefix="bench_cars_") as tmp:
                 result["pleiades_cars"] = c = bench_cars(args.data, cars, float(np.mean(ours["alt_range_m"])), Path(tmp))
             result["cars_over_stockvol_wall"] = c["wall_s"] / ours["wall_s"]
-    if args.run:
+    if args.run and args.date:
+        result["pair_value"] = pair_value(args.run, args.site, args.date, args.preset)
+    elif args.run:
         result["run"] = bench_run(args.run, args.site, args.preset)
     elif args.site:
         result["site"] = bench_site(args.site, args.date, args.rpcs, args.truth, tuple(args.alt_margins), params,

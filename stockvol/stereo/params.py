@@ -68,7 +68,7 @@ class StereoParams:
     refine_iters: int = 3
     refine_window_px: int = 5
     refine_smooth_px: int = 15
-    refine_guided_eps_px: float = 0.1
+    refine_guided_eps_px: float = 0.0
     tile_size_px: int = 1200
     margin_px: int = 16
     disp_margin_px: float = 4.0

@@ -210,8 +210,8 @@ properties:
       refine_guided_eps_px:
         type: number
         minimum: 0
-        default: 0.1
-        description: "> 0: the denoising is a guided filter on SGBM's disparities with this regularisation, pixels (restores the relief SGM flattened, keeps its edges; flat NMAD 0.10 -> 0.07 m on the small site); 0: the window's mean correction is added to SGBM's disparities"
+        default: 0.0
+        description: "> 0: the denoising is a guided filter on SGBM's disparities with this regularisation, pixels (keeps edges; measured at 0.1: flat NMAD 0.108 -> 0.081 m on a skysat date, but crests rounder, cones -3.1 -> -3.8 %, so off by default); 0: the window's mean correction is added to SGBM's disparities"
       tile_size_px:
         type: integer
         minimum: 200
