@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import shutil
 import tarfile
 from collections.abc import Callable
@@ -60,13 +62,22 @@ def test_archive_holds_the_run(archives: tuple[Path, Path], tiny_run: Path, tmp_
     assert bare.stat().st_size <= 20e6
 
 
-@pytest.mark.allow_warnings  # the working tree of a test run may be dirty
-def test_verify_of_an_untouched_archive_is_identical(archives: tuple[Path, Path], tmp_path: Path,
-                                                      capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+@pytest.fixture(scope="module")
+def untouched_rerun(archives: tuple[Path, Path], tmp_path_factory: pytest.TempPathFactory) -> tuple[int, str, Path]:
+    """``stockvol verify`` of the untouched archive, re-run from scratch in a kept folder: exit code, output, folder."""
     full, _ = archives
-    assert cli.main(["verify", str(full), "--keep", str(tmp_path / "rerun")]) == 0
-    assert capsys.readouterr().out == "identical\n"
-    assert (tmp_path / "rerun" / "run" / "results" / "volumes.csv").is_file()
+    keep = tmp_path_factory.mktemp("verify") / "rerun"
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):  # the CLI prints its verdict on stdout
+        code = cli.main(["verify", str(full), "--keep", str(keep)])
+    return code, out.getvalue(), keep
+
+
+@pytest.mark.allow_warnings  # the working tree of a test run may be dirty
+def test_verify_of_an_untouched_archive_is_identical(untouched_rerun: tuple[int, str, Path]) -> None:
+    code, out, keep = untouched_rerun
+    assert (code, out) == (0, "identical\n")
+    assert (keep / "run" / "results" / "volumes.csv").is_file()
 
 
 def test_verify_names_a_changed_scene_and_stops(archives: tuple[Path, Path], wf_site: Path, tmp_path: Path,
@@ -95,8 +106,15 @@ def test_verify_names_a_changed_scene_and_stops(archives: tuple[Path, Path], wf_
 
 
 @pytest.mark.allow_warnings
-def test_verify_reports_the_outputs_a_changed_config_changes(archives: tuple[Path, Path], tmp_path: Path) -> None:
+def test_verify_reports_the_outputs_a_changed_config_changes(archives: tuple[Path, Path], tmp_path: Path,
+                                                             untouched_rerun: tuple[int, str, Path]) -> None:  # fmt: skip
+    """The edited archive is verified in the untouched archive's re-run folder, from-scratch identical above:
+    Snakemake re-runs only the jobs the changed value feeds (as for a user who edits the config), the
+    comparison is against the archive as always."""
     full, _ = archives
+    _, _, keep = untouched_rerun
+    dsms = sorted((keep / "run" / "results" / "dsm_merged").glob("*.tif"))
+    stamps = [p.stat().st_mtime_ns for p in dsms]
 
     def lower_min_height(root: Path) -> None:
         config = root / archive.CONFIG
@@ -105,8 +123,9 @@ def test_verify_reports_the_outputs_a_changed_config_changes(archives: tuple[Pat
         config.write_text(text.replace("min_height_m: 3.0", "min_height_m: 2.0"))
 
     edited = _repack(full, tmp_path / "edited.tar.gz", tmp_path, lower_min_height)
-    same, diffs = verify.verify(edited, None, tmp_path / "v")
+    same, diffs = verify.verify(edited, None, keep)
     assert not same
+    assert dsms and [p.stat().st_mtime_ns for p in dsms] == stamps  # the stereo was not re-run
     table = verify.format_table(diffs)
     assert "config.yaml" in table and "edited after archiving" in table
     strict = [d for d in diffs if d.file == "results/volumes.csv" and d.what.startswith("volume_strict_m3")]
