@@ -270,9 +270,12 @@ def test_scene_faults_on_usable_dates_equal_the_site_without_those_scenes(wf_sit
 
 # --- row: the same pixels and RPCs under other file names ---
 def test_renaming_every_scene_leaves_volumes_byte_identical(wf_site: Path, tmp_path: Path) -> None:
-    """Names without a time and no metadata: the acquisition times tie, only the data can order the scenes."""
+    """Names without a time and no metadata: the acquisition times tie, only the data can order the scenes.
+
+    On the first date only (the order is decided date by date; one date halves the two runs)."""
     a, b = tmp_path / "a", tmp_path / "b"
-    shutil.copytree(wf_site, a)
+    shutil.copytree(wf_site, a, ignore=lambda d, names: [GOOD[1]] if Path(d) == wf_site else [])
+    assert site_dates(a) == [GOOD[0]]
     strip_metadata(a)
     shutil.copytree(a, b)
     rename_scenes(a, "scene", reverse=False)
