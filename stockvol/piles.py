@@ -95,6 +95,42 @@ class Shape:
     grad_noise: float  #: gradient noise per component measured on the ground, m/m
 
 
+def disk(radius_px: int) -> NDArrayf:
+    """A filled disc structuring element (uint8) of radius ``radius_px`` cells."""
+    r = max(int(radius_px), 0)
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+
+
+def granular_envelope(h_m: NDArrayf, gsd_m: float = 1.0, slope_deg: float = 55.0, radius_m: float = 8.0) -> NDArrayf:
+    """Opening of a height field by a cone of slope ``tan(slope_deg)``: what granular material could form.
+
+    Erosion then dilation by the cone ``-tan(slope) |y|`` (``|y| <= radius_m``, built as ``radius_m / gsd``
+    iterations of its 3 x 3 chamfer step): a surface nowhere steeper than ``slope_deg`` is unchanged (a
+    stockpile at its angle of repose), anything with steeper sides narrower than ``2 radius_m`` (booms,
+    counterweights, machine bodies, building walls) is cut down to cones rising from its foot, so
+    ``h_m - envelope`` is the part of the surface that no bulk material can hold.
+
+    :param h_m: ``(H, W)`` heights, metres (no NaN).
+    :param gsd_m: cell size, metres. :param slope_deg: the cone's slope, degrees.
+    :param radius_m: the cone's radius, metres.
+    :returns: ``(H, W)`` float32 envelope, metres, ``<= h_m``.
+    """
+    t = math.tan(math.radians(slope_deg)) * gsd_m
+    t_diag = t * math.sqrt(2.0)
+    k_side = np.array([[0, 1, 0], [1, 0, 1], [0, 1, 0]], np.uint8)  # the 3 x 3 step, as two flat kernels
+    k_diag = np.array([[1, 0, 1], [0, 0, 0], [1, 0, 1]], np.uint8)
+    out = np.ascontiguousarray(h_m, np.float32)
+    n = max(1, int(math.ceil(radius_m / gsd_m)))
+    rep = cv2.BORDER_REPLICATE
+    for _ in range(n):  # erosion: min(f, min_side f + t, min_diag f + t sqrt 2)
+        out = np.minimum(np.minimum(out, cv2.erode(out, k_side, borderType=rep) + t),
+                         cv2.erode(out, k_diag, borderType=rep) + t_diag)  # fmt: skip
+    for _ in range(n):  # dilation by the same cone
+        out = np.maximum(np.maximum(out, cv2.dilate(out, k_side, borderType=rep) - t),
+                         cv2.dilate(out, k_diag, borderType=rep) - t_diag)  # fmt: skip
+    return np.minimum(out, np.asarray(h_m, np.float32))
+
+
 def label_quantile(values: NDArrayf, labels: NDArrayi, n: int, q: float | tuple[float, ...]) -> NDArrayf:
     """Per-label ``q``-quantile (lower) of ``values`` for labels ``0..n``; NaN for empty labels.
 

@@ -11,7 +11,7 @@ import pytest
 from stockvol import align, bundle, qa, validate, volume
 
 README = (Path(__file__).parents[1] / "README.md").read_text()
-STOCKVOL = Path(volume.__file__).parent
+STOCKVOL = Path(volume.__file__).parents[1]  # stockvol/ (volume is a package)
 
 
 def test_readme_lists_the_volumes_csv_columns_in_the_files_order() -> None:

@@ -416,7 +416,7 @@ def test_an_unchanged_component_is_measured_on_the_series_median() -> None:
     """Five noisy dates of an unchanged 8 m windrow at 40 deg: measured on the median heights of the
     series, its flank slope's standard error is about sqrt(5) smaller than on one date, and the slope
     is still the windrow's."""
-    from stockvol.volume import _median_heights
+    from stockvol.volume.series import _median_heights
 
     rng = np.random.default_rng(11)
     yy, xx = np.mgrid[0:120, 0:200] + 0.5

@@ -393,7 +393,7 @@ properties:
         exclusiveMinimum: 0
         maximum: 90
         default: 55.0
-        description: machinery is what stands more than 1 m above the opening of the heights by a cone of this slope, degrees (above any repose angle plus the DSM's rounding; stockvol/volume.py granular_envelope); 90 = off
+        description: machinery is what stands more than 1 m above the opening of the heights by a cone of this slope, degrees (above any repose angle plus the DSM's rounding; stockvol/piles.py granular_envelope); 90 = off
       stereo_bias_pct:
         type: number
         minimum: 0
@@ -402,7 +402,7 @@ properties:
       toe_ring:
         type: boolean
         default: true
-        description: integrate the heights as they are (noise averages out) over a ring beyond the grown region, as wide as the rest of the toe below the growth tolerance at 30 deg plus twice the DSM's blur (stockvol/volume.py measure_volume); false = stop at the tolerance
+        description: integrate the heights as they are (noise averages out) over a ring beyond the grown region, as wide as the rest of the toe below the growth tolerance at 30 deg plus twice the DSM's blur (stockvol/volume/measure.py measure_volume); false = stop at the tolerance
       band_ratio_tol:
         type: number
         minimum: 0

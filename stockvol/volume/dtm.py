@@ -1,0 +1,221 @@
+"""DTMs of one date's DSM (see :mod:`stockvol.volume`): the paper's percentile plane, a robust plane, and
+ground filters (morphological, cloth simulation) with a harmonic fill under the objects."""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import cv2
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from stockvol._typing import NDArrayb, NDArrayf
+from stockvol.piles import (
+    disk as _disk,
+)
+
+log = logging.getLogger(__name__)
+
+
+DTM_METHODS = ("percentile", "plane", "morph", "csf")
+
+def dtm_percentile(dsm: NDArrayf, percentile: float = 25.0) -> NDArrayf:
+    """The paper's flat-site DTM: a horizontal plane at the ``percentile`` of the valid heights.
+
+    >>> float(dtm_percentile(np.array([[1.0, 2.0], [3.0, np.nan]]), 50)[0, 0])
+    2.0
+    """
+    return np.full(dsm.shape, np.nanpercentile(dsm, percentile), np.float32)
+
+def dtm_plane(dsm: NDArrayf, percentile: float = 25.0, n_iter: int = 8, tol_min_m: float = 0.3,
+              tol_k: float = 3.0, max_samples: int = 100_000) -> NDArrayf:  # fmt: skip
+    """Robust plane through the ground cells, iterated from the percentile plane.
+
+    Each round keeps the cells within ``max(tol_k * robust std, tol_min_m)`` of the current plane
+    (the first round: within 1 m) and refits the plane to them.  With noise the ground cells are
+    symmetric about the true plane, so unlike the percentile plane this is unbiased.  The rounds run
+    on a regular subsample of at most ``max_samples`` cells.
+
+    :param dsm: ``(H, W)`` heights, metres. :returns: ``(H, W)`` float32 plane heights.
+    """
+    h, w = dsm.shape
+    step = max(1, int(math.sqrt(h * w / max_samples)))
+    rr, cc = np.mgrid[0:h:step, 0:w:step]
+    z = dsm[::step, ::step].astype(np.float64).ravel()
+    rr, cc = rr.ravel().astype(np.float64), cc.ravel().astype(np.float64)
+    ok = np.isfinite(z)
+    z, rr, cc = z[ok], rr[ok], cc[ok]
+    if z.size < 3:
+        return dtm_percentile(dsm, percentile)
+    k = np.array([np.percentile(z, percentile), 0.0, 0.0])
+    tol = 1.0
+    for _ in range(n_iter):
+        res = z - (k[0] + k[1] * cc + k[2] * rr)
+        sel = np.abs(res) <= tol
+        if sel.sum() < 3:
+            break
+        design = np.c_[np.ones(int(sel.sum())), cc[sel], rr[sel]]
+        new = np.linalg.lstsq(design, z[sel], rcond=None)[0]
+        res = z[sel] - design @ new
+        new_tol = max(tol_k * 1.4826 * float(np.median(np.abs(res - np.median(res)))), tol_min_m)
+        converged = np.allclose(new, k, atol=1e-4) and abs(new_tol - tol) < 1e-3
+        k, tol = new, new_tol
+        if converged:
+            break
+    cols = np.arange(w, dtype=np.float32)[None, :]
+    rows = np.arange(h, dtype=np.float32)[:, None]
+    return (np.float32(k[0]) + np.float32(k[1]) * cols + np.float32(k[2]) * rows).astype(np.float32)
+
+def harmonic_fill(coarse: NDArrayf) -> NDArrayf:
+    """Fill the NaNs of a 2-D array with the harmonic (Laplace) interpolant of the known cells.
+
+    Exact for planes (the discrete Laplacian of a linear function is 0); borders are free (Neumann).
+    """
+    out = np.array(coarse, np.float64)
+    unknown = ~np.isfinite(out)
+    if not unknown.any() or unknown.all():
+        return out
+    h, w = out.shape
+    idx = -np.ones((h, w), np.int64)
+    idx[unknown] = np.arange(unknown.sum())
+    n = int(unknown.sum())
+    rows_u, cols_u = np.nonzero(unknown)
+    diag = np.zeros(n)
+    rhs = np.zeros(n)
+    i_list, j_list = [], []
+    for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        rr, cc = rows_u + dr, cols_u + dc
+        inside = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+        diag[inside] += 1
+        rr_i, cc_i, me = rr[inside], cc[inside], np.nonzero(inside)[0]
+        nb_unknown = unknown[rr_i, cc_i]
+        i_list.append(me[nb_unknown])
+        j_list.append(idx[rr_i[nb_unknown], cc_i[nb_unknown]])
+        np.add.at(rhs, me[~nb_unknown], out[rr_i[~nb_unknown], cc_i[~nb_unknown]])
+    ii = np.concatenate(i_list)
+    jj = np.concatenate(j_list)
+    lap = sp.csr_matrix((np.r_[diag, -np.ones(ii.size)], (np.r_[np.arange(n), ii], np.r_[np.arange(n), jj])),
+                        shape=(n, n))  # fmt: skip
+    # components with no known neighbour are singular: tie them weakly to the mean of the known cells
+    lap = lap + sp.identity(n) * 1e-9
+    rhs += 1e-9 * float(np.nanmean(out))
+    out[unknown] = spla.spsolve(lap.tocsc(), rhs)
+    return out
+
+def surface_from_ground(dsm: NDArrayf, ground: NDArrayb, gsd_m: float = 1.0, cell_m: float = 4.0) -> NDArrayf:
+    """DTM from ground cells: block medians on a ``cell_m`` coarse grid, harmonic fill, bilinear up.
+
+    :param dsm: ``(H, W)`` heights, metres. :param ground: ``(H, W)`` bool ground cells.
+    :returns: ``(H, W)`` float32 DTM.
+    """
+    h, w = dsm.shape
+    k = max(1, int(round(cell_m / gsd_m)))
+    hp, wp = -(-h // k) * k, -(-w // k) * k
+    z = np.full((hp, wp), np.nan, np.float32)
+    z[:h, :w] = np.where(ground & np.isfinite(dsm), dsm, np.nan)
+    blocks = z.reshape(hp // k, k, wp // k, k).transpose(0, 2, 1, 3).reshape(hp // k, wp // k, k * k)
+    enough = np.isfinite(blocks).sum(axis=2) >= max(1, (k * k) // 4)
+    coarse = np.full(enough.shape, np.nan)
+    if enough.any():
+        coarse[enough] = np.nanmedian(blocks[enough], axis=1)
+    else:
+        raise ValueError("no ground cells to build the DTM from")
+    coarse = harmonic_fill(coarse)
+    up = cv2.resize(coarse.astype(np.float32), (wp, hp), interpolation=cv2.INTER_LINEAR)
+    return up[:h, :w]
+
+def ground_morph(dsm: NDArrayf, gsd_m: float = 1.0, max_window_m: float = 80.0, slope: float = 0.15,
+                 dh0_m: float = 0.5, dh_max_m: float = 3.0) -> NDArrayb:  # fmt: skip
+    """Progressive morphological ground filter (Zhang et al. 2003) on the raster.
+
+    Openings with square windows doubling up to ``max_window_m``; a cell is non-ground once it stands
+    above the opened surface by more than ``min(dh0_m + slope * (w_k - w_{k-1}), dh_max_m)``.  The
+    largest window must exceed the widest pile.  Openings preserve planes, so tilted ground stays ground.
+
+    :returns: ``(H, W)`` bool ground cells.
+    """
+    valid = np.isfinite(dsm)
+    fill = float(np.nanmax(dsm)) if valid.any() else 0.0
+    z = np.where(valid, dsm, fill).astype(np.float32)  # voids high: never ground
+    ground = valid.copy()
+    prev_w, surf = 1.0, z
+    w_px = 3
+    while True:
+        k = np.ones((w_px, 1), np.uint8), np.ones((1, w_px), np.uint8)
+        er = cv2.erode(cv2.erode(surf, k[0]), k[1])
+        op = cv2.dilate(cv2.dilate(er, k[0]), k[1])
+        dh = min(dh0_m + slope * (w_px - prev_w) * gsd_m, dh_max_m)
+        ground &= (z - op) <= dh
+        surf, prev_w = op, w_px
+        if w_px * gsd_m >= max_window_m:
+            break
+        w_px = min(2 * w_px - 1, int(math.ceil(max_window_m / gsd_m)) | 1)
+    return ground
+
+def ground_csf(dsm: NDArrayf, gsd_m: float = 1.0, cloth_resolution_m: float = 2.0, rigidness: int = 3,
+               class_threshold_m: float = 0.5, slope_smooth: bool = True) -> NDArrayb:  # fmt: skip
+    """Cloth simulation ground filter (Zhang et al. 2016) via PyPI ``cloth-simulation-filter``.
+
+    The DSM cells become a point cloud (cell centres, heights); the cloth is dropped on the inverted
+    surface.  (The library prints its progress on stdout.)
+
+    :returns: ``(H, W)`` bool ground cells.
+    """
+    try:
+        import CSF  # type: ignore[import-not-found]
+    except ImportError as exc:  # pragma: no cover - dependency declared in pyproject
+        raise ImportError("dtm method 'csf' needs the PyPI package cloth-simulation-filter") from exc
+    valid = np.isfinite(dsm)
+    rows, cols = np.nonzero(valid)
+    pts = np.c_[cols * gsd_m, -rows * gsd_m, dsm[rows, cols]].astype(np.float64)
+    csf = CSF.CSF()
+    csf.params.bSloopSmooth = bool(slope_smooth)
+    csf.params.cloth_resolution = float(cloth_resolution_m)
+    csf.params.rigidness = int(rigidness)
+    csf.params.class_threshold = float(class_threshold_m)
+    csf.setPointCloud(pts)
+    g_idx, ng_idx = CSF.VecInt(), CSF.VecInt()
+    csf.do_filtering(g_idx, ng_idx, False)
+    ground = np.zeros(dsm.shape, bool)
+    gi = np.asarray(list(g_idx), np.int64)
+    ground[rows[gi], cols[gi]] = True
+    return ground
+
+def _buffered(ground: NDArrayb, dsm: NDArrayf, gsd_m: float, buffer_m: float) -> NDArrayb:
+    """Ground cells farther than ``buffer_m`` from any object (opened non-ground component)."""
+    objects = cv2.morphologyEx((~ground & np.isfinite(dsm)).astype(np.uint8), cv2.MORPH_OPEN, _disk(1))
+    near = cv2.dilate(objects, _disk(round(buffer_m / gsd_m))).astype(bool)
+    return ground & ~near
+
+def estimate_dtm(dsm: NDArrayf, gsd_m: float = 1.0, method: str = "plane", percentile: float = 25.0,
+                 max_window_m: float = 80.0, cell_m: float = 4.0, refine_tol_m: float = 0.5,
+                 refine_iter: int = 2, ground_buffer_m: float = 5.0) -> NDArrayf:  # fmt: skip
+    """DTM of one date's DSM by ``method`` in :data:`DTM_METHODS` (see the module docstring).
+
+    For ``"morph"`` and ``"csf"`` the filters keep the lower toes of the piles as ground: the ground
+    cells within ``ground_buffer_m`` of an object (non-ground component wider than 3 cells) are
+    dropped before the interpolation, and the ground is re-classified ``refine_iter`` times as the
+    cells within ``refine_tol_m`` of the interpolated DTM (again buffered).
+
+    :param dsm: ``(H, W)`` heights, metres, NaN = void.
+    :param gsd_m: cell size, metres.
+    :param method: one of :data:`DTM_METHODS`.
+    :param percentile: percentile of the paper's plane.
+    :param max_window_m: largest window of the morphological filter (wider than the widest pile).
+    :param cell_m: coarse cell of the ground interpolation, metres.
+    :returns: ``(H, W)`` float32 DTM heights, metres.
+    """
+    if method == "percentile":
+        return dtm_percentile(dsm, percentile)
+    if method == "plane":
+        return dtm_plane(dsm, percentile)
+    if method in ("morph", "csf"):
+        ground = ground_morph(dsm, gsd_m, max_window_m) if method == "morph" else ground_csf(dsm, gsd_m)
+        dtm = surface_from_ground(dsm, _buffered(ground, dsm, gsd_m, ground_buffer_m), gsd_m, cell_m)
+        for _ in range(refine_iter):
+            ground = np.abs(dsm - dtm) <= refine_tol_m
+            dtm = surface_from_ground(dsm, _buffered(ground, dsm, gsd_m, ground_buffer_m), gsd_m, cell_m)
+        return dtm
+    raise ValueError(f"unknown DTM method {method!r} (choose from {', '.join(DTM_METHODS)})")

@@ -1,0 +1,118 @@
+"""The volume stage's outputs: the NetCDF Dataset, the pile GeoJSON and the per-date JSON summaries."""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Any
+
+import numpy as np
+
+from stockvol._typing import NDArrayf
+from stockvol.grid import Grid
+from stockvol.volume.records import Candidate
+from stockvol.volume.series import VOLUME_COLUMNS, SeriesResult
+
+log = logging.getLogger(__name__)
+
+
+def series_dataset(result: SeriesResult, dsms: NDArrayf, grid: Grid) -> Any:
+    """The series as an ``xarray.Dataset`` on ``(time, y, x)`` with its CRS (rioxarray).
+
+    Variables: ``dsm`` (aligned DSMs, m), ``ndsm`` (pile heights above the DTM, m, 0 off piles),
+    ``pile_label`` (per-date labels), ``dynamic_mask`` and ``height_std`` on ``(y, x)``, and the table's
+    ``volume_m3``, ``volume_strict_m3``, ``uncertainty_m3`` on ``time``.  ``x``/``y`` are UTM cell centres.
+    """
+    import rioxarray  # noqa: F401  (registers the .rio accessor)
+    import xarray as xr
+
+    x, y = grid.cell_centers()
+    time = np.array(result.dates, dtype="datetime64[ns]")
+    ds = xr.Dataset(
+        {
+            "dsm": (("time", "y", "x"), np.asarray(dsms, np.float32), {"units": "m", "long_name": "aligned DSM"}),
+            "ndsm": (("time", "y", "x"), np.stack([v.ndsm for v in result.volumes]),
+                     {"units": "m", "long_name": "pile height above the DTM"}),
+            "pile_label": (("time", "y", "x"), np.stack([v.labels for v in result.volumes]).astype(
+                np.int16 if max(int(v.labels.max()) for v in result.volumes) < 32767 else np.int32)),
+            "dynamic_mask": (("y", "x"), result.mask.mask.astype(np.uint8)),
+            "height_std": (("y", "x"), result.mask.std_m, {"units": "m"}),
+            "volume_m3": (("time",), np.array([r.volume_m3 for r in result.rows]), {"units": "m3"}),
+            "volume_strict_m3": (("time",), np.array([r.volume_strict_m3 for r in result.rows]), {"units": "m3"}),
+            "uncertainty_m3": (("time",), np.array([r.uncertainty_m3 for r in result.rows]), {"units": "m3"}),
+        },
+        coords={"time": time, "y": y[:, 0], "x": x[0, :]},
+        attrs={"dynamic_mask_threshold_m": result.mask.threshold_m, "flags": ";".join(result.mask.flags)},
+    )  # fmt: skip
+    return ds.rio.write_crs(f"EPSG:{grid.epsg}")
+
+def _candidate_props(c: Candidate) -> dict[str, Any]:
+    """JSON-able figures of a candidate (floats rounded, NaN/inf as null)."""
+    def r(x: float, nd: int = 2) -> float | None:
+        return round(float(x), nd) if math.isfinite(x) else None
+
+    return {"class": c.cls, "counted": c.counted, "reason": c.reason, "volume_m3": r(c.volume_m3, 1),
+            "area_m2": r(c.area_m2, 1), "top_m": r(c.top_m), "slope_deg": r(c.slope_deg, 1),
+            "slope_sigma_deg": r(c.slope_sigma_deg, 1), "wall_slope_deg": r(c.wall_slope_deg, 1),
+            "height_width_deg": r(c.ridge_deg, 1), "fullness": r(c.fullness, 3), "convexity": r(c.convexity, 3),
+            "dynamic": c.dynamic, "centroid_x_m": r(c.centroid_x_m), "centroid_y_m": r(c.centroid_y_m)}  # fmt: skip
+
+def piles_geojson(result: SeriesResult, grid: Grid) -> dict[str, Any]:
+    """Every date's candidate outlines, kept or rejected, as a GeoJSON FeatureCollection (lon/lat, WGS84).
+
+    Properties: ``date``, ``class`` (``pile``, ``uncertain``, ``wall``, ``narrow``, ``convex``),
+    ``counted``, ``reason``, the measured shape (:class:`Candidate`), ``volume_m3``; counted ones also
+    ``pile_id`` (stable track id), ``max_height_m``, ``centroid_lon``/``centroid_lat`` (volume-weighted)
+    and ``dtm_bias_m``.  Outlines follow the cell edges.
+    """
+    from rasterio.features import shapes
+
+    from stockvol.geo import utm_to_lonlat
+
+    features: list[dict[str, Any]] = []
+    for date, vol in zip(result.dates, result.volumes):
+        if vol.candidate_labels is None or not vol.candidates:
+            continue
+        pile_of = {pl.candidate: pl for pl in vol.piles}
+        by_label = {c.label: c for c in vol.candidates}
+        geoms: dict[int, list[Any]] = {}
+        labels = vol.candidate_labels.astype(np.int32)
+        for geom, value in shapes(labels, mask=labels > 0, connectivity=8, transform=grid.transform):
+            geoms.setdefault(int(value), []).append(geom["coordinates"])
+        for label, polys in geoms.items():
+            c = by_label[label]
+            rings_ll = []
+            for poly in polys:
+                rings = []
+                for ring in poly:
+                    xy = np.asarray(ring, np.float64)
+                    lon, lat = utm_to_lonlat(xy[:, 0], xy[:, 1], grid.epsg)
+                    rings.append(np.c_[lon, lat].round(8).tolist())
+                rings_ll.append(rings)
+            geometry = ({"type": "Polygon", "coordinates": rings_ll[0]} if len(rings_ll) == 1
+                        else {"type": "MultiPolygon", "coordinates": rings_ll})  # fmt: skip
+            props: dict[str, Any] = {"date": date, **_candidate_props(c)}
+            pl = pile_of.get(label)
+            if pl is not None:
+                clon, clat = utm_to_lonlat(np.array([pl.centroid_x_m]), np.array([pl.centroid_y_m]), grid.epsg)
+                props.update({"pile_id": pl.track_id, "volume_m3": round(pl.volume_m3, 2),
+                              "max_height_m": round(pl.max_height_m, 3), "centroid_lon": float(clon[0]),
+                              "centroid_lat": float(clat[0]),
+                              "dtm_bias_m": round(pl.dtm_bias_m, 3) if np.isfinite(pl.dtm_bias_m) else None})  # fmt: skip
+            features.append({"type": "Feature", "geometry": geometry, "properties": props})
+    return {"type": "FeatureCollection", "features": features}
+
+def date_summary(result: SeriesResult, index: int) -> dict[str, Any]:
+    """JSON-able summary of one date: its table row, its piles (UTM centroids) and every candidate with its class."""
+    row = result.rows[index]
+    out: dict[str, Any] = {k: v for k, v in zip(VOLUME_COLUMNS, row.values())}
+    out["flags"] = list(row.flags)
+    vol = result.volumes[index]
+    out["piles"] = [{"pile_id": p.track_id, "volume_m3": p.volume_m3, "area_m2": p.area_m2,
+                     "max_height_m": p.max_height_m, "centroid_x_m": p.centroid_x_m, "centroid_y_m": p.centroid_y_m,
+                     "dtm_bias_m": p.dtm_bias_m if np.isfinite(p.dtm_bias_m) else None, "dynamic": p.dynamic,
+                     "class": p.cls, "reason": p.reason}
+                    for p in vol.piles]  # fmt: skip
+    out["candidates"] = [_candidate_props(c) for c in vol.candidates]
+    out["mask_threshold_m"] = result.mask.threshold_m
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}

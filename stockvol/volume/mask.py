@@ -1,0 +1,154 @@
+"""The dynamic mask (paper §3.3): per-cell std of the aligned heights over time, machinery left out."""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import scipy.ndimage as ndi
+
+from stockvol._typing import NDArrayb, NDArrayf
+from stockvol.piles import (
+    disk as _disk,
+)
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class DynamicMask:
+    """The dynamic-area mask of a series.
+
+    :ivar mask: ``(H, W)`` bool, True where stockpiles may change.
+    :ivar std_m: ``(H, W)`` float32 per-cell std of the heights over the used dates (NaN if < 2 values).
+    :ivar threshold_m: std threshold used, metres (NaN for the whole-AOI fallback).
+    :ivar used: ``(T,)`` bool, dates that entered the std.
+    :ivar flags: ``"whole_aoi_fallback"`` when fewer than two dates were usable.
+    """
+
+    mask: NDArrayb
+    std_m: NDArrayf
+    threshold_m: float
+    used: NDArrayb
+    flags: tuple[str, ...] = ()
+
+def otsu_threshold(values: NDArrayf, bins: int = 256) -> float:
+    """Otsu's threshold of a 1-D sample (between-class variance maximum)."""
+    v = values[np.isfinite(values)]
+    if v.size == 0:
+        return float("nan")
+    hist, edges = np.histogram(v, bins=bins)
+    centers = 0.5 * (edges[:-1] + edges[1:])
+    w0 = np.cumsum(hist).astype(float)
+    w1 = w0[-1] - w0
+    m0 = np.cumsum(hist * centers)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mu0 = m0 / w0
+        mu1 = (m0[-1] - m0) / w1
+        between = w0 * w1 * (mu0 - mu1) ** 2
+    between[~np.isfinite(between)] = -1
+    return float(edges[int(np.argmax(between)) + 1])
+
+def height_std(dsms: NDArrayf, used: NDArrayb) -> NDArrayf:
+    """Per-cell std (ddof 0) of the heights over the ``used`` dates; NaN where < 2 finite values.
+
+    :param dsms: ``(T, H, W)`` aligned DSMs, metres. :param used: ``(T,)`` bool.
+    :returns: ``(H, W)`` float32 std, metres.
+    """
+    h, w = dsms.shape[1:]
+    n = np.zeros((h, w), np.float32)
+    s = np.zeros((h, w), np.float64)
+    s2 = np.zeros((h, w), np.float64)
+    ref = np.zeros((h, w), np.float64)  # shift for numerical stability: first finite value
+    have = np.zeros((h, w), bool)
+    for t in np.nonzero(used)[0]:
+        z = dsms[t]
+        ok = np.isfinite(z)
+        new = ok & ~have
+        ref[new] = z[new]
+        have |= ok
+        d = np.where(ok, z - ref, 0.0)
+        n += ok
+        s += d
+        s2 += d * d
+    with np.errstate(invalid="ignore", divide="ignore"):
+        var = s2 / n - (s / n) ** 2
+    std = np.sqrt(np.maximum(var, 0)).astype(np.float32)
+    std[n < 2] = np.nan
+    return std
+
+def dynamic_mask(
+    dsms: NDArrayf,
+    coverage_pct: NDArrayf | None = None,
+    gsd_m: float = 1.0,
+    threshold_m: float | None = None,
+    min_coverage_pct: float = 50.0,
+    open_m: float = 3.0,
+    close_m: float = 5.0,
+    min_area_m2: float = 200.0,
+    dilate_m: float = 5.0,
+    min_threshold_m: float = 0.5,
+) -> DynamicMask:
+    """Mask of the dynamic parts of the site from the per-cell std of the aligned heights.
+
+    :param dsms: ``(T, H, W)`` aligned DSMs, metres, NaN = void.
+    :param coverage_pct: ``(T,)`` valid-cell share of each DSM, percent (computed when ``None``).
+    :param gsd_m: cell size, metres.
+    :param threshold_m: std threshold, metres; ``None`` = data-driven default (module docstring).
+    :param min_coverage_pct: dates below this coverage are mostly void and excluded from the std.
+    :param open_m: opening radius, metres: removes speckle and the thin rings of high std along the
+        edges of static structures (walls, galleries), which the closing would otherwise close and fill.
+    :param close_m: closing radius (bridges gaps), metres.
+    :param min_area_m2: smaller components are dropped.
+    :param dilate_m: final dilation radius, metres.
+    :param min_threshold_m: floor of the data-driven threshold, metres (a stockpile operation moves
+        metres of material; sub-metre std is stereo noise and edge effects).
+    :returns: the :class:`DynamicMask`.
+    """
+    t, h, w = dsms.shape
+    if coverage_pct is None:
+        coverage_pct = np.array([100.0 * np.isfinite(d).mean() for d in dsms])
+    used = np.asarray(coverage_pct) >= min_coverage_pct
+    if used.sum() < 2:
+        log.warning("%d usable date(s): no height std over time, the dynamic mask is the whole AOI", used.sum())
+        return DynamicMask(np.ones((h, w), bool), np.full((h, w), np.nan, np.float32), float("nan"), used,
+                           ("whole_aoi_fallback",))  # fmt: skip
+    std = height_std(dsms, used)
+    if threshold_m is None:
+        finite = std[np.isfinite(std)][:: max(1, int(np.isfinite(std).sum()) // 500_000)]
+        otsu = otsu_threshold(np.clip(finite, 0, np.percentile(finite, 99)))
+        static = finite[finite < otsu]
+        threshold_m = max(3.0 * float(np.median(static)) if static.size else otsu, min_threshold_m)
+    raw = np.nan_to_num(std, nan=0.0) > threshold_m
+    m = raw.astype(np.uint8)
+    m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disk(round(open_m / gsd_m)))
+    m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _disk(round(close_m / gsd_m)))
+    filled = ndi.binary_fill_holes(m.astype(bool))
+    lab, n = ndi.label(filled)
+    if n:
+        areas = np.bincount(lab.ravel()) * gsd_m**2
+        keep = areas >= min_area_m2
+        keep[0] = False
+        filled = keep[lab]
+    mask = cv2.dilate(filled.astype(np.uint8), _disk(round(dilate_m / gsd_m))).astype(bool)
+    log.info("dynamic mask: std threshold %.2f m, %.1f%% of the AOI, %d/%d dates used", threshold_m,
+             100 * mask.mean(), used.sum(), t)  # fmt: skip
+    return DynamicMask(mask, std, float(threshold_m), used)
+
+def without_machinery(dsm: NDArrayf, dtm: NDArrayf, gsd_m: float = 1.0, max_height_m: float = 30.0,
+                      thin_width_m: float = 4.0, thin_excess_m: float = 3.0, buffer_m: float = 3.0) -> NDArrayf:  # fmt: skip
+    """The DSM with machinery set to NaN: cells higher than ``max_height_m`` above the DTM, or thin
+    objects (narrower than ``thin_width_m``) standing ``thin_excess_m`` above their surroundings
+    (booms, jibs), each grown by ``buffer_m``.  Used for the std over time, which machinery moving
+    between dates would otherwise light up (and with it the static structures it runs along).
+
+    :returns: ``(H, W)`` float32 copy of ``dsm``, metres, NaN = void or machinery.
+    """
+    hgt = np.nan_to_num(np.asarray(dsm, np.float32) - np.asarray(dtm, np.float32), nan=0.0)
+    opened = cv2.morphologyEx(hgt, cv2.MORPH_OPEN, _disk(max(1, int(math.ceil(thin_width_m / (2 * gsd_m))))))
+    tall = (hgt > max_height_m) | (hgt - opened > thin_excess_m)
+    tall = cv2.dilate(tall.astype(np.uint8), _disk(max(1, round(buffer_m / gsd_m)))).astype(bool)
+    return np.where(tall, np.nan, dsm).astype(np.float32)
