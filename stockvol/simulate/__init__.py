@@ -39,9 +39,10 @@ from stockvol import geo
 from stockvol._typing import NDArrayf
 from stockvol.grid import Grid
 from stockvol.simulate.config import ConfigError, SimConfig, config_from_dict
+from stockvol.simulate.layout import generate_layout
 from stockvol.simulate.render import cast_rays, form_image, radiance_map
 from stockvol.simulate.sensor import CoverageReport, Scene, check_coverage, footprint_lonlat, plan_pass, sun_position
-from stockvol.simulate.world import DateState, SiteLayout, World, build_world, evolve_piles, generate_layout, ground_albedo
+from stockvol.simulate.world import DateState, SiteLayout, World, build_world, evolve_piles, ground_albedo
 
 __all__ = [
     "ConfigError", "SimConfig", "config_from_dict", "SitePlan", "DatePlan", "SimulatedDate", "plan_site",
