@@ -47,6 +47,7 @@ import numpy as np
 from scipy.special import ndtri
 
 from stockvol._typing import NDArrayb, NDArrayf, NDArrayi
+from stockvol.stats import robust_std
 
 log = logging.getLogger(__name__)
 
@@ -149,16 +150,6 @@ def label_quantile(values: NDArrayf, labels: NDArrayi, n: int, q: float | tuple[
     for i, qi in enumerate(qs):
         out[i, ok] = val_s[(starts + np.floor(qi * (counts - 1)).astype(np.int64))[ok]]
     return out[0] if np.isscalar(q) else out
-
-
-def robust_std(values: NDArrayf, empty: float = float("nan"), max_n: int = 200_000) -> float:
-    """1.4826 x MAD of ``values`` (a regular subsample of at most ~``max_n``); ``empty`` when there are none.
-
-    >>> round(robust_std(np.array([0.0, 1.0, 2.0, 3.0, 4.0])), 3)
-    1.483
-    """
-    sub = np.asarray(values).ravel()[:: max(1, np.size(values) // max_n)]
-    return 1.4826 * float(np.median(np.abs(sub - np.median(sub)))) if sub.size else empty
 
 
 def blurred_wall_slope_deg(height_m: NDArrayf | float, blur_m: float, band: tuple[float, float] = (0.2, 0.6)) -> NDArrayf:

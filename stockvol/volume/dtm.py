@@ -15,6 +15,7 @@ from stockvol._typing import NDArrayb, NDArrayf
 from stockvol.piles import (
     disk as _disk,
 )
+from stockvol.stats import robust_std
 
 log = logging.getLogger(__name__)
 
@@ -59,7 +60,7 @@ def dtm_plane(dsm: NDArrayf, percentile: float = 25.0, n_iter: int = 8, tol_min_
         design = np.c_[np.ones(int(sel.sum())), cc[sel], rr[sel]]
         new = np.linalg.lstsq(design, z[sel], rcond=None)[0]
         res = z[sel] - design @ new
-        new_tol = max(tol_k * 1.4826 * float(np.median(np.abs(res - np.median(res)))), tol_min_m)
+        new_tol = max(tol_k * robust_std(res), tol_min_m)
         converged = np.allclose(new, k, atol=1e-4) and abs(new_tol - tol) < 1e-3
         k, tol = new, new_tol
         if converged:

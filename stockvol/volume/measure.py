@@ -22,10 +22,10 @@ from stockvol.piles import (
     granular_envelope,
     label_quantile,
     merge_shapes,
-    robust_std,
     same_heap,
 )
 from stockvol.piles import disk as _disk
+from stockvol.stats import robust_std
 from stockvol.volume.records import Candidate, DateVolume, Pile
 
 log = logging.getLogger(__name__)

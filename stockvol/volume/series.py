@@ -15,8 +15,8 @@ from stockvol.grid import Grid
 from stockvol.piles import (
     PILE,
     ShapeParams,
-    robust_std,
 )
+from stockvol.stats import robust_std
 from stockvol.volume.dtm import estimate_dtm
 from stockvol.volume.mask import DynamicMask, dynamic_mask, without_machinery
 from stockvol.volume.measure import Neighbour, PileParams, measure_volume
