@@ -93,7 +93,9 @@ def _cone_yard(cfg: SimConfig, box_m: tuple[float, float, float, float], rng: np
                 amps = tuple(float(a) for a in rng.uniform(-0.07, 0.07, 3))
                 radius = min(height / rep, r_max / (1.0 + sum(abs(a) for a in amps)))
                 phases = tuple(float(a) for a in rng.uniform(0, 2 * math.pi, 3))
-                slots.append(PileSlot(f"I{ii:02d}", "irregular", IrregularPile(px, py, radius, height, rep, amps, phases)))
+                slots.append(
+                    PileSlot(f"I{ii:02d}", "irregular", IrregularPile(px, py, radius, height, rep, amps, phases))
+                )
     return slots
 
 

@@ -22,6 +22,7 @@ log = logging.getLogger(__name__)
 
 DTM_METHODS = ("percentile", "plane", "morph", "csf")
 
+
 def dtm_percentile(dsm: NDArrayf, percentile: float = 25.0) -> NDArrayf:
     """The paper's flat-site DTM: a horizontal plane at the ``percentile`` of the valid heights.
 
@@ -29,6 +30,7 @@ def dtm_percentile(dsm: NDArrayf, percentile: float = 25.0) -> NDArrayf:
     2.0
     """
     return np.full(dsm.shape, np.nanpercentile(dsm, percentile), np.float32)
+
 
 def dtm_plane(dsm: NDArrayf, percentile: float = 25.0, n_iter: int = 8, tol_min_m: float = 0.3,
               tol_k: float = 3.0, max_samples: int = 100_000) -> NDArrayf:  # fmt: skip
@@ -69,6 +71,7 @@ def dtm_plane(dsm: NDArrayf, percentile: float = 25.0, n_iter: int = 8, tol_min_
     rows = np.arange(h, dtype=np.float32)[:, None]
     return (np.float32(k[0]) + np.float32(k[1]) * cols + np.float32(k[2]) * rows).astype(np.float32)
 
+
 def harmonic_fill(coarse: NDArrayf) -> NDArrayf:
     """Fill the NaNs of a 2-D array with the harmonic (Laplace) interpolant of the known cells.
 
@@ -105,6 +108,7 @@ def harmonic_fill(coarse: NDArrayf) -> NDArrayf:
     out[unknown] = spla.spsolve(lap.tocsc(), rhs)
     return out
 
+
 def surface_from_ground(dsm: NDArrayf, ground: NDArrayb, gsd_m: float = 1.0, cell_m: float = 4.0) -> NDArrayf:
     """DTM from ground cells: block medians on a ``cell_m`` coarse grid, harmonic fill, bilinear up.
 
@@ -126,6 +130,7 @@ def surface_from_ground(dsm: NDArrayf, ground: NDArrayb, gsd_m: float = 1.0, cel
     coarse = harmonic_fill(coarse)
     up = cv2.resize(coarse.astype(np.float32), (wp, hp), interpolation=cv2.INTER_LINEAR)
     return up[:h, :w]
+
 
 def ground_morph(dsm: NDArrayf, gsd_m: float = 1.0, max_window_m: float = 80.0, slope: float = 0.15,
                  dh0_m: float = 0.5, dh_max_m: float = 3.0) -> NDArrayb:  # fmt: skip
@@ -154,6 +159,7 @@ def ground_morph(dsm: NDArrayf, gsd_m: float = 1.0, max_window_m: float = 80.0, 
             break
         w_px = min(2 * w_px - 1, int(math.ceil(max_window_m / gsd_m)) | 1)
     return ground
+
 
 def ground_csf(dsm: NDArrayf, gsd_m: float = 1.0, cloth_resolution_m: float = 2.0, rigidness: int = 3,
                class_threshold_m: float = 0.5, slope_smooth: bool = True) -> NDArrayb:  # fmt: skip
@@ -184,11 +190,13 @@ def ground_csf(dsm: NDArrayf, gsd_m: float = 1.0, cloth_resolution_m: float = 2.
     ground[rows[gi], cols[gi]] = True
     return ground
 
+
 def _buffered(ground: NDArrayb, dsm: NDArrayf, gsd_m: float, buffer_m: float) -> NDArrayb:
     """Ground cells farther than ``buffer_m`` from any object (opened non-ground component)."""
     objects = cv2.morphologyEx((~ground & np.isfinite(dsm)).astype(np.uint8), cv2.MORPH_OPEN, _disk(1))
     near = cv2.dilate(objects, _disk(round(buffer_m / gsd_m))).astype(bool)
     return ground & ~near
+
 
 def estimate_dtm(dsm: NDArrayf, gsd_m: float = 1.0, method: str = "plane", percentile: float = 25.0,
                  max_window_m: float = 80.0, cell_m: float = 4.0, refine_tol_m: float = 0.5,

@@ -46,16 +46,19 @@ def series_dataset(result: SeriesResult, dsms: NDArrayf, grid: Grid) -> Any:
     )  # fmt: skip
     return ds.rio.write_crs(f"EPSG:{grid.epsg}")
 
+
 def _candidate_props(c: Candidate) -> dict[str, Any]:
-    """JSON-able figures of a candidate (floats rounded, NaN/inf as null)."""
-    def r(x: float, nd: int = 2) -> float | None:
-        return round(float(x), nd) if math.isfinite(x) else None
+    """JSON-able figures of a candidate (floats rounded; :func:`stockvol.io.write_json` writes NaN/inf as null)."""
+
+    def r(x: float, nd: int = 2) -> float:
+        return round(float(x), nd) if math.isfinite(x) else float(x)
 
     return {"class": c.cls, "counted": c.counted, "reason": c.reason, "volume_m3": r(c.volume_m3, 1),
             "area_m2": r(c.area_m2, 1), "top_m": r(c.top_m), "slope_deg": r(c.slope_deg, 1),
             "slope_sigma_deg": r(c.slope_sigma_deg, 1), "wall_slope_deg": r(c.wall_slope_deg, 1),
             "height_width_deg": r(c.ridge_deg, 1), "fullness": r(c.fullness, 3), "convexity": r(c.convexity, 3),
             "dynamic": c.dynamic, "centroid_x_m": r(c.centroid_x_m), "centroid_y_m": r(c.centroid_y_m)}  # fmt: skip
+
 
 def piles_geojson(result: SeriesResult, grid: Grid) -> dict[str, Any]:
     """Every date's candidate outlines, kept or rejected, as a GeoJSON FeatureCollection (lon/lat, WGS84).
@@ -98,9 +101,10 @@ def piles_geojson(result: SeriesResult, grid: Grid) -> dict[str, Any]:
                 props.update({"pile_id": pl.track_id, "volume_m3": round(pl.volume_m3, 2),
                               "max_height_m": round(pl.max_height_m, 3), "centroid_lon": float(clon[0]),
                               "centroid_lat": float(clat[0]),
-                              "dtm_bias_m": round(pl.dtm_bias_m, 3) if np.isfinite(pl.dtm_bias_m) else None})  # fmt: skip
+                              "dtm_bias_m": round(pl.dtm_bias_m, 3)})  # fmt: skip
             features.append({"type": "Feature", "geometry": geometry, "properties": props})
     return {"type": "FeatureCollection", "features": features}
+
 
 def date_summary(result: SeriesResult, index: int) -> dict[str, Any]:
     """JSON-able summary of one date: its table row, its piles (UTM centroids) and every candidate with its class."""
@@ -110,9 +114,9 @@ def date_summary(result: SeriesResult, index: int) -> dict[str, Any]:
     vol = result.volumes[index]
     out["piles"] = [{"pile_id": p.track_id, "volume_m3": p.volume_m3, "area_m2": p.area_m2,
                      "max_height_m": p.max_height_m, "centroid_x_m": p.centroid_x_m, "centroid_y_m": p.centroid_y_m,
-                     "dtm_bias_m": p.dtm_bias_m if np.isfinite(p.dtm_bias_m) else None, "dynamic": p.dynamic,
+                     "dtm_bias_m": p.dtm_bias_m, "dynamic": p.dynamic,
                      "class": p.cls, "reason": p.reason}
                     for p in vol.piles]  # fmt: skip
     out["candidates"] = [_candidate_props(c) for c in vol.candidates]
     out["mask_threshold_m"] = result.mask.threshold_m
-    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
+    return out  # NaN and inf become null in stockvol.io.write_json

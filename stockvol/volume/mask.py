@@ -35,6 +35,7 @@ class DynamicMask:
     used: NDArrayb
     flags: tuple[str, ...] = ()
 
+
 def otsu_threshold(values: NDArrayf, bins: int = 256) -> float:
     """Otsu's threshold of a 1-D sample (between-class variance maximum)."""
     v = values[np.isfinite(values)]
@@ -51,6 +52,7 @@ def otsu_threshold(values: NDArrayf, bins: int = 256) -> float:
         between = w0 * w1 * (mu0 - mu1) ** 2
     between[~np.isfinite(between)] = -1
     return float(edges[int(np.argmax(between)) + 1])
+
 
 def height_std(dsms: NDArrayf, used: NDArrayb) -> NDArrayf:
     """Per-cell std (ddof 0) of the heights over the ``used`` dates; NaN where < 2 finite values.
@@ -79,6 +81,7 @@ def height_std(dsms: NDArrayf, used: NDArrayb) -> NDArrayf:
     std = np.sqrt(np.maximum(var, 0)).astype(np.float32)
     std[n < 2] = np.nan
     return std
+
 
 def dynamic_mask(
     dsms: NDArrayf,
@@ -137,6 +140,7 @@ def dynamic_mask(
     log.info("dynamic mask: std threshold %.2f m, %.1f%% of the AOI, %d/%d dates used", threshold_m,
              100 * mask.mean(), used.sum(), t)  # fmt: skip
     return DynamicMask(mask, std, float(threshold_m), used)
+
 
 def without_machinery(dsm: NDArrayf, dtm: NDArrayf, gsd_m: float = 1.0, max_height_m: float = 30.0,
                       thin_width_m: float = 4.0, thin_excess_m: float = 3.0, buffer_m: float = 3.0) -> NDArrayf:  # fmt: skip

@@ -35,6 +35,7 @@ def fill_holes(region: NDArrayb) -> NDArrayb:
     """``region`` plus the background components (4-connected) that do not touch the border."""
     return ndi.binary_fill_holes(region)
 
+
 def _geodesic_grow(seed: NDArrayb, allowed: NDArrayb, n_steps: int) -> NDArrayb:
     """Dilate ``seed`` (8-connected) at most ``n_steps`` times, staying inside ``allowed``."""
     grown = seed.astype(np.uint8)
@@ -46,6 +47,7 @@ def _geodesic_grow(seed: NDArrayb, allowed: NDArrayb, n_steps: int) -> NDArrayb:
             break
         grown = nxt
     return grown.astype(bool)
+
 
 def _fill_by_interpolation(h: NDArrayf, known: NDArrayb, todo: NDArrayb) -> NDArrayf:
     """Fill ``todo`` cells of ``h`` from the ``known`` ones by normalised convolution of growing sigma."""
@@ -63,6 +65,7 @@ def _fill_by_interpolation(h: NDArrayf, known: NDArrayb, todo: NDArrayb) -> NDAr
         sigma *= 2
     out[remaining] = 0.0
     return out
+
 
 @dataclass(frozen=True)
 class PileParams:
@@ -93,6 +96,7 @@ class PileParams:
     toe_ring: bool = True
     shape: ShapeParams = ShapeParams()
 
+
 @dataclass(frozen=True)
 class Neighbour:
     """A neighbouring date's evidence for :func:`measure_volume`: its confident pile cells and heights."""
@@ -101,6 +105,7 @@ class Neighbour:
     confident: NDArrayb
     heights_m: NDArrayf
     counted: NDArrayb | None = None  #: all its counted cells, confident or in doubt (``None``: ``confident``)
+
 
 def _machinery(h0: NDArrayf, valid: NDArrayb, gsd_m: float, p: PileParams) -> NDArrayb:
     """Cells above ``max_height_m`` or above the granular envelope by ``steep_excess_m``, buffered."""
@@ -113,6 +118,7 @@ def _machinery(h0: NDArrayf, valid: NDArrayb, gsd_m: float, p: PileParams) -> ND
     buf = int(round(p.machinery_buffer_m / gsd_m))
     return cv2.dilate(high.astype(np.uint8), _disk(buf)).astype(bool) if buf > 0 else high
 
+
 def _grow_region(seeds: NDArrayb, hgt: NDArrayf, valid: NDArrayb, machinery: NDArrayb, toe_tol_m: float,
                  gsd_m: float, p: PileParams) -> tuple[NDArrayb, NDArrayb]:  # fmt: skip
     """Seeds grown to their toes, then bridged over machinery crossing them and hole-filled: ``(grown, region)``."""
@@ -122,6 +128,7 @@ def _grow_region(seeds: NDArrayb, hgt: NDArrayf, valid: NDArrayb, machinery: NDA
     bridge_px = int(round(p.machinery_buffer_m / gsd_m)) + int(math.ceil(p.bridge_m / (2 * gsd_m)))
     closed = cv2.morphologyEx(grown.astype(np.uint8), cv2.MORPH_CLOSE, _disk(bridge_px)).astype(bool)
     return grown, fill_holes(grown | (closed & machinery))
+
 
 def _territories(seed_labels: NDArrayi, region: NDArrayb) -> tuple[NDArrayi, int]:
     """Split ``region`` among the seed components it holds: each cell takes the label of the nearest
@@ -148,6 +155,7 @@ def _territories(seed_labels: NDArrayi, region: NDArrayb) -> tuple[NDArrayi, int
         n += k
     return out, n
 
+
 def _vouched(region: NDArrayb, heights: NDArrayf, neighbours: tuple[Neighbour, ...], noise_m: float,
              confident: bool = True, window: tuple[slice, ...] | None = None) -> list[str]:  # fmt: skip
     """The neighbours that counted this footprint (as a ``pile`` when ``confident``, else in any class)
@@ -163,6 +171,7 @@ def _vouched(region: NDArrayb, heights: NDArrayf, neighbours: tuple[Neighbour, .
             if same:
                 out.append(f"{nb.date} (median |dh| {med:.2f} m)")
     return out
+
 
 def _candidates(lab: NDArrayi, n: int, shape_h: NDArrayf, heights: NDArrayf, surface: NDArrayb, ground: NDArrayb,
                 machinery: NDArrayb, dynamic: NDArrayb,
@@ -202,7 +211,11 @@ def _candidates(lab: NDArrayi, n: int, shape_h: NDArrayf, heights: NDArrayf, sur
             cls[k], counted[k] = UNCERTAIN, False
             reason[k] = f"below the {p.min_height_m:g} m band and unchanged: nothing says it is stock; {reason[k]}"
     else:  # the paper: every band component is stock
-        cls, counted, reason = [PILE] * (n + 1), np.ones(n + 1, bool), ["not classified (volume.classify: false)"] * (n + 1)
+        cls, counted, reason = (
+            [PILE] * (n + 1),
+            np.ones(n + 1, bool),
+            ["not classified (volume.classify: false)"] * (n + 1),
+        )
     cell = gsd_m * gsd_m
     vol = np.bincount(lab.ravel(), weights=heights.ravel().astype(np.float64), minlength=n + 1) * cell
     area = np.bincount(lab.ravel(), minlength=n + 1) * cell
@@ -233,6 +246,7 @@ def _candidates(lab: NDArrayi, n: int, shape_h: NDArrayf, heights: NDArrayf, sur
                              float(shape.convexity[k]),
                              bool(dynamic[k]), float(cx[k]), float(cy[k])))  # fmt: skip
     return tuple(out)
+
 
 def _band_seeds(core: NDArrayb, mask: NDArrayb, aoi: NDArrayb, gsd_m: float,
                 p: PileParams) -> tuple[NDArrayi, int, NDArrayb, NDArrayb]:  # fmt: skip
@@ -335,7 +349,9 @@ def _log_decisions(cands: tuple[Candidate, ...], volume_m3: float) -> None:
             log.info("left out: %s at (%.0f, %.0f) holding %.0f m3 (%.1f %% of the date): %s", c.cls, c.centroid_x_m,
                      c.centroid_y_m, c.volume_m3, 100 * c.volume_m3 / max(volume_m3, 1.0), c.reason)  # fmt: skip
         elif c.cls == UNCERTAIN:
-            log.info("counted in doubt: %.0f m3 at (%.0f, %.0f): %s", c.volume_m3, c.centroid_x_m, c.centroid_y_m, c.reason)
+            log.info(
+                "counted in doubt: %.0f m3 at (%.0f, %.0f): %s", c.volume_m3, c.centroid_x_m, c.centroid_y_m, c.reason
+            )
 
 
 def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 1.0,
@@ -419,6 +435,7 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
                       np.where(region, heights, np.where(valid, 0.0, np.nan)).astype(np.float32), labels,
                       np.asarray(dtm, np.float32), piles, cands, clab, uncertain_m3, filled)  # fmt: skip
 
+
 def _pile_records(labels: NDArrayi, n: int, heights: NDArrayf, hgt: NDArrayf, ground: NDArrayb, gsd_m: float,
                   origin_xy_m: tuple[float, float], ring_m: float, cands: list[Candidate]) -> tuple[Pile, ...]:  # fmt: skip
     """Per-pile volume, area, height, centroid and the DTM error measured on a ground ring around it."""
@@ -454,6 +471,7 @@ def _pile_records(labels: NDArrayi, n: int, heights: NDArrayf, hgt: NDArrayf, gr
                           med, rstd, int(vals.size), dynamic=c.dynamic, cls=c.cls, reason=c.reason,
                           candidate=c.label))  # fmt: skip
     return tuple(piles)
+
 
 def volume_uncertainty(piles: list[Pile] | tuple[Pile, ...], area_m2: float, noise_m: float, gsd_m: float = 1.0,
                        corr_length_m: float = 3.0, volume_m3: float = 0.0, stereo_bias_pct: float = 0.0,

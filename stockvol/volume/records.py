@@ -44,6 +44,7 @@ class Pile:
     reason: str = ""
     candidate: int = 0  #: label of its :class:`Candidate` in :attr:`DateVolume.candidate_labels`
 
+
 @dataclass(frozen=True)
 class Candidate:
     """A component of the height band, kept or not, with its measured shape (JSON, GeoJSON, log).
@@ -70,6 +71,7 @@ class Candidate:
     dynamic: bool
     centroid_x_m: float
     centroid_y_m: float
+
 
 @dataclass(frozen=True)
 class DateVolume:

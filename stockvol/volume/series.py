@@ -55,6 +55,7 @@ class DateQA:
         return cls(int(d.get("n_scenes") or 0), int(d.get("n_pairs") or 0), num("ba_rms_px"), num("inter_pair_std_m"),
                    tuple(f for f in flags if f))  # fmt: skip
 
+
 @dataclass(frozen=True)
 class VolumeRow:
     """One row of ``volumes.csv`` (:data:`VOLUME_COLUMNS` order); volumes m^3, areas m^2."""
@@ -81,9 +82,11 @@ class VolumeRow:
     def values(self) -> list[Any]:
         return [";".join(self.flags) if k == "flags" else getattr(self, k) for k in VOLUME_COLUMNS]
 
+
 VOLUME_COLUMNS = ("date", "volume_m3", "uncertainty_m3", "area_m2", "n_scenes", "n_pairs", "coverage_pct", "ba_rms_px",
                   "inter_pair_std_m", "shift_x_m", "shift_y_m", "shift_z_m", "flags", "volume_strict_m3", "n_piles",
                   "noise_m", "uncertain_m3", "left_out_m3")  # fmt: skip
+
 
 @dataclass(frozen=True)
 class SeriesResult:
@@ -97,6 +100,7 @@ class SeriesResult:
     rows: tuple[VolumeRow, ...]
     mask: DynamicMask
     volumes: tuple[DateVolume, ...]
+
 
 def track_piles(label_maps: list[NDArrayi], min_overlap: float = 0.3) -> list[dict[int, int]]:
     """Stable pile ids across dates by footprint overlap.
@@ -149,6 +153,7 @@ def track_piles(label_maps: list[NDArrayi], min_overlap: float = 0.3) -> list[di
         out.append(mapping)
     return out
 
+
 @dataclass(frozen=True)
 class SeriesParams:
     """Series-level parameters (config ``volume:`` keys; see the schema). Heights in metres, shares 0-1."""
@@ -163,6 +168,7 @@ class SeriesParams:
     uncertain_share: float = 0.01
     piles: PileParams = PileParams()
 
+
 def _usable(qa: DateQA | None, coverage_pct: float, date: str = "") -> bool:
     """A date takes part in the series unless an earlier stage said ``unusable`` or it has no DSM (logged)."""
     ok = coverage_pct > 0.0 and not (qa is not None and "unusable" in qa.flags)
@@ -171,11 +177,13 @@ def _usable(qa: DateQA | None, coverage_pct: float, date: str = "") -> bool:
                     "no DSM" if coverage_pct == 0 else "flagged by an earlier stage")  # fmt: skip
     return ok
 
+
 def _neighbours(t: int, usable: list[bool]) -> tuple[int, ...]:
     """The nearest usable date before and after ``t``."""
     before = [k for k in range(t - 1, -1, -1) if usable[k]][:1]
     after = [k for k in range(t + 1, len(usable)) if usable[k]][:1]
     return tuple(before + after)
+
 
 def series_flags(dates: list[str] | tuple[str, ...], vols: list[DateVolume | None], band_m3: NDArrayf,
                  p: SeriesParams) -> list[list[str]]:  # fmt: skip
@@ -223,6 +231,7 @@ def series_flags(dates: list[str] | tuple[str, ...], vols: list[DateVolume | Non
                 log.warning("%s: volume %+.0f %% / %+.0f %% against its neighbours, band volume %+.0f %% / %+.0f %%: "
                             "flagged volume_jump", dates[t], 100 * dv[0], 100 * dv[1], 100 * db[0], 100 * db[1])  # fmt: skip
     return out
+
 
 def volume_series(dsms: NDArrayf, dates: list[str] | tuple[str, ...], gsd_m: float = 1.0,
                   origin_xy_m: tuple[float, float] = (0.0, 0.0), qa: list[DateQA] | None = None,
@@ -320,7 +329,9 @@ def _dtms_and_mask(pool: Any, dsms: NDArrayf, use: list[int], coverage_pct: NDAr
     return dtms, dm
 
 
-def _row(date: str, v: DateVolume, usable: bool, q: DateQA, sh: Any, coverage_pct: float, flags: list[str]) -> VolumeRow:
+def _row(
+    date: str, v: DateVolume, usable: bool, q: DateQA, sh: Any, coverage_pct: float, flags: list[str]
+) -> VolumeRow:
     """The table row of one date (NaN volumes when unusable); ``sh``: its alignment (or ``None``)."""
     nan = math.nan
     if sh is not None:
@@ -363,6 +374,7 @@ def _band_volumes(dsms: NDArrayf, dtms: list[NDArrayf | None], vols: list[DateVo
         band_m3[t] = float(np.sum(h[sel], dtype=np.float64)) * gsd_m * gsd_m
     return band_m3
 
+
 def _median_heights(dsms: NDArrayf, dtms: list[NDArrayf | None], use: list[int]) -> NDArrayf:
     """``(H, W)`` per-cell median over the dates ``use`` of the heights above their DTMs (NaN: never valid).
 
@@ -373,16 +385,19 @@ def _median_heights(dsms: NDArrayf, dtms: list[NDArrayf | None], use: list[int])
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN cells stay NaN
         return np.nanmedian(stack, axis=0).astype(np.float32)
 
+
 def _empty_volume(shape: tuple[int, ...]) -> DateVolume:
     """The :class:`DateVolume` of an unusable date: nothing measured."""
     z = np.zeros(shape, np.float32)
     return DateVolume(math.nan, math.nan, math.nan, math.nan, math.nan, np.full(shape, np.nan, np.float32),
                       np.zeros(shape, np.int32), z, ())  # fmt: skip
 
+
 VOLUME_KEYS = frozenset({"dtm", "dtm_percentile", "min_height_m", "max_height_m", "toe_tolerance_m", "std_threshold_m",
                          "max_void_share", "toe_max_m", "low_seed_m", "min_pile_area_m2", "mask_dilate_m", "static_piles", "classify",
                          "max_repose_deg", "dsm_blur_m", "envelope_slope_deg", "stereo_bias_pct", "band_ratio_tol",
                          "jump_share", "uncertain_share", "toe_ring"})  # fmt: skip
+
 
 def params_from_config(cfg: dict[str, Any]) -> SeriesParams:
     """The :class:`SeriesParams` of the workflow's validated ``volume:`` config section (schema defaults filled).
@@ -418,6 +433,7 @@ def params_from_config(cfg: dict[str, Any]) -> SeriesParams:
                         band_ratio_tol=get("band_ratio_tol", d_s.band_ratio_tol),
                         jump_share=get("jump_share", d_s.jump_share),
                         uncertain_share=get("uncertain_share", d_s.uncertain_share), piles=piles)  # fmt: skip
+
 
 def series_from_config(dsms: NDArrayf, dates: list[str], grid: Grid, qa: list[DateQA], shifts: list[Any],
                        cfg: dict[str, Any], workers: int = 1, aoi: NDArrayb | None = None) -> SeriesResult:  # fmt: skip
