@@ -259,9 +259,10 @@ def classify(shape: Shape, dynamic: NDArrayb, params: ShapeParams = ShapeParams(
     A flank steeper than ``max_repose_deg`` by more than 2 standard errors is not granular: a wall,
     unless the component changed and is still gentler than a blurred wall of its height (a heap with
     cut faces: ``uncertain``, counted).  An unchanged component must show that it is granular (its
-    flank gentler than the repose limit by 2 standard errors); within them it is ``uncertain``: counted
-    when it is not steeper than the limit and a wall of its height would look clearly steeper
-    (``separable``), else not counted.  A granular flank is a heap when a wall of the component's
+    flank gentler than the repose limit by 2 standard errors); within them it is ``uncertain``, not counted
+    (the simulator's 8 m buildings measure 44-48 deg through the stereo, far below the 60 deg a
+    Gaussian-blurred wall would show: near walls the DSM is softer than its blur, so a tall component at
+    the repose limit is not safely a heap).  A granular flank is a heap when a wall of the component's
     height would look clearly steeper through the DSM's blur (``separable``: its
     :attr:`Shape.wall_slope_deg` beyond the repose limit by 4 standard errors and 2 deg) or when the
     component changed; otherwise (a low, unchanged object) it is ``uncertain``, counted unless its
@@ -299,12 +300,6 @@ def classify(shape: Shape, dynamic: NDArrayb, params: ShapeParams = ShapeParams(
             c, ok, why = WALL, False, f"steeper than any angle of repose ({desc})"
         elif s > rep + tol:
             c, ok, why = UNCERTAIN, True, f"steeper than repose but gentler than a wall, and changed: cut faces? ({desc})"
-        elif not dynamic[k] and rep - tol < s <= rep and separable:
-            # a straight flank at the steepest repose, far gentler than a wall of this height would look:
-            # a heap at its steepest (or, rarely, a roof down to the ground), counted in doubt; one that
-            # measures steeper than any repose is not counted (a building whose walls the blur softened)
-            c, ok, why = UNCERTAIN, True, (f"unchanged, at the steepest angle of repose within its error and far "
-                                           f"gentler than a wall of its height ({desc})")  # fmt: skip
         elif not dynamic[k] and s > rep - tol:
             # nothing but its shape says an unchanged component is stock: the shape must show it
             c, ok, why = UNCERTAIN, False, f"unchanged and not clearly gentler than any angle of repose ({desc})"

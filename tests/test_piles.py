@@ -72,9 +72,9 @@ def test_blurred_wall_slope_grows_with_height_and_falls_with_blur() -> None:
 
 
 def test_what_is_not_a_heap_is_rejected_and_a_heap_is_kept() -> None:
-    """Unchanged objects: a 37 deg windrow and a 40 deg cone are piles, a 20 m cone at 45 deg is in doubt and
-    counted (far gentler than a 20 m wall would look); a 12 m building is a wall, a 12 m gallery is narrow,
-    a tall dome or a shed's roof on 7 m walls is steeper than repose or convex."""
+    """Unchanged objects: a 37 deg windrow and a 40 deg cone are piles, a 45 deg cone is in doubt (not
+    counted); a 12 m building is a wall, a 12 m gallery is narrow, a tall dome or a shed's roof on 7 m
+    walls is steeper than repose or convex."""
     objs = {
         "windrow": windrow(0.0, 0.0, 150.0, 10.0, math.tan(math.radians(37.0)), 0.0, None, None)[0],
         "cone": lambda u, v: np.clip(math.tan(math.radians(40.0)) * (20.0 - np.hypot(u, v)), 0, None),
@@ -89,11 +89,11 @@ def test_what_is_not_a_heap_is_rejected_and_a_heap_is_kept() -> None:
         s = _measure(_turned(fn, 25.0), 0.3)
         v = classify(s, np.zeros(2, bool), ShapeParams())
         got[name] = (v.cls[1], bool(v.counted[1]))
-        if name == "cone45":  # at the repose limit: a pile when it changed, in doubt (counted) when not
+        if name == "cone45":  # at the repose limit: a pile when it changed, in doubt (not counted) when not
             changed = classify(s, np.ones(2, bool), ShapeParams())
             assert (changed.cls[1], bool(changed.counted[1])) == (PILE, True)
     assert got["windrow"] == (PILE, True) and got["cone"] == (PILE, True), got
-    assert got["cone45"] == (UNCERTAIN, True), got
+    assert got["cone45"] == (UNCERTAIN, False), got
     assert got["building"] == (WALL, False) and got["gallery"] == (NARROW, False), got
     assert got["dome"][1] is False and got["dome"][0] in (WALL, CONVEX), got
     assert got["shed"][1] is False, got
