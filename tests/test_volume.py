@@ -393,8 +393,9 @@ def test_every_volume_schema_key_reaches_the_params_with_the_schema_default() ->
 
 def test_a_low_heap_below_the_band_is_a_candidate_and_noise_is_not() -> None:
     """A 3.4 m windrow at 34 deg, blurred by the stereo, tops out below the 3 m band: the paper's band
-    alone loses it, the low seeds find it and count its whole volume; a noisy flat yard (0.5 m) yields
-    no low candidate, since the seeds start at 4 ground noises."""
+    alone loses it, the low seeds find it and count its whole volume when it changed (in doubt and not
+    counted when it did not); a noisy flat yard (0.5 m) yields no low candidate, since the seeds start
+    at 4 ground noises."""
     yy, xx = np.mgrid[0:80, 0:120] + 0.5
     t34 = np.tan(np.radians(34))
     ridge = np.clip(t34 * (3.4 / t34 - np.abs(yy - 40)), 0, None) * ((xx > 30) & (xx < 90))
@@ -406,6 +407,10 @@ def test_a_low_heap_below_the_band_is_a_candidate_and_noise_is_not() -> None:
     vol = measure_volume(dsm, ground, changed, 1.0)
     assert [(c.cls, c.counted, c.dynamic) for c in vol.candidates] == [("pile", True, True)]
     assert abs(vol.volume_m3 / truth - 1) < 0.02
+    # the same mound unchanged all series long (a berm?): below the band only change says stock
+    berm = measure_volume(dsm, ground, np.zeros(dsm.shape, bool), 1.0)
+    assert [(c.cls, c.counted) for c in berm.candidates] == [("uncertain", False)], berm.candidates
+    assert "below the 3 m band and unchanged" in berm.candidates[0].reason and berm.uncertain_m3 > 0.9 * truth
     rng = np.random.default_rng(5)
     flat = noisy(np.zeros((200, 200)), 0.5, rng, corr_px=3.0)
     none = measure_volume(flat, np.zeros(flat.shape), np.ones(flat.shape, bool), 1.0)
