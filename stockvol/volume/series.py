@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import logging
 import math
-import warnings
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -379,11 +378,18 @@ def _median_heights(dsms: NDArrayf, dtms: list[NDArrayf | None], use: list[int])
     """``(H, W)`` per-cell median over the dates ``use`` of the heights above their DTMs (NaN: never valid).
 
     Where nothing changed it is the same surface measured ``len(use)`` times, with less noise than any
-    one date; machinery present on a minority of the dates drops out."""
-    stack = np.stack([dsms[t] - dtms[t] for t in use]).astype(np.float32)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN cells stay NaN
-        return np.nanmedian(stack, axis=0).astype(np.float32)
+    one date; machinery present on a minority of the dates drops out.  (A sort along the dates, NaNs
+    last, and the middle of the valid ones: the same as ``np.nanmedian``, several times faster.)
+
+    >>> d = np.array([[[1.0]], [[np.nan]], [[3.0]], [[10.0]]], np.float32)
+    >>> float(_median_heights(d, [np.zeros((1, 1), np.float32)] * 4, [0, 1, 2, 3])[0, 0])
+    3.0
+    """
+    stack = np.sort(np.stack([dsms[t] - dtms[t] for t in use]).astype(np.float32), axis=0)
+    n = np.isfinite(stack).sum(axis=0)
+    lo = np.take_along_axis(stack, np.maximum(n - 1, 0)[None] // 2, 0)[0]
+    hi = np.take_along_axis(stack, (n // 2)[None], 0)[0]
+    return np.where(n > 0, 0.5 * (lo + hi), np.nan).astype(np.float32)
 
 
 def _empty_volume(shape: tuple[int, ...]) -> DateVolume:
