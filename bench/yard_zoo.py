@@ -23,23 +23,11 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from yard_zoo import DEV_SEEDS, GSD_M, HELD_OUT_SEEDS, SIZE_PX, make_yard  # noqa: E402
+from yard_zoo import GSD_M, SIZE_PX, make_yard, seeds_of  # noqa: E402
 
 from stockvol.volume import volume_series  # noqa: E402
 
 log = logging.getLogger("yard_zoo")
-
-
-def seeds_of(spec: str, n: int) -> list[int]:
-    if spec == "dev":
-        return list(DEV_SEEDS[:n])
-    if spec == "heldout":
-        return list(HELD_OUT_SEEDS[:n])
-    out: list[int] = []
-    for part in spec.split(","):
-        a, _, b = part.partition("-")
-        out += list(range(int(a), int(b) + 1)) if b else [int(a)]
-    return out
 
 
 def run_yard(seed: int) -> list[dict[str, object]]:

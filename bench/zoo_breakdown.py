@@ -26,21 +26,9 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from yard_zoo import GSD_M, KINDS, SIZE_PX, make_yard  # noqa: E402
+from yard_zoo import GSD_M, KINDS, SIZE_PX, make_yard, seeds_of  # noqa: E402
 
 from stockvol.volume import SeriesParams, volume_series  # noqa: E402
-
-
-def seeds_of(spec: str, n: int) -> list[int]:
-    from yard_zoo import DEV_SEEDS, HELD_OUT_SEEDS
-
-    if spec in ("dev", "heldout"):
-        return list((DEV_SEEDS if spec == "dev" else HELD_OUT_SEEDS)[:n])
-    out: list[int] = []
-    for part in spec.split(","):
-        a, _, b = part.partition("-")
-        out += list(range(int(a), int(b) + 1)) if b else [int(a)]
-    return out
 
 
 def breakdown(seed: int, params: SeriesParams) -> list[dict[str, float]]:

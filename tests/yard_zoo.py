@@ -36,6 +36,22 @@ SUB = 2  # sub-cells per cell edge for rendering
 HeightFn = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (u_m, v_m) in the yard frame -> heights
 
 
+def seeds_of(spec: str, n: int) -> list[int]:
+    """Seeds named by ``spec``: ``dev`` or ``heldout`` (the first ``n`` of them), or a list like ``0-9,12``.
+
+    >>> seeds_of("0-2,7", 0), seeds_of("heldout", 2)
+    ([0, 1, 2, 7], [1000, 1001])
+    """
+    if spec in ("dev", "heldout"):
+        return list((DEV_SEEDS if spec == "dev" else HELD_OUT_SEEDS)[:n])
+    out: list[int] = []
+    for part in spec.split(","):
+        a, _, b = part.partition("-")
+        out += list(range(int(a), int(b) + 1)) if b else [int(a)]
+    return out
+
+
+
 @dataclass
 class Thing:
     """One object of a date: its height field in the yard frame and its bounding box there."""
