@@ -11,6 +11,7 @@ configfile: os.path.join(workflow.basedir, "config", "config.yaml")
 
 
 include: "rules/common.smk"
+include: "rules/ground.smk"
 include: "rules/scenes.smk"
 include: "rules/tracks.smk"
 include: "rules/bundle.smk"

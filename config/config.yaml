@@ -10,7 +10,8 @@ aoi: ""
 measurements: ""
 # Ground height of the site above the WGS84 ellipsoid, metres (not above the geoid / sea level): it
 # places the footprints, the AOI in the images and the stereo height range.  The AOI GeoJSON property
-# "ground_alt_m" takes precedence; with neither, the run stops and says so (README, "Ground height").
+# "ground_alt_m" takes precedence; with neither, it is estimated per date from the tie points (section
+# ground; results/ground/{date}.json says which value was used and where it came from; README, "Ground height").
 ground_alt_m: null
 # Height range of the scene above ground, metres (bounds disparity search and RPC fitting volumes).
 height_range_m: [-20.0, 60.0]
@@ -31,6 +32,12 @@ matching:
   epipolar_band_px: 20.0
   coarse_band_px: 150.0
   min_convergence_deg: 0.0
+ground:
+  max_pairs: 10
+  max_keypoints: 4000
+  aoi_margin_px: 50.0
+  slab_m: 4.0
+  min_tie_points: 20
 bundle:
   reference: ""
   loss_scale_px: 1.0

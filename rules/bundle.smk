@@ -12,7 +12,6 @@ rule bundle:
     params:
         bundle=config["bundle"],
         height_range_m=config["height_range_m"],
-        ground_alt_m=config["ground_alt_m"],
     log:
         "logs/bundle/{date}.log",
     benchmark:

@@ -5,7 +5,6 @@ from pathlib import Path
 from snakemake.utils import validate
 
 from stockvol import io
-from stockvol.aoi import site_ground_alt_m
 from stockvol.scenes import list_candidates, valid_scene_id
 
 
@@ -29,22 +28,8 @@ DATES = sorted(LISTING.dates)
 SCENES = {d: {c.scene_id: c for c in LISTING.dates[d] if valid_scene_id(c.scene_id)} for d in DATES}
 
 
-def _rpc_height_offsets():
-    """The RPC height offset of the first readable scene of each date (for the message of a missing ground)."""
-    out = []
-    for d in DATES:
-        for c in LISTING.dates[d][:1]:
-            try:
-                out.append(io.read_rpc(c.rpc or c.image).alt_off)
-            except io.InputError:
-                pass
-    return tuple(out)
-
-
-# the ground height above the WGS84 ellipsoid: the AOI's property, else the config's; never a silent 0
-if _AOI.ground_alt_m is None and config["ground_alt_m"] is None:
-    site_ground_alt_m(_AOI, None, _rpc_height_offsets())  # raises, naming the AOI file
-config["ground_alt_m"] = site_ground_alt_m(_AOI, config["ground_alt_m"])
+# the ground height above the WGS84 ellipsoid (the AOI's property, else the config's, else the tie
+# points') is decided per date by the rule ground (results/ground/{date}.json), never a silent 0
 REFERENCE_DATE = config["align"]["reference_date"]
 if REFERENCE_DATE and REFERENCE_DATE not in DATES:
     raise io.InputError(f"align.reference_date {REFERENCE_DATE}: not a date of {SITE} ({', '.join(DATES)})")

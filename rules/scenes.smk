@@ -6,11 +6,11 @@ rule inventory:
         images=get_date_images,
         rpcs=get_date_rpcs,
         aoi=AOI,
+        ground="results/ground/{date}.json",
     output:
         inventory="results/inventory/{date}.json",
     params:
         site_dir=get_site_dir,
-        ground_alt_m=config["ground_alt_m"],
     log:
         "logs/inventory/{date}.log",
     conda:

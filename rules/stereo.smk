@@ -11,7 +11,6 @@ checkpoint pairs:
         pairs="results/pairs/{date}/pairs.json",
     params:
         pairs=config["pairs"],
-        ground_alt_m=config["ground_alt_m"],
     log:
         "logs/pairs/{date}.log",
     conda:
@@ -28,6 +27,7 @@ rule stereo:
         report="results/bundle/{date}/report.json",
         grid="results/site/grid.json",
         aoi=AOI,
+        ground="results/ground/{date}.json",
     output:
         dsm="results/{rpcset}/{date}/{pair}.tif",
         info="results/{rpcset}/{date}/{pair}.json",
@@ -35,7 +35,6 @@ rule stereo:
         rpcs=get_pair_rpc_files,
         stereo=config["stereo"],
         height_range_m=config["height_range_m"],
-        ground_alt_m=config["ground_alt_m"],
     log:
         "logs/stereo/{rpcset}/{date}/{pair}.log",
     benchmark:

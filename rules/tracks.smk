@@ -6,11 +6,11 @@ rule features:
         image=get_scene_image,
         rpc=get_scene_rpc,
         aoi=AOI,
+        ground="results/ground/{date}.json",
     output:
         features="results/features/{date}/{scene}.npz",
     params:
         features=config["features"],
-        ground_alt_m=config["ground_alt_m"],
     log:
         "logs/features/{date}/{scene}.log",
     benchmark:
@@ -36,7 +36,6 @@ rule tracks:
     params:
         matching=config["matching"],
         height_range_m=config["height_range_m"],
-        ground_alt_m=config["ground_alt_m"],
         seed=config["seed"],
     log:
         "logs/tracks/{date}.log",

@@ -12,6 +12,7 @@ config section          dataclass                   used by
 ======================  ==========================  ===============================================
 ``features``            :class:`FeaturesParams`     :func:`stockvol.features.detect_in_aoi`
 ``matching``            :class:`MatchingParams`     :func:`stockvol.tracks.tracks_for_date`
+``ground``              :class:`GroundParams`       :func:`stockvol.ground.ground_from_scenes`
 ``bundle``              :class:`BundleParams`       :func:`stockvol.bundle.adjust_date_isolating`
 ``pairs``               :class:`PairsParams`        :func:`stockvol.pairs.select_pairs`
 ``grid``                :class:`GridParams`         :func:`stockvol.grid.grid_for_aoi`
@@ -88,6 +89,25 @@ class BundleParams:
 
 
 @dataclass(frozen=True)
+class GroundParams:
+    """``ground:`` the ground height estimated from tie points when neither the AOI nor the config
+    gives it (:func:`stockvol.ground.ground_from_scenes`).
+
+    :ivar max_pairs: the most convergent pairs of the date matched by the first pass, count.
+    :ivar max_keypoints: SIFT keypoints per scene in the first pass (strongest), count.
+    :ivar aoi_margin_px: the AOI swept over the RPCs' height range is dilated by this, pixels.
+    :ivar slab_m: thickness of the height slab whose median is the ground, metres.
+    :ivar min_tie_points: fewer tie points inside the AOI and the run stops (no estimate), count.
+    """
+
+    max_pairs: int = 10
+    max_keypoints: int = 4000
+    aoi_margin_px: float = 50.0
+    slab_m: float = 4.0
+    min_tie_points: int = 20
+
+
+@dataclass(frozen=True)
 class PairsParams:
     """``pairs:`` stereo pair selection (:func:`stockvol.pairs.select_pairs`, paper 3.2).
 
@@ -144,8 +164,8 @@ class ValidateParams:
 
 #: config section -> its dataclass (the sections whose parameters live here)
 SECTIONS: dict[str, type] = {
-    "features": FeaturesParams, "matching": MatchingParams, "bundle": BundleParams, "pairs": PairsParams,
-    "grid": GridParams, "align": AlignParams, "validate": ValidateParams,
+    "features": FeaturesParams, "matching": MatchingParams, "ground": GroundParams, "bundle": BundleParams,
+    "pairs": PairsParams, "grid": GridParams, "align": AlignParams, "validate": ValidateParams,
 }  # fmt: skip
 
 

@@ -10,6 +10,7 @@ from types import SimpleNamespace
 import pytest
 
 from stockvol import io
+from stockvol.ground import GroundHeight
 from stockvol.scenes import build_inventory, list_candidates
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "workflow" / "scripts"
@@ -30,23 +31,24 @@ def _date_chain(site: Path, date: str, work: Path) -> tuple[dict, Path]:
     """Inventory, then features of every candidate, tracks and bundle as the rules run them."""
     aoi = io.read_aoi(site / "aoi.geojson")
     cands = list_candidates(site).dates[date]
-    inv_path = work / "inventory.json"
+    inv_path, ground_path = work / "inventory.json", work / "ground.json"
     io.write_json(inv_path, build_inventory(date, cands, aoi.lonlat, 0.0).to_dict())
+    io.write_json(ground_path, GroundHeight(0.0, "config").to_dict())
     feats = []
     for c in cands:
         f = work / "features" / f"{c.scene_id}.npz"
         _run("features", work / f"f_{c.scene_id}.log", {"image": str(c.image), "rpc": str(c.rpc or c.image),
-             "aoi": str(site / "aoi.geojson")}, {"features": str(f)},
-             {"features": {"max_keypoints": 2000}, "ground_alt_m": 0.0}, date)  # fmt: skip
+             "aoi": str(site / "aoi.geojson"), "ground": str(ground_path)}, {"features": str(f)},
+             {"features": {"max_keypoints": 2000}}, date)  # fmt: skip
         feats.append(str(f))
     rpcs = [str(c.rpc or c.image) for c in cands]
     _run("tracks", work / "tracks.log", {"features": feats, "rpcs": rpcs, "inventory": str(inv_path),
                                          "aoi": str(site / "aoi.geojson")},
          {"tracks": str(work / "tracks.npz"), "stats": str(work / "matches.json")},
-         {"matching": {}, "height_range_m": [-20.0, 60.0], "ground_alt_m": 0.0, "seed": 0}, date)  # fmt: skip
+         {"matching": {}, "height_range_m": [-20.0, 60.0], "seed": 0}, date)  # fmt: skip
     _run("bundle", work / "bundle.log", {"tracks": str(work / "tracks.npz"), "rpcs": rpcs, "inventory": str(inv_path)},
          {"rpc_dir": str(work / "rpc"), "report": str(work / "report.json")},
-         {"bundle": {"min_tracks": 30, "gauge_sigma_m": 30.0}, "height_range_m": [-20.0, 60.0], "ground_alt_m": 0.0},
+         {"bundle": {"min_tracks": 30, "gauge_sigma_m": 30.0}, "height_range_m": [-20.0, 60.0]},
          date)  # fmt: skip
     return io.read_json(work / "report.json"), work / "rpc"
 

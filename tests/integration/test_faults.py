@@ -313,18 +313,24 @@ def test_bad_aoi_stops_the_dag(wf_site: Path, tmp_path: Path) -> None:
 
 
 
-def test_no_ground_height_stops_the_dag_and_a_configured_one_is_used(wf_site: Path, tmp_path: Path) -> None:
+def test_without_a_ground_height_each_date_estimates_it_and_a_configured_one_wins(wf_site: Path, tmp_path: Path) -> None:
     aoi = json.loads((wf_site / "aoi.geojson").read_text())
     for feat in aoi["features"]:
         feat["properties"].pop("ground_alt_m")
     bare = tmp_path / "aoi.geojson"
     bare.write_text(json.dumps(aoi))
-    proc = snakemake(wf_site, tmp_path / "work", "tiny", "-n", config=[f"aoi={bare}"], check=False)
-    out = proc.stdout + proc.stderr
-    assert proc.returncode != 0 and f"{bare}: no ground height" in out, out[-2000:]
-    assert "RPC height offsets (55 m)" in out  # the simulator's RPCs: the ground (30 m) plus 20 m
-    planned = snakemake(wf_site, tmp_path / "work", "tiny", "-n", config=[f"aoi={bare}", "ground_alt_m=30.0"])
-    assert "inventory" in planned.stdout + planned.stderr
+    date = sorted(p.name for p in wf_site.iterdir() if p.name[:2] == "20")[0]
+    target = f"results/ground/{date}.json"
+    snakemake(wf_site, tmp_path / "est", "tiny", "--", target, config=[f"aoi={bare}"])
+    est = json.loads((tmp_path / "est" / target).read_text())
+    # truth only measures: the simulator's ground is 30 m, its RPC height offsets 55 m
+    assert est["source"] == "tie_points" and abs(est["ground_alt_m"] - 30.0) < 6.0 and est["n_tie_points"] > 300, est
+    assert "ground height estimated from" in (tmp_path / "est" / "logs" / "ground" / f"{date}.log").read_text()
+    snakemake(wf_site, tmp_path / "cfg", "tiny", "--", target, config=[f"aoi={bare}", "ground_alt_m=31.0"])
+    cfg = json.loads((tmp_path / "cfg" / target).read_text())
+    assert (cfg["source"], cfg["ground_alt_m"], cfg["n_tie_points"]) == ("config", 31.0, 0)
+    snakemake(wf_site, tmp_path / "aoi", "tiny", "--", target, config=["ground_alt_m=31.0"])
+    assert json.loads((tmp_path / "aoi" / target).read_text())["source"] == "aoi"  # the AOI's 30 m wins
 
 
 def test_no_site_dir_stops_with_how_to_give_it(tmp_path: Path) -> None:

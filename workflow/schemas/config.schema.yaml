@@ -18,7 +18,7 @@ properties:
   ground_alt_m:
     type: [number, "null"]
     default: null
-    description: ground height of the site above the WGS84 ellipsoid, metres; the AOI's property ground_alt_m wins; null (the default) with no AOI property stops the run with a message (stockvol/aoi.py site_ground_alt_m, rules/common.smk); used by the rules inventory, features, tracks, bundle, pairs and stereo (stockvol/scenes.py, features.py, tracks.py, bundle.py, pairs.py)
+    description: ground height of the site above the WGS84 ellipsoid, metres; the AOI's property ground_alt_m wins; null (the default) with no AOI property = estimated per date from the tie points (section ground, stockvol/ground.py ground_from_scenes; rule ground, rules/ground.smk, writes results/ground/{date}.json with its source); used through that file by the rules inventory, features, tracks, bundle, pairs and stereo (stockvol/scenes.py, features.py, tracks.py, bundle.py, pairs.py)
   height_range_m:
     type: array
     items: {type: number}
@@ -91,6 +91,37 @@ properties:
         minimum: 0
         default: 0.0
         description: minimum convergence angle for a pair to be matched, degrees
+  ground:
+    type: object
+    description: the ground height estimated per date from tie points when neither the AOI nor ground_alt_m gives it; stockvol/params.py GroundParams, used by stockvol/ground.py ground_from_scenes (rule ground, rules/ground.smk); it also takes the matching section's ratio, ransac_px and min_convergence_deg and the bundle section
+    additionalProperties: false
+    default: {}
+    properties:
+      max_pairs:
+        type: integer
+        minimum: 1
+        default: 10
+        description: the most convergent pairs of the date matched by the first pass, count
+      max_keypoints:
+        type: integer
+        minimum: 10
+        default: 4000
+        description: SIFT keypoints per scene in the first pass (strongest), count
+      aoi_margin_px:
+        type: number
+        minimum: 0
+        default: 50.0
+        description: the AOI swept over the RPCs' valid height range (HEIGHT_OFF +- HEIGHT_SCALE) is dilated by this, pixels
+      slab_m:
+        type: number
+        exclusiveMinimum: 0
+        default: 4.0
+        description: thickness of the height slab holding the most tie points, whose median is the ground, metres
+      min_tie_points:
+        type: integer
+        minimum: 1
+        default: 20
+        description: fewer adjusted tie points inside the AOI and the run stops naming the date and the AOI file, count
   bundle:
     type: object
     description: date-wise bundle adjustment; stockvol/params.py BundleParams, used by stockvol/bundle.py adjust_date (rule bundle, rules/bundle.smk)

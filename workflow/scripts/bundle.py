@@ -31,7 +31,7 @@ if missing:
     )
 rpcs = [io.read_rpc(rpc_of[s]) for s in tracks.scene_ids]
 params = from_config(BundleParams, snakemake.params.bundle)
-ground, (low_m, high_m) = snakemake.params.ground_alt_m, snakemake.params.height_range_m
+ground, (low_m, high_m) = inventory.ground_alt_m, snakemake.params.height_range_m
 result, bad, rms_px = adjust_date_isolating(
     tracks, rpcs, list(tracks.image_shapes), list(tracks.scene_ids), (ground + low_m, ground + high_m),
     date=snakemake.wildcards.date, acquired=[acquired_of[s] for s in tracks.scene_ids],

@@ -9,6 +9,7 @@ import logging
 from dataclasses import asdict
 
 from stockvol import features, io
+from stockvol.ground import GroundHeight
 from stockvol.params import FeaturesParams, from_config
 
 logging.basicConfig(filename=snakemake.log[0], level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -23,7 +24,7 @@ except io.InputError as exc:
     io.write_failed_keypoints(snakemake.output.features, reason)
 else:
     aoi = io.read_aoi(snakemake.input.aoi)
-    alt_m = aoi.ground_alt_m if aoi.ground_alt_m is not None else snakemake.params.ground_alt_m
+    alt_m = GroundHeight.from_dict(io.read_json(snakemake.input.ground)).ground_alt_m
     params = from_config(FeaturesParams, snakemake.params.features)
     kp = features.detect_in_aoi(image, rpc, aoi, alt_m, **asdict(params))
     log.info("%s: %d keypoints", snakemake.input.image, len(kp))

@@ -3,6 +3,7 @@
 import logging
 
 from stockvol import io
+from stockvol.ground import GroundHeight
 from stockvol.scenes import build_inventory, list_candidates
 
 logging.basicConfig(filename=snakemake.log[0], level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -17,6 +18,7 @@ if sorted(str(c.image) for c in candidates) != expected:
     log.warning("%s: the site's scenes changed since the DAG was built; inventorying the current ones", date)
 for problem in listing.problems:
     log.info("site listing: %s: %s", problem.path, problem.reason)
-inv = build_inventory(date, candidates, aoi, snakemake.params.ground_alt_m)
+ground = GroundHeight.from_dict(io.read_json(snakemake.input.ground))
+inv = build_inventory(date, candidates, aoi, ground.ground_alt_m)
 log.info("%s: %d valid scenes, %d excluded, flags %s", date, len(inv.scenes), len(inv.excluded), list(inv.flags))
 io.write_json(snakemake.output.inventory, inv.to_dict())

@@ -17,8 +17,7 @@ log = logging.getLogger("stockvol.workflow.pairs")
 
 inv = io.read_json(snakemake.input.inventory)
 aoi = io.read_aoi(snakemake.input.aoi)
-ground = inv.get("ground_alt_m")
-ground = float(snakemake.params.ground_alt_m if ground is None else ground)
+ground = float(inv["ground_alt_m"])  # the date's (results/ground/{date}.json)
 rpc_dir = Path(snakemake.input.rpc_dir)
 report = io.read_json(snakemake.input.report)
 left_out = {e["scene"] for e in report.get("excluded", [])}  # a wrong RPC

@@ -7,6 +7,7 @@ import logging
 
 from stockvol import io
 from stockvol.grid import Grid
+from stockvol.ground import GroundHeight
 from stockvol.pairs import Scene, pair_polygon, roi_in_image
 from stockvol.stereo import StereoParams, pair_dsm
 
@@ -18,7 +19,7 @@ imgs = [io.read_image(p) for p in snakemake.input.images]
 rpcs = [io.read_rpc(p) for p in snakemake.params.rpcs]
 grid = Grid.from_dict(io.read_json(snakemake.input.grid))
 aoi = io.read_aoi(snakemake.input.aoi)
-ground = float(aoi.ground_alt_m if aoi.ground_alt_m is not None else snakemake.params.ground_alt_m)
+ground = GroundHeight.from_dict(io.read_json(snakemake.input.ground)).ground_alt_m
 alts = (ground + snakemake.params.height_range_m[0], ground + snakemake.params.height_range_m[1])
 sa, sb = (Scene(n, r, i.shape[1], i.shape[0]) for n, r, i in zip(names, rpcs, imgs))
 roi = roi_in_image(rpcs[0], pair_polygon(sa, sb, aoi.lonlat, ground), alts, sa.width, sa.height)

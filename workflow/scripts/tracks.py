@@ -33,12 +33,11 @@ for f in snakemake.input.features:
     items.append((scene, io.read_keypoints(f), io.read_rpc(rpc_of[scene])))
 log.info("%d scenes take part in the tracks: %s", len(items), [s for s, _, _ in items])
 params = from_config(MatchingParams, snakemake.params.matching)
-ground = snakemake.params.ground_alt_m
+ground = inventory.ground_alt_m  # the date's (results/ground/{date}.json), as the pairs stage takes it
 low_m, high_m = snakemake.params.height_range_m
-# the pairs' footprints at the inventory's ground height (the AOI's own wins), as the pairs stage takes them
 tracks, stats = tracks_for_date(
     [k for _, k, _ in items], [r for _, _, r in items], [s for s, _, _ in items], (ground + low_m, ground + high_m),
-    io.read_aoi(snakemake.input.aoi), inventory.ground_alt_m, **asdict(params), seed=snakemake.params.seed,
+    io.read_aoi(snakemake.input.aoi), ground, **asdict(params), seed=snakemake.params.seed,
 )  # fmt: skip
 io.write_tracks(snakemake.output.tracks, tracks)
 io.write_json(snakemake.output.stats, stats.to_dict())
