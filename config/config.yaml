@@ -78,6 +78,7 @@ volume:
   classify: true
   max_repose_deg: 45.0
   dsm_blur_m: 1.6
+  min_dsm_blur_m: 1.0
   envelope_slope_deg: 55.0
   stereo_bias_pct: 1.0
   toe_ring: true

@@ -23,6 +23,10 @@ spread of the band's gradients and the number of independent cells in it.
 
 * ``narrow``: too high for its width -- its upper half rises more than ``tan(max_repose) x`` the
   largest distance inside its half-height contour (a gallery, a boom, a tower): no heap is that narrow.
+  Or unchanged and holding too little material for its top (:func:`least_heap_share` below 1): blur
+  keeps volume, so a blurred gallery, however heap-like its profile, holds less under its crest than
+  the least heap at the repose limit could (stock on the yard zoo's development seeds: 5th percentile
+  1.33; galleries: median 0.93).
 * ``wall``: its flank is steeper than any angle of repose beyond its measurement error, and as steep
   as a blurred wall of its height would look.
 * ``pile``: its flank is within the granular range.
@@ -68,6 +72,8 @@ class ShapeParams:
         (and 3 standard errors) is convex -- a dome, or a roof on walls -- not a heap (in doubt when it changed).
     :ivar max_slope_sigma_deg: a slope measured worse than this (too few flank cells) decides nothing, degrees.
     :ivar corr_length_m: correlation length of the gradient field (independent cells for the error).
+    :ivar min_dsm_blur_m: the least blur of the DSM, 1-sigma metres: a heap's crest loses at least
+        ``0.8 tan(repose) x`` this (:attr:`Shape.material`).
     """
 
     max_repose_deg: float = 45.0
@@ -78,6 +84,7 @@ class ShapeParams:
     max_slope_sigma_deg: float = 5.0
     convex_margin: float = 0.5
     corr_length_m: float = 3.0
+    min_dsm_blur_m: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -94,6 +101,7 @@ class Shape:
     convexity_sigma: NDArrayf  #: its standard error
     n_band: NDArrayi  #: cells of the mid-flank band
     grad_noise: float  #: gradient noise per component measured on the ground, m/m
+    material: NDArrayf  #: cross-section per metre of crest over the least a heap of its top holds: >= 1 for a heap
 
 
 def disk(radius_px: int) -> NDArrayf:
@@ -234,7 +242,36 @@ def flank_slopes(h_m: NDArrayf, labels: NDArrayi, n: int, surface: NDArrayb, gro
     vol = np.bincount(labels[inside], weights=h_m[inside].astype(np.float64), minlength=n + 1)
     area = np.bincount(labels[inside], minlength=n + 1)
     fullness = vol / np.maximum(area * top, 1e-9)
-    return Shape(slope, slope_se, top, wall, ridge, fullness, convexity, convexity_se, n_band, g_noise)
+    s_half = np.bincount(labels[upper_half], minlength=n + 1) * gsd_m * gsd_m
+    material = least_heap_share(vol * gsd_m * gsd_m, s_half, d_half + 0.5 * gsd_m, top, params)
+    return Shape(slope, slope_se, top, wall, ridge, fullness, convexity, convexity_se, n_band, g_noise, material)
+
+
+def least_heap_share(volume_m3: NDArrayf, half_area_m2: NDArrayf, half_width_m: NDArrayf, top_m: NDArrayf,
+                     params: ShapeParams = ShapeParams()) -> NDArrayf:  # fmt: skip
+    """How much material stands under each component's top, as a share of the least that a heap holds.
+
+    Blur moves volume but keeps it, and lowers a crest.  A heap whose flanks are no steeper than
+    ``s = tan(max_repose_deg)`` holds, per metre of crest, at least ``H**2 / s`` of cross-section
+    under a crest of true height ``H``; through a Gaussian blur ``b`` a ridge's crest shows ``H - 0.8 s b``
+    (``s b sqrt(2 / pi)``; a cone's loses more), so ``H >= top + 0.8 s b`` with ``b`` at least
+    ``min_dsm_blur_m``.  The crest's length is the half-height footprint over its width
+    (``half_area_m2 / (2 half_width_m)``; ``pi half_width_m / 2`` for a cone, which passes easily).
+    A gallery, a wall, a boom or a mast, however blurred, holds less than that for its top: a 4 m
+    wide, 7 m high gallery blurred by 1.6 m shows a 5.5 m top over 28 m2 of cross-section, where the
+    least 45 deg heap holds 40 m2.
+
+    >>> s = ShapeParams()
+    >>> tent = least_heap_share(np.array([100 * 36 / 0.839]), np.array([100 * 7.2]), np.array([3.6]),
+    ...                         np.array([5.3]), s)  # a 6 m, 40 deg windrow 100 m long, seen through 1 m of blur
+    >>> box = least_heap_share(np.array([100 * 28.0]), np.array([100 * 5.0]), np.array([2.5]), np.array([5.5]), s)
+    >>> bool(tent[0] > 1.0), bool(box[0] < 1.0)
+    (True, True)
+    """
+    s = math.tan(math.radians(params.max_repose_deg))
+    crest_m = np.maximum(half_area_m2 / np.maximum(2.0 * half_width_m, 1e-9), 1e-9)
+    least = (np.maximum(top_m, 0.0) + math.sqrt(2.0 / math.pi) * s * params.min_dsm_blur_m) ** 2 / s
+    return np.where(top_m > 0, volume_m3 / crest_m / np.maximum(least, 1e-9), np.inf)
 
 
 def merge_shapes(a: Shape, b: Shape, take_b: NDArrayb) -> Shape:
@@ -283,10 +320,14 @@ def classify(shape: Shape, dynamic: NDArrayb, params: ShapeParams = ShapeParams(
         cvx, cvx_se = shape.convexity[k], shape.convexity_sigma[k]
         desc = (f"flank {s:.1f}+-{se:.1f} deg, a blurred wall of its {shape.top_m[k]:.1f} m would show {wall:.1f}, "
                 f"height/width {ridge:.1f} deg, lower/upper flank {cvx:.2f}, fullness {shape.fullness[k]:.2f}, "
+                f"material {shape.material[k]:.2f}, "
                 f"{'changed' if dynamic[k] else 'unchanged'}")  # fmt: skip
         separable = wall - rep > 2.0 * tol + 2.0
         if ridge > rep + 2.0:
             c, ok, why = NARROW, False, f"too narrow for a heap of its height ({desc})"
+        elif not dynamic[k] and shape.material[k] < 1.0:
+            c, ok, why = NARROW, False, (f"unchanged, and {shape.material[k]:.2f} of the least material a heap of its "
+                                         f"top holds: a gallery, a wall or a mast ({desc})")  # fmt: skip
         elif shape.n_band[k] == 0:
             c, ok, why = WALL, False, f"no flank: it rises from the ground to its top within the DSM's blur ({desc})"
         elif se > params.max_slope_sigma_deg:

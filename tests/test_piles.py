@@ -99,6 +99,26 @@ def test_what_is_not_a_heap_is_rejected_and_a_heap_is_kept() -> None:
     assert got["shed"][1] is False, got
 
 
+@pytest.mark.parametrize(("blur_m", "az_deg"), [(1.0, 0.0), (1.3, 30.0), (1.6, 75.0)])
+def test_a_gallery_holds_too_little_material_for_a_heap_of_its_top(blur_m: float, az_deg: float) -> None:
+    """Blurred, a 4 m wide 7 m high gallery looks like a 40-43 deg windrow to the slope and to the
+    height/width measure; its cross-section is what gives it away: less than any heap of its top holds.
+    Static low heaps at 30-45 deg, seen through the least blur, hold more.  (Beyond about 1.9 m of blur
+    the gallery's 5 m top no longer gives it away against the least blur of 1 m.)"""
+    gallery = box(0.0, 0.0, 200.0, 4.0, 7.0)[0]
+    s = _measure(_turned(gallery, az_deg), 0.3, blur_m=blur_m, seed=1)
+    v = classify(s, np.zeros(2, bool), ShapeParams())
+    assert s.material[1] < 1.0 and (v.cls[1], bool(v.counted[1])) == (NARROW, False), (s.material[1], v.reason[1])
+    for repose_deg, height_m in ((40.0, 6.0), (45.0, 5.0), (30.0, 4.0)):
+        heap = windrow(0.0, 0.0, 150.0, height_m, math.tan(math.radians(repose_deg)), 0.0, None, None)[0]
+        sh = _measure(_turned(heap, az_deg), 0.3, blur_m=1.0, seed=2)
+        assert sh.material[1] > 1.0, (repose_deg, height_m, sh.material[1])
+    def cone(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        return np.clip(9.0 - np.hypot(u, v), 0, None)  # 45 deg, 9 m
+
+    assert _measure(_turned(cone, az_deg), 0.3, blur_m=1.0, seed=3).material[1] > 1.0
+
+
 @pytest.mark.parametrize("seed", [0, 3])
 def test_zoo_yard_every_date_off_by_more_than_3_percent_is_flagged(seed: int) -> None:
     """Development yards of the zoo (tests/yard_zoo.py): a date the volume stage gets wrong by more

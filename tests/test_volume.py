@@ -106,6 +106,24 @@ def test_crane_and_voids_do_not_enter_the_volume() -> None:
     assert np.all(r.ndsm[np.isfinite(r.ndsm)] <= 30)
 
 
+@pytest.mark.parametrize("noise_m", [0.3, 1.0])
+def test_plane_dtm_is_not_lifted_by_the_blurred_toes(noise_m: float) -> None:
+    """A window about the plane keeps the blurred toes of the piles (and only on its upper side): the
+    trimmed plane sits a share of the noise above the ground; the plane away from the objects does not."""
+    import cv2
+
+    g = grid(400, 300)
+    piles = default_piles() + [shapes.Cone(X0 + 60, Y0 - 60, 12.0), shapes.Cone(X0 + 330, Y0 - 60, 9.0),
+                               shapes.Windrow(X0 + 300, Y0 - 250, 120, 25, 7.0, azimuth_deg=-30)]  # fmt: skip
+    dsm, ground = render(g, piles, boxes=BOXES, gx=0.01, gy=-0.02)
+    dsm = cv2.GaussianBlur(dsm.astype(np.float32), (0, 0), 1.6)  # the stereo DSM's blur
+    dsm = noisy(dsm, noise_m, np.random.default_rng(11), corr_px=1.0)
+    bias_trimmed = float(np.mean(estimate_dtm(dsm, g.gsd_m, "plane", blur_m=None) - ground))
+    bias = float(np.mean(estimate_dtm(dsm, g.gsd_m, "plane", blur_m=1.6) - ground))
+    assert bias_trimmed > 0.02 * noise_m  # the measured defect this DTM removes
+    assert abs(bias) < 0.015 * noise_m + 0.003
+
+
 def test_harmonic_fill_is_exact_for_planes() -> None:
     rr, cc = np.mgrid[0:40, 0:50]
     plane = 3.0 + 0.2 * rr - 0.1 * cc

@@ -32,26 +32,10 @@ def dtm_percentile(dsm: NDArrayf, percentile: float = 25.0) -> NDArrayf:
     return np.full(dsm.shape, np.nanpercentile(dsm, percentile), np.float32)
 
 
-def dtm_plane(dsm: NDArrayf, percentile: float = 25.0, n_iter: int = 8, tol_min_m: float = 0.3,
-              tol_k: float = 3.0, max_samples: int = 100_000) -> NDArrayf:  # fmt: skip
-    """Robust plane through the ground cells, iterated from the percentile plane.
-
-    Each round keeps the cells within ``max(tol_k * robust std, tol_min_m)`` of the current plane
-    (the first round: within 1 m) and refits the plane to them.  With noise the ground cells are
-    symmetric about the true plane, so unlike the percentile plane this is unbiased.  The rounds run
-    on a regular subsample of at most ``max_samples`` cells.
-
-    :param dsm: ``(H, W)`` heights, metres. :returns: ``(H, W)`` float32 plane heights.
-    """
-    h, w = dsm.shape
-    step = max(1, int(math.sqrt(h * w / max_samples)))
-    rr, cc = np.mgrid[0:h:step, 0:w:step]
-    z = dsm[::step, ::step].astype(np.float64).ravel()
-    rr, cc = rr.ravel().astype(np.float64), cc.ravel().astype(np.float64)
-    ok = np.isfinite(z)
-    z, rr, cc = z[ok], rr[ok], cc[ok]
-    if z.size < 3:
-        return dtm_percentile(dsm, percentile)
+def _trimmed_plane(z: NDArrayf, cc: NDArrayf, rr: NDArrayf, percentile: float, n_iter: int, tol_min_m: float,
+                   tol_k: float) -> NDArrayf:  # fmt: skip
+    """``(a, b_col, b_row)`` of the plane through ``z`` at ``(cc, rr)``: from the ``percentile``, each
+    round keeps the cells within ``max(tol_k * robust std, tol_min_m)`` (the first: 1 m) and refits."""
     k = np.array([np.percentile(z, percentile), 0.0, 0.0])
     tol = 1.0
     for _ in range(n_iter):
@@ -67,9 +51,99 @@ def dtm_plane(dsm: NDArrayf, percentile: float = 25.0, n_iter: int = 8, tol_min_
         k, tol = new, new_tol
         if converged:
             break
+    return k
+
+
+def lower_side_std(values: NDArrayf) -> float:
+    """Noise of a sample whose outliers lie above it (objects on the ground): ``median - q(15.87 %)``,
+    1 sigma of a Gaussian, taken on the side that objects do not reach.
+
+    >>> v = np.r_[np.random.default_rng(0).normal(0.0, 0.5, 100_000), np.full(10_000, 3.0)]
+    >>> round(lower_side_std(v), 2), round(robust_std(v), 2), round(float(np.std(v)), 2)
+    (0.53, 0.56, 0.99)
+    """
+    q16, q50 = np.percentile(values, (15.865, 50.0)) if np.size(values) else (np.nan, np.nan)
+    return float(q50 - q16)
+
+
+def ground_away_from_objects(res_m: NDArrayf, gsd_m: float, blur_m: float, smooth_m: float = 2.0,
+                             k_sigma: float = 4.0, min_object_m2: float = 20.0) -> NDArrayb:  # fmt: skip
+    """The cells of ``res_m`` (heights above a ground estimate, NaN = void) that are bare ground, away
+    from every object and from the blurred toe around it.
+
+    Objects are the cells whose residual, smoothed by a Gaussian of ``smooth_m`` (so that the noise
+    drops well below the smallest pile), stands ``k_sigma`` smoothed noises above the ground, in
+    components of ``min_object_m2`` at least (a noise blob is smaller).  Below that level an object's
+    flank still reaches out by ``level / tan 30 deg`` (the gentlest repose) and its blurred toe by 2.5
+    ``blur_m`` more: those cells are left out too.  What remains is ground whose noise is symmetric,
+    so a least-squares plane through it is unbiased -- unlike a window about the plane, which keeps
+    the blurred toes of every pile on its upper side (``tests/test_volume.py``).
+    """
+    valid = np.isfinite(res_m)
+    r = np.where(valid, res_m, 0.0).astype(np.float32)
+    s_px = smooth_m / gsd_m
+    num = cv2.GaussianBlur(r, (0, 0), s_px, borderType=cv2.BORDER_REPLICATE)
+    den = cv2.GaussianBlur(valid.astype(np.float32), (0, 0), s_px, borderType=cv2.BORDER_REPLICATE)
+    rs = np.where(den > 0.2, num / np.maximum(den, 1e-6), np.nan)
+    ok = np.isfinite(rs)
+    if ok.sum() < 3:
+        return valid
+    level_m = float(np.median(rs[ok]) + k_sigma * max(lower_side_std(rs[ok]), 1e-3))
+    objects = np.where(ok, rs, -np.inf) > level_m
+    lab_n, lab, stats, _ = cv2.connectedComponentsWithStats(objects.astype(np.uint8), connectivity=8)
+    big = stats[:, cv2.CC_STAT_AREA] * gsd_m * gsd_m >= min_object_m2
+    big[0] = False
+    objects = big[lab]
+    reach_m = max(level_m, 0.0) / math.tan(math.radians(30.0)) + 2.5 * blur_m
+    near = cv2.dilate(objects.astype(np.uint8), _disk(max(1, round(reach_m / gsd_m)))).astype(bool)
+    return valid & ~near
+
+
+def dtm_plane(dsm: NDArrayf, percentile: float = 25.0, n_iter: int = 8, tol_min_m: float = 0.3,
+              tol_k: float = 3.0, max_samples: int = 100_000, gsd_m: float = 1.0,
+              blur_m: float | None = 1.6, min_ground_share: float = 0.05) -> NDArrayf:  # fmt: skip
+    """Robust plane through the ground cells.
+
+    First a trimmed fit: from the percentile plane, each round keeps the cells within
+    ``max(tol_k * robust std, tol_min_m)`` of the current plane (the first round: within 1 m) and
+    refits.  That window keeps the blurred toes of the piles and every low object on its upper side
+    only, so it lifts the plane by a share of the noise (0.01-0.07 m for 0.1-1 m of noise, 0.4-2.6 %
+    of the stock on the yard zoo).  With ``blur_m`` (the DSM's blur, metres; ``None`` = the trimmed
+    fit only) the plane is then refitted, twice, through the ground away from every object
+    (:func:`ground_away_from_objects`), within ``tol_k`` lower-side noises, where the noise is symmetric.
+    When less than ``min_ground_share`` of the valid cells is left, the trimmed plane is kept (logged).
+    The fits run on a regular subsample of at most ``max_samples`` cells.
+
+    :param dsm: ``(H, W)`` heights, metres. :returns: ``(H, W)`` float32 plane heights.
+    """
+    h, w = dsm.shape
+    step = max(1, int(math.sqrt(h * w / max_samples)))
+    rr, cc = np.mgrid[0:h:step, 0:w:step]
+    z = dsm[::step, ::step].astype(np.float64).ravel()
+    rr, cc = rr.ravel().astype(np.float64), cc.ravel().astype(np.float64)
+    ok = np.isfinite(z)
+    if ok.sum() < 3:
+        return dtm_percentile(dsm, percentile)
+    k = _trimmed_plane(z[ok], cc[ok], rr[ok], percentile, n_iter, tol_min_m, tol_k)
     cols = np.arange(w, dtype=np.float32)[None, :]
     rows = np.arange(h, dtype=np.float32)[:, None]
-    return (np.float32(k[0]) + np.float32(k[1]) * cols + np.float32(k[2]) * rows).astype(np.float32)
+
+    def plane(coef: NDArrayf) -> NDArrayf:
+        return (np.float32(coef[0]) + np.float32(coef[1]) * cols + np.float32(coef[2]) * rows).astype(np.float32)
+
+    for _ in range(2 if blur_m is not None else 0):
+        res = dsm - plane(k)
+        ground = ground_away_from_objects(res, gsd_m, blur_m)[::step, ::step].ravel()
+        sel = ground & ok
+        if sel.sum() < max(3, min_ground_share * ok.sum()):
+            log.warning("DTM plane: only %d ground cells away from the objects (%.1f %% of the valid ones); "
+                        "keeping the trimmed plane", int(sel.sum()), 100 * sel.sum() / ok.sum())  # fmt: skip
+            break
+        r_sel = res[::step, ::step].ravel()[sel]
+        keep = np.abs(r_sel - np.median(r_sel)) <= tol_k * max(lower_side_std(r_sel), tol_min_m / tol_k)
+        design = np.c_[np.ones(int(keep.sum())), cc[sel][keep], rr[sel][keep]]
+        k = np.linalg.lstsq(design, z[sel][keep], rcond=None)[0]
+    return plane(k)
 
 
 def harmonic_fill(coarse: NDArrayf) -> NDArrayf:
@@ -200,7 +274,7 @@ def _buffered(ground: NDArrayb, dsm: NDArrayf, gsd_m: float, buffer_m: float) ->
 
 def estimate_dtm(dsm: NDArrayf, gsd_m: float = 1.0, method: str = "plane", percentile: float = 25.0,
                  max_window_m: float = 80.0, cell_m: float = 4.0, refine_tol_m: float = 0.5,
-                 refine_iter: int = 2, ground_buffer_m: float = 5.0) -> NDArrayf:  # fmt: skip
+                 refine_iter: int = 2, ground_buffer_m: float = 5.0, blur_m: float | None = 1.6) -> NDArrayf:  # fmt: skip
     """DTM of one date's DSM by ``method`` in :data:`DTM_METHODS` (see the module docstring).
 
     For ``"morph"`` and ``"csf"`` the filters keep the lower toes of the piles as ground: the ground
@@ -214,12 +288,14 @@ def estimate_dtm(dsm: NDArrayf, gsd_m: float = 1.0, method: str = "plane", perce
     :param percentile: percentile of the paper's plane.
     :param max_window_m: largest window of the morphological filter (wider than the widest pile).
     :param cell_m: coarse cell of the ground interpolation, metres.
+    :param blur_m: the DSM's blur (1 sigma, metres), for ``"plane"``: how far the toes of the objects
+        reach (:func:`dtm_plane`); ``None`` = the trimmed plane only.
     :returns: ``(H, W)`` float32 DTM heights, metres.
     """
     if method == "percentile":
         return dtm_percentile(dsm, percentile)
     if method == "plane":
-        return dtm_plane(dsm, percentile)
+        return dtm_plane(dsm, percentile, gsd_m=gsd_m, blur_m=blur_m)
     if method in ("morph", "csf"):
         ground = ground_morph(dsm, gsd_m, max_window_m) if method == "morph" else ground_csf(dsm, gsd_m)
         dtm = surface_from_ground(dsm, _buffered(ground, dsm, gsd_m, ground_buffer_m), gsd_m, cell_m)

@@ -57,7 +57,7 @@ def _candidate_props(c: Candidate) -> dict[str, Any]:
             "area_m2": r(c.area_m2, 1), "top_m": r(c.top_m), "slope_deg": r(c.slope_deg, 1),
             "slope_sigma_deg": r(c.slope_sigma_deg, 1), "wall_slope_deg": r(c.wall_slope_deg, 1),
             "height_width_deg": r(c.ridge_deg, 1), "fullness": r(c.fullness, 3), "convexity": r(c.convexity, 3),
-            "dynamic": c.dynamic, "centroid_x_m": r(c.centroid_x_m), "centroid_y_m": r(c.centroid_y_m)}  # fmt: skip
+            "material": r(c.material, 3), "dynamic": c.dynamic, "centroid_x_m": r(c.centroid_x_m), "centroid_y_m": r(c.centroid_y_m)}  # fmt: skip
 
 
 def piles_geojson(result: SeriesResult, grid: Grid) -> dict[str, Any]:

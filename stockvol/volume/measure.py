@@ -244,7 +244,7 @@ def _candidates(lab: NDArrayi, n: int, shape_h: NDArrayf, heights: NDArrayf, sur
                              float(shape.top_m[k]), float(shape.slope_deg[k]), float(shape.slope_sigma_deg[k]),
                              float(shape.wall_slope_deg[k]), float(shape.ridge_deg[k]), float(shape.fullness[k]),
                              float(shape.convexity[k]),
-                             bool(dynamic[k]), float(cx[k]), float(cy[k])))  # fmt: skip
+                             bool(dynamic[k]), float(cx[k]), float(cy[k]), float(shape.material[k])))  # fmt: skip
     return tuple(out)
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import logging
 from dataclasses import dataclass
 
@@ -71,6 +73,7 @@ class Candidate:
     dynamic: bool
     centroid_x_m: float
     centroid_y_m: float
+    material: float = math.inf  #: cross-section over the least a heap of its top holds (>= 1 for a heap)
 
 
 @dataclass(frozen=True)

@@ -318,7 +318,8 @@ def _dtms_and_mask(pool: Any, dsms: NDArrayf, use: list[int], coverage_pct: NDAr
                    p: SeriesParams) -> tuple[list[NDArrayf | None], DynamicMask]:  # fmt: skip
     """Each usable date's DTM (``None`` for the others) and the dynamic mask, the dates run on ``pool``."""
     dtms: list[NDArrayf | None] = [None] * len(dsms)
-    for t, d in zip(use, pool.map(lambda t: estimate_dtm(dsms[t], gsd_m, p.dtm_method, p.dtm_percentile), use)):
+    for t, d in zip(use, pool.map(lambda t: estimate_dtm(dsms[t], gsd_m, p.dtm_method, p.dtm_percentile,
+                                                                 blur_m=p.piles.shape.dsm_blur_m), use)):
         dtms[t] = d
     # moving machinery is change too, but not stock: it stays out of the std over time
     still = np.full(dsms.shape, np.nan, np.float32)
@@ -401,7 +402,7 @@ def _empty_volume(shape: tuple[int, ...]) -> DateVolume:
 
 VOLUME_KEYS = frozenset({"dtm", "dtm_percentile", "min_height_m", "max_height_m", "toe_tolerance_m", "std_threshold_m",
                          "max_void_share", "toe_max_m", "low_seed_m", "min_pile_area_m2", "mask_dilate_m", "static_piles", "classify",
-                         "max_repose_deg", "dsm_blur_m", "envelope_slope_deg", "stereo_bias_pct", "band_ratio_tol",
+                         "max_repose_deg", "dsm_blur_m", "min_dsm_blur_m", "envelope_slope_deg", "stereo_bias_pct", "band_ratio_tol",
                          "jump_share", "uncertain_share", "toe_ring"})  # fmt: skip
 
 
@@ -423,7 +424,8 @@ def params_from_config(cfg: dict[str, Any]) -> SeriesParams:
     thr = get("std_threshold_m", 0.0)
     toe = get("toe_tolerance_m", 0.0)
     shape = replace(d_sh, max_repose_deg=get("max_repose_deg", d_sh.max_repose_deg),
-                    dsm_blur_m=get("dsm_blur_m", d_sh.dsm_blur_m))  # fmt: skip
+                    dsm_blur_m=get("dsm_blur_m", d_sh.dsm_blur_m),
+                    min_dsm_blur_m=get("min_dsm_blur_m", d_sh.min_dsm_blur_m))  # fmt: skip
     piles = replace(d_p, min_height_m=get("min_height_m", d_p.min_height_m),
                     max_height_m=get("max_height_m", d_p.max_height_m), toe_tol_m=toe if toe > 0 else None,
                     toe_max_m=get("toe_max_m", d_p.toe_max_m), min_pile_area_m2=get("min_pile_area_m2", d_p.min_pile_area_m2),

@@ -44,13 +44,9 @@ def test_small_site_volumes_against_truth(small_run: tuple[Path, Path]) -> None:
     assert abs(fit["a_t_per_m3"] / 0.85 - 1) <= 0.05, fit["a_t_per_m3"]
 
 
-@pytest.mark.xfail(strict=True, reason="#12's acceptance, not met in session 4: -0.36, -2.01, -1.32 % (2020-04-29 "
-                   "beyond 2 %). The piles are measured low by the stereo's crest rounding (BENCHMARKS.md, 'Stereo'). "
-                   "Session 3 ran the stages at ground_alt_m 0, not the AOI's 30 m: at 0 the same code gives -1.75, "
-                   "-0.61, -0.54 %, but counts a 1 131 m3 gallery piece on 2020-04-29. Strict: remove this mark "
-                   "when the stereo meets it.")  # fmt: skip
 def test_small_site_within_2_pct_every_date(small_run: tuple[Path, Path]) -> None:
-    """The issues' target: <= 2 % on every date."""
+    """The issues' target: <= 2 % on every date (-0.32, -1.73, -1.03 % once the plane DTM left the blurred
+    toes out of its ground; -0.36, -2.01, -1.32 % before)."""
     err_pct, _ = _errors_pct(small_run)
     assert max(abs(e) for e in err_pct.values()) <= 2.0, err_pct
 

@@ -418,7 +418,12 @@ properties:
         type: number
         minimum: 0
         default: 1.6
-        description: blur of the merged DSM, 1-sigma Gaussian, metres (bench/dsm_blur.py measures 1.5-2.0 m at walls and 1.25-1.75 m on pile flanks on the simulated tiny and small sites); sets how steep a blurred wall of a given height looks (stockvol/piles.py blurred_wall_slope_deg)
+        description: blur of the merged DSM, 1-sigma Gaussian, metres (bench/dsm_blur.py measures 1.5-2.0 m at walls and 1.25-1.75 m on pile flanks on the simulated tiny and small sites); sets how steep a blurred wall of a given height looks (stockvol/piles.py blurred_wall_slope_deg) and how far the blurred toes of objects reach, which the plane DTM leaves out of its ground (stockvol/volume/dtm.py dtm_plane)
+      min_dsm_blur_m:
+        type: number
+        minimum: 0
+        default: 1.0
+        description: the least blur of the merged DSM, 1-sigma Gaussian, metres (below the 1.25-1.75 m bench/dsm_blur.py measures on pile flanks); a heap's crest loses at least 0.8 tan(max_repose_deg) x this, which bounds the least material a heap of a given top holds (stockvol/piles.py least_heap_share; an unchanged component holding less is narrow)
       envelope_slope_deg:
         type: number
         exclusiveMinimum: 0
