@@ -12,7 +12,7 @@ config section          dataclass                   used by
 ======================  ==========================  ===============================================
 ``features``            :class:`FeaturesParams`     :func:`stockvol.features.detect_in_aoi`
 ``matching``            :class:`MatchingParams`     :func:`stockvol.tracks.tracks_for_date`
-``ground``              :class:`GroundParams`       :func:`stockvol.ground.ground_from_scenes`
+``ground``              :class:`GroundParams`       :func:`stockvol.ground_pass.ground_from_scenes`
 ``bundle``              :class:`BundleParams`       :func:`stockvol.bundle.adjust_date_isolating`
 ``pairs``               :class:`PairsParams`        :func:`stockvol.pairs.select_pairs`
 ``grid``                :class:`GridParams`         :func:`stockvol.grid.grid_for_aoi`
@@ -91,7 +91,7 @@ class BundleParams:
 @dataclass(frozen=True)
 class GroundParams:
     """``ground:`` the ground height estimated from tie points when neither the AOI nor the config
-    gives it (:func:`stockvol.ground.ground_from_scenes`).
+    gives it (:func:`stockvol.ground_pass.ground_from_scenes`).
 
     :ivar max_pairs: the most convergent pairs of the date matched by the first pass, count.
     :ivar max_keypoints: SIFT keypoints per scene in the first pass (strongest), count.

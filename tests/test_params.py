@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import yaml
 
-from stockvol import align, bundle, features, grid, ground, pairs, tracks, validate
+from stockvol import align, bundle, features, grid, ground_pass, pairs, tracks, validate
 from stockvol.errors import InputError
 from stockvol.params import (SECTIONS, AlignParams, BundleParams, FeaturesParams, GridParams, GroundParams,
                              MatchingParams, PairsParams, ValidateParams, from_config)  # fmt: skip
@@ -69,7 +69,7 @@ USERS: dict[tuple[str, str], tuple[Callable[..., Any], str]] = {
     ("features", "max_keypoints"): (features.detect_in_aoi, "max_keypoints"),
     ("features", "aoi_margin_px"): (features.detect_in_aoi, "aoi_margin_px"),
     **{("matching", f.name): (tracks.tracks_for_date, f.name) for f in dataclasses.fields(MatchingParams)},
-    **{("ground", f.name): (ground.ground_from_scenes, f.name) for f in dataclasses.fields(GroundParams)},
+    **{("ground", f.name): (ground_pass.ground_from_scenes, f.name) for f in dataclasses.fields(GroundParams)},
     **{("bundle", f.name): (bundle.adjust_date, f.name) for f in dataclasses.fields(BundleParams)},
     **{("pairs", f.name): (pairs.select_pairs, f.name) for f in dataclasses.fields(PairsParams)},
     **{("grid", f.name): (grid.grid_for_aoi, f.name) for f in dataclasses.fields(GridParams)},
@@ -132,19 +132,19 @@ def _matching(p: MatchingParams, mp: pytest.MonkeyPatch) -> dict[str, Any]:
 def _ground(p: GroundParams, mp: pytest.MonkeyPatch) -> dict[str, Any]:
     seen: dict[str, Any] = {}
     kp = features.Keypoints(np.zeros((0, 2)), np.zeros((0, 128), np.float32), *(np.zeros(0),) * 3, (8, 8))
-    mp.setattr(ground, "convergent_pairs", lambda rpcs, aoi, alt, min_deg, max_pairs: seen.update(max_pairs=max_pairs)
+    mp.setattr(ground_pass, "convergent_pairs", lambda rpcs, aoi, alt, min_deg, max_pairs: seen.update(max_pairs=max_pairs)
                or [(0, 1, 20.0)])  # fmt: skip
-    mp.setattr(ground, "swept_aoi_mask", lambda rpc, shape, aoi, alt_range, margin_px: seen.update(
+    mp.setattr(ground_pass, "swept_aoi_mask", lambda rpc, shape, aoi, alt_range, margin_px: seen.update(
         aoi_margin_px=margin_px) or np.ones(shape, bool))  # fmt: skip
     mp.setattr(features, "detect_sift", lambda image, mask, max_keypoints: seen.update(max_keypoints=max_keypoints)
                or kp)  # fmt: skip
-    mp.setattr(ground, "adjusted_tie_points", lambda *a: (np.zeros((21, 3)), SimpleNamespace(flags=())))
-    mp.setattr(ground, "heights_in_aoi", lambda xyz, aoi, alt_range: np.full(len(xyz), 30.0))  # 21 tie points
-    mp.setattr(ground, "estimate_ground_alt_m", lambda h, slab_m: seen.update(slab_m=slab_m) or (30.0, 0.0, len(h)))
+    mp.setattr(ground_pass, "adjusted_tie_points", lambda *a: (np.zeros((21, 3)), SimpleNamespace(flags=())))
+    mp.setattr(ground_pass, "heights_in_aoi", lambda xyz, aoi, alt_range: np.full(len(xyz), 30.0))  # 21 tie points
+    mp.setattr(ground_pass, "estimate_ground_alt_m", lambda h, slab_m: seen.update(slab_m=slab_m) or (30.0, 0.0, len(h)))
     rpc = SimpleNamespace(alt_off=50.0, alt_scale=75.0)
-    aoi = ground.AOI.from_ring(np.array([[0.0, 0.0], [0.01, 0.0], [0.01, 0.01]]))
+    aoi = ground_pass.AOI.from_ring(np.array([[0.0, 0.0], [0.01, 0.0], [0.01, 0.01]]))
     try:
-        ground.ground_from_scenes([np.zeros((8, 8))] * 2, [rpc, rpc], ["a", "b"], aoi, "date", **dataclasses.asdict(p))
+        ground_pass.ground_from_scenes([np.zeros((8, 8))] * 2, [rpc, rpc], ["a", "b"], aoi, "date", **dataclasses.asdict(p))
         seen["min_tie_points"] = None
     except InputError as exc:  # more than the 21 tie points asked for: the threshold is in the message
         seen["min_tie_points"] = int(re.search(r"ground.min_tie_points (\d+)", str(exc)).group(1))

@@ -18,7 +18,7 @@ properties:
   ground_alt_m:
     type: [number, "null"]
     default: null
-    description: ground height of the site above the WGS84 ellipsoid, metres; the AOI's property ground_alt_m wins; null (the default) with no AOI property = estimated per date from the tie points (section ground, stockvol/ground.py ground_from_scenes; rule ground, rules/ground.smk, writes results/ground/{date}.json with its source); used through that file by the rules inventory, features, tracks, bundle, pairs and stereo (stockvol/scenes.py, features.py, tracks.py, bundle.py, pairs.py)
+    description: ground height of the site above the WGS84 ellipsoid, metres; the AOI's property ground_alt_m wins; null (the default) with no AOI property = estimated per date from the tie points (section ground, stockvol/ground.py and stockvol/ground_pass.py ground_from_scenes; rule ground, rules/ground.smk, writes results/ground/{date}.json with its source); used through that file by the rules inventory, features, tracks, bundle, pairs and stereo (stockvol/scenes.py, features.py, tracks.py, bundle.py, pairs.py)
   height_range_m:
     type: array
     items: {type: number}
@@ -93,7 +93,7 @@ properties:
         description: minimum convergence angle for a pair to be matched, degrees
   ground:
     type: object
-    description: the ground height estimated per date from tie points when neither the AOI nor ground_alt_m gives it; stockvol/params.py GroundParams, used by stockvol/ground.py ground_from_scenes (rule ground, rules/ground.smk); it also takes the matching section's ratio, ransac_px and min_convergence_deg and the bundle section
+    description: the ground height estimated per date from tie points when neither the AOI nor ground_alt_m gives it; stockvol/params.py GroundParams, used by stockvol/ground_pass.py ground_from_scenes (rule ground, rules/ground.smk); it also takes the matching section's ratio, ransac_px and min_convergence_deg and the bundle section
     additionalProperties: false
     default: {}
     properties:

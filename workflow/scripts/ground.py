@@ -1,7 +1,7 @@
 """Snakemake script: the ground height one date's stages use, and where it came from.
 
 The AOI's property ``ground_alt_m`` wins, then the config's; with neither, it is estimated from the
-date's delivered scenes (:func:`stockvol.ground.ground_from_scenes`).  Unreadable scenes are left
+date's delivered scenes (:func:`stockvol.ground_pass.ground_from_scenes`).  Unreadable scenes are left
 out here (the inventory says why).  No tie point in the AOI: the job fails naming the date and the AOI.
 """
 
@@ -10,7 +10,8 @@ from dataclasses import asdict
 from pathlib import Path
 
 from stockvol import io
-from stockvol.ground import ground_from_scenes, given_ground
+from stockvol.ground import given_ground
+from stockvol.ground_pass import ground_from_scenes
 from stockvol.params import BundleParams, GroundParams, MatchingParams, from_config
 from stockvol.scenes import list_candidates
 
