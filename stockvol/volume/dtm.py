@@ -99,6 +99,21 @@ def ground_away_from_objects(res_m: NDArrayf, gsd_m: float, blur_m: float, smoot
     return valid & ~near
 
 
+def _block_mean(a: NDArrayf, f: int) -> NDArrayf:
+    """Means of the ``f x f`` blocks of ``a`` over its finite cells (NaN where none; edge blocks partial)."""
+    if f == 1:
+        return a
+    h, w = a.shape
+    hp, wp = -(-h // f) * f, -(-w // f) * f
+    ok = np.zeros((hp, wp), np.float32)
+    val = np.zeros((hp, wp), np.float32)
+    fin = np.isfinite(a)
+    ok[:h, :w], val[:h, :w] = fin, np.where(fin, a, 0.0)
+    cnt = ok.reshape(hp // f, f, wp // f, f).sum(axis=(1, 3))
+    tot = val.reshape(hp // f, f, wp // f, f).sum(axis=(1, 3))
+    return np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan).astype(np.float32)
+
+
 def dtm_plane(dsm: NDArrayf, percentile: float = 25.0, n_iter: int = 8, tol_min_m: float = 0.3,
               tol_k: float = 3.0, max_samples: int = 100_000, gsd_m: float = 1.0,
               blur_m: float | None = 1.6, min_ground_share: float = 0.05) -> NDArrayf:  # fmt: skip
@@ -131,9 +146,13 @@ def dtm_plane(dsm: NDArrayf, percentile: float = 25.0, n_iter: int = 8, tol_min_
     def plane(coef: NDArrayf) -> NDArrayf:
         return (np.float32(coef[0]) + np.float32(coef[1]) * cols + np.float32(coef[2]) * rows).astype(np.float32)
 
+    # the objects are found on 2 x 2 block means (a quarter of the cells; the smoothing is coarser anyway)
+    f = 2 if min(h, w) >= 64 else 1
+    r_sub, c_sub = rr.astype(np.int64) // f, cc.astype(np.int64) // f
     for _ in range(2 if blur_m is not None else 0):
         res = dsm - plane(k)
-        ground = ground_away_from_objects(res, gsd_m, blur_m)[::step, ::step].ravel()
+        ground = ground_away_from_objects(_block_mean(res, f), gsd_m * f, blur_m)
+        ground = ground[np.minimum(r_sub, ground.shape[0] - 1), np.minimum(c_sub, ground.shape[1] - 1)]
         sel = ground & ok
         if sel.sum() < max(3, min_ground_share * ok.sum()):
             log.warning("DTM plane: only %d ground cells away from the objects (%.1f %% of the valid ones); "
