@@ -347,7 +347,7 @@ properties:
         type: string
         enum: [plane, csf]
         default: plane
-        description: ground model; plane = percentile plane (flat sites, the paper), csf = cloth simulation
+        description: ground model (stockvol/volume/dtm.py); plane = a plane through the bare ground away from every object and its blurred toe (flat sites; started from the paper's percentile plane, which the blurred toes lift by 0.01-0.07 m), csf = cloth simulation
       dtm_percentile:
         type: number
         minimum: 0
