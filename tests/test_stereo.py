@@ -343,3 +343,54 @@ def test_guided_smoothing_restores_compressed_relief_and_keeps_the_edge():
     # at the step the mean correction mixes the two sides, the guided filter does not
     assert np.median(np.abs(guided - true)[:, 78:82]) < 0.05 < 0.1 < np.median(np.abs(plain - true)[:, 78:82])
     assert np.std((guided - true)[core]) < 0.3 / 5  # the refinement's noise is averaged
+
+
+def test_quadratic_smoothing_keeps_a_crest_the_mean_correction_rounds():
+    """A cone's apex that SGBM rounded (a 3 px blur), refined disparities unbiased but noisy: the mean
+    correction spreads the apex's correction over its window and keeps SGBM's noise; the local
+    quadratic fit rounds the apex half as much and averages the noise more."""
+    from stockvol.stereo.matching import quadratic_smoothing, smooth_refinement
+
+    rng = np.random.default_rng(6)
+    yy, xx = np.mgrid[0:120, 0:160].astype(float)
+    true = 20.0 - 0.5 * np.hypot(xx - 80.0, yy - 60.0)
+    d0 = cv2.GaussianBlur(true.astype(np.float32), (0, 0), 3.0) + rng.normal(0.0, 0.05, true.shape)
+    d = true + rng.normal(0.0, 0.3, true.shape)
+    keep = np.ones(true.shape, bool)
+    quad = quadratic_smoothing(d0, d, keep, keep, 15)
+    mean = smooth_refinement(d0, d, keep, 15, 0.0)
+    top, core = (slice(58, 63), slice(78, 83)), (slice(15, -15), slice(15, -15))
+    assert abs(float(np.median((quad - true)[top]))) < 0.5 * abs(float(np.median((mean - true)[top])))
+    assert np.std((quad - true)[core]) < np.std((mean - true)[core])
+    # a window reaching a pixel SGBM did not match keeps the mean-correction value
+    ok = keep.copy()
+    ok[60, 80] = False
+    holed = quadratic_smoothing(d0, d, keep, ok, 15)
+    assert holed[60, 75] == pytest.approx(mean[60, 75]) and holed[60, 100] == pytest.approx(quad[60, 100])
+
+
+def test_census_sgm_recovers_a_shift_through_a_radiometric_change():
+    """Census costs compare orders only: a gamma and a gain on the right image leave the match unchanged."""
+    from stockvol.stereo.census import census_sgm
+
+    rng = np.random.default_rng(1)
+    base = cv2.GaussianBlur((rng.random((100, 180)) * 255).astype(np.float32), (0, 0), 1.0)
+    right = 3.0 * (np.roll(base, -7, axis=1) / 255.0) ** 0.6 * 255.0 + 40.0  # left(x) = right(x - 7), other radiometry
+    valid = np.ones(base.shape, bool)
+    d = census_sgm(base, right, valid, valid, 32)
+    core = (slice(10, -10), slice(40, -10))
+    sel = np.isfinite(d[core])
+    assert sel.mean() > 0.95
+    assert np.median(np.abs(d[core][sel] - 7.0)) < 0.1
+
+
+def test_census_cost_volume_counts_differing_bits():
+    from stockvol.stereo.census import census_cost_volume, census_transform
+
+    rng = np.random.default_rng(2)
+    img = rng.random((12, 20))
+    codes, ok = census_transform(img, np.ones(img.shape, bool))
+    cost = census_cost_volume(codes, ok, np.roll(codes, -3, axis=1), ok, 6)
+    assert (cost[2:-2, 8:-5, 3] == 0).all()  # the true disparity: identical bit strings
+    assert int(cost[5, 10, 0]) == bin(int(codes[5, 10]) ^ int(codes[5, 13])).count("1")
+    assert (cost[:, :3, 3] == 255).all()  # the right pixel would be outside the image

@@ -57,7 +57,7 @@ def match_rectified(
 
 def refine_disparity(
     left: NDArrayf, right: NDArrayf, disp: NDArrayf, valid_right: NDArrayb, window_px: int = 5, n_iter: int = 3,
-    max_change_px: float = 1.0, smooth_px: int = 0, guided_eps_px: float = 0.0,
+    max_change_px: float = 1.0, smooth_px: int = 0, guided_eps_px: float = 0.0, smooth_fit: str = "mean_correction",
 ) -> NDArrayf:  # fmt: skip
     """Gradient-based sub-pixel refinement of disparities (1-D Lucas-Kanade with a brightness offset).
 
@@ -74,6 +74,8 @@ def refine_disparity(
     :param max_change_px: pixels moved farther than this from SGBM's value are rejected (NaN).
     :param smooth_px: window of :func:`smooth_refinement` (0 or 1: the refined values as they are).
     :param guided_eps_px: its guided filter's regularisation, pixels (0 = mean correction only).
+    :param smooth_fit: ``"mean_correction"``: :func:`smooth_refinement`; ``"quadratic"``:
+        :func:`quadratic_smoothing` of the refined values themselves.
     :returns: refined float32 disparities, NaN where ``disp`` is NaN or the refinement failed.
     """
     rows, cols = disp.shape
@@ -110,7 +112,10 @@ def refine_disparity(
         d = d + np.clip(delta, -0.5, 0.5).astype(np.float32)
     keep = ok & (np.abs(d - d0) <= max_change_px)
     if smooth_px > 1:
-        d = smooth_refinement(d0, d, keep, int(smooth_px), guided_eps_px)
+        if smooth_fit == "quadratic":
+            d = quadratic_smoothing(d0, d, keep, ok, int(smooth_px))
+        else:
+            d = smooth_refinement(d0, d, keep, int(smooth_px), guided_eps_px)
         keep = ok  # pixels whose own refinement failed take their neighbours' estimate
     out = np.where(keep, d, np.nan)
     return out.astype(np.float32)
@@ -158,6 +163,49 @@ def smooth_refinement(d0: NDArrayf, d: NDArrayf, keep: NDArrayb, smooth_px: int,
     a_m = mean(np.where(has, a, 0.0)) / n2
     b_m = mean(np.where(has, b, 0.0)) / n2
     return a_m * (d0 - ref) + b_m + ref
+
+
+def quadratic_kernel(window_px: int) -> NDArrayf:
+    """Weights giving the centre value of the least-squares parabola through ``window_px`` samples
+    (Savitzky-Golay, order 2); applied along both axes it fits the tensor-product quadratic surface.
+
+    >>> k = quadratic_kernel(5)
+    >>> [round(float(w) * 35) for w in k], round(float(k @ (np.arange(-2, 3) ** 2)), 12)   # exact on x^2
+    ([-3, 12, 17, 12, -3], 0.0)
+    """
+    half = int(window_px) // 2
+    x = np.arange(-half, half + 1, dtype=np.float64)
+    return np.linalg.pinv(np.stack([np.ones_like(x), x, x * x], 1))[0].astype(np.float32)
+
+
+def quadratic_smoothing(d0: NDArrayf, d: NDArrayf, keep: NDArrayb, ok: NDArrayb, smooth_px: int) -> NDArrayf:
+    """Denoise the refined disparities by a local quadratic fit over ``smooth_px`` windows.
+
+    :func:`smooth_refinement`'s mean correction keeps the high frequencies of SGBM's disparities:
+    their noise, and their crests rounded by SGM's smoothness term and its 5 px block.  Here the
+    refined disparities themselves are fitted, at every pixel, by the least-squares quadratic surface
+    of its window (a separable Savitzky-Golay filter, :func:`quadratic_kernel`): the fit is exact on
+    a plane and on a parabola, so a crest or a toe of the window's size keeps its curvature, while
+    the noise is averaged (by a factor 0.15 in standard deviation for 15 px of white noise, a 7 px
+    mean's).  Pixels whose refinement failed take the mean-correction value in the fit; windows
+    reaching a pixel SGBM did not match keep the mean-correction value.
+
+    :param d0: ``(rows, cols)`` SGBM disparities (0 where none), pixels.
+    :param d: ``(rows, cols)`` refined disparities, pixels.
+    :param keep: where ``d`` is valid.
+    :param ok: where ``d0`` is valid (SGBM matched).
+    :param smooth_px: window, pixels (odd).
+    :returns: float32 ``(rows, cols)`` smoothed disparities (meaningless where ``ok`` is False).
+    """
+    k = int(smooth_px) | 1
+    base = smooth_refinement(d0, d, keep, k, 0.0)
+    fill = np.where(keep, d, base)
+    ref = float(np.median(fill[ok])) if ok.any() else 0.0
+    src = np.where(ok, fill - ref, 0.0).astype(np.float32)  # centred: float32 keeps 1e-5 px
+    ker = quadratic_kernel(k)
+    fit = cv2.sepFilter2D(src, cv2.CV_32F, ker, ker, borderType=cv2.BORDER_REPLICATE) + ref
+    n_ok = cv2.boxFilter(ok.astype(np.float32), cv2.CV_32F, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    return np.where(n_ok >= k * k - 0.5, fit, base).astype(np.float32)
 
 
 # --------------------------------------------------------------------------- SIFT helpers

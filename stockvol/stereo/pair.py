@@ -32,6 +32,7 @@ from stockvol._typing import NDArrayf
 from stockvol.camera import triangulate_rpc
 from stockvol.grid import Grid
 from stockvol.rpc import RPCModel
+from stockvol.stereo.census import census_sgm
 from stockvol.stereo.matching import match_rectified, rectified_sift, refine_disparity, sift_matches
 from stockvol.stereo.params import StereoError, StereoParams
 from stockvol.stereo.rectify import (
@@ -178,10 +179,14 @@ def _tile_matches(
     hb[0, 2] += shift
     la, va = warp(pair.img_a, rect.h_a, origin, shape)
     lb, vb = warp(pair.img_b, hb, origin, shape)
-    disp = match_rectified(to_uint8(la, va), to_uint8(lb, vb), va, vb, num, p)
+    if p.matcher == "census_sgm":  # on the float images: the census needs no stretch
+        disp = census_sgm(la, lb, va, vb, num, p.p1, p.p2, lr_max_diff_px=p.lr_max_diff_px,
+                          uniqueness_pct=p.uniqueness_pct)
+    else:
+        disp = match_rectified(to_uint8(la, va), to_uint8(lb, vb), va, vb, num, p)
     if p.refine_iters > 0:
         disp = refine_disparity(la, lb, disp, vb, p.refine_window_px, p.refine_iters, smooth_px=p.refine_smooth_px,
-                                guided_eps_px=p.refine_guided_eps_px)
+                                guided_eps_px=p.refine_guided_eps_px, smooth_fit=p.refine_smooth_fit)
     # keep the tile's core only (the margin and the padding are context for the matcher)
     ii, jj = np.mgrid[0 : shape[0], 0 : shape[1]]
     uc, vc = origin[0] + jj + 0.5, origin[1] + ii + 0.5

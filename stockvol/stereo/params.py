@@ -12,6 +12,8 @@ from typing import Any
 
 
 SIFT_CORRECTION = ("always", "delivered", "never")
+MATCHERS = ("sgbm", "census_sgm")
+SMOOTH_FITS = ("mean_correction", "quadratic")
 
 
 class StereoError(ValueError):
@@ -22,11 +24,15 @@ class StereoError(ValueError):
 class StereoParams:
     """Parameters of :func:`stockvol.stereo.pair_dsm` (config ``stereo:``; units in the names).
 
-    Matching (OpenCV semi-global matching, :func:`stockvol.stereo.matching.match_rectified`):
+    Matching (semi-global matching, :func:`stockvol.stereo.matching.match_rectified`):
 
+    :ivar matcher: ``"sgbm"`` (OpenCV's, Birchfield-Tomasi cost over ``block_size`` blocks) or
+        ``"census_sgm"`` (:func:`stockvol.stereo.census.census_sgm`: 5 x 5 census cost, 8 paths,
+        ``p1``/``p2`` in census bits).
     :ivar block_size: matching window, pixels (odd).
-    :ivar p1: SGM penalty of a 1 px disparity change, per window pixel (scaled by ``block_size**2``).
-    :ivar p2: SGM penalty of a larger disparity change, per window pixel.
+    :ivar p1: SGM penalty of a 1 px disparity change, per window pixel (scaled by ``block_size**2``);
+        census bits with ``census_sgm``.
+    :ivar p2: SGM penalty of a larger disparity change, per window pixel; census bits with ``census_sgm``.
     :ivar sgm_8_paths: aggregate over 8 paths (OpenCV ``MODE_HH``) instead of 3 (``MODE_SGBM_3WAY``).
     :ivar uniqueness_pct: percent margin of the best cost over the second best.
     :ivar speckle_window_px: max size of a disparity blob regarded as speckle, pixels (0 = off).
@@ -35,6 +41,9 @@ class StereoParams:
     :ivar refine_iters: Gauss-Newton iterations of the sub-pixel refinement (0 = SGBM's 1/16 px values).
     :ivar refine_window_px: window of the refinement, pixels.
     :ivar refine_smooth_px: the refined disparities are denoised over this window, pixels (0 = not).
+    :ivar refine_smooth_fit: ``"mean_correction"`` (the window's mean correction added to SGBM's
+        disparities, or the guided filter) or ``"quadratic"`` (a local quadratic fit of the refined
+        disparities, :func:`~stockvol.stereo.matching.quadratic_smoothing`).
     :ivar refine_guided_eps_px: > 0: the denoising is a guided filter on SGBM's disparities with this
         regularisation (restores the relief SGM compressed, keeps its edges); 0: the window's mean
         correction is added to SGBM's disparities (:func:`~stockvol.stereo.matching.smooth_refinement`).
@@ -57,6 +66,7 @@ class StereoParams:
         ``few_matches`` (the merge drops it).
     """
 
+    matcher: str = "sgbm"
     block_size: int = 5
     p1: int = 8
     p2: int = 32
@@ -68,6 +78,7 @@ class StereoParams:
     refine_iters: int = 3
     refine_window_px: int = 5
     refine_smooth_px: int = 15
+    refine_smooth_fit: str = "mean_correction"
     refine_guided_eps_px: float = 0.0
     tile_size_px: int = 1200
     margin_px: int = 16
@@ -81,6 +92,10 @@ class StereoParams:
     min_valid_share: float = 0.02
 
     def __post_init__(self) -> None:
+        if self.matcher not in MATCHERS:
+            raise ValueError(f"matcher {self.matcher!r}: one of {', '.join(MATCHERS)}")
+        if self.refine_smooth_fit not in SMOOTH_FITS:
+            raise ValueError(f"refine_smooth_fit {self.refine_smooth_fit!r}: one of {', '.join(SMOOTH_FITS)}")
         if self.sift_correction not in SIFT_CORRECTION:
             raise ValueError(f"sift_correction {self.sift_correction!r}: one of {', '.join(SIFT_CORRECTION)}")
 

@@ -184,6 +184,11 @@ properties:
     default: {}
     description: stereo DSM of one pair; stockvol/stereo/params.py StereoParams, used by stockvol/stereo/pair.py pair_dsm (rule stereo, rules/stereo.smk)
     properties:
+      matcher:
+        type: string
+        enum: [sgbm, census_sgm]
+        default: sgbm
+        description: "dense matcher (stockvol/stereo/pair.py): sgbm = OpenCV's semi-global matching on a Birchfield-Tomasi block cost; census_sgm = stockvol/stereo/census.py census_sgm, a 5x5 census cost with 8-path SGM (p1, p2 in census bits), as CARS and s2p (measured: Pleiades pair 0.308 -> 0.233 m from s2p's DSM at 97.4 -> 99.2 % of its cells; on a skysat date with ideal RPCs cones -1.75 -> -0.89 % but rounder crests and k -0.54 -> -0.96 %; 1.8x the CPU of the Pleiades pair, 3.5x that of the skysat date; off by default)"
       block_size:
         type: integer
         minimum: 1
@@ -193,12 +198,12 @@ properties:
         type: integer
         minimum: 0
         default: 8
-        description: SGM penalty of a 1 px disparity change between neighbours, per block pixel (OpenCV P1 / block_size^2)
+        description: SGM penalty of a 1 px disparity change between neighbours, per block pixel (OpenCV P1 / block_size^2); with matcher census_sgm in census bits (stockvol/stereo/census.py)
       p2:
         type: integer
         minimum: 0
         default: 32
-        description: SGM penalty of a larger disparity change, per block pixel (OpenCV P2 / block_size^2), > p1
+        description: SGM penalty of a larger disparity change, per block pixel (OpenCV P2 / block_size^2), > p1; with matcher census_sgm in census bits, p1 + p2 <= 222
       sgm_8_paths:
         type: boolean
         default: false
@@ -238,6 +243,11 @@ properties:
         minimum: 0
         default: 15
         description: the refined disparities are denoised over this window, pixels (0 or 1 = not denoised)
+      refine_smooth_fit:
+        type: string
+        enum: [mean_correction, quadratic]
+        default: mean_correction
+        description: "how the refined disparities are denoised over refine_smooth_px (stockvol/stereo/matching.py refine_disparity): mean_correction = the window's mean correction added to SGBM's disparities (or the guided filter, refine_guided_eps_px); quadratic = a local quadratic (Savitzky-Golay) fit of the refined disparities themselves (quadratic_smoothing)"
       refine_guided_eps_px:
         type: number
         minimum: 0
