@@ -70,6 +70,14 @@ def get_date_rpcs(wildcards):
     return [str(c.rpc or c.image) for c in SCENES[wildcards.date].values()]
 
 
+def get_ground_scenes(wildcards):
+    """The date's images and RPCs when its ground height is estimated from them; none when the AOI or the
+    config gives it (a replaced scene then re-runs only its own features, not the whole date's)."""
+    if _AOI.ground_alt_m is not None or config["ground_alt_m"] is not None:
+        return []
+    return get_date_images(wildcards) + get_date_rpcs(wildcards)
+
+
 def get_listing_problems(wildcards):
     """Folders and files of the site that were skipped, and why (for results/site/listing.json)."""
     return [p.to_dict() for p in LISTING.problems]

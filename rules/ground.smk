@@ -3,8 +3,7 @@
 
 rule ground:
     input:
-        images=get_date_images,
-        rpcs=get_date_rpcs,
+        scenes=get_ground_scenes,
         aoi=AOI,
     output:
         ground="results/ground/{date}.json",
