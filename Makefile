@@ -7,6 +7,7 @@ JOBS ?= 2
 # OpenBLAS threads fight the 2 Snakemake jobs for 2 cores (10x slower small solves): one thread each.
 export OPENBLAS_NUM_THREADS ?= 1
 export OMP_NUM_THREADS ?= 1
+unexport PYTHONDONTWRITEBYTECODE
 
 LOCK := requirements.lock
 
@@ -14,10 +15,13 @@ LOCK := requirements.lock
 
 # The venv is exactly the lock (every version and file hash checked), then stockvol itself, built
 # with the locked setuptools.  `make lock` after editing pyproject.toml's dependencies.
+# --no-compile: pip would byte-compile all 6600 modules of the venv (20 of its 57 s); Python writes
+# the bytecode of the few hundred a run imports on first import instead (hence the unexport above:
+# an environment's PYTHONDONTWRITEBYTECODE would make every Snakemake job compile them again).
 $(BIN)/stockvol: $(LOCK) pyproject.toml
 	test -d $(VENV) || $(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet --require-hashes -r $(LOCK)
-	$(BIN)/pip install --quiet --no-deps --no-build-isolation -e .
+	$(BIN)/pip install --quiet --no-compile --require-hashes -r $(LOCK)
+	$(BIN)/pip install --quiet --no-compile --no-deps --no-build-isolation -e .
 	touch $(BIN)/stockvol
 
 .venv: $(BIN)/stockvol
@@ -25,8 +29,15 @@ $(BIN)/stockvol: $(LOCK) pyproject.toml
 demo: .venv
 	$(BIN)/stockvol demo --site $(SITE) --jobs $(JOBS)
 
+# Two pytest processes share the two cores: the integration tests (Snakemake runs of 2 jobs, whose
+# serial steps leave a core idle) and, beside them, the unit tests and doctests, whose report follows.
+# Both must pass (pytest exits non-zero on a failure and when it collected no test).
 test: .venv
-	$(BIN)/python -m pytest -q
+	@unit_log=$$(mktemp); \
+	$(BIN)/python -m pytest -q tests stockvol --ignore=tests/integration > $$unit_log 2>&1 & unit=$$!; \
+	$(BIN)/python -m pytest -q tests/integration; integration_rc=$$?; \
+	wait $$unit; unit_rc=$$?; echo "--- unit tests and doctests:"; cat $$unit_log; rm -f $$unit_log; \
+	test $$integration_rc -eq 0 -a $$unit_rc -eq 0
 
 # Re-resolve requirements.lock from pyproject.toml (pip-tools, Python 3.11; existing pins kept when
 # still allowed, UPGRADE=1 moves all to the newest) and rewrite envs/stockvol.yaml from it.

@@ -43,6 +43,9 @@ def snakemake_command(
     :param site: a name in ``config/sites/`` whose overrides are layered on ``config/config.yaml``.
     :param configfiles: more YAML overrides, layered last (Snakemake takes one ``--configfile`` list).
     :param config_items: more ``key=value`` overrides (Snakemake takes one ``--config`` list).
+
+    The greedy scheduler: Snakemake's default (ILP) solves a linear program with CBC at every
+    scheduling step, about 7 % of the CPU of a tiny-site run, for DAGs this size and one node no better.
     """
     configs = [str(REPO / "config" / "config.yaml")]
     if site and (REPO / "config" / "sites" / f"{site}.yaml").exists():
@@ -51,7 +54,7 @@ def snakemake_command(
     return [
         _bin("snakemake"), "--snakefile", str(REPO / "Snakefile"), "--directory", str(workdir),
         "--configfile", *configs, "--config", f"site_dir={Path(site_dir).resolve()}", *(config_items or []),
-        "--cores", str(jobs), "--jobs", str(jobs), "--quiet", "rules",
+        "--cores", str(jobs), "--jobs", str(jobs), "--scheduler", "greedy", "--quiet", "rules",
     ] + list(extra or [])  # fmt: skip
 
 

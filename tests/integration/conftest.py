@@ -2,19 +2,19 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import pytest
 from wf_utils import snakemake
 
-from stockvol.simulate import load_config, run_simulation
-
 
 @pytest.fixture(scope="session")
-def wf_site(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The tiny simulated site the workflow tests run on (some tests edit it and restore it)."""
+def wf_site(tiny_site, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The tiny simulated site the workflow tests run on (some tests edit it and restore it): a copy of
+    the session's ``tiny_site`` (the same preset and seed: one simulation, not two)."""
     out = tmp_path_factory.mktemp("tiny") / "site"
-    run_simulation(load_config("tiny"), out)
+    shutil.copytree(tiny_site[0], out)
     return out
 
 
