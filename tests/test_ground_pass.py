@@ -24,7 +24,7 @@ def _date(site: Path, date: str) -> tuple[list, list, list[str]]:
 def test_the_estimate_on_a_simulated_date_is_within_the_delivered_rpcs_error_of_the_true_ground(tiny_site) -> None:
     """Truth only measures: the simulator's ground is 30 m.  With the delivered RPCs the adjusted tie points
     lie where the bundle stage's refined RPCs put them (the tiny site's merged DSMs: ground at 34.4 and
-    32.9 m, BENCHMARKS.md), a few metres from the truth; with the true cameras the estimator's own error."""
+    33.0 m, BENCHMARKS.md), a few metres from the truth; with the true cameras the estimator's own error."""
     site, plan = tiny_site
     aoi = io.read_aoi(site / "aoi.geojson")
     aoi = AOI(aoi.polygons, None, source=aoi.source)  # as a user without the property
