@@ -55,6 +55,7 @@ from stockvol.stats import robust_std
 
 log = logging.getLogger(__name__)
 
+NOISE_Q95 = float(ndtri(0.95))  #: how many noises the 95th percentile of noisy heights stands above them
 PILE, UNCERTAIN, WALL, NARROW, CONVEX, MACHINERY = "pile", "uncertain", "wall", "narrow", "convex", "machinery"
 
 
@@ -186,13 +187,14 @@ def gradient_magnitude(h_m: NDArrayf, gsd_m: float, smooth_m: float) -> tuple[ND
 
 
 def flank_slopes(h_m: NDArrayf, labels: NDArrayi, n: int, surface: NDArrayb, ground: NDArrayb, gsd_m: float = 1.0,
-                 params: ShapeParams = ShapeParams()) -> Shape:  # fmt: skip
+                 params: ShapeParams = ShapeParams(), noise_m: float = 0.0) -> Shape:  # fmt: skip
     """Measure every component's shape (see the module docstring).
 
     :param h_m: ``(H, W)`` heights above the DTM, metres, no NaN (voids and machinery filled).
     :param labels: ``(H, W)`` components ``1..n``.
     :param surface: ``(H, W)`` bool, cells whose height is the component's own (not void, not machinery).
     :param ground: ``(H, W)`` bool, bare-ground cells (for the gradient noise).
+    :param noise_m: the heights' noise, metres (the top, a 95th percentile, may stand that much higher).
     :returns: the :class:`Shape`.
     """
     grad, gx, gy = gradient_magnitude(h_m, gsd_m, params.smooth_m)
@@ -243,19 +245,22 @@ def flank_slopes(h_m: NDArrayf, labels: NDArrayi, n: int, surface: NDArrayb, gro
     area = np.bincount(labels[inside], minlength=n + 1)
     fullness = vol / np.maximum(area * top, 1e-9)
     s_half = np.bincount(labels[upper_half], minlength=n + 1) * gsd_m * gsd_m
-    material = least_heap_share(vol * gsd_m * gsd_m, s_half, d_half + 0.5 * gsd_m, top, params)
+    # the distance transform's largest value in a band of w cells is (w + 1) / 2 cells
+    material = least_heap_share(vol * gsd_m * gsd_m, s_half, np.maximum(d_half - 0.5 * gsd_m, 0.5 * gsd_m), top,
+                                params, noise_m)  # fmt: skip
     return Shape(slope, slope_se, top, wall, ridge, fullness, convexity, convexity_se, n_band, g_noise, material)
 
 
 def least_heap_share(volume_m3: NDArrayf, half_area_m2: NDArrayf, half_width_m: NDArrayf, top_m: NDArrayf,
-                     params: ShapeParams = ShapeParams()) -> NDArrayf:  # fmt: skip
+                     params: ShapeParams = ShapeParams(), noise_m: float = 0.0) -> NDArrayf:  # fmt: skip
     """How much material stands under each component's top, as a share of the least that a heap holds.
 
     Blur moves volume but keeps it, and lowers a crest.  A heap whose flanks are no steeper than
     ``s = tan(max_repose_deg)`` holds, per metre of crest, at least ``H**2 / s`` of cross-section
     under a crest of true height ``H``; through a Gaussian blur ``b`` a ridge's crest shows ``H - 0.8 s b``
     (``s b sqrt(2 / pi)``; a cone's loses more), so ``H >= top + 0.8 s b`` with ``b`` at least
-    ``min_dsm_blur_m``.  The crest's length is the half-height footprint over its width
+    ``min_dsm_blur_m``; ``top`` (a 95th percentile) is taken ``1.645 noise_m`` lower, as high as noise
+    can lift it.  The crest's length is the half-height footprint over its width
     (``half_area_m2 / (2 half_width_m)``; ``pi half_width_m / 2`` for a cone, which passes easily).
     A gallery, a wall, a boom or a mast, however blurred, holds less than that for its top: a 4 m
     wide, 7 m high gallery blurred by 1.6 m shows a 5.5 m top over 28 m2 of cross-section, where the
@@ -270,7 +275,8 @@ def least_heap_share(volume_m3: NDArrayf, half_area_m2: NDArrayf, half_width_m: 
     """
     s = math.tan(math.radians(params.max_repose_deg))
     crest_m = np.maximum(half_area_m2 / np.maximum(2.0 * half_width_m, 1e-9), 1e-9)
-    least = (np.maximum(top_m, 0.0) + math.sqrt(2.0 / math.pi) * s * params.min_dsm_blur_m) ** 2 / s
+    crest = np.maximum(np.asarray(top_m, np.float64) - NOISE_Q95 * max(noise_m, 0.0), 0.0)
+    least = (crest + math.sqrt(2.0 / math.pi) * s * params.min_dsm_blur_m) ** 2 / s
     return np.where(top_m > 0, volume_m3 / crest_m / np.maximum(least, 1e-9), np.inf)
 
 

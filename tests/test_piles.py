@@ -27,7 +27,7 @@ def _measure(h: np.ndarray, noise_m: float = 0.0, corr_m: float = 2.0, blur_m: f
     k = int(np.argmax(np.bincount(lab.ravel())[1:])) + 1
     labels = (lab == k).astype(np.int32)
     ground = ~ndimage.binary_dilation(h > 0.0, iterations=10)  # the bare ground, known here
-    return flank_slopes(z, labels, 1, np.ones(z.shape, bool), ground)
+    return flank_slopes(z, labels, 1, np.ones(z.shape, bool), ground, noise_m=noise_m)
 
 
 def _turned(fn, az_deg: float) -> np.ndarray:
@@ -109,10 +109,10 @@ def test_a_gallery_holds_too_little_material_for_a_heap_of_its_top(blur_m: float
     s = _measure(_turned(gallery, az_deg), 0.3, blur_m=blur_m, seed=1)
     v = classify(s, np.zeros(2, bool), ShapeParams())
     assert s.material[1] < 1.0 and (v.cls[1], bool(v.counted[1])) == (NARROW, False), (s.material[1], v.reason[1])
-    for repose_deg, height_m in ((40.0, 6.0), (45.0, 5.0), (30.0, 4.0)):
+    for repose_deg, height_m, noise_m in ((40.0, 6.0, 0.3), (45.0, 5.0, 0.3), (30.0, 4.0, 0.3), (44.0, 8.0, 1.0)):
         heap = windrow(0.0, 0.0, 150.0, height_m, math.tan(math.radians(repose_deg)), 0.0, None, None)[0]
-        sh = _measure(_turned(heap, az_deg), 0.3, blur_m=1.0, seed=2)
-        assert sh.material[1] > 1.0, (repose_deg, height_m, sh.material[1])
+        sh = _measure(_turned(heap, az_deg), noise_m, blur_m=1.0, seed=2)  # 1 m of noise lifts the top by ~1.6 m
+        assert sh.material[1] > 1.0, (repose_deg, height_m, noise_m, sh.material[1])
     def cone(u: np.ndarray, v: np.ndarray) -> np.ndarray:
         return np.clip(9.0 - np.hypot(u, v), 0, None)  # 45 deg, 9 m
 

@@ -184,13 +184,13 @@ def _candidates(lab: NDArrayi, n: int, shape_h: NDArrayf, heights: NDArrayf, sur
     components are measured.  ``low``: ``(n + 1,)`` bool, components below the height band."""
     if not n:
         return ()
-    shape = flank_slopes(shape_h, lab, n, surface, ground, gsd_m, p.shape)
+    shape = flank_slopes(shape_h, lab, n, surface, ground, gsd_m, p.shape, noise_m)
     if static is not None and not dynamic[1:].all():
         # an unchanged component looks the same on every date: its shape is measured on the series'
         # median heights, whose noise is the dates' noise over about sqrt(T)
         # (only where this date has the same heights: machinery left out of the change mask, or a pile
         # standing there on most dates, is not this component)
-        pooled = flank_slopes(static[0], lab, n, static[1], static[2], gsd_m, p.shape)
+        pooled = flank_slopes(static[0], lab, n, static[1], static[2], gsd_m, p.shape, noise_m)
         both = surface & static[1] & (lab > 0)
         dh = label_quantile(np.abs(static[0] - shape_h)[both], lab[both], n, 0.5)
         same = np.nan_to_num(dh, nan=np.inf) <= max(3.0 * math.sqrt(2.0) * noise_m, 0.5)
