@@ -26,7 +26,7 @@ spread of the band's gradients and the number of independent cells in it.
   Or unchanged and holding too little material for its top (:func:`least_heap_share` below 1): blur
   keeps volume, so a blurred gallery, however heap-like its profile, holds less under its crest than
   the least heap at the repose limit could (stock on the yard zoo's development seeds: 5th percentile
-  1.33; galleries: median 0.93).
+  1.45; galleries: median 0.95).
 * ``wall``: its flank is steeper than any angle of repose beyond its measurement error, and as steep
   as a blurred wall of its height would look.
 * ``pile``: its flank is within the granular range.
