@@ -124,6 +124,23 @@ def test_plane_dtm_is_not_lifted_by_the_blurred_toes(noise_m: float) -> None:
     assert abs(bias) < 0.015 * noise_m + 0.003
 
 
+@pytest.mark.allow_warnings
+@pytest.mark.parametrize(("gap_m", "tol_m", "warned"), [(6.0, 0.15, True), (12.0, 0.05, False)])
+def test_plane_dtm_on_a_packed_yard(gap_m: float, tol_m: float, warned: bool, caplog: pytest.LogCaptureFixture) -> None:
+    """Windrows 30 m wide and ``gap_m`` apart cover 60-80 % of the grid: the 25th percentile lies on their
+    flanks and a trimmed fit from it climbs them (0.84 m up at 6 m gaps); the plane through the floors of
+    80 m blocks starts on the ground and stays there.  With 6 m gaps almost no ground lies away from
+    the toes: the log says so."""
+    g = grid(200, 150)
+    pitch = 30.0 + gap_m
+    rows = [shapes.Windrow(X0 + 100, Y0 - 17 - pitch * k, 260, 30, 9.0 + (k % 2)) for k in range(int(146 // pitch))]
+    dsm, ground = render(g, rows, boxes=())
+    dsm = noisy(dsm, 0.3, np.random.default_rng(0))
+    assert float(np.mean(estimate_dtm(dsm, g.gsd_m, "plane", blur_m=None) - ground)) > 0.1
+    assert abs(float(np.mean(estimate_dtm(dsm, g.gsd_m, "plane") - ground))) < tol_m
+    assert any("packed yard" in r.getMessage() for r in caplog.records) == warned
+
+
 def test_harmonic_fill_is_exact_for_planes() -> None:
     rr, cc = np.mgrid[0:40, 0:50]
     plane = 3.0 + 0.2 * rr - 0.1 * cc

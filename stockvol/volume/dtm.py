@@ -33,10 +33,11 @@ def dtm_percentile(dsm: NDArrayf, percentile: float = 25.0) -> NDArrayf:
 
 
 def _trimmed_plane(z: NDArrayf, cc: NDArrayf, rr: NDArrayf, percentile: float, n_iter: int, tol_min_m: float,
-                   tol_k: float) -> NDArrayf:  # fmt: skip
-    """``(a, b_col, b_row)`` of the plane through ``z`` at ``(cc, rr)``: from the ``percentile``, each
-    round keeps the cells within ``max(tol_k * robust std, tol_min_m)`` (the first: 1 m) and refits."""
-    k = np.array([np.percentile(z, percentile), 0.0, 0.0])
+                   tol_k: float, start: NDArrayf | None = None) -> NDArrayf:  # fmt: skip
+    """``(a, b_col, b_row)`` of the plane through ``z`` at ``(cc, rr)``: from ``start`` (else the
+    ``percentile``), each round keeps the cells within ``max(tol_k * robust std, tol_min_m)`` (the
+    first: 1 m) and refits."""
+    k = np.array([np.percentile(z, percentile), 0.0, 0.0]) if start is None else np.asarray(start, np.float64)
     tol = 1.0
     for _ in range(n_iter):
         res = z - (k[0] + k[1] * cc + k[2] * rr)
@@ -88,7 +89,11 @@ def ground_away_from_objects(res_m: NDArrayf, gsd_m: float, blur_m: float, smoot
     ok = np.isfinite(rs)
     if ok.sum() < 3:
         return valid
-    level_m = float(np.median(rs[ok]) + k_sigma * max(lower_side_std(rs[ok]), 1e-3))
+    # the ground is the cells near the reference (within 1 m): its centre and noise, whatever the cover
+    near0 = rs[ok & (np.abs(np.nan_to_num(rs)) < 1.0)]
+    if near0.size < 3:
+        near0 = rs[ok]
+    level_m = float(np.median(near0) + k_sigma * max(lower_side_std(near0), 1e-3))
     objects = np.where(ok, rs, -np.inf) > level_m
     lab_n, lab, stats, _ = cv2.connectedComponentsWithStats(objects.astype(np.uint8), connectivity=8)
     big = stats[:, cv2.CC_STAT_AREA] * gsd_m * gsd_m >= min_object_m2
@@ -114,19 +119,65 @@ def _block_mean(a: NDArrayf, f: int) -> NDArrayf:
     return np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan).astype(np.float32)
 
 
+def floor_plane(dsm: NDArrayf, gsd_m: float = 1.0, block_m: float = 80.0, q: float = 5.0,
+                smooth_m: float = 2.0) -> NDArrayf | None:  # fmt: skip
+    """``(a, b_col, b_row)`` of a robust plane through the floors of ``block_m`` blocks (wider than the
+    widest pile, so that each holds some ground): the ``q``-th percentile of each block's heights smoothed
+    over ``smooth_m`` (so that the noise barely lowers it).  ``None`` with fewer than 3 blocks.
+
+    A packed yard (windrows 30 m wide, 4-6 m apart, 80 % of the cells) puts the DSM's 25th percentile on
+    the piles' flanks, and a plane started there stays 4.3 m up; its floors are on the ground.
+    """
+    h, w = dsm.shape
+    valid = np.isfinite(dsm)
+    s_px = smooth_m / gsd_m
+    num = cv2.GaussianBlur(np.where(valid, dsm, 0.0).astype(np.float32), (0, 0), s_px, borderType=cv2.BORDER_REPLICATE)
+    den = cv2.GaussianBlur(valid.astype(np.float32), (0, 0), s_px, borderType=cv2.BORDER_REPLICATE)
+    sm = np.where(valid & (den > 0.2), num / np.maximum(den, 1e-6), np.nan)
+    b = max(4, int(round(block_m / gsd_m)))
+    rows_i = np.arange(h, dtype=np.float64)[:, None]
+    cols_i = np.arange(w, dtype=np.float64)[None, :]
+    k = np.zeros(3)
+    for _ in range(3):  # the floors of the heights above the current plane: a tilt does not move them
+        rel = sm - (k[0] + k[1] * cols_i + k[2] * rows_i)
+        pts = []
+        for r0 in range(0, h, b):
+            for c0 in range(0, w, b):
+                blk = rel[r0 : r0 + b, c0 : c0 + b]
+                fin = blk[np.isfinite(blk)]
+                if fin.size >= 0.25 * b * b:
+                    pts.append((float(np.percentile(fin, q)), c0 + 0.5 * (blk.shape[1] - 1), r0 + 0.5 * (blk.shape[0] - 1)))
+        if len(pts) < 3:
+            return None
+        zb, cb, rb = (np.array(v) for v in zip(*pts))
+        keep = np.ones(zb.size, bool)
+        dk = np.zeros(3)
+        for _ in range(3):  # blocks on a large roof, in a pit: out after a round
+            design = np.c_[np.ones(int(keep.sum())), cb[keep], rb[keep]]
+            dk = np.linalg.lstsq(design, zb[keep], rcond=None)[0]
+            res = zb - (dk[0] + dk[1] * cb + dk[2] * rb)
+            keep = np.abs(res) <= max(3.0 * robust_std(res[keep]), 0.3)
+            if keep.sum() < 3:
+                break
+        k = k + dk
+    return k
+
+
 def dtm_plane(dsm: NDArrayf, percentile: float = 25.0, n_iter: int = 8, tol_min_m: float = 0.3,
               tol_k: float = 3.0, max_samples: int = 100_000, gsd_m: float = 1.0,
               blur_m: float | None = 1.6, min_ground_share: float = 0.05) -> NDArrayf:  # fmt: skip
     """Robust plane through the ground cells.
 
-    First a trimmed fit: from the percentile plane, each round keeps the cells within
-    ``max(tol_k * robust std, tol_min_m)`` of the current plane (the first round: within 1 m) and
-    refits.  That window keeps the blurred toes of the piles and every low object on its upper side
-    only, so it lifts the plane by a share of the noise (0.01-0.07 m for 0.1-1 m of noise, 0.4-2.6 %
-    of the stock on the yard zoo).  With ``blur_m`` (the DSM's blur, metres; ``None`` = the trimmed
-    fit only) the plane is then refitted, twice, through the ground away from every object
-    (:func:`ground_away_from_objects`), within ``tol_k`` lower-side noises, where the noise is symmetric.
-    When less than ``min_ground_share`` of the valid cells is left, the trimmed plane is kept (logged).
+    With ``blur_m`` (the DSM's blur, metres): from the plane through the floors of 80 m blocks
+    (:func:`floor_plane`), refitted twice through the ground away from every object and its blurred toe
+    (:func:`ground_away_from_objects`), within ``tol_k`` lower-side noises, where the noise is
+    symmetric; when less than ``min_ground_share`` of the valid cells is left, the plane is kept (logged).
+    Without ``blur_m``, or on a grid too small for 3 blocks: a trimmed fit, from the ``percentile``
+    plane, each round keeping the cells within ``max(tol_k * robust std, tol_min_m)`` of the current
+    plane (the first round: within 1 m).  That window keeps the blurred toes of the piles and every low
+    object on its upper side only: it lifts the plane by a share of the noise (0.01-0.07 m for 0.1-1 m of
+    noise, 0.4-2.6 % of the stock on the yard zoo), and on a packed yard it climbs the flanks (4.3 m up
+    with 30 m windrows 4 m apart, ``tests/test_volume.py``).
     The fits run on a regular subsample of at most ``max_samples`` cells.
 
     :param dsm: ``(H, W)`` heights, metres. :returns: ``(H, W)`` float32 plane heights.
@@ -139,7 +190,8 @@ def dtm_plane(dsm: NDArrayf, percentile: float = 25.0, n_iter: int = 8, tol_min_
     ok = np.isfinite(z)
     if ok.sum() < 3:
         return dtm_percentile(dsm, percentile)
-    k = _trimmed_plane(z[ok], cc[ok], rr[ok], percentile, n_iter, tol_min_m, tol_k)
+    start = floor_plane(dsm, gsd_m) if blur_m is not None else None
+    k = start if start is not None else _trimmed_plane(z[ok], cc[ok], rr[ok], percentile, n_iter, tol_min_m, tol_k)
     cols = np.arange(w, dtype=np.float32)[None, :]
     rows = np.arange(h, dtype=np.float32)[:, None]
 
@@ -155,8 +207,9 @@ def dtm_plane(dsm: NDArrayf, percentile: float = 25.0, n_iter: int = 8, tol_min_
         ground = ground[np.minimum(r_sub, ground.shape[0] - 1), np.minimum(c_sub, ground.shape[1] - 1)]
         sel = ground & ok
         if sel.sum() < max(3, min_ground_share * ok.sum()):
-            log.warning("DTM plane: only %d ground cells away from the objects (%.1f %% of the valid ones); "
-                        "keeping the trimmed plane", int(sel.sum()), 100 * sel.sum() / ok.sum())  # fmt: skip
+            log.warning("DTM plane: only %d ground cells away from the objects (%.1f %% of the valid ones): a packed "
+                        "yard; keeping the plane through the %s", int(sel.sum()), 100 * sel.sum() / ok.sum(),
+                        "block floors" if start is not None else "trimmed fit")  # fmt: skip
             break
         r_sel = res[::step, ::step].ravel()[sel]
         keep = np.abs(r_sel - np.median(r_sel)) <= tol_k * max(lower_side_std(r_sel), tol_min_m / tol_k)
