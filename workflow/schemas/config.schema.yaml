@@ -357,13 +357,13 @@ properties:
         type: string
         enum: [plane, csf]
         default: plane
-        description: ground model (stockvol/volume/dtm.py); plane = a plane through the bare ground away from every object and its blurred toe (flat sites; started from the paper's percentile plane, which the blurred toes lift by 0.01-0.07 m), csf = cloth simulation
+        description: ground model (stockvol/volume/dtm.py); plane = a plane through the bare ground away from every object and its blurred toe (flat sites; started from the floors of 80 m blocks: a fit from the paper's 25th percentile climbs the piles' flanks on a packed yard, and the blurred toes lift a window about it by 0.01-0.07 m), csf = cloth simulation
       dtm_percentile:
         type: number
         minimum: 0
         maximum: 100
         default: 25.0
-        description: percentile of the DSM heights giving the DTM plane, percent (paper 25)
+        description: percentile of the DSM heights giving the paper's DTM plane, percent (paper 25); with dtm plane it only starts the fit on a grid too small for 3 blocks of 80 m (stockvol/volume/dtm.py dtm_plane)
       min_height_m:
         type: number
         minimum: 0
