@@ -128,34 +128,41 @@ def floor_plane(dsm: NDArrayf, gsd_m: float = 1.0, block_m: float = 80.0, q: flo
     A packed yard (windrows 30 m wide, 4-6 m apart, 80 % of the cells) puts the DSM's 25th percentile on
     the piles' flanks, and a plane started there stays 4.3 m up; its floors are on the ground.
     """
-    h, w = dsm.shape
-    valid = np.isfinite(dsm)
-    s_px = smooth_m / gsd_m
-    num = cv2.GaussianBlur(np.where(valid, dsm, 0.0).astype(np.float32), (0, 0), s_px, borderType=cv2.BORDER_REPLICATE)
+    f = 2 if min(dsm.shape) >= 64 else 1  # on 2 x 2 block means: the smoothing is coarser anyway
+    z = _block_mean(np.asarray(dsm, np.float32), f)
+    h, w = z.shape
+    valid = np.isfinite(z)
+    s_px = max(0.5, smooth_m / (gsd_m * f))
+    num = cv2.GaussianBlur(np.where(valid, z, 0.0).astype(np.float32), (0, 0), s_px, borderType=cv2.BORDER_REPLICATE)
     den = cv2.GaussianBlur(valid.astype(np.float32), (0, 0), s_px, borderType=cv2.BORDER_REPLICATE)
-    sm = np.where(valid & (den > 0.2), num / np.maximum(den, 1e-6), np.nan)
-    b = max(4, int(round(block_m / gsd_m)))
-    rows_i = np.arange(h, dtype=np.float64)[:, None]
-    cols_i = np.arange(w, dtype=np.float64)[None, :]
+    sm = np.where(valid & (den > 0.2), num / np.maximum(den, 1e-6), np.nan).astype(np.float32)
+    b = max(4, int(round(block_m / (gsd_m * f))))
+    hb, wb = -(-h // b), -(-w // b)
+    # full-resolution (col, row) of the reduced cells and of the blocks' centres
+    cols_i = (f * np.arange(w) + 0.5 * (f - 1))[None, :]
+    rows_i = (f * np.arange(h) + 0.5 * (f - 1))[:, None]
+    cb = np.repeat((f * (np.arange(wb) * b + 0.5 * (np.minimum(b, w - np.arange(wb) * b) - 1)) + 0.5 * (f - 1))[None, :],
+                   hb, axis=0).ravel()
+    rb = np.repeat((f * (np.arange(hb) * b + 0.5 * (np.minimum(b, h - np.arange(hb) * b) - 1)) + 0.5 * (f - 1))[:, None],
+                   wb, axis=1).ravel()
     k = np.zeros(3)
     for _ in range(3):  # the floors of the heights above the current plane: a tilt does not move them
-        rel = sm - (k[0] + k[1] * cols_i + k[2] * rows_i)
-        pts = []
-        for r0 in range(0, h, b):
-            for c0 in range(0, w, b):
-                blk = rel[r0 : r0 + b, c0 : c0 + b]
-                fin = blk[np.isfinite(blk)]
-                if fin.size >= 0.25 * b * b:
-                    pts.append((float(np.percentile(fin, q)), c0 + 0.5 * (blk.shape[1] - 1), r0 + 0.5 * (blk.shape[0] - 1)))
-        if len(pts) < 3:
+        rel = np.full((hb * b, wb * b), np.nan, np.float32)
+        rel[:h, :w] = sm - (k[0] + k[1] * cols_i + k[2] * rows_i)
+        blocks = np.sort(rel.reshape(hb, b, wb, b).transpose(0, 2, 1, 3).reshape(hb * wb, b * b), axis=1)
+        n_fin = np.isfinite(blocks).sum(axis=1)
+        use = n_fin >= 0.25 * b * b
+        if use.sum() < 3:
             return None
-        zb, cb, rb = (np.array(v) for v in zip(*pts))
+        idx = np.floor(q / 100.0 * (n_fin[use] - 1)).astype(np.int64)
+        zb = blocks[use][np.arange(int(use.sum())), idx].astype(np.float64)
+        cu, ru = cb[use], rb[use]
         keep = np.ones(zb.size, bool)
         dk = np.zeros(3)
         for _ in range(3):  # blocks on a large roof, in a pit: out after a round
-            design = np.c_[np.ones(int(keep.sum())), cb[keep], rb[keep]]
+            design = np.c_[np.ones(int(keep.sum())), cu[keep], ru[keep]]
             dk = np.linalg.lstsq(design, zb[keep], rcond=None)[0]
-            res = zb - (dk[0] + dk[1] * cb + dk[2] * rb)
+            res = zb - (dk[0] + dk[1] * cu + dk[2] * ru)
             keep = np.abs(res) <= max(3.0 * robust_std(res[keep]), 0.3)
             if keep.sum() < 3:
                 break
