@@ -33,11 +33,10 @@ def dtm_percentile(dsm: NDArrayf, percentile: float = 25.0) -> NDArrayf:
 
 
 def _trimmed_plane(z: NDArrayf, cc: NDArrayf, rr: NDArrayf, percentile: float, n_iter: int, tol_min_m: float,
-                   tol_k: float, start: NDArrayf | None = None) -> NDArrayf:  # fmt: skip
-    """``(a, b_col, b_row)`` of the plane through ``z`` at ``(cc, rr)``: from ``start`` (else the
-    ``percentile``), each round keeps the cells within ``max(tol_k * robust std, tol_min_m)`` (the
-    first: 1 m) and refits."""
-    k = np.array([np.percentile(z, percentile), 0.0, 0.0]) if start is None else np.asarray(start, np.float64)
+                   tol_k: float) -> NDArrayf:  # fmt: skip
+    """``(a, b_col, b_row)`` of the plane through ``z`` at ``(cc, rr)``: from the ``percentile``, each
+    round keeps the cells within ``max(tol_k * robust std, tol_min_m)`` (the first: 1 m) and refits."""
+    k = np.array([np.percentile(z, percentile), 0.0, 0.0])
     tol = 1.0
     for _ in range(n_iter):
         res = z - (k[0] + k[1] * cc + k[2] * rr)
@@ -67,6 +66,15 @@ def lower_side_std(values: NDArrayf) -> float:
     return float(q50 - q16)
 
 
+def _smoothed(a: NDArrayf, sigma_px: float, min_weight: float = 0.2) -> NDArrayf:
+    """``a`` smoothed by a Gaussian of ``sigma_px`` over its finite cells only (normalised convolution);
+    NaN where less than ``min_weight`` of the kernel held values."""
+    valid = np.isfinite(a)
+    num = cv2.GaussianBlur(np.where(valid, a, 0.0).astype(np.float32), (0, 0), sigma_px, borderType=cv2.BORDER_REPLICATE)
+    den = cv2.GaussianBlur(valid.astype(np.float32), (0, 0), sigma_px, borderType=cv2.BORDER_REPLICATE)
+    return np.where(den > min_weight, num / np.maximum(den, 1e-6), np.nan)
+
+
 def ground_away_from_objects(res_m: NDArrayf, gsd_m: float, blur_m: float, smooth_m: float = 2.0,
                              k_sigma: float = 4.0, min_object_m2: float = 20.0) -> NDArrayb:  # fmt: skip
     """The cells of ``res_m`` (heights above a ground estimate, NaN = void) that are bare ground, away
@@ -81,11 +89,7 @@ def ground_away_from_objects(res_m: NDArrayf, gsd_m: float, blur_m: float, smoot
     the blurred toes of every pile on its upper side (``tests/test_volume.py``).
     """
     valid = np.isfinite(res_m)
-    r = np.where(valid, res_m, 0.0).astype(np.float32)
-    s_px = smooth_m / gsd_m
-    num = cv2.GaussianBlur(r, (0, 0), s_px, borderType=cv2.BORDER_REPLICATE)
-    den = cv2.GaussianBlur(valid.astype(np.float32), (0, 0), s_px, borderType=cv2.BORDER_REPLICATE)
-    rs = np.where(den > 0.2, num / np.maximum(den, 1e-6), np.nan)
+    rs = _smoothed(res_m, smooth_m / gsd_m)
     ok = np.isfinite(rs)
     if ok.sum() < 3:
         return valid
@@ -95,7 +99,7 @@ def ground_away_from_objects(res_m: NDArrayf, gsd_m: float, blur_m: float, smoot
         near0 = rs[ok]
     level_m = float(np.median(near0) + k_sigma * max(lower_side_std(near0), 1e-3))
     objects = np.where(ok, rs, -np.inf) > level_m
-    lab_n, lab, stats, _ = cv2.connectedComponentsWithStats(objects.astype(np.uint8), connectivity=8)
+    _, lab, stats, _ = cv2.connectedComponentsWithStats(objects.astype(np.uint8), connectivity=8)
     big = stats[:, cv2.CC_STAT_AREA] * gsd_m * gsd_m >= min_object_m2
     big[0] = False
     objects = big[lab]
@@ -131,11 +135,7 @@ def floor_plane(dsm: NDArrayf, gsd_m: float = 1.0, block_m: float = 80.0, q: flo
     f = 2 if min(dsm.shape) >= 64 else 1  # on 2 x 2 block means: the smoothing is coarser anyway
     z = _block_mean(np.asarray(dsm, np.float32), f)
     h, w = z.shape
-    valid = np.isfinite(z)
-    s_px = max(0.5, smooth_m / (gsd_m * f))
-    num = cv2.GaussianBlur(np.where(valid, z, 0.0).astype(np.float32), (0, 0), s_px, borderType=cv2.BORDER_REPLICATE)
-    den = cv2.GaussianBlur(valid.astype(np.float32), (0, 0), s_px, borderType=cv2.BORDER_REPLICATE)
-    sm = np.where(valid & (den > 0.2), num / np.maximum(den, 1e-6), np.nan).astype(np.float32)
+    sm = np.where(np.isfinite(z), _smoothed(z, max(0.5, smooth_m / (gsd_m * f))), np.nan).astype(np.float32)
     b = max(4, int(round(block_m / (gsd_m * f))))
     hb, wb = -(-h // b), -(-w // b)
     # full-resolution (col, row) of the reduced cells and of the blocks' centres
