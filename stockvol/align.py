@@ -193,17 +193,32 @@ def _ncc_at(ref: NDArrayf, ref_ok: NDArrayb, tba: NDArrayf, tba_ok: NDArrayf, dr
     return float((x @ y) / den) if den > 0 else float("nan")
 
 
-def _bilinear(img: NDArrayf, rows: NDArrayf, cols: NDArrayf) -> NDArrayf:
-    """Bilinear samples of ``img`` at float ``(rows, cols)`` (pixel-centre indices); NaN outside."""
-    h, w = img.shape
-    r0 = np.floor(rows).astype(np.int64)
-    c0 = np.floor(cols).astype(np.int64)
-    fr, fc = (rows - r0).astype(np.float32), (cols - c0).astype(np.float32)
-    inside = (r0 >= 0) & (c0 >= 0) & (r0 < h - 1) & (c0 < w - 1)
-    r0, c0 = np.where(inside, r0, 0), np.where(inside, c0, 0)
-    v = ((img[r0, c0] * (1 - fc) + img[r0, c0 + 1] * fc) * (1 - fr)
-         + (img[r0 + 1, c0] * (1 - fc) + img[r0 + 1, c0 + 1] * fc) * fr)  # fmt: skip
-    return np.where(inside, v, np.nan)
+class _BilinearAt:
+    """Bilinear sampling at fixed float ``(rows, cols)`` (pixel-centre indices) of several same-shape images.
+
+    The corner indices and weights are computed once; :meth:`sample` gathers from the flat image.  The
+    arithmetic is that of a plain bilinear interpolation, ``((a (1-fc) + b fc) (1-fr) + (c (1-fc) + d fc) fr)``
+    with float32 weights; NaN outside the grid.
+    """
+
+    def __init__(self, shape: tuple[int, int], rows: NDArrayf, cols: NDArrayf) -> None:
+        h, w = shape
+        r0 = np.floor(rows).astype(np.int64)
+        c0 = np.floor(cols).astype(np.int64)
+        self.fr, self.fc = (rows - r0).astype(np.float32), (cols - c0).astype(np.float32)
+        self.inside = (r0 >= 0) & (c0 >= 0) & (r0 < h - 1) & (c0 < w - 1)
+        self.idx = np.where(self.inside, r0 * w + c0, 0)
+        self.w = w
+
+    def sample(self, img: NDArrayf, sel: NDArrayb | None = None) -> NDArrayf:
+        """Samples of ``img`` (``(H, W)``), at the positions ``sel`` only when given."""
+        flat = img.reshape(-1)
+        idx, fr, fc, inside = (self.idx, self.fr, self.fc, self.inside) if sel is None else (
+            self.idx[sel], self.fr[sel], self.fc[sel], self.inside[sel])  # fmt: skip
+        a, b = flat.take(idx), flat.take(idx + 1)
+        c, d = flat.take(idx + self.w), flat.take(idx + self.w + 1)
+        v = (a * (1 - fc) + b * fc) * (1 - fr) + (c * (1 - fc) + d * fc) * fr
+        return np.where(inside, v, np.nan)
 
 
 def _lucas_kanade(ref: NDArrayf, ref_ok: NDArrayb, tba: NDArrayf, tba_ok: NDArrayf, dr: float, dc: float,
@@ -232,13 +247,14 @@ def _lucas_kanade(ref: NDArrayf, ref_ok: NDArrayb, tba: NDArrayf, tba_ok: NDArra
     rv = ref[rows, cols].astype(np.float64)
     rows_f, cols_f = rows.astype(np.float64), cols.astype(np.float64)
     for _ in range(n_iter):
-        moved = _bilinear(tba, rows_f - dr, cols_f - dc)
-        w = _bilinear(tba_ok, rows_f - dr, cols_f - dc)
+        at = _BilinearAt(tba.shape, rows_f - dr, cols_f - dc)
+        moved = at.sample(tba)
+        w = at.sample(tba_ok)
         use = np.isfinite(moved) & (w > 0.999)
         if use.sum() < 16:
             break
-        a_r = 0.5 * (gr[use] + _bilinear(t_r, rows_f[use] - dr, cols_f[use] - dc))
-        a_c = 0.5 * (gc[use] + _bilinear(t_c, rows_f[use] - dr, cols_f[use] - dc))
+        a_r = 0.5 * (gr[use] + at.sample(t_r, use))
+        a_c = 0.5 * (gc[use] + at.sample(t_c, use))
         res = rv[use] - moved[use]
         good = np.isfinite(a_r) & np.isfinite(a_c)
         a_r, a_c, res = a_r[good], a_c[good], res[good]
@@ -283,14 +299,16 @@ def consensus_surface(ref: NDArrayf, ref_ok: NDArrayb, tba: NDArrayf, tba_ok: ND
     step = max(1, rows.size // max_samples)
     rows, cols = rows[::step], cols[::step]
     rv = ref[rows, cols]
-    for i, dr in enumerate(range(-m, m + 1)):
-        rr = rows - dr
-        for j, dc in enumerate(range(-m, m + 1)):
-            cc = cols - dc
-            valid = tba_ok[rr, cc]
-            n = int(valid.sum())
-            if n >= 16:
-                score[i, j] = float(np.count_nonzero(valid & (np.abs(rv - tba[rr, cc]) < tol_m))) / n
+    flat = rows * w + cols
+    tba_flat, ok_flat = tba.reshape(-1), tba_ok.reshape(-1)
+    offsets = np.arange(-m, m + 1)
+    for i, dr in enumerate(offsets):  # every column shift of one row shift at once: (2m+1, n) gathers
+        idx = (flat - dr * w)[None, :] - offsets[:, None]
+        valid = ok_flat.take(idx)
+        n = np.count_nonzero(valid, axis=1)
+        agree = np.count_nonzero(valid & (np.abs(rv[None, :] - tba_flat.take(idx)) < tol_m), axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            score[i] = np.where(n >= 16, agree / np.maximum(n, 1), np.nan)
     return score
 
 
@@ -323,11 +341,11 @@ def _first_stable(ref_hp: NDArrayf, ref_ok: NDArrayb, tba_hp: NDArrayf, dr: floa
                   max_highpass_m: float) -> tuple[NDArrayb, NDArrayb]:  # fmt: skip
     """``(tall, stable)`` cells at the integer shift: tall thin objects, and the cells that agree."""
     # tall thin objects (cranes, booms: high-pass above max_highpass_m in either DSM) are ignored
-    tall = (np.abs(ref_hp) > max_highpass_m) | (np.abs(shift_image(tba_hp, dr, dc, cv2.INTER_NEAREST)) > max_highpass_m)
+    moved_hp = shift_image(tba_hp, dr, dc, cv2.INTER_NEAREST)
+    tall = (np.abs(ref_hp) > max_highpass_m) | (np.abs(moved_hp) > max_highpass_m)
     tall = cv2.dilate(tall.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))).astype(bool)
     # changed areas = disagreement blobs; the thin disagreement lines along static edges (the sub-pixel
     # residual of the integer shift, the very signal of the refinement) are opened away
-    moved_hp = shift_image(tba_hp, dr, dc, cv2.INTER_NEAREST)
     disagree = (np.abs(ref_hp - moved_hp) >= consensus_tol_m).astype(np.uint8)
     changed = cv2.morphologyEx(disagree, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
     stable = ref_ok & np.isfinite(moved_hp) & ~changed.astype(bool) & ~tall
