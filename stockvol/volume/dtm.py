@@ -118,8 +118,12 @@ def _block_mean(a: NDArrayf, f: int) -> NDArrayf:
     val = np.zeros((hp, wp), np.float32)
     fin = np.isfinite(a)
     ok[:h, :w], val[:h, :w] = fin, np.where(fin, a, 0.0)
-    cnt = ok.reshape(hp // f, f, wp // f, f).sum(axis=(1, 3))
-    tot = val.reshape(hp // f, f, wp // f, f).sum(axis=(1, 3))
+    if f == 2:  # the same float32 sums as the reshape's, (top pair) + (bottom pair), without its slow strides
+        cnt = (ok[0::2, 0::2] + ok[0::2, 1::2]) + (ok[1::2, 0::2] + ok[1::2, 1::2])
+        tot = (val[0::2, 0::2] + val[0::2, 1::2]) + (val[1::2, 0::2] + val[1::2, 1::2])
+    else:
+        cnt = ok.reshape(hp // f, f, wp // f, f).sum(axis=(1, 3))
+        tot = val.reshape(hp // f, f, wp // f, f).sum(axis=(1, 3))
     return np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan).astype(np.float32)
 
 
