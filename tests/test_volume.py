@@ -473,3 +473,26 @@ def test_an_unchanged_component_is_measured_on_the_series_median() -> None:
     assert c5.slope_sigma_deg < 0.6 * c1.slope_sigma_deg, (c1.slope_sigma_deg, c5.slope_sigma_deg)
     assert abs(c5.slope_deg - 40) < 2.0 and c5.counted
     assert pooled.volume_m3 == one.volume_m3  # the volume is this date's own heights
+
+
+@pytest.mark.parametrize("noise_m, tol", [(0.3, 0.01), (1.0, 0.03)])
+def test_noise_peaks_on_a_steep_flank_are_not_cut_out_as_machinery_and_a_boom_still_is(noise_m: float, tol: float) -> None:
+    """On a 42 deg flank the noise alone stands above the 55 deg granular envelope; cut out as machinery
+    (without the hysteresis: 1 m of noise split this cone and lost 16 % of it), its peaks would be
+    interpolated away.  The noise level, measured on the flat ground tilted to the repose limit, is the
+    hysteresis' upper threshold; a boom 2.5 m above the same noisy pile still reaches it, and is not
+    counted (it would add 5 %)."""
+    rng = np.random.default_rng(11)
+    yy, xx = np.mgrid[0:240, 0:240] + 0.5
+    cone = np.clip(np.tan(np.radians(42)) * (22 - np.hypot(yy - 120, xx - 120)), 0, None)
+    blurred = ndimage.gaussian_filter(cone, 1.6)
+    truth = float(blurred.sum())
+    ground, mask = np.zeros(cone.shape), np.ones(cone.shape, bool)
+    noise = ndimage.gaussian_filter(rng.normal(0, 1, cone.shape), 0.8)
+    dsm = blurred + noise_m * noise / noise.std()
+    r = measure_volume(dsm, ground, mask, 1.0)
+    assert len(r.piles) == 1 and abs(r.volume_m3 / truth - 1) < tol
+    boom = dsm.copy()
+    boom[104:108, 95:145] = np.maximum(blurred[104:108, 95:145] + 2.5, boom[104:108, 95:145])
+    assert float((boom - dsm).sum()) > 0.04 * truth
+    assert measure_volume(boom, ground, mask, 1.0).volume_m3 < r.volume_m3

@@ -23,7 +23,8 @@ Heights are metres on the site grid (NaN = void); volumes are m^3, areas m^2.
   the toe to half its height (:func:`flank_slope`) no steeper than ``max_flank_slope_deg``, where
   buildings, bunkers and machine parts have vertical walls.  Machinery is what stands above 30 m or
   above the :func:`granular_envelope` (the surface no steeper than that slope) by more than
-  ``steep_excess_m``: booms, jibs, counterweights, galleries.  Each pile is grown to its toe through
+  ``steep_excess_m`` (in parts that somewhere stand above it by more than the noise reaches,
+  :func:`noise_excess_m`): booms, jibs, counterweights, galleries.  Each pile is grown to its toe through
   the cells whose height above the DTM exceeds ``toe_tol_m`` (default: twice the ground noise; at most
   ``toe_max_m`` away), never
   into machinery or next to it; holes enclosed by a pile (voids, machinery) and machinery crossing a

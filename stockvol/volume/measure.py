@@ -113,14 +113,47 @@ class Neighbour:
     counted: NDArrayb | None = None  #: all its counted cells, confident or in doubt (``None``: ``confident``)
 
 
-def _machinery(h0: NDArrayf, valid: NDArrayb, gsd_m: float, p: PileParams) -> NDArrayb:
-    """Cells above ``max_height_m`` or above the granular envelope by ``steep_excess_m``, buffered."""
+def noise_excess_m(h0: NDArrayf, quiet: NDArrayb, gsd_m: float, p: PileParams, q: float = 0.999) -> float:
+    """How far the DSM's noise alone stands above the granular envelope on a flank at the repose limit.
+
+    A noisy flank at ``max_repose_deg`` looks locally steeper than ``envelope_slope_deg`` wherever the
+    noise adds the difference; counted as machinery, its peaks would be cut out of the piles and
+    interpolated from their neighbours, lowering every pile by a share of its noise.  Measured on the
+    data: the flat ``quiet`` ground (valid cells away from every object), tilted to the repose limit,
+    and the ``q``-quantile there of its height above its own envelope (0.999: 1 cell in 1000).
+    Metres; 0 with fewer than 1000 quiet cells."""
+    if np.count_nonzero(quiet) < 1000:
+        return 0.0
+    ramp = math.tan(math.radians(p.shape.max_repose_deg)) * gsd_m * np.arange(h0.shape[1], dtype=np.float32)
+    tilted = np.where(quiet, h0, 0.0).astype(np.float32) + ramp[None, :]
+    excess = tilted - granular_envelope(tilted, gsd_m, p.envelope_slope_deg, p.steep_radius_m)
+    return float(np.quantile(excess[quiet], q))
+
+
+def _hysteresis(weak: NDArrayb, strong: NDArrayb) -> NDArrayb:
+    """The 8-connected components of ``weak`` that hold a ``strong`` cell."""
+    n, lab = cv2.connectedComponents(weak.astype(np.uint8), connectivity=8)
+    hit = np.zeros(n, bool)
+    hit[lab[strong & weak]] = True
+    hit[0] = False
+    return hit[lab]
+
+
+def _machinery(h0: NDArrayf, valid: NDArrayb, gsd_m: float, p: PileParams, quiet: NDArrayb | None = None) -> NDArrayb:
+    """Cells above ``max_height_m`` or above the granular envelope by ``steep_excess_m``, buffered.
+
+    Only the connected parts of those cells that somewhere stand above it by more than the noise
+    alone reaches on a flank at the repose limit (:func:`noise_excess_m` on the ``quiet`` ground) are
+    machinery (a hysteresis): a boom keeps its whole outline, a noise peak is not cut out of a pile."""
     high = valid & (h0 > p.max_height_m)
     if p.classify and p.steep_excess_m > 0:
         # voids count as high (a void's rim must not look like a peak standing above a pit)
         top = np.where(valid, np.clip(h0, 0.0, p.max_height_m), p.max_height_m)
-        envelope = granular_envelope(top, gsd_m, p.envelope_slope_deg, p.steep_radius_m)
-        high |= valid & (np.minimum(h0, p.max_height_m) - envelope > p.steep_excess_m)
+        excess = np.minimum(h0, p.max_height_m) - granular_envelope(top, gsd_m, p.envelope_slope_deg, p.steep_radius_m)
+        noise = 0.0 if quiet is None else noise_excess_m(h0, quiet, gsd_m, p)
+        log.debug("noise stands up to %.2f m above the granular envelope", noise)
+        weak = valid & (excess > p.steep_excess_m)
+        high |= _hysteresis(weak, excess > p.steep_excess_m + noise) if noise > 0 else weak
     buf = int(round(p.machinery_buffer_m / gsd_m))
     return cv2.dilate(high.astype(np.uint8), _disk(buf)).astype(bool) if buf > 0 else high
 
@@ -393,10 +426,10 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
     in_band = valid & (hgt >= p.min_height_m) & (hgt <= p.max_height_m)
     volume_strict = float(np.sum(hgt[in_band & mask & aoi], dtype=np.float64) * cell)
     h0 = np.nan_to_num(hgt, nan=0.0).astype(np.float32)
-    machinery = _machinery(h0, valid, gsd_m, p)
+    near_band = cv2.dilate(in_band.astype(np.uint8), _disk(max(1, round(p.toe_max_m / gsd_m)))).astype(bool)
+    machinery = _machinery(h0, valid, gsd_m, p, valid & ~near_band & (np.abs(h0) < 1.0))
     lab, n, dynamic, seeds = _band_seeds(in_band & ~machinery, mask, aoi, gsd_m, p)
     n_band = n
-    near_band = cv2.dilate(in_band.astype(np.uint8), _disk(max(1, round(p.toe_max_m / gsd_m)))).astype(bool)
     sigma = robust_std(h0[valid & ~near_band & ~machinery & (np.abs(h0) < 1.0)], 0.15)
     toe_tol_m = max(0.1, 2.0 * sigma) if p.toe_tol_m is None else p.toe_tol_m
     log.debug("toe tolerance %.2f m (ground noise %.3f m)", toe_tol_m, sigma)

@@ -439,7 +439,7 @@ properties:
         exclusiveMinimum: 0
         maximum: 90
         default: 55.0
-        description: machinery is what stands more than 1 m above the opening of the heights by a cone of this slope, degrees (above any repose angle plus the DSM's rounding; stockvol/piles.py granular_envelope); 90 = off
+        description: machinery is what stands more than 1 m above the opening of the heights by a cone of this slope, degrees (above any repose angle plus the DSM's rounding; stockvol/piles.py granular_envelope), in connected parts that somewhere stand above it by more than the date's noise reaches on its flat ground tilted to max_repose_deg (stockvol/volume/measure.py noise_excess_m); 90 = off
       stereo_bias_pct:
         type: number
         minimum: 0
