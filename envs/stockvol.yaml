@@ -38,10 +38,12 @@ dependencies:
       - jsonschema-specifications==2025.9.1
       - jupyter-core==5.9.1
       - kiwisolver==1.5.1
+      - llvmlite==0.50.0
       - markupsafe==3.0.4
       - matplotlib==3.11.2
       - nbformat==5.11.1
       - netcdf4==1.7.5.1.post1
+      - numba==0.68.1
       - numpy==2.4.6
       - opencv-python-headless==5.1.0.95
       - packaging==25.0

@@ -32,7 +32,6 @@ from stockvol._typing import NDArrayf
 from stockvol.camera import triangulate_rpc
 from stockvol.grid import Grid
 from stockvol.rpc import RPCModel
-from stockvol.stereo.census import census_sgm
 from stockvol.stereo.matching import match_rectified, rectified_sift, refine_disparity, sift_matches
 from stockvol.stereo.params import StereoError, StereoParams
 from stockvol.stereo.rectify import (
@@ -180,8 +179,10 @@ def _tile_matches(
     la, va = warp(pair.img_a, rect.h_a, origin, shape)
     lb, vb = warp(pair.img_b, hb, origin, shape)
     if p.matcher == "census_sgm":  # on the float images: the census needs no stretch
+        from stockvol.stereo.census import census_sgm  # here: numba's start-up (~1 s) only for this matcher
+
         disp = census_sgm(la, lb, va, vb, num, p.p1, p.p2, lr_max_diff_px=p.lr_max_diff_px,
-                          uniqueness_pct=p.uniqueness_pct)
+                          uniqueness_pct=p.uniqueness_pct, p2_edge_steps=p.sgm_p2_edge_steps)
     else:
         disp = match_rectified(to_uint8(la, va), to_uint8(lb, vb), va, vb, num, p)
     if p.refine_iters > 0:

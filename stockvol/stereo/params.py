@@ -33,6 +33,10 @@ class StereoParams:
     :ivar p1: SGM penalty of a 1 px disparity change, per window pixel (scaled by ``block_size**2``);
         census bits with ``census_sgm``.
     :ivar p2: SGM penalty of a larger disparity change, per window pixel; census bits with ``census_sgm``.
+    :ivar sgm_p2_edge_steps: ``census_sgm`` only; > 0: ``p2`` adapts to the left image's intensity step
+        ``dI`` along each path, ``max(p1, p2 / (1 + dI / sigma))`` with ``sigma`` this many times the
+        tile's median step between neighbouring pixels (a depth jump costs less across an image edge); 0:
+        constant ``p2``.
     :ivar sgm_8_paths: aggregate over 8 paths (OpenCV ``MODE_HH``) instead of 3 (``MODE_SGBM_3WAY``).
     :ivar uniqueness_pct: percent margin of the best cost over the second best.
     :ivar speckle_window_px: max size of a disparity blob regarded as speckle, pixels (0 = off).
@@ -70,6 +74,7 @@ class StereoParams:
     block_size: int = 5
     p1: int = 8
     p2: int = 32
+    sgm_p2_edge_steps: float = 0.0
     sgm_8_paths: bool = False
     uniqueness_pct: int = 5
     speckle_window_px: int = 100

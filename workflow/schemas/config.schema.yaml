@@ -203,7 +203,12 @@ properties:
         type: integer
         minimum: 0
         default: 32
-        description: SGM penalty of a larger disparity change, per block pixel (OpenCV P2 / block_size^2), > p1; with matcher census_sgm in census bits, p1 + p2 <= 222
+        description: SGM penalty of a larger disparity change, per block pixel (OpenCV P2 / block_size^2), > p1; with matcher census_sgm in census bits
+      sgm_p2_edge_steps:
+        type: number
+        minimum: 0
+        default: 0.0
+        description: matcher census_sgm only (stockvol/stereo/sgm_kernels.py); > 0 makes p2 adapt to the left image, max(p1, p2 / (1 + dI / sigma)) with dI the intensity step along the SGM path and sigma this many times the tile's median step between neighbouring pixels, in median steps (a depth jump costs less across an image edge, as in Hirschmueller 2008); 0 = a constant p2
       sgm_8_paths:
         type: boolean
         default: false
