@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import tempfile
 import warnings
@@ -49,6 +50,8 @@ def json_safe(obj: Any) -> Any:
     >>> json_safe({"a": float("nan"), "b": [1.0, np.float32("inf")], "c": (2,)})
     {'a': None, 'b': [1.0, None], 'c': [2]}
     """
+    if type(obj) is float:  # the bulk of a GeoJSON's coordinates: first, and by math (not a numpy call per number)
+        return obj if math.isfinite(obj) else None
     if isinstance(obj, dict):
         return {k: json_safe(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -56,7 +59,7 @@ def json_safe(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
         return json_safe(obj.tolist())
     if isinstance(obj, (float, np.floating)):
-        return float(obj) if np.isfinite(obj) else None
+        return float(obj) if math.isfinite(obj) else None
     return obj
 
 

@@ -113,6 +113,23 @@ def read_measurements_csv(path: str | Path) -> tuple[list[str], NDArrayf]:
     return dates, np.asarray(tonnes, dtype=np.float64)
 
 
+def _finite_subsample(values: NDArrayf, n: int) -> NDArrayf:
+    """Every ``k``-th finite value of ``values`` in C order, ``k = max(1, n_finite // n)``:
+    ``values[np.isfinite(values)][::k]``, taken slice by slice without the copy of every finite value.
+
+    >>> _finite_subsample(np.array([[1.0, np.nan, 2.0], [3.0, 4.0, np.nan]]), 2).tolist()
+    [1.0, 3.0]
+    """
+    slices = values.reshape(values.shape[0], -1) if values.ndim > 1 else values.reshape(1, -1)
+    counts = [int(np.count_nonzero(np.isfinite(s))) for s in slices]
+    k = max(1, sum(counts) // n)
+    out, rank = [], 0
+    for s, c in zip(slices, counts):
+        out.append(s[np.isfinite(s)][(-rank) % k :: k])
+        rank += c
+    return np.concatenate(out) if out else np.zeros(0, values.dtype)
+
+
 def write_netcdf(path: str | Path, dataset: Any) -> None:
     """Write an ``xarray.Dataset`` as compressed NetCDF4 atomically (CF grid mapping from rioxarray).
 
@@ -127,8 +144,8 @@ def write_netcdf(path: str | Path, dataset: Any) -> None:
             var.encoding.update(zlib=True, complevel=1, shuffle=True)
         if var.ndim == 3 and var.dtype.kind == "f" and var.attrs.get("units") == "m":
             # CF packing: int16 centimetres about the median (+-327 m), NaN -> _FillValue
-            finite = var.values[np.isfinite(var.values)]
-            offset = float(np.round(np.median(finite[:: max(1, finite.size // 100_000)]), 2)) if finite.size else 0.0
+            sub = _finite_subsample(var.values, 100_000)
+            offset = float(np.round(np.median(sub), 2)) if sub.size else 0.0
             var.encoding.update(dtype="int16", scale_factor=0.01, add_offset=offset, _FillValue=np.int16(-32768))
     dataset.to_netcdf(tmp, engine="netcdf4")
     _atomic_replace(tmp, path)

@@ -33,8 +33,8 @@ def series_dataset(result: SeriesResult, dsms: NDArrayf, grid: Grid) -> Any:
             "dsm": (("time", "y", "x"), np.asarray(dsms, np.float32), {"units": "m", "long_name": "aligned DSM"}),
             "ndsm": (("time", "y", "x"), np.stack([v.ndsm for v in result.volumes]),
                      {"units": "m", "long_name": "pile height above the DTM"}),
-            "pile_label": (("time", "y", "x"), np.stack([v.labels for v in result.volumes]).astype(
-                np.int16 if max(int(v.labels.max()) for v in result.volumes) < 32767 else np.int32)),
+            "pile_label": (("time", "y", "x"), np.stack([v.labels for v in result.volumes], casting="unsafe", dtype=(
+                np.int16 if max(int(v.labels.max()) for v in result.volumes) < 32767 else np.int32))),
             "dynamic_mask": (("y", "x"), result.mask.mask.astype(np.uint8)),
             "height_std": (("y", "x"), result.mask.std_m, {"units": "m"}),
             "volume_m3": (("time",), np.array([r.volume_m3 for r in result.rows]), {"units": "m3"}),
@@ -44,7 +44,7 @@ def series_dataset(result: SeriesResult, dsms: NDArrayf, grid: Grid) -> Any:
         coords={"time": time, "y": y[:, 0], "x": x[0, :]},
         attrs={"dynamic_mask_threshold_m": result.mask.threshold_m, "flags": ";".join(result.mask.flags)},
     )  # fmt: skip
-    return ds.rio.write_crs(f"EPSG:{grid.epsg}")
+    return ds.rio.write_crs(f"EPSG:{grid.epsg}", inplace=True)  # (a new Dataset: no copy of its cubes)
 
 
 def _candidate_props(c: Candidate) -> dict[str, Any]:
