@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import math
+from concurrent.futures import Executor
 from dataclasses import dataclass
 
 import cv2
@@ -54,12 +55,8 @@ def otsu_threshold(values: NDArrayf, bins: int = 256) -> float:
     return float(edges[int(np.argmax(between)) + 1])
 
 
-def height_std(dsms: NDArrayf, used: NDArrayb) -> NDArrayf:
-    """Per-cell std (ddof 0) of the heights over the ``used`` dates; NaN where < 2 finite values.
-
-    :param dsms: ``(T, H, W)`` aligned DSMs, metres. :param used: ``(T,)`` bool.
-    :returns: ``(H, W)`` float32 std, metres.
-    """
+def _height_std_rows(dsms: NDArrayf, used: NDArrayb) -> NDArrayf:
+    """:func:`height_std` of ``dsms`` (a band of rows)."""
     h, w = dsms.shape[1:]
     n = np.zeros((h, w), np.float32)
     s = np.zeros((h, w), np.float64)
@@ -83,6 +80,20 @@ def height_std(dsms: NDArrayf, used: NDArrayb) -> NDArrayf:
     return std
 
 
+def height_std(dsms: NDArrayf, used: NDArrayb, pool: Executor | None = None, rows_per_band: int = 32) -> NDArrayf:
+    """Per-cell std (ddof 0) of the heights over the ``used`` dates; NaN where < 2 finite values.
+
+    Computed by bands of ``rows_per_band`` rows (whose sums stay in the cache), on ``pool`` when given:
+    every cell's arithmetic is the same.
+
+    :param dsms: ``(T, H, W)`` aligned DSMs, metres. :param used: ``(T,)`` bool.
+    :returns: ``(H, W)`` float32 std, metres.
+    """
+    bands = [dsms[:, r : r + rows_per_band] for r in range(0, dsms.shape[1], max(1, rows_per_band))]
+    parts = list((pool.map if pool is not None else map)(lambda b: _height_std_rows(b, used), bands))
+    return np.concatenate(parts, axis=0) if parts else np.zeros(dsms.shape[1:], np.float32)
+
+
 def dynamic_mask(
     dsms: NDArrayf,
     coverage_pct: NDArrayf | None = None,
@@ -94,6 +105,7 @@ def dynamic_mask(
     min_area_m2: float = 200.0,
     dilate_m: float = 5.0,
     min_threshold_m: float = 0.5,
+    pool: Executor | None = None,
 ) -> DynamicMask:
     """Mask of the dynamic parts of the site from the per-cell std of the aligned heights.
 
@@ -109,6 +121,7 @@ def dynamic_mask(
     :param dilate_m: final dilation radius, metres.
     :param min_threshold_m: floor of the data-driven threshold, metres (a stockpile operation moves
         metres of material; sub-metre std is stereo noise and edge effects).
+    :param pool: threads for the std (:func:`height_std`); ``None``: this thread.
     :returns: the :class:`DynamicMask`.
     """
     t, h, w = dsms.shape
@@ -119,7 +132,7 @@ def dynamic_mask(
         log.warning("%d usable date(s): no height std over time, the dynamic mask is the whole AOI", used.sum())
         return DynamicMask(np.ones((h, w), bool), np.full((h, w), np.nan, np.float32), float("nan"), used,
                            ("whole_aoi_fallback",))  # fmt: skip
-    std = height_std(dsms, used)
+    std = height_std(dsms, used, pool)
     if threshold_m is None:
         finite = std[np.isfinite(std)][:: max(1, int(np.isfinite(std).sum()) // 500_000)]
         otsu = otsu_threshold(np.clip(finite, 0, np.percentile(finite, 99)))

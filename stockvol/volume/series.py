@@ -146,9 +146,10 @@ def track_piles(label_maps: list[NDArrayi], min_overlap: float = 0.3) -> list[di
                 lut[c] = t
             cur_tracks = lut[lab]
             # tracks seen now replace their old footprint
-            seen = np.unique(cur_tracks[cur_tracks > 0])
-            last[np.isin(last, seen)] = 0
-            last = np.where(cur_tracks > 0, cur_tracks, last)
+            seen = np.zeros(max(int(last.max()), int(lut.max())) + 1, bool)
+            seen[lut[np.flatnonzero(np.bincount(lab.ravel(), minlength=n + 1))]] = True
+            seen[0] = False
+            last = np.where(cur_tracks > 0, cur_tracks, np.where(seen[last], 0, last)).astype(np.int32)
         out.append(mapping)
     return out
 
@@ -267,7 +268,7 @@ def volume_series(dsms: NDArrayf, dates: list[str] | tuple[str, ...], gsd_m: flo
     pool = ThreadPoolExecutor(max(1, workers))
     try:
         dtms, dm = _dtms_and_mask(pool, dsms, use, np.where(usable, coverage, 0.0), gsd_m, p)
-        static_h = _median_heights(dsms, dtms, use) if len(use) > 1 else None
+        static_h = _median_heights(dsms, dtms, use, pool) if len(use) > 1 else None
 
         def vol_of(t: int, neighbours: tuple[Neighbour, ...] = ()) -> DateVolume:
             return measure_volume(dsms[t], dtms[t], dm.mask, gsd_m, origin_xy_m, p.piles, aoi, neighbours, static_h)
@@ -325,7 +326,8 @@ def _dtms_and_mask(pool: Any, dsms: NDArrayf, use: list[int], coverage_pct: NDAr
     still = np.full(dsms.shape, np.nan, np.float32)
     for t, s in zip(use, pool.map(lambda t: without_machinery(dsms[t], dtms[t], gsd_m, p.piles.max_height_m), use)):
         still[t] = s
-    dm = dynamic_mask(still, coverage_pct, gsd_m, p.std_threshold_m, p.min_coverage_pct, dilate_m=p.mask_dilate_m)
+    dm = dynamic_mask(still, coverage_pct, gsd_m, p.std_threshold_m, p.min_coverage_pct, dilate_m=p.mask_dilate_m,
+                      pool=pool)  # fmt: skip
     return dtms, dm
 
 
@@ -375,22 +377,30 @@ def _band_volumes(dsms: NDArrayf, dtms: list[NDArrayf | None], vols: list[DateVo
     return band_m3
 
 
-def _median_heights(dsms: NDArrayf, dtms: list[NDArrayf | None], use: list[int]) -> NDArrayf:
+def _median_heights(dsms: NDArrayf, dtms: list[NDArrayf | None], use: list[int], pool: Any = None,
+                    rows_per_band: int = 16) -> NDArrayf:  # fmt: skip
     """``(H, W)`` per-cell median over the dates ``use`` of the heights above their DTMs (NaN: never valid).
 
     Where nothing changed it is the same surface measured ``len(use)`` times, with less noise than any
     one date; machinery present on a minority of the dates drops out.  (A sort along the dates, NaNs
-    last, and the middle of the valid ones: the same as ``np.nanmedian``, several times faster.)
+    last, and the middle of the valid ones: the same as ``np.nanmedian``, several times faster; by bands
+    of ``rows_per_band`` rows, on ``pool`` when given.)
 
     >>> d = np.array([[[1.0]], [[np.nan]], [[3.0]], [[10.0]]], np.float32)
     >>> float(_median_heights(d, [np.zeros((1, 1), np.float32)] * 4, [0, 1, 2, 3])[0, 0])
     3.0
     """
-    stack = np.sort(np.stack([dsms[t] - dtms[t] for t in use]).astype(np.float32), axis=0)
-    n = np.isfinite(stack).sum(axis=0)
-    lo = np.take_along_axis(stack, np.maximum(n - 1, 0)[None] // 2, 0)[0]
-    hi = np.take_along_axis(stack, (n // 2)[None], 0)[0]
-    return np.where(n > 0, 0.5 * (lo + hi), np.nan).astype(np.float32)
+
+    def band(r: int) -> NDArrayf:
+        rows = slice(r, r + rows_per_band)
+        stack = np.sort(np.stack([dsms[t][rows] - dtms[t][rows] for t in use]).astype(np.float32), axis=0)
+        n = np.isfinite(stack).sum(axis=0)
+        lo = np.take_along_axis(stack, np.maximum(n - 1, 0)[None] // 2, 0)[0]
+        hi = np.take_along_axis(stack, (n // 2)[None], 0)[0]
+        return np.where(n > 0, 0.5 * (lo + hi), np.nan).astype(np.float32)
+
+    starts = range(0, dsms.shape[1], max(1, rows_per_band))
+    return np.concatenate(list((pool.map if pool is not None else map)(band, starts)), axis=0)
 
 
 def _empty_volume(shape: tuple[int, ...]) -> DateVolume:
