@@ -82,6 +82,7 @@ volume:
   envelope_slope_deg: 55.0
   stereo_bias_pct: 1.0
   toe_ring: true
+  max_void_fill_m2: 400.0
   band_ratio_tol: 0.05
   jump_share: 0.10
   uncertain_share: 0.01

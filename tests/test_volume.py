@@ -496,3 +496,24 @@ def test_noise_peaks_on_a_steep_flank_are_not_cut_out_as_machinery_and_a_boom_st
     boom[104:108, 95:145] = np.maximum(blurred[104:108, 95:145] + 2.5, boom[104:108, 95:145])
     assert float((boom - dsm).sum()) > 0.04 * truth
     assert measure_volume(boom, ground, mask, 1.0).volume_m3 < r.volume_m3
+
+
+def test_a_small_void_on_a_piles_edge_is_interpolated_and_a_large_one_is_left_void() -> None:
+    """A void open to the ground is not one of a pile's enclosed holes: it is interpolated from the
+    valid cells around it (pile and ground) up to ``max_void_fill_m2``, like the merge's hole filling;
+    a larger void is not guessed (the part of the pile under it is left out, as before)."""
+    yy, xx = np.mgrid[0:200, 0:200] + 0.5
+    cone = np.clip(np.tan(np.radians(38)) * (30 - np.hypot(yy - 100, xx - 100)), 0, None)
+    blurred = ndimage.gaussian_filter(cone, 1.6)
+    truth = float(blurred.sum())
+    ground, mask = np.zeros(cone.shape), np.ones(cone.shape, bool)
+    dsm = blurred + np.random.default_rng(5).normal(0, 0.1, cone.shape)
+    void = np.hypot(yy - 100, xx - 128) < 9  # 254 m2 across the edge at 28 m from the centre
+    small = np.where(void, np.nan, dsm)
+    filled = measure_volume(small, ground, mask, 1.0).volume_m3
+    left = measure_volume(small, ground, mask, 1.0, params=PileParams(max_void_fill_m2=0.0)).volume_m3
+    hidden = float(blurred[void].sum())
+    assert hidden > 0.02 * truth and left / truth - 1 < -0.02
+    assert abs(filled / truth - 1) < 0.01
+    big = np.where(np.hypot(yy - 100, xx - 135) < 16, np.nan, dsm)  # 804 m2
+    assert measure_volume(big, ground, mask, 1.0).volume_m3 / truth - 1 < -0.03

@@ -100,6 +100,7 @@ class PileParams:
     corr_length_m: float = 3.0
     stereo_bias_pct: float = 1.0
     toe_ring: bool = True
+    max_void_fill_m2: float = 400.0
     shape: ShapeParams = ShapeParams()
 
 
@@ -351,6 +352,32 @@ def _static_field(static_h: NDArrayf, shape_h: NDArrayf, own: NDArrayb, inside: 
     return s_h, s_own, ground & s_ok & (np.abs(med) < 1.0)
 
 
+def _edge_voids(region: NDArrayb, heights: NDArrayf, h0: NDArrayf, valid: NDArrayb, machinery: NDArrayb,
+                toe_tol_m: float, gsd_m: float, max_fill_m2: float) -> tuple[NDArrayb, NDArrayf]:  # fmt: skip
+    """A small void on a pile's edge (open to the ground, so not one of its enclosed holes) hides part of
+    the pile: its heights are interpolated from the valid cells around it, pile and ground alike, and
+    the part above ``toe_tol_m`` joins the pile.  Voids of up to ``max_fill_m2`` (4-connected, not on
+    the grid's border) only: the merge fills the same holes of a workflow's DSMs (``dsm.max_hole_area_m2``),
+    and leaves the larger ones void, which are not guessed here either.  :returns: ``(region, heights)``."""
+    if max_fill_m2 <= 0 or valid.all():
+        return region, heights
+    n, lab, stats, _ = cv2.connectedComponentsWithStats((~valid).astype(np.uint8), connectivity=4)
+    x, y, w, h, area = (stats[:, i] for i in range(5))
+    small = (area * gsd_m * gsd_m <= max_fill_m2) & (x > 0) & (y > 0) & (x + w < lab.shape[1]) & (y + h < lab.shape[0])
+    near = cv2.dilate(region.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & ~region & ~valid
+    touch = np.zeros(n, bool)
+    touch[lab[near]] = True
+    keep = small & touch
+    keep[0] = False
+    cells = keep[lab] & ~region
+    if not cells.any():
+        return region, heights
+    est = _fill_by_interpolation(h0, valid & ~machinery, cells)
+    edge = cells & (est > toe_tol_m)
+    log.debug("%d void cells on the piles' edges interpolated", int(edge.sum()))
+    return region | edge, np.where(edge, est, heights).astype(np.float32)
+
+
 def _toe_ring(labels: NDArrayi, heights: NDArrayf, region: NDArrayb, free: NDArrayb, h0: NDArrayf, toe_tol_m: float,
               gsd_m: float, blur_m: float) -> tuple[NDArrayi, NDArrayf, NDArrayb]:  # fmt: skip
     """Below the growth tolerance lies the rest of the toe, spread by the DSM's blur: the heights as they
@@ -439,6 +466,7 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
     grown, region = _grow_region(seeds, hgt, valid, machinery, toe_tol_m, gsd_m, p)
     bad = region & (~valid | machinery)  # enclosed voids and machinery: interpolate the pile's heights
     heights = _filled_heights(h0, region, bad)
+    region, heights = _edge_voids(region, heights, h0, valid, machinery, toe_tol_m, gsd_m, p.max_void_fill_m2)
     ground = valid & ~region & ~machinery & (np.abs(hgt) < 2.0)
     noise_m = robust_std(hgt[ground]) if p.noise_m is None else p.noise_m
     clab, cn, c_dyn, c_low = _territory_components(seeds, lab, dynamic, n_band, region)

@@ -413,7 +413,7 @@ def _empty_volume(shape: tuple[int, ...]) -> DateVolume:
 VOLUME_KEYS = frozenset({"dtm", "dtm_percentile", "min_height_m", "max_height_m", "toe_tolerance_m", "std_threshold_m",
                          "max_void_share", "toe_max_m", "low_seed_m", "min_pile_area_m2", "mask_dilate_m", "static_piles", "classify",
                          "max_repose_deg", "dsm_blur_m", "min_dsm_blur_m", "envelope_slope_deg", "stereo_bias_pct", "band_ratio_tol",
-                         "jump_share", "uncertain_share", "toe_ring"})  # fmt: skip
+                         "jump_share", "uncertain_share", "toe_ring", "max_void_fill_m2"})  # fmt: skip
 
 
 def params_from_config(cfg: dict[str, Any]) -> SeriesParams:
@@ -443,7 +443,8 @@ def params_from_config(cfg: dict[str, Any]) -> SeriesParams:
                     static_piles=get("static_piles", d_p.static_piles), classify=get("classify", d_p.classify),
                     envelope_slope_deg=get("envelope_slope_deg", d_p.envelope_slope_deg),
                     stereo_bias_pct=get("stereo_bias_pct", d_p.stereo_bias_pct),
-                    toe_ring=get("toe_ring", d_p.toe_ring), shape=shape)  # fmt: skip
+                    toe_ring=get("toe_ring", d_p.toe_ring), max_void_fill_m2=get("max_void_fill_m2", d_p.max_void_fill_m2),
+                    shape=shape)  # fmt: skip
     return SeriesParams(dtm_method=get("dtm", d_s.dtm_method), dtm_percentile=get("dtm_percentile", d_s.dtm_percentile),
                         std_threshold_m=thr if thr > 0 else None,
                         min_coverage_pct=100.0 * (1.0 - get("max_void_share", 1.0 - d_s.min_coverage_pct / 100.0)),

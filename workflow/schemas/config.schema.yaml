@@ -454,6 +454,11 @@ properties:
         type: boolean
         default: true
         description: integrate the heights as they are (noise averages out) over a ring beyond the grown region, as wide as the rest of the toe below the growth tolerance at 30 deg plus twice the DSM's blur (stockvol/volume/measure.py measure_volume); false = stop at the tolerance
+      max_void_fill_m2:
+        type: number
+        minimum: 0
+        default: 400.0
+        description: a void of up to this area, m2, on a pile's edge (open to the ground) is interpolated from the valid cells around it and its part above the growth tolerance joins the pile (stockvol/volume/measure.py _edge_voids); the merge fills holes up to dsm max_hole_area_m2 (400 m2) the same way, so on a workflow's DSMs only larger voids remain, and they are left void; 0 = off
       band_ratio_tol:
         type: number
         minimum: 0
