@@ -240,9 +240,8 @@ def _lucas_kanade(ref: NDArrayf, ref_ok: NDArrayb, tba: NDArrayf, tba_ok: NDArra
     if ok.sum() < 16:
         return dr, dc
     thr = np.median(mag[ok][:: max(1, int(ok.sum()) // 100_000)])
-    rows, cols = np.nonzero(ok & (mag >= thr))
-    step = max(1, rows.size // max_samples)
-    rows, cols = rows[::step], cols[::step]
+    flat = np.flatnonzero(ok & (mag >= thr))
+    rows, cols = np.divmod(flat[:: max(1, flat.size // max_samples)], ref.shape[1])
     gr, gc = g_r[rows, cols].astype(np.float64), g_c[rows, cols].astype(np.float64)
     rv = ref[rows, cols].astype(np.float64)
     rows_f, cols_f = rows.astype(np.float64), cols.astype(np.float64)
@@ -295,11 +294,10 @@ def consensus_surface(ref: NDArrayf, ref_ok: NDArrayb, tba: NDArrayf, tba_ok: ND
     if okm.sum() < 16:
         return score
     thr = np.percentile(mag[okm][:: max(1, int(okm.sum()) // 100_000)], 90)
-    rows, cols = np.nonzero(okm & (mag >= thr))
-    step = max(1, rows.size // max_samples)
-    rows, cols = rows[::step], cols[::step]
+    flat = np.flatnonzero(okm & (mag >= thr))
+    flat = flat[:: max(1, flat.size // max_samples)]
+    rows, cols = np.divmod(flat, w)
     rv = ref[rows, cols]
-    flat = rows * w + cols
     tba_flat, ok_flat = tba.reshape(-1), tba_ok.reshape(-1)
     offsets = np.arange(-m, m + 1)
     for i, dr in enumerate(offsets):  # every column shift of one row shift at once: (2m+1, n) gathers
