@@ -4,7 +4,8 @@ Synthetic yard, 1600 x 1000 cells: 18 windrows / cones that grow, shrink, appear
 boxes, a crane, noise 0.25 m (correlated over ~1 m), one random 3-D shift per date (up to 3 m / 1 m).
 Timed: alignment of the 42 dates onto the first (fit + apply; two dates at a time, as two Snakemake
 jobs on 2 cores), then the series (dynamic mask, 43 DTMs, piles, volumes, tracks), the pile GeoJSON
-and the NetCDF Dataset written to a temporary folder.  Also prints the accuracy against the truth.
+and the NetCDF Dataset written to a temporary folder (the NetCDF on a thread while the GeoJSON is
+built, as in workflow/scripts/volume.py).  Also prints the accuracy against the truth.
 
     .venv/bin/python bench/bench_timeseries.py [--dates 43] [--dtm plane]
 """
@@ -97,9 +98,10 @@ def main() -> int:
     c_volume = time.process_time() - c0
     c0 = time.process_time()
     t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, ThreadPoolExecutor(1) as writer:
+        series_nc = writer.submit(lambda: io.write_netcdf(Path(tmp) / "series.nc", series_dataset(res, aligned, g)))
         io.write_geojson(Path(tmp) / "piles.geojson", piles_geojson(res, g))
-        io.write_netcdf(Path(tmp) / "series.nc", series_dataset(res, aligned, g))
+        series_nc.result()
         nc_mb = os.path.getsize(Path(tmp) / "series.nc") / 1e6
     t_out = time.perf_counter() - t0
     c_out = time.process_time() - c0

@@ -1,6 +1,7 @@
 """Snakemake script: dynamic mask, DTMs, piles and volumes of the whole series; table, GeoJSON, NetCDF."""
 
 import logging
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,9 @@ res = series_from_config(dsms, dates, grid, qa, shifts, dict(snakemake.params.vo
 bad = [r.date for r in res.rows if {"mostly_void", UNUSABLE} & set(r.flags)]
 if snakemake.params.strict and bad:
     raise io.InputError(f"unusable date(s): {', '.join(bad)} (see results/qa/<date>.json)")
+# the NetCDF first, on a thread: its compression releases the GIL while the other outputs are written
+writer = ThreadPoolExecutor(1)
+series_nc = writer.submit(lambda: io.write_netcdf(snakemake.output.series, series_dataset(res, dsms, grid)))
 # revision log: the table of the previous run (kept outside Snakemake's outputs) against today's
 previous = Path(snakemake.output.table).with_name(".volumes_previous.csv")
 before = io.read_table_csv(previous, ("date", "volume_m3")) if previous.exists() else {"date": [], "volume_m3": []}
@@ -36,4 +40,5 @@ for k, date in enumerate(dates):
 io.write_raster(snakemake.output.mask, res.mask.mask.astype(np.uint8), grid, nodata=None)
 io.write_figure(snakemake.output.mask_png, report.fig_mask(grid, res.mask.mask, res.mask.std_m, res.mask.threshold_m))
 io.write_geojson(snakemake.output.piles, piles_geojson(res, grid))
-io.write_netcdf(snakemake.output.series, series_dataset(res, dsms, grid))
+series_nc.result()
+writer.shutdown()
