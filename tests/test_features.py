@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -89,3 +90,22 @@ def test_keypoints_round_trip(scenes, tmp_path) -> None:
     (tmp_path / "bad.npz").write_bytes(b"not an npz")
     with pytest.raises(io.InputError, match="bad.npz"):
         io.read_keypoints(tmp_path / "bad.npz")
+
+
+def test_ratio_exhaustive_decides_as_opencv_knn_match() -> None:
+    """The BLAS distances of integer descriptors (OpenCV SIFT's) are exact: the same matches as knnMatch."""
+    rng = np.random.default_rng(3)
+    d2 = rng.integers(0, 60, (700, 128)).astype(np.float32)
+    d1 = np.concatenate([d2[:200] + rng.integers(-3, 4, (200, 128)), rng.integers(0, 60, (150, 128))]).astype(np.float32)
+    knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(d1, d2, k=2)
+    expected = [(m[0].queryIdx, m[0].trainIdx) for m in knn if m[0].distance < 0.8 * m[1].distance]
+    got = features._ratio_exhaustive(d1, d2, 0.8, chunk=64)
+    assert len(expected) > 150 and got.tolist() == [list(e) for e in expected]
+    assert features._ratio_exhaustive(d1, d2[:1], 0.8).shape == (0, 2)
+
+
+def test_stretch_of_uint16_by_table_equals_the_float_stretch() -> None:
+    img = np.random.default_rng(0).integers(0, 4096, (64, 80)).astype(np.uint16)
+    mask = np.zeros(img.shape, bool)
+    mask[10:50, 5:70] = True
+    assert np.array_equal(features.stretch_to_uint8(img, mask), features.stretch_to_uint8(img.astype(np.float32), mask))
