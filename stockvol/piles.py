@@ -115,35 +115,24 @@ def granular_envelope(h_m: NDArrayf, gsd_m: float = 1.0, slope_deg: float = 55.0
     """Opening of a height field by a cone of slope ``tan(slope_deg)``: what granular material could form.
 
     Erosion then dilation by the cone ``-tan(slope) |y|`` (``|y| <= radius_m``, built as ``radius_m / gsd``
-    iterations of its 3 x 3 chamfer step): a surface nowhere steeper than ``slope_deg`` is unchanged (a
-    stockpile at its angle of repose), anything with steeper sides narrower than ``2 radius_m`` (booms,
-    counterweights, machine bodies, building walls) is cut down to cones rising from its foot, so
-    ``h_m - envelope`` is the part of the surface that no bulk material can hold.
+    iterations of its 3 x 3 chamfer step, borders replicated; :mod:`stockvol.piles_kernels`): a surface
+    nowhere steeper than ``slope_deg`` is unchanged (a stockpile at its angle of repose), anything with
+    steeper sides narrower than ``2 radius_m`` (booms, counterweights, machine bodies, building walls) is
+    cut down to cones rising from its foot, so ``h_m - envelope`` is the part of the surface that no bulk material can hold.
 
     :param h_m: ``(H, W)`` heights, metres (no NaN).
     :param gsd_m: cell size, metres. :param slope_deg: the cone's slope, degrees.
     :param radius_m: the cone's radius, metres.
     :returns: ``(H, W)`` float32 envelope, metres, ``<= h_m``.
     """
+    from stockvol.piles_kernels import cone_erosion  # numba's start-up (~0.7 s) only where an envelope is taken
+
     t = math.tan(math.radians(slope_deg)) * gsd_m
-    t_diag = t * math.sqrt(2.0)
-    k_side = np.array([[0, 1, 0], [1, 0, 1], [0, 1, 0]], np.uint8)  # the 3 x 3 step, as two flat kernels
-    k_diag = np.array([[1, 0, 1], [0, 0, 0], [1, 0, 1]], np.uint8)
-    out = np.ascontiguousarray(h_m, np.float32)
     n = max(1, int(math.ceil(radius_m / gsd_m)))
-    rep = cv2.BORDER_REPLICATE
-    t32, t_diag32 = np.float32(t), np.float32(t_diag)
-    for _ in range(n):  # erosion: min(f, min_side f + t, min_diag f + t sqrt 2)  (in place: the same float32 sums)
-        side, diag = cv2.erode(out, k_side, borderType=rep), cv2.erode(out, k_diag, borderType=rep)
-        side += t32
-        diag += t_diag32
-        out = np.minimum(np.minimum(out, side, out=side), diag, out=diag)
-    for _ in range(n):  # dilation by the same cone
-        side, diag = cv2.dilate(out, k_side, borderType=rep), cv2.dilate(out, k_diag, borderType=rep)
-        side -= t32
-        diag -= t_diag32
-        out = np.maximum(np.maximum(out, side, out=side), diag, out=diag)
-    return np.minimum(out, np.asarray(h_m, np.float32))
+    h32 = np.ascontiguousarray(h_m, np.float32)
+    out = cone_erosion(h32, n, t, t * math.sqrt(2.0))  # min(f, min_side f + t, min_diag f + t sqrt 2), n times
+    out = -cone_erosion(-out, n, t, t * math.sqrt(2.0))  # the dilation by the same cone: -(erosion of -f), exactly
+    return np.minimum(out, h32)
 
 
 def _sorted_by_label(values: NDArrayf, labels: NDArrayi) -> tuple[NDArrayi, NDArrayf]:

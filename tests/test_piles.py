@@ -11,6 +11,7 @@ from scipy import ndimage
 from yard_zoo import GSD_M, SIZE_PX, _correlated_noise, box, dome, make_yard, windrow
 
 from stockvol.piles import CONVEX, NARROW, PILE, UNCERTAIN, WALL, ShapeParams, blurred_wall_slope_deg, classify, flank_slopes
+from stockvol.piles import granular_envelope
 from stockvol.volume import volume_series
 
 N = 300
@@ -129,3 +130,29 @@ def test_zoo_yard_every_date_off_by_more_than_3_percent_is_flagged(seed: int) ->
         err = abs(row.volume_m3 / yard.truth_m3[t] - 1)
         assert err <= 0.03 or row.flags, (row.date, err, row.flags)
         assert all(c.cls and c.reason for c in res.volumes[t].candidates)
+
+
+def _envelope_by_opencv(h_m: np.ndarray, gsd_m: float, slope_deg: float, radius_m: float) -> np.ndarray:
+    """The cone opening as two flat 3 x 3 erosions / dilations per step (the version before the compiled loop)."""
+    t = np.float32(math.tan(math.radians(slope_deg)) * gsd_m)
+    t_diag = np.float32(math.tan(math.radians(slope_deg)) * gsd_m * math.sqrt(2.0))
+    k_side = np.array([[0, 1, 0], [1, 0, 1], [0, 1, 0]], np.uint8)
+    k_diag = np.array([[1, 0, 1], [0, 0, 0], [1, 0, 1]], np.uint8)
+    out, rep = np.ascontiguousarray(h_m, np.float32), cv2.BORDER_REPLICATE
+    n = max(1, int(math.ceil(radius_m / gsd_m)))
+    for _ in range(n):
+        out = np.minimum(np.minimum(out, cv2.erode(out, k_side, borderType=rep) + t),
+                         cv2.erode(out, k_diag, borderType=rep) + t_diag)  # fmt: skip
+    for _ in range(n):
+        out = np.maximum(np.maximum(out, cv2.dilate(out, k_side, borderType=rep) - t),
+                         cv2.dilate(out, k_diag, borderType=rep) - t_diag)  # fmt: skip
+    return np.minimum(out, np.asarray(h_m, np.float32))
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (1, 9), (7, 1), (2, 3), (40, 57)])
+def test_granular_envelope_compiled_equals_opencv_to_the_bit(shape: tuple[int, int]) -> None:
+    rng = np.random.default_rng(sum(shape))
+    h = np.clip(rng.normal(2.0, 4.0, shape), 0.0, None).astype(np.float32)
+    for gsd_m, slope_deg, radius_m in ((1.0, 55.0, 8.0), (0.5, 40.0, 3.0)):
+        assert np.array_equal(granular_envelope(h, gsd_m, slope_deg, radius_m),
+                              _envelope_by_opencv(h, gsd_m, slope_deg, radius_m))  # fmt: skip
