@@ -1,10 +1,15 @@
-"""Compiled loop of the granular envelope (:func:`stockvol.piles.granular_envelope`): the cone erosion.
+"""Compiled loops of the volume stage: the granular envelope's cone erosion, the geodesic territories.
 
+**Cone erosion** (:func:`stockvol.piles.granular_envelope`).
 Each step takes, at every cell, the least of its height, its 4 side neighbours' plus ``t`` and its 4
 diagonal neighbours' plus ``t_diag`` (borders replicated): the 3 x 3 chamfer step of a cone of slope
 ``t`` per cell.  OpenCV's ``erode`` does each neighbourhood in its own pass over the grid, with the
 additions and the minima in more; here a step is one pass.  Additions and minima are float32 and exact
 operations, so the result is the same as the OpenCV version's to the bit (``tests/test_piles.py``).
+
+**Geodesic territories** (:func:`stockvol.volume.measure._territories`).  The cells to label take,
+step by step, the largest label of their 3 x 3 neighbourhood once one is labelled: the repeated 3 x 3
+dilation of the label raster, but visiting only each step's frontier instead of the whole grid.
 """
 
 from __future__ import annotations
@@ -12,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from stockvol._typing import NDArrayf
+from stockvol._typing import NDArrayb, NDArrayf, NDArrayi
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -52,3 +57,54 @@ def cone_erosion(h_m: NDArrayf, n_steps: int, t: float, t_diag: float) -> NDArra
             _row_step(a[max(r - 1, 0)], a[r], a[min(r + 1, rows - 1)], b[r], t32, td32)
         a, b = b, a
     return a
+
+
+@njit(cache=True, nogil=True)
+def _largest_around(lab: NDArrayi, r: int, c: int) -> int:
+    """The largest label of the 3 x 3 neighbourhood of ``(r, c)`` (0: none)."""
+    h, w = lab.shape
+    m = 0
+    for rr in range(max(r - 1, 0), min(r + 2, h)):
+        for cc in range(max(c - 1, 0), min(c + 2, w)):
+            m = max(m, lab[rr, cc])
+    return m
+
+
+@njit(cache=True, nogil=True)
+def geodesic_territories(lab: NDArrayi, todo: NDArrayb) -> int:
+    """Grow the labels of ``lab`` (int32 ``(H, W)``, 0 unlabelled) over the ``todo`` cells, in place.
+
+    At each step every ``todo`` cell with a labelled 8-neighbour takes the largest label of its 3 x 3
+    neighbourhood as it was before the step, and leaves ``todo``: the cells of ``todo`` that no label
+    reaches stay in it.  :returns: the number of steps.
+    """
+    h, w = lab.shape
+    front = np.empty(h * w, np.int64)
+    nxt = np.empty(h * w, np.int64)
+    value = np.empty(h * w, np.int32)
+    stamp = np.zeros((h, w), np.int32)  # the step whose frontier holds the cell
+    n = 0
+    for r in range(h):
+        for c in range(w):
+            if todo[r, c] and _largest_around(lab, r, c) > 0:
+                front[n] = r * w + c
+                n += 1
+    steps = 0
+    while n > 0:
+        steps += 1
+        for i in range(n):  # the values from the labels before this step
+            value[i] = _largest_around(lab, front[i] // w, front[i] % w)
+        for i in range(n):
+            lab[front[i] // w, front[i] % w] = value[i]
+            todo[front[i] // w, front[i] % w] = False
+        m = 0
+        for i in range(n):  # the next frontier: the cells still to label next to this step's
+            r0, c0 = front[i] // w, front[i] % w
+            for r in range(max(r0 - 1, 0), min(r0 + 2, h)):
+                for c in range(max(c0 - 1, 0), min(c0 + 2, w)):
+                    if todo[r, c] and stamp[r, c] != steps:
+                        stamp[r, c] = steps
+                        nxt[m] = r * w + c
+                        m += 1
+        front, nxt, n = nxt, front, m
+    return steps

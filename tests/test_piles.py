@@ -156,3 +156,27 @@ def test_granular_envelope_compiled_equals_opencv_to_the_bit(shape: tuple[int, i
     for gsd_m, slope_deg, radius_m in ((1.0, 55.0, 8.0), (0.5, 40.0, 3.0)):
         assert np.array_equal(granular_envelope(h, gsd_m, slope_deg, radius_m),
                               _envelope_by_opencv(h, gsd_m, slope_deg, radius_m))  # fmt: skip
+
+
+def test_geodesic_territories_equal_the_repeated_dilation() -> None:
+    from stockvol.piles_kernels import geodesic_territories
+
+    rng = np.random.default_rng(3)
+    for _ in range(100):
+        h, w = (int(v) for v in rng.integers(1, 40, 2))
+        region = rng.random((h, w)) < rng.uniform(0.3, 1.0)
+        seeds = np.zeros((h, w), np.int32)
+        for j in range(int(rng.integers(0, 6))):
+            seeds[rng.integers(0, h), rng.integers(0, w)] = j + 1
+        lab = np.where(region, seeds, 0).astype(np.int32)
+        todo = region & (lab == 0)
+        cur, left = lab.astype(np.float32), todo.copy()  # the dilation loop the kernel replaces
+        while left.any():
+            grown = cv2.dilate(cur, np.ones((3, 3), np.uint8))
+            new = left & (grown > 0)
+            if not new.any():
+                break
+            cur[new] = grown[new]
+            left &= ~new
+        geodesic_territories(lab, todo)
+        assert np.array_equal(lab, cur.astype(np.int32)) and np.array_equal(todo, left)

@@ -177,17 +177,11 @@ def _territories(seed_labels: NDArrayi, region: NDArrayb) -> tuple[NDArrayi, int
     ids = np.unique(seed_labels[seed_labels > 0])
     lut = np.zeros(int(seed_labels.max()) + 1 if seed_labels.size else 1, np.int32)
     lut[ids] = np.arange(1, ids.size + 1, dtype=np.int32)
-    cur = np.where(region, lut[seed_labels], 0).astype(np.float32)
-    kernel = np.ones((3, 3), np.uint8)
-    todo = region & (cur == 0)
-    while todo.any():
-        grown = cv2.dilate(cur, kernel)
-        new = todo & (grown > 0)
-        if not new.any():
-            break
-        cur[new] = grown[new]
-        todo &= ~new
-    out = cur.astype(np.int32)
+    from stockvol.piles_kernels import geodesic_territories  # (numba: imported where it is used)
+
+    out = np.where(region, lut[seed_labels], 0).astype(np.int32)
+    todo = region & (out == 0)
+    geodesic_territories(out, todo)  # the repeated 3 x 3 dilation of the labels over todo, by its frontiers
     n = int(ids.size)
     if todo.any():  # seedless pieces (cannot happen for grown seeds; kept for safety)
         extra, k = ndi.label(todo, structure=np.ones((3, 3)))
