@@ -71,3 +71,32 @@ def test_winners_of_both_views() -> None:
     i, j = 5, 20  # the right view at column j: argmin over d of S(i, j + d, d), d < cols - j
     assert d_right[i, j] == int(np.argmin([agg[i, j + d, d] for d in range(9)]))
     assert d_right[i, 25] == int(np.argmin([agg[i, 25 + d, d] for d in range(5)]))
+
+
+def test_valid_median_is_nanmedian_over_the_window() -> None:
+    from stockvol.stereo.sgm_kernels import valid_median
+
+    rng = np.random.default_rng(5)
+    d = rng.random((20, 25)).astype(np.float32)
+    d[rng.random(d.shape) < 0.3] = np.nan
+    padded = np.pad(d, 1, constant_values=np.nan)
+    windows = np.stack([padded[i : i + 20, j : j + 25] for i in range(3) for j in range(3)])
+    finite = np.isfinite(windows)
+    expected = np.array([[np.median(windows[:, i, j][finite[:, i, j]]) for j in range(25)] for i in range(20)])
+    out = valid_median(d, 1)
+    assert np.array_equal(np.isnan(out), np.isnan(d))  # a rejected pixel stays rejected
+    np.testing.assert_allclose(out[np.isfinite(d)], expected[np.isfinite(d)], rtol=0, atol=1e-7)
+
+
+def test_census_median_keeps_the_shift_and_the_rejections() -> None:
+    from stockvol.stereo.census import census_sgm
+
+    rng = np.random.default_rng(6)
+    base = rng.random((40, 90)).astype(np.float32) * 255.0
+    valid = np.ones(base.shape, bool)
+    right = np.roll(base, -5, axis=1)
+    plain = census_sgm(base, right, valid, valid, 16)
+    filtered = census_sgm(base, right, valid, valid, 16, median_px=3)
+    core = (slice(5, -5), slice(25, -5))
+    assert np.nanmax(np.abs(filtered[core] - 5.0)) <= np.nanmax(np.abs(plain[core] - 5.0))
+    assert np.array_equal(np.isnan(filtered), np.isnan(plain))

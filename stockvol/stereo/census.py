@@ -21,7 +21,7 @@ import logging
 import numpy as np
 
 from stockvol._typing import NDArrayb, NDArrayf, NDArrayi
-from stockvol.stereo.sgm_kernels import aggregate_paths, hamming_volume, winners
+from stockvol.stereo.sgm_kernels import aggregate_paths, hamming_volume, valid_median, winners
 
 log = logging.getLogger(__name__)
 
@@ -130,7 +130,7 @@ def _wta_vfit(agg: NDArrayi, d: NDArrayi) -> tuple[NDArrayf, NDArrayb]:
 def census_sgm(
     left: NDArrayf, right: NDArrayf, valid_left: NDArrayb, valid_right: NDArrayb, num_disp: int,
     p1: int = 8, p2: int = 32, n_paths: int = 8, census_radius_px: int = 2, lr_max_diff_px: float = 1.0,
-    uniqueness_pct: float = 5.0, p2_edge_steps: float = 0.0,
+    uniqueness_pct: float = 5.0, p2_edge_steps: float = 0.0, median_px: int = 0,
 ) -> NDArrayf:  # fmt: skip
     """Dense disparity ``d in [0, num_disp)`` with ``left(x) ~ right(x - d)`` by census + SGM, left-right checked.
 
@@ -148,6 +148,9 @@ def census_sgm(
         margin, percent (OpenCV's ``uniquenessRatio``).
     :param p2_edge_steps: > 0: ``p2`` adapts to the left image (:func:`edge_sigma`): halved where the
         intensity step along a path is this many times the tile's median step; 0: constant.
+    :param median_px: > 1: the kept disparities are replaced by the median of the kept ones in their
+        ``median_px`` square window (:func:`~stockvol.stereo.sgm_kernels.valid_median`; CARS's and
+        pandora's filter after SGM), pixels.
     :returns: float32 ``(rows, cols)`` disparities (V-fit sub-pixel), NaN where rejected.
     """
     codes_l, ok_l = census_transform(left, valid_left, census_radius_px)
@@ -164,4 +167,5 @@ def census_sgm(
     unique = best.astype(np.float32) * np.float32(1.0 + uniqueness_pct / 100.0) < second.astype(np.float32)
     ok = unique & inner_l & ok_l & matched & (np.abs(d_l - back) <= lr_max_diff_px)
     log.debug("census SGM %d x %d x %d: %.1f %% matched", rows, cols, num, 100.0 * ok.mean())
-    return np.where(ok, d_l, np.nan).astype(np.float32)
+    disp = np.where(ok, d_l, np.nan).astype(np.float32)
+    return valid_median(disp, int(median_px) // 2) if median_px > 1 else disp

@@ -169,7 +169,10 @@ def _tile_matches(
     p = pair.params
     c0, r0, w, h = roi
     u0, v0, wu, hv = frame(rect, roi, p.margin_px)
-    num = int(16 * math.ceil((dmax - dmin) / 16))
+    # SGBM needs a multiple of 16 disparities; the census matcher the range and one more at its end (its
+    # sub-pixel fit rejects the range's ends): 15 % fewer disparities to aggregate on a skysat date
+    span = math.ceil(dmax - dmin)
+    num = span + 2 if p.matcher == "census_sgm" else int(16 * math.ceil(span / 16))
     shift = -dmax  # u_b -> u_b + shift puts every d' in [0, num)
     pad = num + 2
     origin = (u0 - pad, v0)
@@ -182,7 +185,8 @@ def _tile_matches(
         from stockvol.stereo.census import census_sgm  # here: numba's start-up (~1 s) only for this matcher
 
         disp = census_sgm(la, lb, va, vb, num, p.p1, p.p2, lr_max_diff_px=p.lr_max_diff_px,
-                          uniqueness_pct=p.uniqueness_pct, p2_edge_steps=p.sgm_p2_edge_steps)
+                          uniqueness_pct=p.uniqueness_pct, p2_edge_steps=p.sgm_p2_edge_steps,
+                          median_px=p.census_median_px)
     else:
         disp = match_rectified(to_uint8(la, va), to_uint8(lb, vb), va, vb, num, p)
     if p.refine_iters > 0:

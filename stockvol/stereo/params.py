@@ -37,6 +37,8 @@ class StereoParams:
         ``dI`` along each path, ``max(p1, p2 / (1 + dI / sigma))`` with ``sigma`` this many times the
         tile's median step between neighbouring pixels (a depth jump costs less across an image edge); 0:
         constant ``p2``.
+    :ivar census_median_px: ``census_sgm`` only; > 1: window of the median filter of its disparities
+        (over the valid ones, before the refinement), pixels; 0 or 1: none.
     :ivar sgm_8_paths: aggregate over 8 paths (OpenCV ``MODE_HH``) instead of 3 (``MODE_SGBM_3WAY``).
     :ivar uniqueness_pct: percent margin of the best cost over the second best.
     :ivar speckle_window_px: max size of a disparity blob regarded as speckle, pixels (0 = off).
@@ -75,6 +77,7 @@ class StereoParams:
     p1: int = 8
     p2: int = 32
     sgm_p2_edge_steps: float = 0.0
+    census_median_px: int = 3
     sgm_8_paths: bool = False
     uniqueness_pct: int = 5
     speckle_window_px: int = 100

@@ -214,3 +214,31 @@ def hamming_volume(codes_left: NDArrayi, ok_left: NDArrayi, codes_right: NDArray
                 x = (x + (x >> 4)) & 0x0F0F0F0F
                 out[i, j, d] = ((x * 0x01010101) >> 24) & 0xFF
     return out
+
+
+@njit(cache=True, nogil=True)
+def valid_median(disp: NDArrayf, radius_px: int) -> NDArrayf:
+    """Median of the valid (finite) values in the ``(2 r + 1)^2`` window of every valid pixel; NaN stays NaN.
+
+    An even count takes the mean of the two middle values (:func:`numpy.nanmedian`'s convention).
+
+    :param disp: ``(rows, cols)`` float32 disparities, NaN = none.
+    :param radius_px: window radius ``r``, pixels.
+    :returns: float32 ``(rows, cols)``.
+    """
+    rows, cols = disp.shape
+    out = np.full((rows, cols), np.nan, np.float32)
+    buf = np.empty((2 * radius_px + 1) ** 2, np.float32)
+    for i in range(rows):
+        for j in range(cols):
+            if not np.isfinite(disp[i, j]):
+                continue
+            n = 0
+            for ii in range(max(i - radius_px, 0), min(i + radius_px + 1, rows)):
+                for jj in range(max(j - radius_px, 0), min(j + radius_px + 1, cols)):
+                    if np.isfinite(disp[ii, jj]):
+                        buf[n] = disp[ii, jj]
+                        n += 1
+            s = np.sort(buf[:n])
+            out[i, j] = s[n // 2] if n % 2 == 1 else np.float32(0.5) * (s[n // 2 - 1] + s[n // 2])
+    return out
