@@ -7,7 +7,11 @@ jobs on 2 cores), then the series (dynamic mask, 43 DTMs, piles, volumes, tracks
 and the NetCDF Dataset written to a temporary folder (the NetCDF on a thread while the GeoJSON is
 built, as in workflow/scripts/volume.py).  Also prints the accuracy against the truth.
 
-    .venv/bin/python bench/bench_timeseries.py [--dates 43] [--dtm plane]
+    .venv/bin/python bench/bench_timeseries.py [--dates 43] [--dtm plane] [--keep DIR]
+
+With ``--keep DIR`` the outputs stay in DIR (and every date's JSON summary, the shifts): a speed change
+must leave ``diff -r`` of two such folders empty.  Run from another checkout with ``PYTHONPATH`` set to
+it: only ``tests/`` is put on the path here, so ``stockvol`` is otherwise the venv's install.
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ from yard_fixtures import Box, Crane, X0, Y0, noisy, render  # noqa: E402
 from stockvol import io, shapes  # noqa: E402
 from stockvol.align import align_to_reference  # noqa: E402
 from stockvol.grid import Grid  # noqa: E402
-from stockvol.volume import SeriesParams, piles_geojson, series_dataset, volume_series  # noqa: E402
+from stockvol.volume import SeriesParams, date_summary, piles_geojson, series_dataset, volume_series  # noqa: E402
 
 log = logging.getLogger("bench_timeseries")
 
@@ -74,6 +78,9 @@ def main() -> int:
     ap.add_argument("--dates", type=int, default=43)
     ap.add_argument("--dtm", default="plane")
     ap.add_argument("--workers", type=int, default=2, help="dates aligned concurrently (Snakemake jobs)")
+    ap.add_argument("--keep", type=Path, default=None,
+                    help="write the outputs to this folder (GeoJSON, NetCDF, one JSON per date, the shifts) "
+                         "instead of a temporary one: two runs compare with diff -r")  # fmt: skip
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
     t0 = time.perf_counter()
@@ -99,12 +106,17 @@ def main() -> int:
     c0 = time.process_time()
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp, ThreadPoolExecutor(1) as writer:
-        series_nc = writer.submit(lambda: io.write_netcdf(Path(tmp) / "series.nc", series_dataset(res, aligned, g)))
-        io.write_geojson(Path(tmp) / "piles.geojson", piles_geojson(res, g))
+        out_dir = args.keep if args.keep is not None else Path(tmp)
+        series_nc = writer.submit(lambda: io.write_netcdf(out_dir / "series.nc", series_dataset(res, aligned, g)))
+        io.write_geojson(out_dir / "piles.geojson", piles_geojson(res, g))
         series_nc.result()
-        nc_mb = os.path.getsize(Path(tmp) / "series.nc") / 1e6
+        nc_mb = os.path.getsize(out_dir / "series.nc") / 1e6
     t_out = time.perf_counter() - t0
     c_out = time.process_time() - c0
+    if args.keep is not None:  # not timed: every figure of every date, to compare two runs to the digit
+        for k, date in enumerate(res.dates):
+            io.write_json(args.keep / "volume" / f"{date}.json", date_summary(res, k))
+        io.write_json(args.keep / "shifts.json", [r.to_dict() for r in res_shift])
 
     err_xy = np.hypot([r.dx_m for r in res_shift] + injected[:, 0], [r.dy_m for r in res_shift] + injected[:, 1])
     err_z = np.abs(np.array([r.dz_m for r in res_shift]) + injected[:, 2])
