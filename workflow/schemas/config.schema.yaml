@@ -188,7 +188,7 @@ properties:
         type: string
         enum: [sgbm, census_sgm]
         default: sgbm
-        description: "dense matcher (stockvol/stereo/pair.py): sgbm = OpenCV's semi-global matching on a Birchfield-Tomasi block cost; census_sgm = stockvol/stereo/census.py census_sgm, a 5x5 census cost with 8-path SGM (p1, p2 in census bits), as CARS and s2p (measured: Pleiades pair 0.308 -> 0.233 m from s2p's DSM at 97.4 -> 99.2 % of its cells; on a skysat date with ideal RPCs cones -1.75 -> -0.89 % but rounder crests and k -0.54 -> -0.96 %; 1.8x the CPU of the Pleiades pair, 3.5x that of the skysat date; off by default)"
+        description: "dense matcher (stockvol/stereo/pair.py): sgbm = OpenCV's semi-global matching on a Birchfield-Tomasi block cost; census_sgm = stockvol/stereo/census.py census_sgm, a 5x5 census cost with 8-path SGM (p1, p2 in census bits; compiled, stockvol/stereo/sgm_kernels.py) and a median of its disparities (census_median_px), as CARS and s2p (measured: Pleiades pair 0.308 -> 0.207 m from s2p's DSM at 97.4 -> 99.2 % of its cells; on a skysat date with ideal RPCs cones -1.75 -> -0.93 % and flat NMAD 0.117 -> 0.104 m but heights compressed more, k -0.54 -> -1.00 %; about 2x the CPU; off by default; BENCHMARKS.md, session 6)"
       block_size:
         type: integer
         minimum: 1
@@ -208,12 +208,7 @@ properties:
         type: number
         minimum: 0
         default: 0.0
-        description: matcher census_sgm only (stockvol/stereo/sgm_kernels.py); > 0 makes p2 adapt to the left image, max(p1, p2 / (1 + dI / sigma)) with dI the intensity step along the SGM path and sigma this many times the tile's median step between neighbouring pixels, in median steps (a depth jump costs less across an image edge, as in Hirschmueller 2008); 0 = a constant p2
-      sgm_8_paths:
-        type: boolean
-        default: false
-        description: aggregate the SGM costs over 8 paths (OpenCV MODE_HH, about 1.5x the time) instead of 3 (MODE_SGBM_3WAY)
-      uniqueness_pct:
+        description: matcher census_sgm only (stockvol/stereo/sgm_kernels.py); > 0 makes p2 adapt to the left image, max(p1, p2 / (1 + dI / sigma)) with dI the intensity step along the SGM path and sigma this many times the tile's median step between neighbouring pixels, in median steps (a depth jump costs less across an image edge, as in Hirschmueller 2008); 0 = a constant p2 (measured with 4 - skysat date k -0.96 -> -0.84 %, Pleiades pair 0.207 -> 0.208 m at 98.7 instead of 99.2 % of s2p's cells)
       census_median_px:
         type: integer
         minimum: 0
