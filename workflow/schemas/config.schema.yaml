@@ -214,6 +214,11 @@ properties:
         minimum: 0
         default: 3
         description: matcher census_sgm only (stockvol/stereo/census.py census_sgm); window of a median filter of its disparities over the valid ones before the refinement, as CARS and pandora filter theirs after SGM, pixels; 0 or 1 = none (measured with 3 - Pleiades pair 0.233 -> 0.207 m from s2p's DSM at 99.2 % of its cells, skysat date flat NMAD 0.120 -> 0.104 m, k and cones unchanged)
+      sgm_8_paths:
+        type: boolean
+        default: false
+        description: aggregate the SGM costs over 8 paths (OpenCV MODE_HH, about 1.5x the time) instead of 3 (MODE_SGBM_3WAY)
+      uniqueness_pct:
         type: integer
         minimum: 0
         default: 5
