@@ -218,7 +218,9 @@ def flank_slopes(h_m: NDArrayf, labels: NDArrayi, n: int, surface: NDArrayb, gro
     # a cell within reach of the smoothing of a void or machinery has a gradient that is not the pile's
     reach = max(1, int(math.ceil(2 * params.smooth_m / gsd_m)))
     clean = own & ~cv2.dilate((inside & ~surface).astype(np.uint8), np.ones((2 * reach + 1,) * 2, np.uint8)).astype(bool)
-    top = label_quantile(h_m[own], labels[own], n, 0.95) if n else np.full(1, np.nan)
+    at_own = np.flatnonzero(own)  # the own cells, in the grid's order
+    lab_own, h_own = labels.reshape(-1)[at_own], h_m.reshape(-1)[at_own]
+    top = label_quantile(h_own, lab_own, n, 0.95) if n else np.full(1, np.nan)
     top = np.nan_to_num(top)
     blur = math.hypot(params.dsm_blur_m, params.smooth_m)
     at = np.flatnonzero(clean)  # the clean cells, in the grid's order
@@ -252,16 +254,18 @@ def flank_slopes(h_m: NDArrayf, labels: NDArrayi, n: int, surface: NDArrayb, gro
     # height over width at half height: the upper half of a heap rises at most tan(repose) x the largest
     # distance inside its half-height contour (the blur only lowers its top and widens it); a gallery, a
     # tower or a boom, blurred to a bump as wide as the blur, rises faster
-    upper_half = own & (h_m >= 0.5 * top[labels])
+    up = h_own >= 0.5 * top[lab_own]
+    upper_half = np.zeros(own.shape, bool)
+    upper_half.reshape(-1)[at_own[up]] = True
     dist = cv2.distanceTransform(np.pad(upper_half, 1).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
     d_half = np.zeros(n + 1)
     if n:
-        np.maximum.at(d_half, labels[upper_half], dist[upper_half] * gsd_m)
+        np.maximum.at(d_half, lab_own[up], dist.reshape(-1)[at_own[up]] * gsd_m)
     ridge = np.degrees(np.arctan2(0.5 * top, d_half + 0.5 * gsd_m))
     vol = np.bincount(labels[inside], weights=h_m[inside].astype(np.float64), minlength=n + 1)
     area = np.bincount(labels[inside], minlength=n + 1)
     fullness = vol / np.maximum(area * top, 1e-9)
-    s_half = np.bincount(labels[upper_half], minlength=n + 1) * gsd_m * gsd_m
+    s_half = np.bincount(lab_own[up], minlength=n + 1) * gsd_m * gsd_m
     # the distance transform's largest value in a band of w cells is (w + 1) / 2 cells
     material = least_heap_share(vol * gsd_m * gsd_m, s_half, np.maximum(d_half - 0.5 * gsd_m, 0.5 * gsd_m), top,
                                 params, noise_m)  # fmt: skip
