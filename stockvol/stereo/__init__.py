@@ -1,10 +1,11 @@
-"""Stereo DSM of one RPC pair (paper section 3.2), in five modules along the stage's seams:
+"""Stereo DSM of one RPC pair (paper section 3.2), in modules along the stage's seams:
 
 - :mod:`stockvol.stereo.rectify`: affine epipolar rectification of a tile from the RPCs, resampling,
   the disparity search range;
 - :mod:`stockvol.stereo.matching`: semi-global matching, left-right check, sub-pixel refinement, and
   the SIFT matches that measure a tile's residual row offset;
-- :mod:`stockvol.stereo.census`: the optional census-cost semi-global matcher (``matcher: census_sgm``);
+- :mod:`stockvol.stereo.census`: the optional census-cost semi-global matcher (``matcher: census_sgm``),
+  whose loops are compiled in :mod:`stockvol.stereo.sgm_kernels` (numba, imported only by that matcher);
 - :mod:`stockvol.stereo.triangulate`: RPC triangulation on a coarse lattice of the rectified frame
   and disparity, rasterisation on the site grid;
 - :mod:`stockvol.stereo.pair`: the tiling of image A and :func:`pair_dsm`, which runs the three above.
