@@ -474,9 +474,7 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
     cands = _candidates(clab, cn, shape_h, heights, own, quiet, machinery & region, c_dyn, gsd_m, origin_xy_m, p,
                         neighbours, noise_m, static, c_low)  # fmt: skip
     filled = np.where(clab > 0, heights, h0).astype(np.float32)
-    keep = np.zeros(cn + 1, bool)
-    for c in cands:
-        keep[c.label] = c.counted
+    keep = np.array([False] + [c.counted for c in cands], bool)  # the candidates are labels 1..cn, in order
     region &= keep[clab]
     labels, n = ndi.label(region, structure=np.ones((3, 3)))
     labels, heights = labels.astype(np.int32), np.where(region, heights, 0.0).astype(np.float32)
