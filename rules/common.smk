@@ -87,44 +87,23 @@ def get_date_features(wildcards):
     return [f"results/features/{wildcards.date}/{s}.npz" for s in SCENES[wildcards.date]]
 
 
-def _pair_scenes(wildcards):
-    a, b = wildcards.pair.split("__")
-    return SCENES[wildcards.date][a], SCENES[wildcards.date][b]
+def get_date_image_files(wildcards):
+    """``scene id -> image file`` of the date's valid scenes (the stereo reads those of its pairs)."""
+    return {s: str(c.image) for s, c in SCENES[wildcards.date].items()}
 
 
-def get_pair_images(wildcards):
-    a, b = _pair_scenes(wildcards)
-    return [str(a.image), str(b.image)]
-
-
-def get_pair_rpc_files(wildcards):
-    """The RPC files of the pair: refined (``rpcset`` dsm) or delivered (dsm_noba)."""
-    a, b = _pair_scenes(wildcards)
+def get_date_rpc_files(wildcards):
+    """``scene id -> RPC file`` of the date's stereo: refined (``rpcset`` dsm) or delivered (dsm_noba)."""
     if wildcards.rpcset == "dsm":
-        return [f"results/bundle/{wildcards.date}/rpc/{s.scene_id}.rpc" for s in (a, b)]
-    return [str(a.rpc or a.image), str(b.rpc or b.image)]
+        return {s: f"results/bundle/{wildcards.date}/rpc/{s}.rpc" for s in SCENES[wildcards.date]}
+    return {s: str(c.rpc or c.image) for s, c in SCENES[wildcards.date].items()}
 
 
-def get_pair_rpc_inputs(wildcards):
-    """What the pair's RPCs come from: the bundle's RPC folder (dsm), or the delivered files (dsm_noba)."""
+def get_date_rpc_inputs(wildcards):
+    """What the date's stereo RPCs come from: the bundle's RPC folder (dsm), or the delivered files (dsm_noba)."""
     if wildcards.rpcset == "dsm":
         return [f"results/bundle/{wildcards.date}/rpc"]
-    return get_pair_rpc_files(wildcards)
-
-
-def _pairs_of(date):
-    import json
-
-    with checkpoints.pairs.get(date=date).output.pairs.open() as f:
-        return [p["name"] for p in json.load(f)["pairs"]]
-
-
-def get_date_pair_dsms(wildcards):
-    return [f"results/{wildcards.rpcset}/{wildcards.date}/{p}.tif" for p in _pairs_of(wildcards.date)]
-
-
-def get_date_pair_infos(wildcards):
-    return [f"results/{wildcards.rpcset}/{wildcards.date}/{p}.json" for p in _pairs_of(wildcards.date)]
+    return list(get_date_rpc_files(wildcards).values())
 
 
 def _reference_candidates(date):

@@ -4,8 +4,7 @@
 rule merge:
     # rpcset: "dsm" = the pair DSMs of the refined RPCs, "dsm_noba" = of the delivered ones
     input:
-        dsms=get_date_pair_dsms,
-        infos=get_date_pair_infos,
+        dsms="results/{rpcset}/{date}",
         pairs="results/pairs/{date}/pairs.json",
         grid="results/site/grid.json",
     output:

@@ -1,7 +1,7 @@
-# Pair selection (a checkpoint: the pair list is known only after it) and one DSM per pair.
+# Pair selection, then one job per date computing the DSM of every selected pair (one file each).
 
 
-checkpoint pairs:
+rule pairs:
     input:
         inventory="results/inventory/{date}.json",
         report="results/bundle/{date}/report.json",
@@ -20,25 +20,28 @@ checkpoint pairs:
 
 
 rule stereo:
-    # rpcset: "dsm" = the date's refined RPCs, "dsm_noba" = the delivered ones (noba_std: true)
+    # rpcset: "dsm" = the date's refined RPCs, "dsm_noba" = the delivered ones (noba_std: true).
+    # One job per date, its pairs on the job's threads: one process start-up (~1 s of imports) a date
+    # instead of a pair, each scene read once; the pair DSMs stay one file each in the folder.
     input:
-        images=get_pair_images,
-        rpcs=get_pair_rpc_inputs,
+        images=get_date_images,
+        rpcs=get_date_rpc_inputs,
+        pairs="results/pairs/{date}/pairs.json",
         report="results/bundle/{date}/report.json",
         grid="results/site/grid.json",
         aoi=AOI,
         ground="results/ground/{date}.json",
     output:
-        dsm="results/{rpcset}/{date}/{pair}.tif",
-        info="results/{rpcset}/{date}/{pair}.json",
+        dsms=directory("results/{rpcset}/{date}"),
     params:
-        rpcs=get_pair_rpc_files,
+        images=get_date_image_files,
+        rpcs=get_date_rpc_files,
         stereo=config["stereo"],
         height_range_m=config["height_range_m"],
     log:
-        "logs/stereo/{rpcset}/{date}/{pair}.log",
+        "logs/stereo/{rpcset}/{date}.log",
     benchmark:
-        "benchmarks/stereo/{rpcset}/{date}/{pair}.tsv"
+        "benchmarks/stereo/{rpcset}/{date}.tsv"
     threads: 2
     resources:
         mem_mb=4000,

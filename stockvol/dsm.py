@@ -291,7 +291,7 @@ def stereo_date(
     images: dict[str, NDArrayf], scenes: list[pairs.Scene], aoi_lonlat: NDArrayf, ground_alt_m: float,
     alt_range_m: tuple[float, float], grid: Grid, params: StereoParams | None = None,
     merge_params: MergeParams | None = None, min_angle_deg: float = 5.0, max_angle_deg: float = 35.0,
-    min_overlap_m: float = 200.0, n_workers: int = 1, refined_rpcs: bool = False,
+    min_overlap_m: float = 200.0, n_workers: int = 1, refined_rpcs: bool = False, max_pairs: int = 0,
 ) -> DateStereoResult:  # fmt: skip
     """Pair selection, every pair DSM and the merge of one date, in memory (bench and tests).
 
@@ -302,12 +302,14 @@ def stereo_date(
     :param alt_range_m: scene heights bounding the disparity search, metres (ellipsoid).
     :param grid: the site :class:`~stockvol.grid.Grid`.
     :param min_angle_deg, max_angle_deg, min_overlap_m: pair selection thresholds (degrees, metres).
+    :param max_pairs: at most this many pairs, the most informative (:func:`stockvol.pairs.select_pairs`);
+        0 (the default here) every pair passing the thresholds.
     :param n_workers: pairs processed concurrently (threads).
     :param params: the stereo :class:`~stockvol.stereo.StereoParams` of every pair.
     :param merge_params: the :class:`MergeParams` of the merge.
     :param refined_rpcs: the scenes' RPCs are the bundle's (see :func:`stockvol.stereo.pair_dsm`).
     """
-    sel = pairs.select_pairs(scenes, aoi_lonlat, ground_alt_m, min_angle_deg, max_angle_deg, min_overlap_m)
+    sel = pairs.select_pairs(scenes, aoi_lonlat, ground_alt_m, min_angle_deg, max_angle_deg, min_overlap_m, max_pairs)
     by_name = {s.name: s for s in scenes}
 
     def one(p: pairs.PairCandidate) -> tuple[NDArrayf, stereo.PairDSMInfo] | None:

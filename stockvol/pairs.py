@@ -10,6 +10,12 @@ For the stereo a pair of scenes ``(A, B)`` is kept when
 * the **bounding box** (UTM frame) of ``footprint A ∩ footprint B ∩ AOI`` is larger than
   ``min_overlap_m`` (default 200 m) in both dimensions.
 
+With ``max_pairs`` > 0 only that many of the kept pairs are chosen, the ones that carry information
+(:func:`informative_order`): first the pairs that add most to the AOI's coverage, then, once it is
+covered, the pairs whose scenes are used least by the pairs chosen so far (other viewpoints, other
+image noise), the most convergent first (the height precision grows with the base-to-height ratio).
+The others are rejected with that reason; ``max_pairs`` 0 keeps every pair (the paper).
+
 Footprints are the image borders localised by the RPC at a ground height (``alt_m``) in
 lon/lat.  The intersection is computed in UTM with the AOI as drawn (:meth:`stockvol.aoi.AOI.clip_utm`:
 holes and the gap between two yards are outside it), so two footprints that meet only in a hole
@@ -20,9 +26,10 @@ from __future__ import annotations
 
 import itertools
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
+import shapely
 
 from stockvol import geo
 from stockvol._typing import NDArrayf
@@ -31,6 +38,9 @@ from stockvol.params import PairsParams
 from stockvol.rpc import RPCModel
 
 log = logging.getLogger(__name__)
+
+#: coverage gains of the pair choice are compared in whole steps of this share of the AOI
+COVERAGE_STEP = 0.01
 
 
 @dataclass(frozen=True)
@@ -158,6 +168,7 @@ def select_pairs(
     min_convergence_deg: float = PairsParams.min_convergence_deg,
     max_convergence_deg: float = PairsParams.max_convergence_deg,
     min_overlap_m: float = PairsParams.min_overlap_m,
+    max_pairs: int = PairsParams.max_pairs,
 ) -> PairSelection:
     """Examine every unordered pair of ``scenes`` (in the given order, ``A`` before ``B``).
 
@@ -167,6 +178,8 @@ def select_pairs(
     :param min_convergence_deg: minimum convergence angle at the AOI centre, degrees.
     :param max_convergence_deg: maximum convergence angle, degrees.
     :param min_overlap_m: minimum width and height of the bbox of ``A ∩ B ∩ AOI`` (UTM), metres.
+    :param max_pairs: at most this many of the pairs passing the thresholds are kept, chosen by
+        :func:`informative_order`; 0 keeps them all (the paper; the tracks stage matches every pair).
     :returns: every pair with its numbers and the reason of each rejection; ``flag`` says why
         the date has no pair when none passes.
     """
@@ -178,10 +191,11 @@ def select_pairs(
     for s in scenes:
         fp = footprint(s.rpc, s.width, s.height, alt_m)
         feet[s.name] = np.stack(geo.lonlat_to_utm(fp[:, 0], fp[:, 1], epsg), -1)
-    out = []
+    out, overlaps = [], {}
     for sa, sb in itertools.combinations(scenes, 2):
         angle = convergence_angle_deg(sa.rpc, sb.rpc, lon_c, lat_c, alt_m)
-        poly = outline(aoi.clip_utm(epsg, feet[sa.name], feet[sb.name]))
+        overlaps[(sa.name, sb.name)] = geom = aoi.clip_utm(epsg, feet[sa.name], feet[sb.name])
+        poly = outline(geom)
         if len(poly) >= 3:
             bw, bh = (float(v) for v in poly.max(axis=0) - poly.min(axis=0))
             lon, lat = geo.utm_to_lonlat(poly[:, 0], poly[:, 1], epsg)
@@ -197,6 +211,8 @@ def select_pairs(
             reasons.append(f"overlap bbox {bw:.0f} x {bh:.0f} m not larger than {min_overlap_m:g} m")
         out.append(PairCandidate(sa.name, sb.name, angle, bw, bh, not reasons, "; ".join(reasons), poly_ll))
         log.debug("pair %s-%s: %.2f deg, %.0f x %.0f m, %s", sa.name, sb.name, angle, bw, bh, reasons or "kept")
+    if 0 < max_pairs < sum(p.kept for p in out):
+        out = _keep_informative(out, overlaps, float(aoi.geometry_utm(epsg).area), max_pairs)
     n_kept = sum(p.kept for p in out)
     flag = ""
     if len(scenes) < 2:
@@ -208,6 +224,61 @@ def select_pairs(
     else:
         log.info("pair selection: %d of %d pairs kept", n_kept, len(out))
     return PairSelection(tuple(out), flag)
+
+
+def informative_order(
+    candidates: list[PairCandidate], overlaps_utm: list[shapely.Geometry], aoi_area_m2: float, n: int,
+    gain_step: float = COVERAGE_STEP,
+) -> list[int]:
+    """The ``n`` pairs, greedily, that carry most information: indices into ``candidates``, in choice order.
+
+    Each step takes the pair with the largest new coverage of the AOI (its ``A ∩ B ∩ AOI`` less the
+    union of those chosen, in whole ``gain_step`` shares of ``aoi_area_m2``); among equal gains the
+    one whose two scenes take part in the fewest chosen pairs; then the most convergent; then the first.
+
+    :param overlaps_utm: each candidate's ``A ∩ B ∩ AOI``, UTM metres (shapely geometries).
+    :param aoi_area_m2: the AOI's area, square metres.
+    :param gain_step: coverage gains are compared in steps of this share of the AOI (0.01 = 1 %).
+
+    >>> from shapely.geometry import box
+    >>> c = [PairCandidate(a, b, g, 0.0, 0.0, True, "", ()) for a, b, g in
+    ...      [("0", "1", 30.0), ("0", "2", 10.0), ("1", "2", 20.0), ("2", "3", 9.0)]]
+    >>> informative_order(c, [box(0, 0, 60, 100), box(0, 0, 100, 100), box(50, 0, 100, 100), box(0, 0, 90, 100)],
+    ...                   1e4, 3)
+    [1, 0, 3]
+    """
+    covered = shapely.Polygon()
+    uses: dict[str, int] = {}
+    left, chosen = list(range(len(candidates))), []
+    step_m2 = max(gain_step * aoi_area_m2, 1e-9)
+    while left and len(chosen) < n:
+        def score(i: int) -> tuple[int, int, float, int]:
+            c = candidates[i]
+            gain = int(overlaps_utm[i].difference(covered).area // step_m2)
+            return gain, -(uses.get(c.a, 0) + uses.get(c.b, 0)), c.convergence_deg, -i
+
+        best = max(left, key=score)
+        left.remove(best)
+        chosen.append(best)
+        covered = covered.union(overlaps_utm[best])
+        for s in (candidates[best].a, candidates[best].b):
+            uses[s] = uses.get(s, 0) + 1
+    return chosen
+
+
+def _keep_informative(
+    pairs: list[PairCandidate], overlaps: dict[tuple[str, str], shapely.Geometry], aoi_area_m2: float, max_pairs: int
+) -> list[PairCandidate]:
+    """``pairs`` with only the ``max_pairs`` most informative of the kept ones still kept (the others
+    rejected, saying so)."""
+    kept = [p for p in pairs if p.kept]
+    order = informative_order(kept, [overlaps[(p.a, p.b)] for p in kept], aoi_area_m2, max_pairs)
+    chosen = {kept[i].name for i in order}
+    log.info("pairs chosen (max_pairs %d), in order: %s", max_pairs,
+             ", ".join(f"{kept[i].name} ({kept[i].convergence_deg:.1f} deg)" for i in order))  # fmt: skip
+    reason = (f"not among the max_pairs {max_pairs} pairs carrying most information (AOI coverage, scenes used, "
+              "convergence)")  # fmt: skip
+    return [p if not p.kept or p.name in chosen else replace(p, kept=False, reason=reason) for p in pairs]
 
 
 def pair_polygon(scene_a: Scene, scene_b: Scene, aoi_lonlat: AOI | NDArrayf, alt_m: float) -> NDArrayf:

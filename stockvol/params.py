@@ -115,11 +115,14 @@ class PairsParams:
     :ivar max_convergence_deg: maximum convergence angle, degrees (paper 35).
     :ivar min_overlap_m: the bounding box (UTM) of footprint A ∩ footprint B ∩ AOI must be larger
         than this in both dimensions, metres (paper 200).
+    :ivar max_pairs: at most this many of those pairs get a DSM, the ones carrying most information
+        (:func:`stockvol.pairs.informative_order`), count; 0 = every pair (the paper).
     """
 
     min_convergence_deg: float = 5.0
     max_convergence_deg: float = 35.0
     min_overlap_m: float = 200.0
+    max_pairs: int = 6
 
 
 @dataclass(frozen=True)

@@ -292,7 +292,7 @@ def tracks_for_date(
     if len(keypoints) >= 2:  # fewer: no pair, empty tracks
         geometry = [Scene(str(k), r, int(shp[1]), int(shp[0])) for k, (r, shp) in enumerate(zip(rpcs, shapes))]
         chosen = list(select_pairs(geometry, aoi, ground_alt_m, min_convergence_deg, MAX_CONVERGENCE_DEG,
-                                   0.0).kept)  # fmt: skip
+                                   0.0, max_pairs=0).kept)  # fmt: skip
         matches = features.match_date(
             keypoints, rpcs, [(int(p.a), int(p.b)) for p in chosen], alt_range,
             mode="epipolar" if epipolar else "exhaustive", ratio=ratio, band_px=epipolar_band_px,

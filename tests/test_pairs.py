@@ -134,3 +134,29 @@ def test_footprint_corners_are_the_border_points() -> None:
     border = pairs.footprint(sa.rpc, sa.width, sa.height, 0.0, n_per_edge=10)
     assert corners.shape == (4, 2) and border.shape == (40, 2)
     np.testing.assert_array_equal(corners, border[::10])
+
+
+def test_max_pairs_keeps_the_pairs_that_cover_the_aoi_then_the_most_convergent() -> None:
+    """Four scenes along-track and one shifted east: the first pair chosen covers the AOI, the others
+    add no coverage and are taken by fewest scene uses, then convergence; the rest rejected, saying why."""
+    scenes = [frame_scene(n, t)[0] for n, t in (("a", -0.15), ("b", -0.05), ("c", 0.05), ("d", 0.15))]
+    aoi = square_aoi(300.0)
+    every = pairs.select_pairs(scenes, aoi, 0.0, max_pairs=0)
+    assert len(every.kept) == 6  # 5.7 to 17 deg
+    conv = {p.name: p.convergence_deg for p in every.pairs}
+    two = pairs.select_pairs(scenes, aoi, 0.0, max_pairs=2)
+    assert [p.name for p in two.kept] == ["a__d", "b__c"]  # a__d is the most convergent; b__c uses new scenes
+    assert conv["a__d"] == max(conv.values())
+    rejected = [p for p in two.pairs if not p.kept]
+    assert len(rejected) == 4 and all("max_pairs 2" in p.reason for p in rejected)
+    assert [p.name for p in pairs.select_pairs(scenes, aoi, 0.0, max_pairs=6).kept] == [p.name for p in every.kept]
+
+
+def test_informative_order_prefers_new_coverage_over_convergence() -> None:
+    from shapely.geometry import box
+
+    cands = [pairs.PairCandidate(a, b, g, 0.0, 0.0, True, "", ()) for a, b, g in
+             (("0", "1", 30.0), ("2", "3", 10.0), ("0", "3", 20.0))]  # fmt: skip
+    west, east, both = box(0, 0, 50, 100), box(50, 0, 100, 100), box(0, 0, 100, 100)
+    assert pairs.informative_order(cands, [west, east, both], 1e4, 3) == [2, 0, 1]  # the whole AOI first
+    assert pairs.informative_order(cands, [west, east, west], 1e4, 2) == [0, 1]  # then the east half

@@ -110,7 +110,7 @@ def _features(p: FeaturesParams, mp: pytest.MonkeyPatch) -> dict[str, Any]:
 def _matching(p: MatchingParams, mp: pytest.MonkeyPatch) -> dict[str, Any]:
     seen: dict[str, Any] = {}
 
-    def select(scenes, aoi, alt, min_convergence_deg, max_convergence_deg, min_overlap_m):
+    def select(scenes, aoi, alt, min_convergence_deg, max_convergence_deg, min_overlap_m, max_pairs):
         seen.update(min_convergence_deg=min_convergence_deg)
         cand = pairs.PairCandidate("0", "1", 20.0, 300.0, 300.0, True, "", ())
         return pairs.PairSelection((cand,), "")
@@ -165,14 +165,15 @@ def _pairs(p: PairsParams, mp: pytest.MonkeyPatch) -> dict[str, Any]:
     seen: dict[str, Any] = {}
     mp.setattr(pairs, "convergence_angle_deg", lambda *a: seen.setdefault("angle", 20.0))
     mp.setattr(pairs, "footprint", lambda *a: np.array([[0.0, 0.0], [0.01, 0.0], [0.01, 0.01], [0.0, 0.01]]))
-    scenes = [pairs.Scene(n, None, 10, 10) for n in "ab"]
+    scenes = [pairs.Scene(n, None, 10, 10) for n in "abcdefghijkl"]  # 66 pairs: more than max_pairs
     sel = pairs.select_pairs(scenes, np.array([[0.0, 0.0], [0.01, 0.0], [0.01, 0.01], [0.0, 0.01]]), 0.0,
                              **dataclasses.asdict(p))  # fmt: skip
     # the thresholds are seen in the rejection reason when the pair fails them
     reason = sel.pairs[0].reason
     return {"min_convergence_deg": p.min_convergence_deg if f"[{p.min_convergence_deg:g}," in reason else None,
             "max_convergence_deg": p.max_convergence_deg if f", {p.max_convergence_deg:g}]" in reason else None,
-            "min_overlap_m": p.min_overlap_m if f"than {p.min_overlap_m:g} m" in reason else None}  # fmt: skip
+            "min_overlap_m": p.min_overlap_m if f"than {p.min_overlap_m:g} m" in reason else None,
+            "max_pairs": len(sel.kept)}  # fmt: skip
 
 
 def _grid(p: GridParams, mp: pytest.MonkeyPatch) -> dict[str, Any]:

@@ -97,11 +97,11 @@ def test_new_date_schedules_only_that_date(tiny_run: Path, wf_site: Path) -> Non
     finally:
         shutil.rmtree(wf_site / new)
     n_scenes = len(list((wf_site / dates[-1]).glob("*.tif")))
-    per_date = {"ground": 1, "inventory": 1, "features": n_scenes, "tracks": 1, "bundle": 1, "pairs": 1, "merge": 1, "qa": 1,
-                "align": 1}
+    per_date = {"ground": 1, "inventory": 1, "features": n_scenes, "tracks": 1, "bundle": 1, "pairs": 1, "stereo": 1,
+                "merge": 1, "qa": 1, "align": 1}  # fmt: skip
     for rule, n in per_date.items():
         assert jobs.pop(rule) == n, (rule, jobs)
-    assert set(jobs) <= SERIES_RULES, jobs  # its pair stereo jobs are known after the checkpoint
+    assert set(jobs) <= SERIES_RULES, jobs
 
 
 def test_replaced_scene_reruns_only_its_date(tiny_run: Path, wf_site: Path) -> None:

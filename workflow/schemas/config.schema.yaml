@@ -159,7 +159,7 @@ properties:
         description: reprojection RMS with the delivered RPCs beyond which the date is flagged rms_before_implausible and unusable (a wrong or swapped RPC; SkySat pointing is good to ~40 px), pixels
   pairs:
     type: object
-    description: stereo pair selection; stockvol/params.py PairsParams, used by stockvol/pairs.py select_pairs (checkpoint pairs, rules/stereo.smk)
+    description: stereo pair selection; stockvol/params.py PairsParams, used by stockvol/pairs.py select_pairs (rule pairs, rules/stereo.smk)
     additionalProperties: false
     default: {}
     properties:
@@ -178,6 +178,11 @@ properties:
         minimum: 0
         default: 200.0
         description: footprint A ∩ B ∩ AOI bounding box must exceed this in both UTM dimensions, metres
+      max_pairs:
+        type: integer
+        minimum: 0
+        default: 6
+        description: at most this many of the pairs passing the thresholds get a DSM, count; chosen greedily by the AOI coverage they add (in 1 % steps), then the fewest uses of their scenes by the pairs chosen, then the largest convergence (stockvol/pairs.py informative_order); 0 = every pair (the paper's behaviour, 21 of the 28 pairs of an 8-scene skysat date; BENCHMARKS.md says what each extra pair buys)
   stereo:
     type: object
     additionalProperties: false

@@ -14,8 +14,9 @@ log = logging.getLogger("stockvol.workflow.merge")
 
 grid = Grid.from_dict(io.read_json(snakemake.input.grid))
 sel = io.read_json(snakemake.input.pairs)
-dsm_paths = list(snakemake.input.dsms)
-info_paths = list(snakemake.input.infos)
+folder = Path(snakemake.input.dsms)  # the stereo job's: one {pair}.tif and {pair}.json per selected pair
+dsm_paths = [folder / f"{p['name']}.tif" for p in sel["pairs"]]
+info_paths = [folder / f"{p['name']}.json" for p in sel["pairs"]]
 dsms = [io.read_raster(p)[0] for p in dsm_paths]
 flags = [tuple(io.read_json(p).get("flags", ())) for p in info_paths]
 merged, filled, info = date_dsm(dsms, flags, grid.gsd_m, MergeParams.from_config(snakemake.params.merge))

@@ -1,4 +1,4 @@
-"""Snakemake script: select the stereo pairs of one date (checkpoint output pairs.json).
+"""Snakemake script: select the stereo pairs of one date (results/pairs/{date}/pairs.json, read by the stereo job).
 
 A date whose bundle adjustment failed gets no pair (it is unusable, its stereo would be wasted).
 """

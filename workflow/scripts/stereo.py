@@ -1,9 +1,16 @@
-"""Snakemake script: the DSM of one stereo pair on the site grid (+ a JSON summary).
+"""Snakemake script: the DSM of every selected stereo pair of one date, on the site grid.
 
-``rpcset`` ``dsm``: the date's refined RPCs; ``dsm_noba``: the delivered ones (the paper's Fig. 2d).
+Writes ``{pair}.tif`` and ``{pair}.json`` (its summary) per pair of ``results/pairs/{date}/pairs.json``
+into the output folder; the pairs run on the job's threads (OpenCV and numpy release the GIL; OpenCV
+itself on one thread each).  ``rpcset`` ``dsm``: the date's refined RPCs; ``dsm_noba``: the delivered
+ones (the paper's Fig. 2d).
 """
 
+import concurrent.futures
 import logging
+from pathlib import Path
+
+import cv2
 
 from stockvol import io
 from stockvol.grid import Grid
@@ -14,17 +21,30 @@ from stockvol.stereo import StereoParams, pair_dsm
 logging.basicConfig(filename=snakemake.log[0], level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 log = logging.getLogger("stockvol.workflow.stereo")
 
-names = snakemake.wildcards.pair.split("__")
-imgs = [io.read_image(p) for p in snakemake.input.images]
-rpcs = [io.read_rpc(p) for p in snakemake.params.rpcs]
+names = [p["name"] for p in io.read_json(snakemake.input.pairs)["pairs"]]
+used = sorted({s for n in names for s in n.split("__")})
+imgs = {s: io.read_image(snakemake.params.images[s]) for s in used}
+rpcs = {s: io.read_rpc(snakemake.params.rpcs[s]) for s in used}
 grid = Grid.from_dict(io.read_json(snakemake.input.grid))
 aoi = io.read_aoi(snakemake.input.aoi)
 ground = GroundHeight.from_dict(io.read_json(snakemake.input.ground)).ground_alt_m
 alts = (ground + snakemake.params.height_range_m[0], ground + snakemake.params.height_range_m[1])
-sa, sb = (Scene(n, r, i.shape[1], i.shape[0]) for n, r, i in zip(names, rpcs, imgs))
-roi = roi_in_image(rpcs[0], pair_polygon(sa, sb, aoi.lonlat, ground), alts, sa.width, sa.height)
 params = StereoParams.from_config(snakemake.params.stereo)
 refined = snakemake.wildcards.rpcset == "dsm"
-dsm, info = pair_dsm(imgs[0], imgs[1], rpcs[0], rpcs[1], roi, alts, grid, params, refined_rpcs=refined)
-io.write_raster(snakemake.output.dsm, dsm, grid)
-io.write_json(snakemake.output.info, {"pair": snakemake.wildcards.pair, "roi_a": list(roi), **info.to_dict()})
+out = Path(snakemake.output.dsms)
+out.mkdir(parents=True, exist_ok=True)
+
+
+def one(name: str) -> None:
+    sa, sb = (Scene(s, rpcs[s], imgs[s].shape[1], imgs[s].shape[0]) for s in name.split("__"))
+    roi = roi_in_image(sa.rpc, pair_polygon(sa, sb, aoi.lonlat, ground), alts, sa.width, sa.height)
+    dsm, info = pair_dsm(imgs[sa.name], imgs[sb.name], sa.rpc, sb.rpc, roi, alts, grid, params, refined_rpcs=refined)
+    io.write_raster(out / f"{name}.tif", dsm, grid)
+    io.write_json(out / f"{name}.json", {"pair": name, "roi_a": list(roi), **info.to_dict()})
+    log.info("%s: %d valid cells, %.1f s", name, info.n_valid_cells, info.seconds)
+
+
+cv2.setNumThreads(1)  # the pairs are the parallelism: OpenCV's own threads would only compete with them
+log.info("%d pairs on %d threads", len(names), snakemake.threads)
+with concurrent.futures.ThreadPoolExecutor(max(int(snakemake.threads), 1)) as pool:
+    list(pool.map(one, names))
