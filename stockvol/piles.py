@@ -235,10 +235,11 @@ def flank_slopes(h_m: NDArrayf, labels: NDArrayi, n: int, surface: NDArrayb, gro
             return np.zeros(n + 1), np.full(n + 1, np.inf), cnt
         q25, med, q75 = label_quantile(grad_c[sel], lab_c[sel], n, (0.25, 0.5, 0.75))
         tan_s = np.sqrt(np.maximum(np.nan_to_num(med) ** 2 - g_noise**2, 0.0))
-        n_eff = np.maximum(cnt * gsd_m**2 / params.corr_length_m**2, 1.0)
-        # standard error of a median: 1.253 sigma / sqrt(n), sigma from the interquartile range
-        se = 1.253 * (np.nan_to_num(q75 - q25) / 1.349) / np.sqrt(n_eff)
-        return tan_s, np.where(cnt > 0, se, np.inf), cnt
+        n_eff = cnt * gsd_m**2 / params.corr_length_m**2
+        # standard error of a median: 1.253 sigma / sqrt(n), sigma from the interquartile range -- which
+        # fewer than 4 independent cells do not measure (one cell, or a few alike, give an IQR of 0)
+        se = 1.253 * (np.nan_to_num(q75 - q25) / 1.349) / np.sqrt(np.maximum(n_eff, 1.0))
+        return tan_s, np.where(n_eff >= 4.0, se, np.inf), cnt
 
     lo, hi = params.band
     tan_s, se_tan, n_band = band_slope(lo, hi)

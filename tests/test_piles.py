@@ -180,3 +180,19 @@ def test_geodesic_territories_equal_the_repeated_dilation() -> None:
             left &= ~new
         geodesic_territories(lab, todo)
         assert np.array_equal(lab, cur.astype(np.int32)) and np.array_equal(todo, left)
+
+
+def test_a_flank_of_a_few_cells_measures_no_slope_and_decides_nothing() -> None:
+    """A building whose walls leave a handful of cells in the mid-flank band (here 6 cells, alike) has
+    no measurable slope: the interquartile range of fewer than 4 independent cells is 0, which once
+    gave a 12.7 m building of the simulator a slope of 12.1 +- 0.0 deg, a `pile` verdict, and through the
+    neighbouring dates' vote +5 % on three skysat dates.  Its error is now infinite: `uncertain`, not counted."""
+    h = np.zeros((80, 80), np.float32)
+    h[20:60, 20:60] = 12.7
+    h[60, 30:36] = 5.0  # a few cells at mid-height along one wall
+    labels = (h > 0).astype(np.int32)
+    ground = labels == 0
+    shape = flank_slopes(h, labels, 1, labels > 0, ground, 1.0, ShapeParams(smooth_m=0.0))
+    assert 0 < shape.n_band[1] < 36 and not np.isfinite(shape.slope_sigma_deg[1])
+    verdict = classify(shape, np.zeros(2, bool), ShapeParams(smooth_m=0.0))
+    assert verdict.cls[1] != PILE and not verdict.counted[1]
