@@ -49,7 +49,7 @@ pairs:
   min_convergence_deg: 5.0
   max_convergence_deg: 35.0
   min_overlap_m: 200.0
-  max_pairs: 6          # 0 = every pair passing the thresholds (the paper)
+  max_pairs: 0          # 0 = every pair passing the thresholds (the paper); 6 = the fast choice (BENCHMARKS)
 stereo:
   block_size: 5
   lr_max_diff_px: 1.0

@@ -122,7 +122,7 @@ class PairsParams:
     min_convergence_deg: float = 5.0
     max_convergence_deg: float = 35.0
     min_overlap_m: float = 200.0
-    max_pairs: int = 6
+    max_pairs: int = 0
 
 
 @dataclass(frozen=True)
