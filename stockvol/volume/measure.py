@@ -448,10 +448,11 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
     volume_strict = float(np.sum(hgt[in_band & mask & aoi], dtype=np.float64) * cell)
     h0 = np.nan_to_num(hgt, nan=0.0).astype(np.float32)
     near_band = cv2.dilate(in_band.astype(np.uint8), _disk(max(1, round(p.toe_max_m / gsd_m)))).astype(bool)
-    machinery = _machinery(h0, valid, gsd_m, p, valid & ~near_band & (np.abs(h0) < 1.0))
+    flat = valid & ~near_band & (np.abs(h0) < 1.0)  # the ground away from the band
+    machinery = _machinery(h0, valid, gsd_m, p, flat)
     lab, n, dynamic, seeds = _band_seeds(in_band & ~machinery, mask, aoi, gsd_m, p)
     n_band = n
-    sigma = robust_std(h0[valid & ~near_band & ~machinery & (np.abs(h0) < 1.0)], 0.15)
+    sigma = robust_std(h0[flat & ~machinery], 0.15)
     toe_tol_m = max(0.1, 2.0 * sigma) if p.toe_tol_m is None else p.toe_tol_m
     log.debug("toe tolerance %.2f m (ground noise %.3f m)", toe_tol_m, sigma)
     if p.low_seed_m is not None and p.low_seed_m < p.min_height_m:

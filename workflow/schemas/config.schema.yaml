@@ -182,7 +182,7 @@ properties:
         type: integer
         minimum: 0
         default: 0
-        description: at most this many of the pairs passing the thresholds get a DSM, count (0, the default, is every pair, the paper's behaviour; 6 halves a skysat date's CPU but on the skysat site gives a volume median error of 1.36 % against 0.95 % with every pair, BENCHMARKS.md); chosen greedily by the AOI coverage they add (in 1 % steps), then the fewest uses of their scenes by the pairs chosen, then the largest convergence (stockvol/pairs.py informative_order); 0 = every pair (the paper's behaviour, 21 of the 28 pairs of an 8-scene skysat date; BENCHMARKS.md says what each extra pair buys)
+        description: at most this many of the pairs passing the thresholds get a DSM, count (0, the default, is every pair, the paper's behaviour; 6 halves a skysat date's CPU but on the skysat site gives a volume median error of 1.36 % against 0.95 % with every pair, BENCHMARKS.md); chosen greedily by the AOI coverage they add (in 1 % steps), then the fewest uses of their scenes by the pairs chosen, then the largest convergence (stockvol/pairs.py informative_order); the paper's rule keeps 21 of the 28 pairs of an 8-scene skysat date (BENCHMARKS.md says what each extra pair buys)
   stereo:
     type: object
     additionalProperties: false
