@@ -3,9 +3,10 @@
 Synthetic yard, 1600 x 1000 cells: 18 windrows / cones that grow, shrink, appear and vanish, static
 boxes, a crane, noise 0.25 m (correlated over ~1 m), one random 3-D shift per date (up to 3 m / 1 m).
 Timed: alignment of the 42 dates onto the first (fit + apply; two dates at a time, as two Snakemake
-jobs on 2 cores), then the series (dynamic mask, 43 DTMs, piles, volumes, tracks), the pile GeoJSON
-and the NetCDF Dataset written to a temporary folder (the NetCDF on a thread while the GeoJSON is
-built, as in workflow/scripts/volume.py).  Also prints the accuracy against the truth.
+jobs on 2 cores), then the series (dynamic mask, 43 DTMs, piles, volumes, tracks) while a thread
+writes the NetCDF's DSM cube, then the pile GeoJSON while that thread adds the measured cubes to the
+NetCDF, in a temporary folder (as in workflow/scripts/volume.py).  Also prints the accuracy against
+the truth.
 
     .venv/bin/python bench/bench_timeseries.py [--dates 43] [--dtm plane] [--keep DIR]
 
@@ -36,7 +37,8 @@ from yard_fixtures import Box, Crane, X0, Y0, noisy, render  # noqa: E402
 from stockvol import io, shapes  # noqa: E402
 from stockvol.align import align_to_reference  # noqa: E402
 from stockvol.grid import Grid  # noqa: E402
-from stockvol.volume import SeriesParams, date_summary, piles_geojson, series_dataset, volume_series  # noqa: E402
+from stockvol.volume import (SeriesParams, date_summary, dsm_dataset, piles_geojson, results_dataset,  # noqa: E402
+                             volume_series)
 
 log = logging.getLogger("bench_timeseries")
 
@@ -98,21 +100,24 @@ def main() -> int:
     c0 = time.process_time()
     aligned = np.stack([a for a, _ in out])
     res_shift = [r for _, r in out]
-    t0 = time.perf_counter()
-    res = volume_series(aligned, [str(np.datetime64("2020-01-02") + 8 * k) for k in range(len(dsms))], g.gsd_m,
-                        (g.x0_m, g.y0_m), shifts=res_shift, params=SeriesParams(dtm_method=args.dtm), workers=args.workers)  # fmt: skip
-    t_volume = time.perf_counter() - t0
-    c_volume = time.process_time() - c0
-    c0 = time.process_time()
+    dates = [str(np.datetime64("2020-01-02") + 8 * k) for k in range(len(dsms))]
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp, ThreadPoolExecutor(1) as writer:
-        out_dir = args.keep if args.keep is not None else Path(tmp)
-        series_nc = writer.submit(lambda: io.write_netcdf(out_dir / "series.nc", series_dataset(res, aligned, g)))
-        io.write_geojson(out_dir / "piles.geojson", piles_geojson(res, g))
+        nc_path = (args.keep if args.keep is not None else Path(tmp)) / "series.nc"
+        # the NetCDF's DSM cube is compressed while the series is measured, as in workflow/scripts/volume.py
+        dsm_nc = writer.submit(lambda: io.start_netcdf(nc_path, dsm_dataset(aligned, dates, g)))
+        res = volume_series(aligned, dates, g.gsd_m, (g.x0_m, g.y0_m), shifts=res_shift,
+                            params=SeriesParams(dtm_method=args.dtm), workers=args.workers)  # fmt: skip
+        t_volume = time.perf_counter() - t0
+        c_volume = time.process_time() - c0
+        c0 = time.process_time()
+        t0 = time.perf_counter()
+        series_nc = writer.submit(lambda: (dsm_nc.result(), io.finish_netcdf(nc_path, results_dataset(res, g))))
+        io.write_geojson(nc_path.with_name("piles.geojson"), piles_geojson(res, g))
         series_nc.result()
-        nc_mb = os.path.getsize(out_dir / "series.nc") / 1e6
-    t_out = time.perf_counter() - t0
-    c_out = time.process_time() - c0
+        nc_mb = os.path.getsize(nc_path) / 1e6
+        t_out = time.perf_counter() - t0
+        c_out = time.process_time() - c0
     if args.keep is not None:  # not timed: every figure of every date, to compare two runs to the digit
         for k, date in enumerate(res.dates):
             io.write_json(args.keep / "volume" / f"{date}.json", date_summary(res, k))
@@ -127,9 +132,10 @@ def main() -> int:
     lines = [
         f"dates {len(dsms)}, grid {g.width} x {g.height} at {g.gsd_m} m, dtm {args.dtm}, workers {args.workers}",
         f"align (fit+apply, {len(dsms) - 1} dates): {t_align:.1f} s wall, {c_align:.1f} s CPU",
-        f"series (mask, DTMs, piles, volumes, tracks; {args.workers} threads): {t_volume:.1f} s wall, "
+        f"series (mask, DTMs, piles, volumes, tracks; {args.workers} threads; the NetCDF's DSM cube alongside): "
+        f"{t_volume:.1f} s wall, "
         f"{c_volume:.1f} s CPU",
-        f"GeoJSON + NetCDF ({nc_mb:.0f} MB): {t_out:.1f} s wall, {c_out:.1f} s CPU",
+        f"GeoJSON + the rest of the NetCDF ({nc_mb:.0f} MB): {t_out:.1f} s wall, {c_out:.1f} s CPU",
         f"TOTAL: {t_align + t_volume + t_out:.1f} s wall, {c_align + c_volume + c_out:.1f} s CPU "
         f"(1-min load average of the machine: {load0:.1f} before, {os.getloadavg()[0]:.1f} after)",
         f"shift error: horizontal median {np.median(err_xy):.3f} m / max {err_xy.max():.3f} m, "

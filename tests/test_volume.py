@@ -16,11 +16,13 @@ from stockvol.volume import (
     DateQA,
     PileParams,
     SeriesParams,
+    dsm_dataset,
     dynamic_mask,
     estimate_dtm,
     harmonic_fill,
     measure_volume,
     piles_geojson,
+    results_dataset,
     series_from_config,
     series_dataset,
     track_piles,
@@ -210,6 +212,16 @@ def test_series_volumes_mask_tracks_and_outputs(tmp_path) -> None:
     back = io.read_netcdf(tmp_path / "series.nc")
     assert back["ndsm"].shape == (4, g.height, g.width) and back.rio.crs.to_epsg() == g.epsg
     assert np.allclose(back["volume_m3"].values, [r.volume_m3 for r in res.rows])
+    # in two parts, as the workflow writes it (the DSM cube while the series is measured): the same Dataset
+    io.start_netcdf(tmp_path / "parts.nc", dsm_dataset(dsms, dates, g))
+    assert not (tmp_path / "parts.nc").exists()
+    io.finish_netcdf(tmp_path / "parts.nc", results_dataset(res, g))
+    assert io.read_netcdf(tmp_path / "parts.nc").identical(back)
+    io.start_netcdf(tmp_path / "dropped.nc", dsm_dataset(dsms, dates, g))
+    io.discard_netcdf(tmp_path / "dropped.nc")
+    assert not list(tmp_path.glob(".tmp_*"))
+    with pytest.raises(FileNotFoundError):
+        io.finish_netcdf(tmp_path / "dropped.nc", results_dataset(res, g))
 
 
 @pytest.mark.allow_warnings

@@ -136,8 +136,44 @@ def write_netcdf(path: str | Path, dataset: Any) -> None:
     Height cubes (3-D float variables in metres) are CF-packed as int16 centimetres about their median
     (``scale_factor`` 0.01, range +-327 m): half the size, and readers unpack them transparently.
     """
-    path = ensure_parent(path)
-    tmp = path.with_name(f".tmp_{path.name}")
+    tmp = _netcdf_tmp(ensure_parent(path))
+    _write_netcdf_part(tmp, dataset, "w")
+    _atomic_replace(tmp, Path(path))
+
+
+def start_netcdf(path: str | Path, dataset: Any) -> None:
+    """Write the first part of the NetCDF of :func:`write_netcdf` (its temporary file; nothing at ``path`` yet).
+
+    The cubes known early (the aligned DSMs) are so compressed while the rest is computed;
+    :func:`finish_netcdf` adds the rest and moves the file into place.  The two give the same file
+    content as one :func:`write_netcdf` of the merged Dataset.
+    """
+    _write_netcdf_part(_netcdf_tmp(ensure_parent(path)), dataset, "w")
+
+
+def finish_netcdf(path: str | Path, dataset: Any) -> None:
+    """Add the variables and attributes of ``dataset`` to the NetCDF :func:`start_netcdf` began, and move it
+    to ``path`` (atomically).  The coordinates shared with the first part are written again, unchanged."""
+    tmp = _netcdf_tmp(path)
+    if not tmp.exists():
+        raise FileNotFoundError(f"{tmp}: no NetCDF begun by start_netcdf")
+    _write_netcdf_part(tmp, dataset, "a")
+    _atomic_replace(tmp, Path(path))
+
+
+def discard_netcdf(path: str | Path) -> None:
+    """Remove the temporary file of a NetCDF begun by :func:`start_netcdf` that will not be finished."""
+    _netcdf_tmp(path).unlink(missing_ok=True)
+
+
+def _netcdf_tmp(path: str | Path) -> Path:
+    path = Path(path)
+    return path.with_name(f".tmp_{path.name}")
+
+
+def _write_netcdf_part(tmp: Path, dataset: Any, mode: str) -> None:
+    """``dataset`` written to ``tmp`` (``mode`` ``"w"``: a new file, ``"a"``: added to it), encoded as by
+    :func:`write_netcdf`."""
     dataset = dataset.copy()
     for var in dataset.data_vars.values():  # keep rioxarray's grid_mapping in the encoding
         if var.ndim >= 2:
@@ -147,8 +183,7 @@ def write_netcdf(path: str | Path, dataset: Any) -> None:
             sub = _finite_subsample(var.values, 100_000)
             offset = float(np.round(np.median(sub), 2)) if sub.size else 0.0
             var.encoding.update(dtype="int16", scale_factor=0.01, add_offset=offset, _FillValue=np.int16(-32768))
-    dataset.to_netcdf(tmp, engine="netcdf4")
-    _atomic_replace(tmp, path)
+    dataset.to_netcdf(tmp, mode=mode, engine="netcdf4")
 
 
 def read_netcdf(path: str | Path) -> Any:

@@ -51,7 +51,7 @@ from stockvol.volume.dtm import (
     harmonic_fill,
     surface_from_ground,
 )
-from stockvol.volume.export import date_summary, piles_geojson, series_dataset
+from stockvol.volume.export import date_summary, dsm_dataset, piles_geojson, results_dataset, series_dataset
 from stockvol.volume.mask import DynamicMask, dynamic_mask, height_std, otsu_threshold, without_machinery
 from stockvol.volume.measure import Neighbour, PileParams, fill_holes, measure_volume, volume_uncertainty
 from stockvol.volume.records import Candidate, DateVolume, Pile
@@ -71,9 +71,9 @@ from stockvol.volume.series import (
 
 __all__ = [
     "DTM_METHODS", "VOLUME_COLUMNS", "VOLUME_KEYS", "Candidate", "DateQA", "DateVolume", "DynamicMask", "Neighbour",
-    "Pile", "PileParams", "SeriesParams", "SeriesResult", "VolumeRow", "date_summary", "dtm_percentile", "dtm_plane",
-    "dynamic_mask", "estimate_dtm", "fill_holes", "granular_envelope", "ground_csf", "ground_morph", "harmonic_fill",
-    "height_std", "measure_volume", "otsu_threshold", "params_from_config", "piles_geojson", "series_dataset",
-    "series_flags", "series_from_config", "surface_from_ground", "track_piles", "volume_series", "volume_uncertainty",
-    "without_machinery",
+    "Pile", "PileParams", "SeriesParams", "SeriesResult", "VolumeRow", "date_summary", "dsm_dataset",
+    "dtm_percentile", "dtm_plane", "dynamic_mask", "estimate_dtm", "fill_holes", "granular_envelope", "ground_csf",
+    "ground_morph", "harmonic_fill", "height_std", "measure_volume", "otsu_threshold", "params_from_config",
+    "piles_geojson", "results_dataset", "series_dataset", "series_flags", "series_from_config", "surface_from_ground",
+    "track_piles", "volume_series", "volume_uncertainty", "without_machinery",
 ]  # fmt: skip

@@ -22,28 +22,58 @@ def series_dataset(result: SeriesResult, dsms: NDArrayf, grid: Grid) -> Any:
     Variables: ``dsm`` (aligned DSMs, m), ``ndsm`` (pile heights above the DTM, m, 0 off piles),
     ``pile_label`` (per-date labels), ``dynamic_mask`` and ``height_std`` on ``(y, x)``, and the table's
     ``volume_m3``, ``volume_strict_m3``, ``uncertainty_m3`` on ``time``.  ``x``/``y`` are UTM cell centres.
+    It is :func:`dsm_dataset` and :func:`results_dataset` in one.
     """
+    variables = {"dsm": _dsm_variable(dsms), **_result_variables(result)}
+    return _on_grid(variables, result.dates, grid, _result_attrs(result))
+
+
+def dsm_dataset(dsms: NDArrayf, dates: tuple[str, ...] | list[str], grid: Grid) -> Any:
+    """The ``dsm`` cube of :func:`series_dataset` alone, with its coordinates and CRS: known before the
+    series is measured, so that its compression can run alongside (:func:`stockvol.io.start_netcdf`).
+
+    :param dsms: ``(T, H, W)`` aligned DSMs, metres. :param dates: ``(T,)`` ISO dates.
+    """
+    return _on_grid({"dsm": _dsm_variable(dsms)}, dates, grid, {})
+
+
+def results_dataset(result: SeriesResult, grid: Grid) -> Any:
+    """Every variable and attribute of :func:`series_dataset` but the ``dsm`` cube (:func:`dsm_dataset`)."""
+    return _on_grid(_result_variables(result), result.dates, grid, _result_attrs(result))
+
+
+def _dsm_variable(dsms: NDArrayf) -> tuple[Any, ...]:
+    return ("time", "y", "x"), np.asarray(dsms, np.float32), {"units": "m", "long_name": "aligned DSM"}
+
+
+def _result_variables(result: SeriesResult) -> dict[str, tuple[Any, ...]]:
+    """The measured cubes, the mask and the table's volumes, as ``xarray.Dataset`` variables."""
+    return {
+        "ndsm": (("time", "y", "x"), np.stack([v.ndsm for v in result.volumes]),
+                 {"units": "m", "long_name": "pile height above the DTM"}),
+        "pile_label": (("time", "y", "x"), np.stack([v.labels for v in result.volumes], casting="unsafe", dtype=(
+            np.int16 if max(int(v.labels.max()) for v in result.volumes) < 32767 else np.int32))),
+        "dynamic_mask": (("y", "x"), result.mask.mask.astype(np.uint8)),
+        "height_std": (("y", "x"), result.mask.std_m, {"units": "m"}),
+        "volume_m3": (("time",), np.array([r.volume_m3 for r in result.rows]), {"units": "m3"}),
+        "volume_strict_m3": (("time",), np.array([r.volume_strict_m3 for r in result.rows]), {"units": "m3"}),
+        "uncertainty_m3": (("time",), np.array([r.uncertainty_m3 for r in result.rows]), {"units": "m3"}),
+    }  # fmt: skip
+
+
+def _result_attrs(result: SeriesResult) -> dict[str, Any]:
+    return {"dynamic_mask_threshold_m": result.mask.threshold_m, "flags": ";".join(result.mask.flags)}
+
+
+def _on_grid(variables: dict[str, tuple[Any, ...]], dates: tuple[str, ...] | list[str], grid: Grid,
+             attrs: dict[str, Any]) -> Any:  # fmt: skip
+    """An ``xarray.Dataset`` of ``variables`` on the ``time`` of ``dates`` and the grid's cell centres, with its CRS."""
     import rioxarray  # noqa: F401  (registers the .rio accessor)
     import xarray as xr
 
     x, y = grid.cell_centers()
-    time = np.array(result.dates, dtype="datetime64[ns]")
-    ds = xr.Dataset(
-        {
-            "dsm": (("time", "y", "x"), np.asarray(dsms, np.float32), {"units": "m", "long_name": "aligned DSM"}),
-            "ndsm": (("time", "y", "x"), np.stack([v.ndsm for v in result.volumes]),
-                     {"units": "m", "long_name": "pile height above the DTM"}),
-            "pile_label": (("time", "y", "x"), np.stack([v.labels for v in result.volumes], casting="unsafe", dtype=(
-                np.int16 if max(int(v.labels.max()) for v in result.volumes) < 32767 else np.int32))),
-            "dynamic_mask": (("y", "x"), result.mask.mask.astype(np.uint8)),
-            "height_std": (("y", "x"), result.mask.std_m, {"units": "m"}),
-            "volume_m3": (("time",), np.array([r.volume_m3 for r in result.rows]), {"units": "m3"}),
-            "volume_strict_m3": (("time",), np.array([r.volume_strict_m3 for r in result.rows]), {"units": "m3"}),
-            "uncertainty_m3": (("time",), np.array([r.uncertainty_m3 for r in result.rows]), {"units": "m3"}),
-        },
-        coords={"time": time, "y": y[:, 0], "x": x[0, :]},
-        attrs={"dynamic_mask_threshold_m": result.mask.threshold_m, "flags": ";".join(result.mask.flags)},
-    )  # fmt: skip
+    time = np.array(dates, dtype="datetime64[ns]")
+    ds = xr.Dataset(variables, coords={"time": time, "y": y[:, 0], "x": x[0, :]}, attrs=attrs)
     return ds.rio.write_crs(f"EPSG:{grid.epsg}", inplace=True)  # (a new Dataset: no copy of its cubes)
 
 

@@ -10,7 +10,7 @@ from stockvol import io, report
 from stockvol.align import AlignResult
 from stockvol.grid import Grid, aoi_cells
 from stockvol.qa import REVISION_COLUMNS, UNUSABLE, volume_revisions
-from stockvol.volume import DateQA, date_summary, piles_geojson, series_dataset, series_from_config
+from stockvol.volume import DateQA, date_summary, dsm_dataset, piles_geojson, results_dataset, series_from_config
 
 logging.basicConfig(filename=snakemake.log[0], level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 log = logging.getLogger("stockvol.workflow.volume")
@@ -21,13 +21,18 @@ dsms = np.stack([io.read_raster(p)[0].astype(np.float32) for p in snakemake.inpu
 shifts = [AlignResult.from_dict(io.read_json(p)) for p in snakemake.input.shifts]
 qa = [DateQA.from_dict(io.read_json(p)) for p in snakemake.input.qa]
 aoi = aoi_cells(grid, io.read_aoi(snakemake.input.aoi))
+# the NetCDF on a thread (its compression releases the GIL): the DSM cube while the series is measured,
+# the measured cubes while the other outputs are written
+writer = ThreadPoolExecutor(1)
+dsm_nc = writer.submit(lambda: io.start_netcdf(snakemake.output.series, dsm_dataset(dsms, dates, grid)))
 res = series_from_config(dsms, dates, grid, qa, shifts, dict(snakemake.params.volume), workers=snakemake.threads, aoi=aoi)
 bad = [r.date for r in res.rows if {"mostly_void", UNUSABLE} & set(r.flags)]
 if snakemake.params.strict and bad:
+    dsm_nc.result()
+    io.discard_netcdf(snakemake.output.series)
     raise io.InputError(f"unusable date(s): {', '.join(bad)} (see results/qa/<date>.json)")
-# the NetCDF first, on a thread: its compression releases the GIL while the other outputs are written
-writer = ThreadPoolExecutor(1)
-series_nc = writer.submit(lambda: io.write_netcdf(snakemake.output.series, series_dataset(res, dsms, grid)))
+series_nc = writer.submit(lambda: (dsm_nc.result(),
+                                   io.finish_netcdf(snakemake.output.series, results_dataset(res, grid))))
 # revision log: the table of the previous run (kept outside Snakemake's outputs) against today's
 previous = Path(snakemake.output.table).with_name(".volumes_previous.csv")
 before = io.read_table_csv(previous, ("date", "volume_m3")) if previous.exists() else {"date": [], "volume_m3": []}
