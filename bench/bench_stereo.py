@@ -42,6 +42,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -237,9 +238,11 @@ def pair_value(run: Path, site: Path, date: str, preset: str) -> list[dict[str, 
     return out
 
 
-def bench_site(site: Path, date: str, rpcs: str, truth: Path | None, alt_margins_m: tuple[float, float],
-               params: stereo.StereoParams, n_workers: int, preset: str | None = None) -> dict[str, object]:  # fmt: skip
-    """One date of a simulated site in memory (``rpcs``: ``delivered``, ``ideal`` or ``refined``)."""
+def bench_site_inputs(site: Path, date: str, rpcs: str, alt_margins_m: tuple[float, float] = (-20.0, 60.0)
+                      ) -> tuple[dict[str, NDArrayf], list[pairs.Scene], Any, float, tuple[float, float], Grid]:  # fmt: skip
+    """A simulated date's images, scenes (``rpcs``: ``delivered``, ``ideal`` = the truth's ``rpc_true``,
+    measurement only, or ``refined`` = the bundle stage first, untimed), AOI, ground height, scene height
+    range and the site's 1 m grid."""
     from stockvol.grid import grid_for_aoi
     from stockvol.rpc import RPCModel
     from stockvol.scenes import build_inventory, list_candidates
@@ -262,7 +265,13 @@ def bench_site(site: Path, date: str, rpcs: str, truth: Path | None, alt_margins
         images[s.scene_id] = io.read_image(s.image)
         scenes.append(pairs.Scene(s.scene_id, chosen.get(s.scene_id) or io.read_rpc(s.rpc_path), s.width, s.height))
     grid = grid_for_aoi(aoi.lonlat, 1.0, 0.0)
-    alts = (ground + alt_margins_m[0], ground + alt_margins_m[1])
+    return images, scenes, aoi, ground, (ground + alt_margins_m[0], ground + alt_margins_m[1]), grid
+
+
+def bench_site(site: Path, date: str, rpcs: str, truth: Path | None, alt_margins_m: tuple[float, float],
+               params: stereo.StereoParams, n_workers: int, preset: str | None = None) -> dict[str, object]:  # fmt: skip
+    """One date of a simulated site in memory (``rpcs``: ``delivered``, ``ideal`` or ``refined``)."""
+    images, scenes, aoi, ground, alts, grid = bench_site_inputs(site, date, rpcs, alt_margins_m)
     t0, c0 = time.perf_counter(), time.process_time()
     res = dsm.stereo_date(images, scenes, aoi.lonlat, ground, alts, grid, params, n_workers=n_workers,
                           refined_rpcs=rpcs != "delivered")

@@ -394,3 +394,55 @@ def test_census_cost_volume_counts_differing_bits():
     assert (cost[2:-2, 8:-5, 3] == 0).all()  # the true disparity: identical bit strings
     assert int(cost[5, 10, 0]) == bin(int(codes[5, 10]) ^ int(codes[5, 13])).count("1")
     assert (cost[:, :3, 3] == 255).all()  # the right pixel would be outside the image
+
+
+def _dark_pile_pair(seed: int = 1, rows: int = 400, cols: int = 200, over: int = 8):
+    """A rectified pair of a dark pile on bright ground (synthetic truth): a trapezoid of disparity
+    (flanks of 0.35 px/px, 6 px high) whose albedo is a tenth of the ground's, both views rendered
+    exactly from one band-limited texture (8 x oversampled, 0.6 px PSF, noise).
+
+    :returns: ``(left, right, true disparity per column, pixels inside the toe per column)``.
+    """
+    rng = np.random.default_rng(seed)
+    fine = cv2.GaussianBlur(rng.normal(0, 1, (rows, cols * over)).astype(np.float32), (0, 0), sigmaX=1.0 * over,
+                            sigmaY=0.01)  # fmt: skip
+    fine = np.exp(0.4 * cv2.GaussianBlur(fine, (0, 0), sigmaX=0.01, sigmaY=1.0) / fine.std())
+    xf = (np.arange(cols * over) + 0.5) / over
+    centre, half = cols / 2, 40.0
+    fine = fine * np.where(np.abs(xf - centre) < half, 0.1, 1.0)[None, :]
+
+    def disp(x):
+        return 10.0 + np.maximum(0.0, np.minimum(6.0, 0.35 * (half - np.abs(x - centre))))
+
+    def render(u_of_x):  # the image samples the texture where its pixels see it, then the PSF
+        xs = np.interp(xf, u_of_x(xf), xf)
+        img = np.stack([np.interp(xs, xf, fine[r]) for r in range(rows)]).astype(np.float32)
+        img = cv2.GaussianBlur(img, (0, 0), sigmaX=0.6 * over, sigmaY=0.01).reshape(rows, cols, over).mean(-1)
+        return cv2.GaussianBlur(img, (0, 0), sigmaX=0.01, sigmaY=0.6)
+
+    left = 1000 * render(lambda x: x) + 50 + rng.normal(0, 2, (rows, cols))
+    right = 1000 * render(lambda x: x - disp(x)) + 50 + rng.normal(0, 2, (rows, cols))
+    u = np.arange(cols) + 0.5
+    return left.astype(np.float32), right.astype(np.float32), disp(u), half - np.abs(u - centre)
+
+
+def test_normalised_refinement_keeps_the_lower_flank_of_a_dark_pile():
+    """The toe of a dark pile on bright ground is the strongest intensity edge; with each window pixel
+    weighted by its squared gradient the lower flank's windows take the edge's (the ground's)
+    disparity and the pile loses volume (the simulator's tiny and skysat piles, BENCHMARKS #12 session
+    7). With the normalised weighting most of that loss goes, the flat ground stays exact."""
+    left, right, true_d, inside = _dark_pile_pair()
+    valid = np.ones(left.shape, bool)
+    raw = stereo.match_rectified(stereo.to_uint8(left, valid), stereo.to_uint8(right, valid), valid, valid, 32,
+                                 stereo.StereoParams())  # fmt: skip
+    err = {}
+    for weighting in ("gradient", "normalised"):
+        ref = stereo.refine_disparity(left, right, raw, valid, smooth_px=0, weighting=weighting)
+        e = np.nanmean(ref[20:-20, 40:-30] - true_d[40:-30], axis=0)  # the columns SGBM matched
+        ins = inside[40:-30]
+        err[weighting] = (float(np.sum(e[ins > -3])), float(np.mean(e[ins < -5])))
+    # the pile's summed disparity error (px x px, its volume; the pile holds 380): -4.75 .. -5.44 with the
+    # gradient weighting, -3.06 .. -3.29 normalised (seeds 1-3)
+    assert err["gradient"][0] < -4.2, err
+    assert err["normalised"][0] > -3.7, err
+    assert abs(err["normalised"][1]) < 0.01 and abs(err["gradient"][1]) < 0.01, err

@@ -55,9 +55,34 @@ def match_rectified(
     return out
 
 
+def image_noise_std(img: NDArrayf, valid: NDArrayb) -> float:
+    """Standard deviation of an image's noise, in its units (Immerkaer 1996, "Fast noise variance
+    estimation": the mean absolute response to the difference of two Laplacians, which cancels any
+    locally planar signal).
+
+    :param img: ``(rows, cols)`` image.
+    :param valid: its valid pixels (the response is taken where the whole 3 x 3 window is valid).
+
+    >>> rng = np.random.default_rng(0)
+    >>> ramp = np.add.outer(np.arange(200.0), 2 * np.arange(300.0))
+    >>> round(image_noise_std(ramp + rng.normal(0, 5, ramp.shape), np.ones(ramp.shape, bool)), 1)
+    5.0
+    """
+    kernel = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
+    resp = cv2.filter2D(img.astype(np.float32), cv2.CV_32F, kernel, borderType=cv2.BORDER_REPLICATE)
+    inner = cv2.erode(valid.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    sel = inner.astype(bool)
+    sel[[0, -1], :] = False
+    sel[:, [0, -1]] = False
+    if not sel.any():
+        return 0.0
+    return float(math.sqrt(math.pi / 2.0) / 6.0 * np.mean(np.abs(resp[sel]), dtype=np.float64))
+
+
 def refine_disparity(
     left: NDArrayf, right: NDArrayf, disp: NDArrayf, valid_right: NDArrayb, window_px: int = 5, n_iter: int = 3,
     max_change_px: float = 1.0, smooth_px: int = 0, guided_eps_px: float = 0.0, smooth_fit: str = "mean_correction",
+    weighting: str = "gradient",
 ) -> NDArrayf:  # fmt: skip
     """Gradient-based sub-pixel refinement of disparities (1-D Lucas-Kanade with a brightness offset).
 
@@ -66,6 +91,15 @@ def refine_disparity(
     average out (0.7 m on a 10 degree pair).  Here, at every pixel, ``d`` minimises
     ``sum_w (left(x) - right(x - d) - b)^2`` over a ``window_px`` square window (Gauss-Newton,
     each window pixel sampled at its own current disparity, bicubic), starting from SGBM's value.
+
+    Each window pixel's equation weighs by its squared gradient ``g^2`` (``weighting="gradient"``,
+    the least-squares optimum under pure noise), so one strong intensity edge outweighs the texture of
+    the rest of the window: at the toe of a dark pile on bright ground, the windows of the lower flank
+    take the edge's (the ground's) disparity.  ``weighting="normalised"`` divides each equation by
+    ``sqrt(g^2 + s^2)`` (the constraint normalisation of variational optical flow, Zimmer, Bruhn &
+    Weickert 2011), ``s^2`` the noise variance of the gradient (:func:`image_noise_std` of ``right``,
+    halved for the central difference): every pixel whose gradient stands above the noise counts about
+    equally, and a pixel of noise alone little.
 
     :param left: float rectified left image ``(rows, cols)``.
     :param right: float rectified right image, same shape and radiometry.
@@ -76,6 +110,7 @@ def refine_disparity(
     :param guided_eps_px: its guided filter's regularisation, pixels (0 = mean correction only).
     :param smooth_fit: ``"mean_correction"``: :func:`smooth_refinement`; ``"quadratic"``:
         :func:`quadratic_smoothing` of the refined values themselves.
+    :param weighting: ``"gradient"`` (plain least squares) or ``"normalised"`` (see above).
     :returns: refined float32 disparities, NaN where ``disp`` is NaN or the refinement failed.
     """
     rows, cols = disp.shape
@@ -94,6 +129,8 @@ def refine_disparity(
     def box(x: NDArrayf) -> NDArrayf:
         return cv2.boxFilter(x, cv2.CV_32F, win, normalize=False, borderType=cv2.BORDER_CONSTANT)
 
+    # the central difference's noise variance: half the image noise's
+    grad_var = np.float32(image_noise_std(right32, valid_right) ** 2 / 2.0) if weighting == "normalised" else None
     for _ in range(n_iter):
         mx = np.ascontiguousarray(jj - d)
         r_w = cv2.remap(right32, mx, np.ascontiguousarray(ii), cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
@@ -101,10 +138,12 @@ def refine_disparity(
         inside = cv2.remap(valid_right.astype(np.uint8), mx, np.ascontiguousarray(ii), cv2.INTER_NEAREST,
                            borderMode=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)  # fmt: skip
         w = (ok & inside).astype(np.float32)
+        if grad_var is not None:  # each equation scaled by 1 / sqrt(g^2 + s^2)
+            w = w / np.sqrt(g_w * g_w + max(grad_var, np.float32(1e-12)))
         e = (left32 - r_w) * w
         g = g_w * w
-        # residual e ~ -delta g + b: 2 x 2 normal equations per pixel from window sums
-        sgg, sg, s1, seg, se = box(g * g), box(g), box(w), box(e * g), box(e)
+        # residual e ~ -delta g + b, each equation scaled by w: 2 x 2 normal equations from window sums
+        sgg, sg, s1, seg, se = box(g * g), box(g * w), box(w * w), box(e * g), box(e * w)
         det = sgg * s1 - sg * sg
         good = det > 1e-6 * np.maximum(sgg * s1, 1e-12)
         with np.errstate(divide="ignore", invalid="ignore"):

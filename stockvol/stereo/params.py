@@ -14,6 +14,7 @@ from typing import Any
 SIFT_CORRECTION = ("always", "delivered", "never")
 MATCHERS = ("sgbm", "census_sgm")
 SMOOTH_FITS = ("mean_correction", "quadratic")
+REFINE_WEIGHTINGS = ("gradient", "normalised")
 
 
 class StereoError(ValueError):
@@ -50,6 +51,10 @@ class StereoParams:
     :ivar refine_smooth_fit: ``"mean_correction"`` (the window's mean correction added to SGBM's
         disparities, or the guided filter) or ``"quadratic"`` (a local quadratic fit of the refined
         disparities, :func:`~stockvol.stereo.matching.quadratic_smoothing`).
+    :ivar refine_weighting: ``"gradient"`` (each window pixel's equation weighs by its squared
+        gradient: one strong edge outweighs the window's texture) or ``"normalised"`` (each equation
+        divided by ``sqrt(g^2 + s^2)``, ``s`` the gradient's noise: every textured pixel counts about
+        equally; :func:`~stockvol.stereo.matching.refine_disparity`).
     :ivar refine_guided_eps_px: > 0: the denoising is a guided filter on SGBM's disparities with this
         regularisation (restores the relief SGM compressed, keeps its edges); 0: the window's mean
         correction is added to SGBM's disparities (:func:`~stockvol.stereo.matching.smooth_refinement`).
@@ -87,6 +92,7 @@ class StereoParams:
     refine_window_px: int = 5
     refine_smooth_px: int = 15
     refine_smooth_fit: str = "mean_correction"
+    refine_weighting: str = "gradient"
     refine_guided_eps_px: float = 0.0
     tile_size_px: int = 1200
     margin_px: int = 16
@@ -104,6 +110,8 @@ class StereoParams:
             raise ValueError(f"matcher {self.matcher!r}: one of {', '.join(MATCHERS)}")
         if self.refine_smooth_fit not in SMOOTH_FITS:
             raise ValueError(f"refine_smooth_fit {self.refine_smooth_fit!r}: one of {', '.join(SMOOTH_FITS)}")
+        if self.refine_weighting not in REFINE_WEIGHTINGS:
+            raise ValueError(f"refine_weighting {self.refine_weighting!r}: one of {', '.join(REFINE_WEIGHTINGS)}")
         if self.sift_correction not in SIFT_CORRECTION:
             raise ValueError(f"sift_correction {self.sift_correction!r}: one of {', '.join(SIFT_CORRECTION)}")
 

@@ -263,6 +263,11 @@ properties:
         enum: [mean_correction, quadratic]
         default: mean_correction
         description: "how the refined disparities are denoised over refine_smooth_px (stockvol/stereo/matching.py refine_disparity): mean_correction = the window's mean correction added to SGBM's disparities (or the guided filter, refine_guided_eps_px); quadratic = a local quadratic (Savitzky-Golay) fit of the refined disparities themselves (quadratic_smoothing)"
+      refine_weighting:
+        type: string
+        enum: [gradient, normalised]
+        default: gradient
+        description: "weights of the sub-pixel refinement's window pixels (stockvol/stereo/matching.py refine_disparity): gradient = each pixel's equation by its squared gradient (least squares; one strong edge, e.g. a dark pile's toe on bright ground, outweighs the window's texture and gives the lower flank the ground's disparity); normalised = each equation divided by sqrt(g^2 + s^2), s the gradient's noise measured on the image, so every textured pixel counts about equally (BENCHMARKS, issue #12 session 7: the simulator's small piles and cones gain, the real Pleiades pair loses 0.012 m, so not the default)"
       refine_guided_eps_px:
         type: number
         minimum: 0
