@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from stockvol._typing import NDArrayf
+from stockvol._typing import NDArrayf, NDArrayi
 from stockvol.grid import Grid
 from stockvol.volume.records import Candidate
 from stockvol.volume.series import VOLUME_COLUMNS, SeriesResult
@@ -98,9 +98,7 @@ def piles_geojson(result: SeriesResult, grid: Grid) -> dict[str, Any]:
     ``pile_id`` (stable track id), ``max_height_m``, ``centroid_lon``/``centroid_lat`` (volume-weighted)
     and ``dtm_bias_m``.  Outlines follow the cell edges.
     """
-    from rasterio.features import shapes
-
-    from stockvol.geo import utm_to_lonlat
+    from stockvol import geo  # (pyproj: imported where it is used)
 
     features: list[dict[str, Any]] = []
     for date, vol in zip(result.dates, result.volumes):
@@ -108,32 +106,52 @@ def piles_geojson(result: SeriesResult, grid: Grid) -> dict[str, Any]:
             continue
         pile_of = {pl.candidate: pl for pl in vol.piles}
         by_label = {c.label: c for c in vol.candidates}
-        geoms: dict[int, list[Any]] = {}
-        labels = vol.candidate_labels.astype(np.int32)
-        for geom, value in shapes(labels, mask=labels > 0, connectivity=8, transform=grid.transform):
-            geoms.setdefault(int(value), []).append(geom["coordinates"])
-        for label, polys in geoms.items():
+        for label, rings_ll in _outlines_lonlat(vol.candidate_labels, grid).items():
             c = by_label[label]
-            rings_ll = []
-            for poly in polys:
-                rings = []
-                for ring in poly:
-                    xy = np.asarray(ring, np.float64)
-                    lon, lat = utm_to_lonlat(xy[:, 0], xy[:, 1], grid.epsg)
-                    rings.append(np.c_[lon, lat].round(8).tolist())
-                rings_ll.append(rings)
             geometry = ({"type": "Polygon", "coordinates": rings_ll[0]} if len(rings_ll) == 1
                         else {"type": "MultiPolygon", "coordinates": rings_ll})  # fmt: skip
             props: dict[str, Any] = {"date": date, **_candidate_props(c)}
             pl = pile_of.get(label)
             if pl is not None:
-                clon, clat = utm_to_lonlat(np.array([pl.centroid_x_m]), np.array([pl.centroid_y_m]), grid.epsg)
+                clon, clat = geo.utm_to_lonlat(np.array([pl.centroid_x_m]), np.array([pl.centroid_y_m]), grid.epsg)
                 props.update({"pile_id": pl.track_id, "volume_m3": round(pl.volume_m3, 2),
                               "max_height_m": round(pl.max_height_m, 3), "centroid_lon": float(clon[0]),
                               "centroid_lat": float(clat[0]),
                               "dtm_bias_m": round(pl.dtm_bias_m, 3)})  # fmt: skip
             features.append({"type": "Feature", "geometry": geometry, "properties": props})
     return {"type": "FeatureCollection", "features": features}
+
+
+def _outlines_lonlat(labels: NDArrayi, grid: Grid) -> dict[int, list[list[list[list[float]]]]]:
+    """The cell-edge outlines of every label ``> 0``: ``{label: [polygon: [ring: [[lon, lat], ...]]]}``, degrees
+    rounded to 8 decimals.
+
+    The polygons of GDAL (rasterio ``shapes``, 8-connected) on the window that holds the labels, in
+    cells, then put on the grid as GDAL does (``x0 + col * gsd``, ``y0 - row * gsd``: the same numbers as
+    on the whole grid) and to lon/lat in one transform.
+    """
+    from rasterio.features import shapes
+
+    from stockvol import geo
+
+    rows, cols = np.flatnonzero(labels.any(axis=1)), np.flatnonzero(labels.any(axis=0))
+    if not rows.size:
+        return {}
+    r0, c0 = int(rows[0]), int(cols[0])
+    win = np.ascontiguousarray(labels[r0 : rows[-1] + 1, c0 : cols[-1] + 1], np.int32)
+    polys: dict[int, list[list[NDArrayf]]] = {}
+    for geom, value in shapes(win, mask=win > 0, connectivity=8):  # (col, row) cell corners of the window
+        polys.setdefault(int(value), []).append([np.asarray(ring, np.float64) for ring in geom["coordinates"]])
+    t = grid.transform
+    rings = [ring for poly_list in polys.values() for poly in poly_list for ring in poly]
+    col_row = np.concatenate(rings) + (c0, r0)
+    x = t.c + col_row[:, 0] * t.a + col_row[:, 1] * t.b
+    y = t.f + col_row[:, 0] * t.d + col_row[:, 1] * t.e
+    lon, lat = geo.utm_to_lonlat(x, y, grid.epsg)
+    lonlat = np.c_[lon, lat].round(8)
+    ends = np.cumsum([len(ring) for ring in rings])
+    it = iter(np.split(lonlat, ends[:-1]))
+    return {label: [[next(it).tolist() for _ in poly] for poly in poly_list] for label, poly_list in polys.items()}
 
 
 def date_summary(result: SeriesResult, index: int) -> dict[str, Any]:

@@ -113,19 +113,24 @@ def track_piles(label_maps: list[NDArrayi], min_overlap: float = 0.3) -> list[di
     """
     if not label_maps:
         return []
-    last = np.zeros(label_maps[0].shape, np.int32)  # last seen footprint of every track
+    last = np.zeros(label_maps[0].size, np.int32)  # last seen footprint of every track, flat
     next_id = 1
     out: list[dict[int, int]] = []
-    for lab in label_maps:
-        n = int(lab.max())
+    for lab in label_maps:  # (on the labelled cells and the tracks' cells only: a few % of the grid)
+        at = np.flatnonzero(lab)
+        lab_at = lab.reshape(-1)[at]
+        n = int(lab_at.max()) if at.size else 0
+        on = np.flatnonzero(last)
+        n_trk = int(last[on].max()) + 1 if on.size else 1
         mapping: dict[int, int] = {}
-        both = (lab > 0) & (last > 0)
+        area_cur = np.bincount(lab_at, minlength=n + 1)
+        last_at = last[at]
+        both = last_at > 0
         if n and both.any():
-            code = lab[both].astype(np.int64) * (int(last.max()) + 1) + last[both]
+            code = lab_at[both].astype(np.int64) * n_trk + last_at[both]
             pairs, counts = np.unique(code, return_counts=True)
-            cur, trk = pairs // (int(last.max()) + 1), pairs % (int(last.max()) + 1)
-            area_cur = np.bincount(lab.ravel(), minlength=n + 1)
-            area_trk = np.bincount(last.ravel())
+            cur, trk = pairs // n_trk, pairs % n_trk
+            area_trk = np.bincount(last[on], minlength=n_trk)
             used: set[int] = set()
             for k in np.argsort(-counts):
                 c, t = int(cur[k]), int(trk[k])
@@ -144,12 +149,12 @@ def track_piles(label_maps: list[NDArrayi], min_overlap: float = 0.3) -> list[di
             lut = np.zeros(n + 1, np.int32)
             for c, t in mapping.items():
                 lut[c] = t
-            cur_tracks = lut[lab]
             # tracks seen now replace their old footprint
-            seen = np.zeros(max(int(last.max()), int(lut.max())) + 1, bool)
-            seen[lut[np.flatnonzero(np.bincount(lab.ravel(), minlength=n + 1))]] = True
+            seen = np.zeros(max(n_trk - 1, int(lut.max())) + 1, bool)
+            seen[lut[np.flatnonzero(area_cur)]] = True
             seen[0] = False
-            last = np.where(cur_tracks > 0, cur_tracks, np.where(seen[last], 0, last)).astype(np.int32)
+            last[on[seen[last[on]]]] = 0
+            last[at] = lut[lab_at]
         out.append(mapping)
     return out
 
@@ -393,10 +398,12 @@ def _median_heights(dsms: NDArrayf, dtms: list[NDArrayf | None], use: list[int],
 
     def band(r: int) -> NDArrayf:
         rows = slice(r, r + rows_per_band)
-        stack = np.sort(np.stack([dsms[t][rows] - dtms[t][rows] for t in use]).astype(np.float32), axis=0)
-        n = np.isfinite(stack).sum(axis=0)
-        lo = np.take_along_axis(stack, np.maximum(n - 1, 0)[None] // 2, 0)[0]
-        hi = np.take_along_axis(stack, (n // 2)[None], 0)[0]
+        # the dates on the last axis: each cell's values contiguous for the sort
+        stack = np.stack([dsms[t][rows] - dtms[t][rows] for t in use], axis=-1).astype(np.float32, copy=False)
+        n = np.isfinite(stack).sum(axis=-1)
+        stack.sort(axis=-1)
+        lo = np.take_along_axis(stack, np.maximum(n - 1, 0)[..., None] // 2, -1)[..., 0]
+        hi = np.take_along_axis(stack, (n // 2)[..., None], -1)[..., 0]
         return np.where(n > 0, 0.5 * (lo + hi), np.nan).astype(np.float32)
 
     starts = range(0, dsms.shape[1], max(1, rows_per_band))
