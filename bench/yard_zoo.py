@@ -5,6 +5,11 @@ Each yard is drawn as a stack of DSMs (no rendering, no stereo) and run through
 against the truth, the stated 1-sigma, the flags; then the worst cases, the median |error|, the share
 of dates with |error| <= 2 sigma, and whether every date beyond 3 % is flagged.
 
+The zoo's DSMs carry a drawn stereo compression of the heights (0-1.5 %, ``compress_pct``), which no
+volume stage can know: ``err_nc`` is the error against the truth as that compression leaves it,
+``V / ((1 + c) truth) - 1``, the part of the error that the volume stage owns.  ``floor`` is what a
+measurement that knew the ground and every object would still read: the compression alone.
+
     .venv/bin/python bench/yard_zoo.py --seeds heldout [--n 30]
     .venv/bin/python bench/yard_zoo.py --seeds 0-9 -v
 """
@@ -37,7 +42,8 @@ def run_yard(seed: int) -> list[dict[str, object]]:
     for t, row in enumerate(res.rows):
         truth = float(yard.truth_m3[t])
         err = 100.0 * (row.volume_m3 - truth) / truth
-        out.append({"seed": seed, "date": row.date, "truth": truth, "vol": row.volume_m3, "err_pct": err,
+        err_nc = 100.0 * (row.volume_m3 / (truth * (1.0 + float(yard.meta["compress_pct"]) / 100.0)) - 1.0)
+        out.append({"seed": seed, "date": row.date, "truth": truth, "vol": row.volume_m3, "err_pct": err, "err_nc_pct": err_nc,
                     "sigma_pct": 100.0 * row.uncertainty_m3 / truth, "flags": row.flags,
                     "strict_pct": 100.0 * (row.volume_strict_m3 - truth) / truth,
                     "meta": yard.meta})  # fmt: skip
@@ -60,16 +66,20 @@ def main() -> None:
               f"/ {m['corr_m']:.1f} m, compression {m['compress_pct']:.2f} %")  # fmt: skip
         for r in yard_rows:
             flags = ";".join(r["flags"])  # type: ignore[arg-type]
-            print(f"   {r['date']}  truth {r['truth']:9.0f}  err {r['err_pct']:+6.2f} %  (strict {r['strict_pct']:+6.1f} %)"
+            print(f"   {r['date']}  truth {r['truth']:9.0f}  err {r['err_pct']:+6.2f} %  (nc {r['err_nc_pct']:+6.2f} %, strict {r['strict_pct']:+6.1f} %)"
                   f"  1sigma {r['sigma_pct']:4.2f} %  {flags}")  # fmt: skip
         rows += yard_rows
     err = np.array([r["err_pct"] for r in rows], float)
+    err_nc = np.array([r["err_nc_pct"] for r in rows], float)
+    floor = np.array([float(r["meta"]["compress_pct"]) for r in rows])  # type: ignore[index]
     sig = np.array([r["sigma_pct"] for r in rows], float)
     flagged = np.array([bool(r["flags"]) for r in rows])
     big = np.abs(err) > 3.0
     print(f"\n{len(set(r['seed'] for r in rows))} yards, {len(rows)} dates, {time.perf_counter() - t0:.0f} s")
     print(f"median |error| {np.median(np.abs(err)):.2f} %, 90th pct {np.percentile(np.abs(err), 90):.2f} %, "
           f"worst {np.abs(err).max():.2f} %")  # fmt: skip
+    print(f"against the compressed truth (err_nc): median |error| {np.median(np.abs(err_nc)):.2f} %, 90th pct "
+          f"{np.percentile(np.abs(err_nc), 90):.2f} %; the compression alone (floor): median {np.median(np.abs(floor)):.2f} %")  # fmt: skip
     print(f"unflagged dates: {int((~flagged).sum())}, worst unflagged |error| "
           f"{np.abs(err[~flagged]).max() if (~flagged).any() else 0:.2f} %")  # fmt: skip
     print(f"dates beyond 3 %: {int(big.sum())}, of which flagged {int((big & flagged).sum())}")

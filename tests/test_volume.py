@@ -510,6 +510,27 @@ def test_noise_peaks_on_a_steep_flank_are_not_cut_out_as_machinery_and_a_boom_st
     assert measure_volume(boom, ground, mask, 1.0).volume_m3 < r.volume_m3
 
 
+def test_the_blurred_skirt_of_a_boom_over_a_pile_is_not_counted_as_stock() -> None:
+    """A boom 4 m wide standing 6 m above a 38 deg cone, blurred by 1.6 m, adds 7.6 % to the heights.
+    Cut where it stands 1 m above the granular envelope, the skirt below was counted: +7.5 % (98 % of
+    the boom).  Its skirt (the part above the envelope down to the noise, connected to it) is
+    interpolated from the pile like the boom: about half of the boom is left in the volume, the part
+    of its blurred flanks that no slope test sees (a limit, BENCHMARKS #11 session 7)."""
+    rng = np.random.default_rng(3)
+    yy, xx = np.mgrid[0:240, 0:240] + 0.5
+    cone = np.clip(np.tan(np.radians(38)) * (30 - np.hypot(yy - 120, xx - 120)), 0, None)
+    surf = cone.copy()
+    surf[118:122, 100:170] += 6.0
+    noise = ndimage.gaussian_filter(rng.normal(0, 1, cone.shape), 1.0)
+    dsm = ndimage.gaussian_filter(surf, 1.6) + 0.1 * noise / noise.std()
+    truth, boom = float(cone.sum()), float((surf - cone).sum())
+    ground, mask = np.zeros(cone.shape), np.ones(cone.shape, bool)
+    alone = measure_volume(ndimage.gaussian_filter(cone, 1.6) + 0.1 * noise / noise.std(), ground, mask, 1.0)
+    assert abs(alone.volume_m3 / truth - 1) < 0.005
+    counted = measure_volume(dsm, ground, mask, 1.0).volume_m3 - truth
+    assert boom > 0.07 * truth and 0 < counted < 0.6 * boom
+
+
 def test_a_small_void_on_a_piles_edge_is_interpolated_and_a_large_one_is_left_void() -> None:
     """A void open to the ground is not one of a pile's enclosed holes: it is interpolated from the
     valid cells around it (pile and ground) up to ``max_void_fill_m2``, like the merge's hole filling;

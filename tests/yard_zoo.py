@@ -74,6 +74,7 @@ class Yard:
     meta: dict[str, float | str] = field(default_factory=dict)
     stock_m: np.ndarray | None = None  # (T, H, W) true stock heights (measurement only)
     kind_m: np.ndarray | None = None  # (T, H, W) int8 index in KINDS of the tallest non-stock object, -1 = none
+    ground_m: np.ndarray | None = None  # (T, H, W) true ground heights, the date's offset included (measurement only)
 
 
 KINDS = ("building", "shed", "dome", "tower", "gallery", "ground_conveyor", "rail", "machine", "boom", "truck")
@@ -318,13 +319,16 @@ def make_yard(seed: int, n_dates: int | None = None) -> Yard:
     blur_m = rng.uniform(1.0, 2.2)
     noise_m, corr_m = rng.uniform(0.1, 1.0), rng.uniform(1.0, 5.0)
     compress = rng.uniform(-0.015, 0.0)
-    dsms, truth, stocks, kinds = [], [], [], []
+    dsms, truth, stocks, kinds, grounds = [], [], [], [], []
     for t, things in enumerate(per_date):
         pile_h = _block(_render(things, uu, vv, True))
         other_h = _block(_render(things, uu, vv, False))
         h = np.maximum(pile_h, other_h) * (1.0 + compress)
         z = cv2.GaussianBlur((ground_c + h).astype(np.float32), (0, 0), blur_m / GSD_M)
-        z = z + _correlated_noise(rng, z.shape, noise_m, corr_m) + np.float32(rng.uniform(-0.3, 0.3))
+        z = z + _correlated_noise(rng, z.shape, noise_m, corr_m)
+        offset_m = np.float32(rng.uniform(-0.3, 0.3))
+        z = z + offset_m
+        grounds.append((ground_c + offset_m).astype(np.float32))
         void = _correlated_noise(rng, z.shape, 1.0, 8.0) > rng.uniform(2.2, 3.2)  # blobs, 0-1.5 %
         walls = other_h > 6.0  # occlusions: a strip on one side of tall structures
         shift = int(rng.integers(2, 5))
@@ -338,4 +342,4 @@ def make_yard(seed: int, n_dates: int | None = None) -> Yard:
     meta.update({"azimuth_deg": math.degrees(az), "blur_m": blur_m, "noise_m": noise_m, "corr_m": corr_m,
                  "compress_pct": 100 * compress})  # fmt: skip
     dates = [f"2021-{1 + t // 28:02d}-{1 + t % 28:02d}" for t in range(0, 7 * n_dates, 7)][:n_dates]
-    return Yard(seed, dates, np.stack(dsms), np.array(truth), aoi, meta, np.stack(stocks), np.stack(kinds))
+    return Yard(seed, dates, np.stack(dsms), np.array(truth), aoi, meta, np.stack(stocks), np.stack(kinds), np.stack(grounds))

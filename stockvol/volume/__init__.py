@@ -24,7 +24,8 @@ Heights are metres on the site grid (NaN = void); volumes are m^3, areas m^2.
   buildings, bunkers and machine parts have vertical walls.  Machinery is what stands above 30 m or
   above the :func:`granular_envelope` (the surface no steeper than that slope) by more than
   ``steep_excess_m`` (in parts that somewhere stand above it by more than the noise reaches,
-  :func:`noise_excess_m`): booms, jibs, counterweights, galleries.  Each pile is grown to its toe through
+  :func:`noise_excess_m`): booms, jibs, counterweights, galleries; inside a pile, their blurred skirt
+  (above the envelope down to the noise) is interpolated like them.  Each pile is grown to its toe through
   the cells whose height above the DTM exceeds ``toe_tol_m`` (default: twice the ground noise; at most
   ``toe_max_m`` away), never
   into machinery or next to it; holes enclosed by a pile (voids, machinery) and machinery crossing a

@@ -30,6 +30,9 @@ from stockvol.volume.records import Candidate, DateVolume, Pile
 
 log = logging.getLogger(__name__)
 
+#: heights closer than this are the same (a merged DSM's heights are packed within 0.5 mm), metres
+HEIGHT_PRECISION_M = 0.01
+
 
 def fill_holes(region: NDArrayb) -> NDArrayb:
     """``region`` plus the background components (4-connected) that do not touch the border.
@@ -140,13 +143,21 @@ def _hysteresis(weak: NDArrayb, strong: NDArrayb) -> NDArrayb:
     return hit[lab]
 
 
-def _machinery(h0: NDArrayf, valid: NDArrayb, gsd_m: float, p: PileParams, quiet: NDArrayb | None = None) -> NDArrayb:
-    """Cells above ``max_height_m`` or above the granular envelope by ``steep_excess_m``, buffered.
+def _machinery(h0: NDArrayf, valid: NDArrayb, gsd_m: float, p: PileParams,
+               quiet: NDArrayb | None = None) -> tuple[NDArrayb, NDArrayb]:  # fmt: skip
+    """``(machinery, skirt)``: the cells above ``max_height_m`` or above the granular envelope by
+    ``steep_excess_m``, buffered; and the blurred skirt of those parts, the cells that stand above the
+    envelope by more than the noise alone reaches and are connected to them.
 
-    Only the connected parts of those cells that somewhere stand above it by more than the noise
-    alone reaches on a flank at the repose limit (:func:`noise_excess_m` on the ``quiet`` ground) are
-    machinery (a hysteresis): a boom keeps its whole outline, a noise peak is not cut out of a pile."""
+    Only the connected parts above the envelope that somewhere stand above it by ``steep_excess_m``
+    plus what the noise alone reaches on a flank at the repose limit (:func:`noise_excess_m` on the
+    ``quiet`` ground) are machinery (a hysteresis): a boom keeps its whole outline, a noise peak is not
+    cut out of a pile.  The skirt is not machinery (a pile grows through it, so a pile beside a
+    building keeps its toe) but its heights are not the pile's: a thin boom blurred over a pile stands
+    above the pile's envelope down to its foot, and the half of it below ``steep_excess_m`` was counted
+    as stock.  Inside a pile, the skirt's heights are interpolated like the machinery's."""
     high = valid & (h0 > p.max_height_m)
+    skirt = np.zeros_like(high)
     if p.classify and p.steep_excess_m > 0:
         # voids count as high (a void's rim must not look like a peak standing above a pit)
         top = np.where(valid, np.clip(h0, 0.0, p.max_height_m), p.max_height_m)
@@ -154,9 +165,12 @@ def _machinery(h0: NDArrayf, valid: NDArrayb, gsd_m: float, p: PileParams, quiet
         noise = 0.0 if quiet is None else noise_excess_m(h0, quiet, gsd_m, p)
         log.debug("noise stands up to %.2f m above the granular envelope", noise)
         weak = valid & (excess > p.steep_excess_m)
-        high |= _hysteresis(weak, excess > p.steep_excess_m + noise) if noise > 0 else weak
+        strong = excess > p.steep_excess_m + noise
+        high |= _hysteresis(weak, strong) if noise > 0 else weak
+        skirt = _hysteresis(valid & (excess > min(max(noise, HEIGHT_PRECISION_M), p.steep_excess_m)), strong)
     buf = int(round(p.machinery_buffer_m / gsd_m))
-    return cv2.dilate(high.astype(np.uint8), _disk(buf)).astype(bool) if buf > 0 else high
+    machinery = cv2.dilate(high.astype(np.uint8), _disk(buf)).astype(bool) if buf > 0 else high
+    return machinery, skirt & ~machinery
 
 
 def _grow_region(seeds: NDArrayb, hgt: NDArrayf, valid: NDArrayb, machinery: NDArrayb, toe_tol_m: float,
@@ -449,7 +463,7 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
     h0 = np.nan_to_num(hgt, nan=0.0).astype(np.float32)
     near_band = cv2.dilate(in_band.astype(np.uint8), _disk(max(1, round(p.toe_max_m / gsd_m)))).astype(bool)
     flat = valid & ~near_band & (np.abs(h0) < 1.0)  # the ground away from the band
-    machinery = _machinery(h0, valid, gsd_m, p, flat)
+    machinery, skirt = _machinery(h0, valid, gsd_m, p, flat)
     lab, n, dynamic, seeds = _band_seeds(in_band & ~machinery, mask, aoi, gsd_m, p)
     n_band = n
     sigma = robust_std(h0[flat & ~machinery], 0.15)
@@ -459,7 +473,7 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
         low = valid & (hgt >= max(p.low_seed_m, 4.0 * sigma)) & (hgt <= p.max_height_m) & aoi & ~machinery
         lab, n, dynamic, seeds = _low_seeds(low & (mask | p.static_piles), seeds, lab, n, dynamic, mask, gsd_m, p)
     grown, region = _grow_region(seeds, hgt, valid, machinery, toe_tol_m, gsd_m, p)
-    bad = region & (~valid | machinery)  # enclosed voids and machinery: interpolate the pile's heights
+    bad = region & (~valid | machinery | skirt)  # enclosed voids, machinery and its skirt: interpolated
     heights = _filled_heights(h0, region, bad)
     region, heights = _edge_voids(region, heights, h0, valid, machinery, toe_tol_m, gsd_m, p.max_void_fill_m2)
     ground = valid & ~region & ~machinery & (np.abs(hgt) < 2.0)
