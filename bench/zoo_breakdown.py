@@ -7,6 +7,7 @@ split, with the zoo's truth (``stock_m``: true stock heights), into
 - ``false``: counted volume of candidates that are mostly not stock (truth < half their volume),
 - ``measure``: counted volume minus true stock on the candidates that are stock (blur, compression,
   DTM, toe).
+``dtm`` is the part of ``measure`` that the DTM's error under those piles makes (the zoo's true ground).
 ``oracle`` is the error had exactly the stock candidates been counted, with the same measurement:
 the floor that a better classification alone can reach; ``oracle_nc`` is that floor without the height
 compression the zoo draws for the stereo (0-1.5 %), which the volume stage cannot know.
@@ -50,6 +51,7 @@ def breakdown(seed: int, params: SeriesParams) -> list[dict[str, float]]:
         truth_o = np.bincount(owner.ravel(), stock.ravel(), n_c + 1)
         meas_o = np.bincount(owner.ravel(), np.where(v.labels > 0, v.ndsm, 0.0).ravel().astype(np.float64), n_c + 1) * cell
         missed = false = measure = oracle = 0.0
+        stock_pile = np.zeros(n_c + 1, bool)
         kind = yard.kind_m[t]
         by: dict[str, float] = {}
         for c in v.candidates:
@@ -59,6 +61,7 @@ def breakdown(seed: int, params: SeriesParams) -> list[dict[str, float]]:
                 if is_stock:
                     measure += meas_o[k] - truth_o[k] * cell
                     oracle += meas_o[k]
+                    stock_pile[k] = True
                 else:
                     false += meas_o[k] - truth_o[k] * cell
                     ks = np.bincount(kind[clab == k].astype(np.int64) + 1, minlength=len(KINDS) + 1)[1:]
@@ -70,10 +73,12 @@ def breakdown(seed: int, params: SeriesParams) -> list[dict[str, float]]:
                 by[key] = by.get(key, 0.0) - 100 * truth_c[k] * cell / truth
                 oracle += c.volume_m3
         inside = float(truth_o[1:].sum()) * cell
+        on = stock_pile[owner] & (v.labels > 0)
+        dtm = -float(np.sum(np.where(on, v.dtm - yard.ground_m[t], 0.0), dtype=np.float64)) * cell
         outside = truth - inside
         out.append({"seed": seed, "t": t, "err": 100 * (v.volume_m3 - truth) / truth,
                     "missed": -100 * missed / truth, "outside": -100 * outside / truth,
-                    "false": 100 * false / truth, "measure": 100 * measure / truth,
+                    "false": 100 * false / truth, "measure": 100 * measure / truth, "dtm": 100 * dtm / truth,
                     "oracle": 100 * (oracle - truth) / truth, "oracle_nc": 100 * ((oracle / truth) / (1 + yard.meta["compress_pct"] / 100) - 1), "flags": ";".join(res.rows[t].flags), "by": by})  # fmt: skip
     return out
 
@@ -85,7 +90,7 @@ def main() -> None:
     ap.add_argument("--dtm", default="plane", help="volume.dtm method")
     args = ap.parse_args()
     rows = []
-    keys = ("err", "missed", "outside", "false", "measure", "oracle", "oracle_nc")
+    keys = ("err", "missed", "outside", "false", "measure", "dtm", "oracle", "oracle_nc")
     print("yard date " + " ".join(f"{k:>8s}" for k in keys) + "  flags")
     for seed in seeds_of(args.seeds, args.n):
         for r in breakdown(seed, SeriesParams(dtm_method=args.dtm)):
