@@ -109,6 +109,7 @@ def report(pair_dsms: dict[str, NDArrayf], mean: NDArrayf, filled: NDArrayf, shi
 
 
 def _truth(site: Path, date: str, preset: str, grid: Grid) -> tuple[NDArrayf, NDArrayf, NDArrayb, NDArrayf]:
+    """The true DSM and ground on ``grid``, the true footprints and relative heights (:func:`pile_masks`)."""
     truth = truth_on_grid(site / "truth" / "dsm" / f"{date}.tif", grid)
     ground = truth_on_grid(site / "truth" / "ground" / f"{date}.tif", grid)
     return (truth, ground, *pile_masks(preset, date, grid))
