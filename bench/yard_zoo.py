@@ -42,8 +42,9 @@ def run_yard(seed: int) -> list[dict[str, object]]:
     for t, row in enumerate(res.rows):
         truth = float(yard.truth_m3[t])
         err = 100.0 * (row.volume_m3 - truth) / truth
-        err_nc = 100.0 * (row.volume_m3 / (truth * (1.0 + float(yard.meta["compress_pct"]) / 100.0)) - 1.0)
-        out.append({"seed": seed, "date": row.date, "truth": truth, "vol": row.volume_m3, "err_pct": err, "err_nc_pct": err_nc,
+        err_nc = 100.0 * (row.volume_m3 / float(yard.compressed_truth_m3[t]) - 1.0)
+        out.append({"seed": seed, "date": row.date, "truth": truth, "vol": row.volume_m3, "err_pct": err,
+                    "err_nc_pct": err_nc,
                     "sigma_pct": 100.0 * row.uncertainty_m3 / truth, "flags": row.flags,
                     "strict_pct": 100.0 * (row.volume_strict_m3 - truth) / truth,
                     "meta": yard.meta})  # fmt: skip
@@ -66,8 +67,8 @@ def main() -> None:
               f"/ {m['corr_m']:.1f} m, compression {m['compress_pct']:.2f} %")  # fmt: skip
         for r in yard_rows:
             flags = ";".join(r["flags"])  # type: ignore[arg-type]
-            print(f"   {r['date']}  truth {r['truth']:9.0f}  err {r['err_pct']:+6.2f} %  (nc {r['err_nc_pct']:+6.2f} %, strict {r['strict_pct']:+6.1f} %)"
-                  f"  1sigma {r['sigma_pct']:4.2f} %  {flags}")  # fmt: skip
+            print(f"   {r['date']}  truth {r['truth']:9.0f}  err {r['err_pct']:+6.2f} %  "
+                  f"(nc {r['err_nc_pct']:+6.2f} %, strict {r['strict_pct']:+6.1f} %)  1sigma {r['sigma_pct']:4.2f} %  {flags}")  # fmt: skip
         rows += yard_rows
     err = np.array([r["err_pct"] for r in rows], float)
     err_nc = np.array([r["err_nc_pct"] for r in rows], float)
@@ -79,7 +80,8 @@ def main() -> None:
     print(f"median |error| {np.median(np.abs(err)):.2f} %, 90th pct {np.percentile(np.abs(err), 90):.2f} %, "
           f"worst {np.abs(err).max():.2f} %")  # fmt: skip
     print(f"against the compressed truth (err_nc): median |error| {np.median(np.abs(err_nc)):.2f} %, 90th pct "
-          f"{np.percentile(np.abs(err_nc), 90):.2f} %; the compression alone (floor): median {np.median(np.abs(floor)):.2f} %")  # fmt: skip
+          f"{np.percentile(np.abs(err_nc), 90):.2f} %; the compression alone (floor): "
+          f"median {np.median(np.abs(floor)):.2f} %")  # fmt: skip
     print(f"unflagged dates: {int((~flagged).sum())}, worst unflagged |error| "
           f"{np.abs(err[~flagged]).max() if (~flagged).any() else 0:.2f} %")  # fmt: skip
     print(f"dates beyond 3 %: {int(big.sum())}, of which flagged {int((big & flagged).sum())}")

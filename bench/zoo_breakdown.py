@@ -79,7 +79,7 @@ def breakdown(seed: int, params: SeriesParams) -> list[dict[str, float]]:
         out.append({"seed": seed, "t": t, "err": 100 * (v.volume_m3 - truth) / truth,
                     "missed": -100 * missed / truth, "outside": -100 * outside / truth,
                     "false": 100 * false / truth, "measure": 100 * measure / truth, "dtm": 100 * dtm / truth,
-                    "oracle": 100 * (oracle - truth) / truth, "oracle_nc": 100 * ((oracle / truth) / (1 + yard.meta["compress_pct"] / 100) - 1), "flags": ";".join(res.rows[t].flags), "by": by})  # fmt: skip
+                    "oracle": 100 * (oracle - truth) / truth, "oracle_nc": 100 * (oracle / float(yard.compressed_truth_m3[t]) - 1), "flags": ";".join(res.rows[t].flags), "by": by})  # fmt: skip
     return out
 
 

@@ -76,6 +76,12 @@ class Yard:
     kind_m: np.ndarray | None = None  # (T, H, W) int8 index in KINDS of the tallest non-stock object, -1 = none
     ground_m: np.ndarray | None = None  # (T, H, W) true ground heights, the date's offset included (measurement only)
 
+    @property
+    def compressed_truth_m3(self) -> np.ndarray:
+        """``(T,)`` the truth as the drawn stereo compression leaves it (``compress_pct``): what a volume
+        stage that knew the ground and every object would read from these DSMs."""
+        return self.truth_m3 * (1.0 + float(self.meta.get("compress_pct", 0.0)) / 100.0)
+
 
 KINDS = ("building", "shed", "dome", "tower", "gallery", "ground_conveyor", "rail", "machine", "boom", "truck")
 
