@@ -82,6 +82,24 @@ def test_volume_with_noise_flat_and_tilted(gx: float, gy: float, method: str, to
     assert 0.6 * 0.3 < r.noise_m < 1.25 * 0.3  # relative to the DTM, which follows some of the noise
 
 
+@pytest.mark.parametrize("method", ["morph", "csf"])
+def test_a_ground_filter_on_a_noisy_dsm_scales_its_tolerances_with_the_measured_noise(method: str) -> None:
+    """0.9 m of noise correlated over 1.6 m (the yard zoo's worst): with a ground filter's fixed 0.5 m
+    tolerances a third of the bare ground stood above them, every cell came within 5 m of a noise "object",
+    and the DTM raised ``no ground cells`` -- losing the whole series' volumes.  The tolerances now start
+    at 3 noises, measured on the DSM."""
+    g = grid()
+    piles = default_piles()
+    dsm, _ = render(g, piles, boxes=(), gx=0.03, gy=-0.02)
+    dsm = noisy(dsm, 0.9, np.random.default_rng(11), corr_px=1.6)
+    dtm = estimate_dtm(dsm, g.gsd_m, method)
+    r = measure_volume(dsm, dtm, np.ones(g.shape, bool), g.gsd_m, ORIGIN)
+    # (the DTM, block medians of 4 m, follows ~0.55 m of the noise: a noise mound of 0.4 % may pass as a pile)
+    big = sorted(p.volume_m3 for p in r.piles)[-3:]
+    assert big == pytest.approx(sorted(p.volume_m3 for p in piles), rel=0.1)  # (the plane DTM: -5.6 % on the cone)
+    assert abs(r.volume_m3 - _truth(piles)) < 2 * r.uncertainty_m3
+
+
 def test_percentile_dtm_is_biased_by_noise_and_its_uncertainty_shows_it() -> None:
     g = grid()
     piles = default_piles()

@@ -348,6 +348,22 @@ def ground_csf(dsm: NDArrayf, gsd_m: float = 1.0, cloth_resolution_m: float = 2.
     return ground
 
 
+def height_noise_m(dsm: NDArrayf, gsd_m: float = 1.0, scale_m: float = 5.0, max_samples: int = 200_000) -> float:
+    """The DSM's height noise, metres: the robust std of the heights about their Gaussian smoothing over
+    ``scale_m`` (relief, flanks and tilts are smooth at that scale; crests and toes are few cells).
+
+    >>> z = np.random.default_rng(0).normal(0.0, 0.4, (200, 200)) + np.linspace(0, 30, 200)[None, :]
+    >>> round(height_noise_m(z), 1)
+    0.4
+    """
+    valid = np.isfinite(dsm)
+    if valid.sum() < 100:
+        return 0.0
+    res = (np.asarray(dsm, np.float32) - _smoothed(np.asarray(dsm, np.float32), scale_m / gsd_m))[valid]
+    res = res[np.isfinite(res)]
+    return robust_std(res[:: max(1, res.size // max_samples)], 0.0)
+
+
 def _buffered(ground: NDArrayb, dsm: NDArrayf, gsd_m: float, buffer_m: float) -> NDArrayb:
     """Ground cells farther than ``buffer_m`` from any object (opened non-ground component)."""
     objects = cv2.morphologyEx((~ground & np.isfinite(dsm)).astype(np.uint8), cv2.MORPH_OPEN, _disk(1))
@@ -380,10 +396,16 @@ def estimate_dtm(dsm: NDArrayf, gsd_m: float = 1.0, method: str = "plane", perce
     if method == "plane":
         return dtm_plane(dsm, percentile, gsd_m=gsd_m, blur_m=blur_m)
     if method in ("morph", "csf"):
-        ground = ground_morph(dsm, gsd_m, max_window_m) if method == "morph" else ground_csf(dsm, gsd_m)
+        # a ground filter's tolerances are heights above the ground: noise beyond them is an "object"
+        # (0.9 m of noise put a third of the bare ground above 0.5 m, and every cell within reach of one)
+        tol_m = max(0.5, 3.0 * height_noise_m(dsm, gsd_m))
+        if method == "morph":
+            ground = ground_morph(dsm, gsd_m, max_window_m, dh0_m=tol_m, dh_max_m=max(3.0, tol_m))
+        else:
+            ground = ground_csf(dsm, gsd_m, class_threshold_m=tol_m)
         dtm = surface_from_ground(dsm, _buffered(ground, dsm, gsd_m, ground_buffer_m), gsd_m, cell_m)
         for _ in range(refine_iter):
-            ground = np.abs(dsm - dtm) <= refine_tol_m
+            ground = np.abs(dsm - dtm) <= max(refine_tol_m, tol_m)
             dtm = surface_from_ground(dsm, _buffered(ground, dsm, gsd_m, ground_buffer_m), gsd_m, cell_m)
         return dtm
     raise ValueError(f"unknown DTM method {method!r} (choose from {', '.join(DTM_METHODS)})")

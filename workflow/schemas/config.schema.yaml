@@ -377,7 +377,7 @@ properties:
         type: string
         enum: [plane, csf]
         default: plane
-        description: ground model (stockvol/volume/dtm.py); plane = a plane through the bare ground away from every object and its blurred toe (flat sites; started from the floors of 80 m blocks; a fit from the paper's 25th percentile climbs the piles' flanks on a packed yard, and the blurred toes lift a window about it by 0.01-0.07 m), csf = cloth simulation
+        description: ground model (stockvol/volume/dtm.py); plane = a plane through the bare ground away from every object and its blurred toe (flat sites; started from the floors of 80 m blocks; a fit from the paper's 25th percentile climbs the piles' flanks on a packed yard, and the blurred toes lift a window about it by 0.01-0.07 m), csf = cloth simulation (its ground tolerances start at 3 height noises measured on the DSM, 0.5 m at least)
       dtm_percentile:
         type: number
         minimum: 0
