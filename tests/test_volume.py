@@ -321,6 +321,34 @@ def test_tilted_series_with_a_ground_filter(dtm: str) -> None:
         series_from_config(np.stack(dsms), ["a", "b", "c"], g, [DateQA()] * 3, [None] * 3, {"dtm_method": "plane"})
 
 
+@pytest.mark.allow_warnings
+def test_a_date_without_a_dtm_is_unusable_and_the_others_are_measured(monkeypatch: pytest.MonkeyPatch,
+                                                                      caplog: pytest.LogCaptureFixture) -> None:  # fmt: skip
+    """A ground filter that finds no ground on one date (``ValueError``) loses that date only: flagged
+    ``no_dtm`` and ``unusable`` with the reason in the log, the others measured as without it."""
+    import stockvol.volume.series as S
+
+    g = grid()
+    rng = np.random.default_rng(12)
+    dsms = np.stack([noisy(render(g, [shapes.Windrow(X0 + 150, Y0 - 110, 160 - 25 * t, 30, 10.0 - t)])[0], 0.2, rng)
+                     for t in range(4)])  # fmt: skip
+    dates = ["2021-05-01", "2021-05-09", "2021-05-17", "2021-05-25"]
+    ref = volume_series(dsms, dates, g.gsd_m, ORIGIN)
+    real = S.estimate_dtm
+
+    def flaky(dsm: np.ndarray, *a: object, **k: object) -> np.ndarray:
+        if np.array_equal(dsm, dsms[2], equal_nan=True):
+            raise ValueError("no ground cells to build the DTM from")
+        return real(dsm, *a, **k)
+
+    monkeypatch.setattr(S, "estimate_dtm", flaky)
+    res = volume_series(dsms, dates, g.gsd_m, ORIGIN)
+    assert "no_dtm" in res.rows[2].flags and "unusable" in res.rows[2].flags and math.isnan(res.rows[2].volume_m3)
+    assert "2021-05-17: no DTM could be built (no ground cells" in caplog.text
+    for t in (0, 1, 3):
+        assert res.rows[t].volume_m3 == pytest.approx(ref.rows[t].volume_m3, rel=0.01)
+
+
 def test_walls_are_not_piles_even_when_they_change() -> None:
     """A box (vertical walls) inside the dynamic mask is rejected: steeper than any angle of repose."""
     from stockvol.volume import measure_volume

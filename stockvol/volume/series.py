@@ -272,7 +272,10 @@ def volume_series(dsms: NDArrayf, dates: list[str] | tuple[str, ...], gsd_m: flo
     use = [t for t in range(n_t) if usable[t]]
     pool = ThreadPoolExecutor(max(1, workers))
     try:
-        dtms, dm = _dtms_and_mask(pool, dsms, use, np.where(usable, coverage, 0.0), gsd_m, p)
+        dtms, dm, no_dtm = _dtms_and_mask(pool, dsms, use, np.where(usable, coverage, 0.0), gsd_m, p)
+        for t, why in no_dtm.items():
+            usable[t] = False
+            log.error("%s: no DTM could be built (%s): the date is unusable, the other dates are measured", dates[t], why)
         static_h = _median_heights(dsms, dtms, use, pool) if len(use) > 1 else None
 
         def vol_of(t: int, neighbours: tuple[Neighbour, ...] = ()) -> DateVolume:
@@ -310,6 +313,8 @@ def volume_series(dsms: NDArrayf, dates: list[str] | tuple[str, ...], gsd_m: flo
             flags += [] if "unusable" in flags else ["unusable"]
             if coverage[t] == 0.0:
                 flags.append("no_dsm")
+            elif t in no_dtm:
+                flags.append("no_dtm")
         elif coverage[t] < p.min_coverage_pct:
             flags.append("mostly_void")
             log.warning("%s: only %.0f%% of the DSM is valid: flagged, left out of the std", date, coverage[t])
@@ -321,19 +326,32 @@ def volume_series(dsms: NDArrayf, dates: list[str] | tuple[str, ...], gsd_m: flo
 
 
 def _dtms_and_mask(pool: Any, dsms: NDArrayf, use: list[int], coverage_pct: NDArrayf, gsd_m: float,
-                   p: SeriesParams) -> tuple[list[NDArrayf | None], DynamicMask]:  # fmt: skip
-    """Each usable date's DTM (``None`` for the others) and the dynamic mask, the dates run on ``pool``."""
+                   p: SeriesParams) -> tuple[list[NDArrayf | None], DynamicMask, dict[int, str]]:  # fmt: skip
+    """Each usable date's DTM (``None`` for the others) and the dynamic mask, the dates run on ``pool``.
+
+    A date whose DTM cannot be built (no ground cells) is removed from ``use``, with the reason in the
+    third value (``{date index: reason}``)."""
     dtms: list[NDArrayf | None] = [None] * len(dsms)
-    for t, d in zip(use, pool.map(lambda t: estimate_dtm(dsms[t], gsd_m, p.dtm_method, p.dtm_percentile,
-                                                                 blur_m=p.piles.shape.dsm_blur_m), use)):
+    failed: dict[int, str] = {}
+
+    def dtm_of(t: int) -> NDArrayf | None:
+        try:
+            return estimate_dtm(dsms[t], gsd_m, p.dtm_method, p.dtm_percentile, blur_m=p.piles.shape.dsm_blur_m)
+        except ValueError as exc:  # no ground to build it from: this date only is lost
+            failed[t] = f"{exc} (dtm {p.dtm_method})"
+            return None
+
+    for t, d in zip(list(use), pool.map(dtm_of, list(use))):
         dtms[t] = d
+        if d is None:
+            use.remove(t)
     # moving machinery is change too, but not stock: it stays out of the std over time
     still = np.full(dsms.shape, np.nan, np.float32)
     for t, s in zip(use, pool.map(lambda t: without_machinery(dsms[t], dtms[t], gsd_m, p.piles.max_height_m), use)):
         still[t] = s
     dm = dynamic_mask(still, coverage_pct, gsd_m, p.std_threshold_m, p.min_coverage_pct, dilate_m=p.mask_dilate_m,
                       pool=pool)  # fmt: skip
-    return dtms, dm
+    return dtms, dm, failed
 
 
 def _row(
