@@ -32,8 +32,11 @@ spread of the band's gradients and the number of independent cells in it.
 * ``pile``: its flank is within the granular range.
 * ``uncertain``: what the shape cannot settle, with ``counted`` saying which way it went:
   a flank steeper than repose but gentler than a wall of that height (a heap with cut faces?) is
-  counted when it changed over the series; a granular-looking one so low that a blurred wall would
-  look the same is counted unless it is unchanged and flat-topped (a low roof).
+  counted when it changed over the series; an unchanged one at the repose limit is counted when its
+  profile narrows to a ridge or a point (volume below ``ridge_fullness`` of area x top: a cone fills a
+  third; a box, a shed on walls or a dome more than half; a gallery blurred to a bump may too); a
+  granular-looking one so low that a blurred wall would look the same is counted unless it is unchanged
+  and flat-topped (a low roof).
 
 Then the series votes (:func:`vouch`): a component that this date rejects or doubts but that a
 neighbouring date counted as a ``pile`` over the same footprint, with heights that did not measurably
@@ -69,6 +72,9 @@ class ShapeParams:
     :ivar band: lower and upper height of the mid-flank band, as shares of the component's top.
     :ivar roof_fullness: an unchanged component too low for its slope to tell, whose volume fills at least
         this share of its area x top, is roof-like (flat-topped): not counted.
+    :ivar ridge_fullness: a component whose volume fills less than this share of its area x top narrows
+        from its foot to a ridge or a point (a triangle fills half its bounding box, a cone a third): no
+        walled object does (a box, a shed on walls, a dome all fill more), so at the repose limit it is a heap.
     :ivar convex_margin: a profile whose lower-band slope exceeds the upper band's by more than this share
         (and 3 standard errors) is convex -- a dome, or a roof on walls -- not a heap (in doubt when it changed).
     :ivar max_slope_sigma_deg: a slope measured worse than this (too few flank cells) decides nothing, degrees.
@@ -82,6 +88,7 @@ class ShapeParams:
     smooth_m: float = 1.0
     band: tuple[float, float] = (0.2, 0.6)
     roof_fullness: float = 0.7
+    ridge_fullness: float = 0.5
     max_slope_sigma_deg: float = 5.0
     convex_margin: float = 0.5
     corr_length_m: float = 3.0
@@ -369,6 +376,10 @@ def classify(shape: Shape, dynamic: NDArrayb, params: ShapeParams = ShapeParams(
             c, ok, why = WALL, False, f"steeper than any angle of repose ({desc})"
         elif s > rep + tol:
             c, ok, why = UNCERTAIN, True, f"steeper than repose but gentler than a wall, and changed: cut faces? ({desc})"
+        elif not dynamic[k] and s > rep - tol and shape.fullness[k] < params.ridge_fullness:
+            c, ok, why = UNCERTAIN, True, (f"unchanged, at the repose limit, and less than {params.ridge_fullness:g} "
+                                           f"full: a ridge or a cone, which no walled object is, or a blurred gallery "
+                                           f"({desc})")  # fmt: skip
         elif not dynamic[k] and s > rep - tol:
             # nothing but its shape says an unchanged component is stock: the shape must show it
             c, ok, why = UNCERTAIN, False, f"unchanged and not clearly gentler than any angle of repose ({desc})"

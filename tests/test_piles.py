@@ -73,9 +73,11 @@ def test_blurred_wall_slope_grows_with_height_and_falls_with_blur() -> None:
 
 
 def test_what_is_not_a_heap_is_rejected_and_a_heap_is_kept() -> None:
-    """Unchanged objects: a 37 deg windrow and a 40 deg cone are piles, a 45 deg cone is in doubt (not
-    counted); a 12 m building is a wall, a 12 m gallery is narrow, a tall dome or a shed's roof on 7 m
-    walls is steeper than repose or convex."""
+    """Unchanged objects: a 37 deg windrow and a 40 deg cone are piles; a 45 deg cone, at the repose
+    limit, is counted in doubt by its profile (a cone fills a third of its area x top; nothing on walls fills less
+    than half), a 40 deg shed roof on 3 m walls at the same slope is in doubt (not counted); a 12 m
+    building is a wall, a 12 m gallery is narrow, a tall dome or a shed's roof on 7 m walls is steeper
+    than repose or convex."""
     objs = {
         "windrow": windrow(0.0, 0.0, 150.0, 10.0, math.tan(math.radians(37.0)), 0.0, None, None)[0],
         "cone": lambda u, v: np.clip(math.tan(math.radians(40.0)) * (20.0 - np.hypot(u, v)), 0, None),
@@ -84,6 +86,7 @@ def test_what_is_not_a_heap_is_rejected_and_a_heap_is_kept() -> None:
         "gallery": box(0.0, 0.0, 200.0, 4.0, 12.0, 0.3)[0],
         "dome": dome(0.0, 0.0, 25.0, 22.0)[0],
         "shed": box(0.0, 0.0, 60.0, 26.0, 7.0, 0.3, math.tan(math.radians(40.0)))[0],
+        "low_shed": box(0.0, 0.0, 60.0, 26.0, 3.0, 0.3, math.tan(math.radians(40.0)))[0],
     }
     got = {}
     for name, fn in objs.items():
@@ -94,7 +97,7 @@ def test_what_is_not_a_heap_is_rejected_and_a_heap_is_kept() -> None:
             changed = classify(s, np.ones(2, bool), ShapeParams())
             assert (changed.cls[1], bool(changed.counted[1])) == (PILE, True)
     assert got["windrow"] == (PILE, True) and got["cone"] == (PILE, True), got
-    assert got["cone45"] == (UNCERTAIN, False), got
+    assert got["cone45"] == (UNCERTAIN, True) and got["low_shed"] == (UNCERTAIN, False), got
     assert got["building"] == (WALL, False) and got["gallery"] == (NARROW, False), got
     assert got["dome"][1] is False and got["dome"][0] in (WALL, CONVEX), got
     assert got["shed"][1] is False, got
