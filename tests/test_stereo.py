@@ -396,10 +396,12 @@ def test_census_cost_volume_counts_differing_bits():
     assert (cost[:, :3, 3] == 255).all()  # the right pixel would be outside the image
 
 
-def _dark_pile_pair(seed: int = 1, rows: int = 400, cols: int = 200, over: int = 8):
+def _dark_pile_pair(seed: int = 1, rows: int = 400, cols: int = 200, over: int = 8, ground_px: float = 10.0,
+                    half_px: float = 40.0, top_px: float = 6.0, albedo: float = 0.1):  # fmt: skip
     """A rectified pair of a dark pile on bright ground (synthetic truth): a trapezoid of disparity
-    (flanks of 0.35 px/px, 6 px high) whose albedo is a tenth of the ground's, both views rendered
-    exactly from one band-limited texture (8 x oversampled, 0.6 px PSF, noise).
+    (flanks of 0.35 px/px, ``top_px`` high, ``2 half_px`` wide at its toe, on ground of disparity
+    ``ground_px``) whose albedo is ``albedo`` times the ground's, both views rendered exactly from one
+    band-limited texture (8 x oversampled, 0.6 px PSF, noise).
 
     :returns: ``(left, right, true disparity per column, pixels inside the toe per column)``.
     """
@@ -408,11 +410,11 @@ def _dark_pile_pair(seed: int = 1, rows: int = 400, cols: int = 200, over: int =
                             sigmaY=0.01)  # fmt: skip
     fine = np.exp(0.4 * cv2.GaussianBlur(fine, (0, 0), sigmaX=0.01, sigmaY=1.0) / fine.std())
     xf = (np.arange(cols * over) + 0.5) / over
-    centre, half = cols / 2, 40.0
-    fine = fine * np.where(np.abs(xf - centre) < half, 0.1, 1.0)[None, :]
+    centre, half = cols / 2, half_px
+    fine = fine * np.where(np.abs(xf - centre) < half, albedo, 1.0)[None, :]
 
     def disp(x):
-        return 10.0 + np.maximum(0.0, np.minimum(6.0, 0.35 * (half - np.abs(x - centre))))
+        return ground_px + np.maximum(0.0, np.minimum(top_px, 0.35 * (half - np.abs(x - centre))))
 
     def render(u_of_x):  # the image samples the texture where its pixels see it, then the PSF
         xs = np.interp(xf, u_of_x(xf), xf)
@@ -446,3 +448,30 @@ def test_normalised_refinement_keeps_the_lower_flank_of_a_dark_pile():
     assert err["gradient"][0] < -4.2, err
     assert err["normalised"][0] > -3.7, err
     assert abs(err["normalised"][1]) < 0.01 and abs(err["gradient"][1]) < 0.01, err
+
+
+def test_centre_refinement_does_not_depend_on_the_sampling_phase():
+    """A pile narrower than the 15 px smoothing (30 px at its toe, 4 px high) on ground whose disparity
+    is 10, 10.25, 10.5 or 10.75 px: the same scene sampled at four phases.  SGBM's sub-pixel disparities
+    are locked to the integers by a phase-dependent bias (the flat ground's and the flanks' differ);
+    the default refinement adds back SGBM's disparities' detail to its 15 px mean correction, so the
+    pile's volume moves with the phase (the simulator's small piles with refined RPCs, BENCHMARKS #12
+    session 8).  The classic (centre) Lucas-Kanade, Lanczos-4 and the quadratic fit of the refined values
+    keep it within a few tenths of a px x px."""
+    vol: dict[str, list[float]] = {"default": [], "centre": []}
+    kwargs = {"default": {}, "centre": dict(model="centre", interpolation="lanczos4", smooth_fit="quadratic")}
+    for phase in (0.0, 0.25, 0.5, 0.75):
+        left, right, true_d, inside = _dark_pile_pair(ground_px=10.0 + phase, half_px=15.0, top_px=4.0, albedo=1.0)
+        valid = np.ones(left.shape, bool)
+        raw = stereo.match_rectified(stereo.to_uint8(left, valid), stereo.to_uint8(right, valid), valid, valid, 32,
+                                     stereo.StereoParams())  # fmt: skip
+        for name, kw in kwargs.items():
+            ref = stereo.refine_disparity(left, right, raw, valid, smooth_px=15, **kw)
+            e = np.nanmean(ref[20:-20, 40:-30] - true_d[40:-30], axis=0)  # the columns SGBM matched
+            ins = inside[40:-30]
+            vol[name].append(float(np.sum(e[ins > -8] - np.median(e[ins < -10]))))  # the flat offset removed
+    spread = {name: max(v) - min(v) for name, v in vol.items()}
+    # measured (seeds 1, 2): default spread 1.59 / 1.47 px x px (of the pile's ~74), centre 0.10 / 0.16
+    assert spread["default"] > 1.0, vol
+    assert spread["centre"] < 0.4, vol
+    assert max(abs(v) for v in vol["centre"]) < 0.4, vol

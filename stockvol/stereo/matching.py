@@ -82,7 +82,7 @@ def image_noise_std(img: NDArrayf, valid: NDArrayb) -> float:
 def refine_disparity(
     left: NDArrayf, right: NDArrayf, disp: NDArrayf, valid_right: NDArrayb, window_px: int = 5, n_iter: int = 3,
     max_change_px: float = 1.0, smooth_px: int = 0, guided_eps_px: float = 0.0, smooth_fit: str = "mean_correction",
-    weighting: str = "gradient",
+    weighting: str = "gradient", model: str = "field", interpolation: str = "cubic",
 ) -> NDArrayf:  # fmt: skip
     """Gradient-based sub-pixel refinement of disparities (1-D Lucas-Kanade with a brightness offset).
 
@@ -101,6 +101,20 @@ def refine_disparity(
     halved for the central difference): every pixel whose gradient stands above the noise counts about
     equally, and a pixel of noise alone little.
 
+    With ``model="field"`` each window pixel is sampled at its own current disparity and the window's
+    step is added to the centre's: the iteration couples neighbouring pixels through the window sums and
+    does not converge where the window's response is small or negative (a 5 px box's side lobes), so after
+    its ``n_iter`` steps the result still holds part of SGBM's start, its pixel locking, which depends on
+    the sampling phase of the pair (a sub-pixel shift of one image moves a small pile's volume by up to
+    13 %, BENCHMARKS issue #12 session 8).  ``model="centre"`` is the classic Lucas-Kanade: the whole
+    window is shifted by the centre's disparity ``d_c``, ``right(x' - d_c)`` linearised about the current
+    field, ``right(x' - d(x')) + g(x') (d(x') - d_c)``, and ``d_c`` solved outright at every step (each
+    pixel its own 2-unknown problem, Gauss-Newton, converged in a few steps whatever the start).
+    ``interpolation="lanczos4"`` samples ``right`` with OpenCV's Lanczos-4 instead of bicubic (whose
+    phase response biases a sub-pixel shift by up to 0.025 px).  With both, and a smoothing that fits the
+    refined values themselves (``smooth_fit="quadratic"``, the mean correction adds back SGBM's locking),
+    the disparities no longer depend on the sampling phase.
+
     :param left: float rectified left image ``(rows, cols)``.
     :param right: float rectified right image, same shape and radiometry.
     :param disp: ``(rows, cols)`` disparities, ``left(x) ~ right(x - d)``, NaN = none.
@@ -111,6 +125,9 @@ def refine_disparity(
     :param smooth_fit: ``"mean_correction"``: :func:`smooth_refinement`; ``"quadratic"``:
         :func:`quadratic_smoothing` of the refined values themselves.
     :param weighting: ``"gradient"`` (plain least squares) or ``"normalised"`` (see above).
+    :param model: ``"field"`` (each window pixel at its own disparity) or ``"centre"`` (the window at the
+        centre's, see above).
+    :param interpolation: ``"cubic"`` or ``"lanczos4"``: the resampling of ``right`` at ``x - d``.
     :returns: refined float32 disparities, NaN where ``disp`` is NaN or the refinement failed.
     """
     rows, cols = disp.shape
@@ -131,23 +148,29 @@ def refine_disparity(
 
     # the central difference's noise variance: half the image noise's
     grad_var = np.float32(image_noise_std(right32, valid_right) ** 2 / 2.0) if weighting == "normalised" else None
+    flag = cv2.INTER_LANCZOS4 if interpolation == "lanczos4" else cv2.INTER_CUBIC
+    d_ref = np.float32(np.median(d0[ok]))
     for _ in range(n_iter):
         mx = np.ascontiguousarray(jj - d)
-        r_w = cv2.remap(right32, mx, np.ascontiguousarray(ii), cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
-        g_w = cv2.remap(grad, mx, np.ascontiguousarray(ii), cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+        r_w = cv2.remap(right32, mx, np.ascontiguousarray(ii), flag, borderMode=cv2.BORDER_REPLICATE)
+        g_w = cv2.remap(grad, mx, np.ascontiguousarray(ii), flag, borderMode=cv2.BORDER_REPLICATE)
         inside = cv2.remap(valid_right.astype(np.uint8), mx, np.ascontiguousarray(ii), cv2.INTER_NEAREST,
                            borderMode=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)  # fmt: skip
         w = (ok & inside).astype(np.float32)
         if grad_var is not None:  # each equation scaled by 1 / sqrt(g^2 + s^2)
             w = w / np.sqrt(g_w * g_w + max(grad_var, np.float32(1e-12)))
-        e = (left32 - r_w) * w
         g = g_w * w
-        # residual e ~ -delta g + b, each equation scaled by w: 2 x 2 normal equations from window sums
+        if model == "centre":  # left(x') - right(x' - d_c) ~ r(x') + g (d_c - d(x')) = b: g d_c - b ~ g d - r
+            e = (g_w * (d - d_ref) - (left32 - r_w)) * w  # about the median: float32 sums keep 1e-5 px
+        else:  # residual r ~ -delta g + b
+            e = (left32 - r_w) * w
+        # each equation scaled by w: 2 x 2 normal equations from window sums
         sgg, sg, s1, seg, se = box(g * g), box(g * w), box(w * w), box(e * g), box(e * w)
         det = sgg * s1 - sg * sg
         good = det > 1e-6 * np.maximum(sgg * s1, 1e-12)
         with np.errstate(divide="ignore", invalid="ignore"):
-            delta = np.where(good, -(s1 * seg - sg * se) / np.where(good, det, 1.0), 0.0)
+            sol = (s1 * seg - sg * se) / np.where(good, det, 1.0)
+        delta = np.where(good, sol - (d - d_ref) if model == "centre" else -sol, 0.0)
         d = d + np.clip(delta, -0.5, 0.5).astype(np.float32)
     keep = ok & (np.abs(d - d0) <= max_change_px)
     if smooth_px > 1:

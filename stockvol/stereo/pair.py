@@ -192,7 +192,8 @@ def _tile_matches(
     if p.refine_iters > 0:
         disp = refine_disparity(la, lb, disp, vb, p.refine_window_px, p.refine_iters, smooth_px=p.refine_smooth_px,
                                 guided_eps_px=p.refine_guided_eps_px, smooth_fit=p.refine_smooth_fit,
-                                weighting=p.refine_weighting)
+                                weighting=p.refine_weighting, model=p.refine_model,
+                                interpolation=p.refine_interpolation)
     # keep the tile's core only (the margin and the padding are context for the matcher)
     ii, jj = np.mgrid[0 : shape[0], 0 : shape[1]]
     uc, vc = origin[0] + jj + 0.5, origin[1] + ii + 0.5

@@ -15,6 +15,10 @@ SIFT_CORRECTION = ("always", "delivered", "never")
 MATCHERS = ("sgbm", "census_sgm")
 SMOOTH_FITS = ("mean_correction", "quadratic")
 REFINE_WEIGHTINGS = ("gradient", "normalised")
+REFINE_MODELS = ("field", "centre")
+INTERPOLATIONS = ("cubic", "lanczos4")
+_CHOICES = {"matcher": MATCHERS, "refine_smooth_fit": SMOOTH_FITS, "refine_weighting": REFINE_WEIGHTINGS,
+            "refine_model": REFINE_MODELS, "refine_interpolation": INTERPOLATIONS, "sift_correction": SIFT_CORRECTION}
 
 
 class StereoError(ValueError):
@@ -55,6 +59,11 @@ class StereoParams:
         gradient: one strong edge outweighs the window's texture) or ``"normalised"`` (each equation
         divided by ``sqrt(g^2 + s^2)``, ``s`` the gradient's noise: every textured pixel counts about
         equally; :func:`~stockvol.stereo.matching.refine_disparity`).
+    :ivar refine_model: ``"field"`` (each window pixel sampled at its own current disparity, the window's
+        step added to the centre's: coupled, not converged, it keeps part of SGBM's pixel locking) or
+        ``"centre"`` (the classic Lucas-Kanade: the window shifted by the centre's disparity, solved at every
+        step; :func:`~stockvol.stereo.matching.refine_disparity`).
+    :ivar refine_interpolation: ``"cubic"`` or ``"lanczos4"``: the refinement's resampling of image B.
     :ivar refine_guided_eps_px: > 0: the denoising is a guided filter on SGBM's disparities with this
         regularisation (restores the relief SGM compressed, keeps its edges); 0: the window's mean
         correction is added to SGBM's disparities (:func:`~stockvol.stereo.matching.smooth_refinement`).
@@ -93,6 +102,8 @@ class StereoParams:
     refine_smooth_px: int = 15
     refine_smooth_fit: str = "mean_correction"
     refine_weighting: str = "gradient"
+    refine_model: str = "field"
+    refine_interpolation: str = "cubic"
     refine_guided_eps_px: float = 0.0
     tile_size_px: int = 1200
     margin_px: int = 16
@@ -106,14 +117,10 @@ class StereoParams:
     min_valid_share: float = 0.02
 
     def __post_init__(self) -> None:
-        if self.matcher not in MATCHERS:
-            raise ValueError(f"matcher {self.matcher!r}: one of {', '.join(MATCHERS)}")
-        if self.refine_smooth_fit not in SMOOTH_FITS:
-            raise ValueError(f"refine_smooth_fit {self.refine_smooth_fit!r}: one of {', '.join(SMOOTH_FITS)}")
-        if self.refine_weighting not in REFINE_WEIGHTINGS:
-            raise ValueError(f"refine_weighting {self.refine_weighting!r}: one of {', '.join(REFINE_WEIGHTINGS)}")
-        if self.sift_correction not in SIFT_CORRECTION:
-            raise ValueError(f"sift_correction {self.sift_correction!r}: one of {', '.join(SIFT_CORRECTION)}")
+        for name, allowed in _CHOICES.items():
+            value = getattr(self, name)
+            if value not in allowed:
+                raise ValueError(f"{name} {value!r}: one of {', '.join(allowed)}")
 
     @classmethod
     def from_config(cls, cfg: dict[str, Any]) -> StereoParams:
