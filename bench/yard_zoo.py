@@ -17,6 +17,7 @@ measurement that knew the ground and every object would still read: the compress
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import os
 import sys
@@ -47,6 +48,7 @@ def run_yard(seed: int) -> list[dict[str, object]]:
                     "err_nc_pct": err_nc,
                     "sigma_pct": 100.0 * row.uncertainty_m3 / truth, "flags": row.flags,
                     "strict_pct": 100.0 * (row.volume_strict_m3 - truth) / truth,
+                    "uncertain_pct": 100.0 * row.uncertain_m3 / truth, "left_out_pct": 100.0 * row.left_out_m3 / truth,
                     "meta": yard.meta})  # fmt: skip
     return out
 
@@ -56,6 +58,7 @@ def main() -> None:
     ap.add_argument("--seeds", default="heldout", help="dev, heldout, or a list like 0-9,12")
     ap.add_argument("--n", type=int, default=30, help="number of yards for dev/heldout")
     ap.add_argument("-v", action="store_true", help="log the volume stage (INFO)")
+    ap.add_argument("--json", type=Path, help="also write every date's row (errors, sigma, flags) to this file")
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO if args.v else logging.ERROR, format="%(levelname)s %(name)s: %(message)s")
     rows: list[dict[str, object]] = []
@@ -70,6 +73,8 @@ def main() -> None:
             print(f"   {r['date']}  truth {r['truth']:9.0f}  err {r['err_pct']:+6.2f} %  "
                   f"(nc {r['err_nc_pct']:+6.2f} %, strict {r['strict_pct']:+6.1f} %)  1sigma {r['sigma_pct']:4.2f} %  {flags}")  # fmt: skip
         rows += yard_rows
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1, default=float))
     err = np.array([r["err_pct"] for r in rows], float)
     err_nc = np.array([r["err_nc_pct"] for r in rows], float)
     floor = np.array([float(r["meta"]["compress_pct"]) for r in rows])  # type: ignore[index]
@@ -85,6 +90,9 @@ def main() -> None:
     print(f"unflagged dates: {int((~flagged).sum())}, worst unflagged |error| "
           f"{np.abs(err[~flagged]).max() if (~flagged).any() else 0:.2f} %")  # fmt: skip
     print(f"dates beyond 3 %: {int(big.sum())}, of which flagged {int((big & flagged).sum())}")
+    for kind in sorted({f for r in rows for f in r["flags"]}):  # type: ignore[attr-defined]
+        has = np.array([kind in r["flags"] for r in rows])  # type: ignore[operator]
+        print(f"   {kind}: on {int(has.sum())} of {len(rows)} dates, {int((has & big).sum())} of those beyond 3 %")
     print(f"|error| <= 2 sigma on {100 * np.mean(np.abs(err) <= 2 * sig):.0f} % of dates "
           f"(<= 1 sigma: {100 * np.mean(np.abs(err) <= sig):.0f} %)")  # fmt: skip
     worst = sorted(rows, key=lambda r: -abs(float(r["err_pct"])))[:8]  # type: ignore[arg-type]
