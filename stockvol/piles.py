@@ -51,6 +51,7 @@ from dataclasses import dataclass, fields
 
 import cv2
 import numpy as np
+import scipy.ndimage as ndi
 from scipy.special import ndtri
 
 from stockvol._typing import NDArrayb, NDArrayf, NDArrayi
@@ -207,6 +208,97 @@ def gradient_magnitude(h_m: NDArrayf, gsd_m: float, smooth_m: float) -> tuple[ND
     return np.hypot(gx, gy), gx, gy
 
 
+def gaussian_reach_px(sigma_px: float) -> int:
+    """Cells a float Gaussian blur of ``sigma_px`` reaches on each side: OpenCV's kernel is
+    ``round(8 sigma + 1) | 1`` cells wide (``cv::getGaussianKernel`` for ``CV_32F``); 0 for no blur.
+
+    >>> gaussian_reach_px(1.0), gaussian_reach_px(0.0)
+    (4, 0)
+    """
+    return (int(round(8.0 * sigma_px + 1.0)) | 1) // 2 if sigma_px > 0 else 0
+
+
+#: columns of a window start and end on multiples of this: every cell is then computed by the same SIMD
+#: lanes as on the whole grid (OpenCV's vector and scalar tails round differently), for 512-bit vectors too
+WINDOW_COL_STEP = 64
+
+
+def support_windows(boxes: list[tuple[slice, slice]], shape: tuple[int, int], margin_px: int,
+                    col_step: int = WINDOW_COL_STEP) -> list[tuple[slice, slice]]:  # fmt: skip
+    """Disjoint windows ``(rows, cols)`` of a grid of ``shape`` holding every box of ``boxes`` (those of the
+    support: the cells where a field is not 0) at ``margin_px`` or more from their edges (or at the grid's
+    edge): outside the support, a band of ``margin_px`` cells around each window is outside it too.  A
+    filter of the field reaching at most ``margin_px / 2`` cells is then the same on each window as on the
+    whole grid (its border replicated: the same zeros), and 0 outside every window.  Columns are aligned
+    to ``col_step``; boxes whose windows overlap share one.
+
+    >>> [(r.start, r.stop, c.start, c.stop) for r, c in support_windows(
+    ...     [(slice(10, 12), slice(5, 8)), (slice(30, 31), slice(200, 201)), (slice(12, 14), slice(60, 70))],
+    ...     (40, 300), 4)]
+    [(6, 18, 0, 128), (26, 35, 192, 256)]
+    """
+    h, w = shape
+    rects = [[max(0, r.start - margin_px), min(h, r.stop + margin_px), max(0, (c.start - margin_px) // col_step * col_step),
+              min(w, -(-(c.stop + margin_px) // col_step) * col_step)] for r, c in boxes]  # fmt: skip
+    merged = True
+    while merged:  # windows that overlap become their bounding box, until none does
+        merged = False
+        out: list[list[int]] = []
+        for r in rects:
+            for o in out:
+                if r[0] < o[1] and o[0] < r[1] and r[2] < o[3] and o[2] < r[3]:
+                    o[:] = [min(r[0], o[0]), max(r[1], o[1]), min(r[2], o[2]), max(r[3], o[3])]
+                    merged = True
+                    break
+            else:
+                out.append(r)
+        rects = out
+    return [(slice(r0, r1), slice(c0, c1)) for r0, r1, c0, c1 in sorted(rects)]
+
+
+def _windowed_gradient(h_m: NDArrayf, labels: NDArrayi, n: int, inside: NDArrayb, gsd_m: float,
+                       smooth_m: float) -> tuple[NDArrayf, NDArrayf, NDArrayf, list[tuple[slice, slice]]]:  # fmt: skip
+    """:func:`gradient_magnitude` of ``h_m``, and the windows of :func:`support_windows` around the components
+    of ``labels`` (``1..n``; ``inside``: ``labels > 0``).  Where ``h_m`` is 0 outside the components (the
+    volume stage's heights: 0 outside the candidates), the gradient is computed on the windows only (a
+    fifth of a yard's cells) and is 0 elsewhere, as it is there on the whole grid: the same values to the
+    bit.  Otherwise, on the whole grid (one window).  :returns: ``(|g|, gx, gy, windows)``."""
+    if n == 0 or np.any((h_m != 0) & ~inside):
+        return (*gradient_magnitude(h_m, gsd_m, smooth_m), [(slice(None), slice(None))])
+    reach = gaussian_reach_px(smooth_m / gsd_m) + 1  # the blur, then the 3 x 3 Sobel
+    boxes = [b for b in ndi.find_objects(labels, max_label=n) if b is not None]
+    wins = support_windows(boxes, h_m.shape, 2 * reach + 2)
+    out = [np.zeros(h_m.shape, np.float32) for _ in range(3)]
+    for win in wins:
+        for full, part in zip(out, gradient_magnitude(h_m[win], gsd_m, smooth_m)):
+            full[win] = part
+    return out[0], out[1], out[2], wins
+
+
+#: OpenCV gives a precise distance transform of fewer cells than this (or of any size on one thread) to IPP,
+#: whose square roots are 1 ulp off in places, and not the same from call to call (measured with OpenCV
+#: 5.1 on one thread); from this size on, on more threads, its own exact transform: a window is padded to it
+IPP_DISTANCE_MAX_CELLS = 1 << 14
+
+
+def distance_inside(cells: NDArrayb) -> NDArrayf:
+    """``(H, W)`` float32 Euclidean distance, in cells, of each ``cells`` cell to the nearest cell outside
+    (beyond the edges: outside), by OpenCV's precise transform of the array padded by a ring of outside cells.
+
+    On a window of a larger grid that holds each component of ``cells`` with a ring of outside cells
+    around its bounding box, the same values as on the grid: a cell's nearest outside cell lies within
+    its component's bounding box + 1.  Zero rows below make the array as large as the grid is for
+    OpenCV's choice between its own code and IPP's (:data:`IPP_DISTANCE_MAX_CELLS`).
+
+    >>> distance_inside(np.ones((1, 3), bool)).tolist()
+    [[1.0, 1.0, 1.0]]
+    """
+    pad = np.pad(np.asarray(cells, np.uint8), ((1, max(1, -(-IPP_DISTANCE_MAX_CELLS // (cells.shape[1] + 2))
+                                                       - cells.shape[0] - 1)), (1, 1)))  # fmt: skip
+    dist = cv2.distanceTransform(pad, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return dist[1 : 1 + cells.shape[0], 1:-1]
+
+
 def flank_slopes(h_m: NDArrayf, labels: NDArrayi, n: int, surface: NDArrayb, ground: NDArrayb, gsd_m: float = 1.0,
                  params: ShapeParams = ShapeParams(), noise_m: float = 0.0) -> Shape:  # fmt: skip
     """Measure every component's shape (see the module docstring).
@@ -218,9 +310,9 @@ def flank_slopes(h_m: NDArrayf, labels: NDArrayi, n: int, surface: NDArrayb, gro
     :param noise_m: the heights' noise, metres (the top, a 95th percentile, may stand that much higher).
     :returns: the :class:`Shape`.
     """
-    grad, gx, gy = gradient_magnitude(h_m, gsd_m, params.smooth_m)
-    g_noise = math.hypot(robust_std(gx[ground], 0.0), robust_std(gy[ground], 0.0)) / math.sqrt(2.0)
     inside = labels > 0
+    grad, gx, gy, wins = _windowed_gradient(h_m, labels, n, inside, gsd_m, params.smooth_m)
+    g_noise = math.hypot(robust_std(gx[ground], 0.0), robust_std(gy[ground], 0.0)) / math.sqrt(2.0)
     own = inside & surface
     # a cell within reach of the smoothing of a void or machinery has a gradient that is not the pile's
     reach = max(1, int(math.ceil(2 * params.smooth_m / gsd_m)))
@@ -265,7 +357,11 @@ def flank_slopes(h_m: NDArrayf, labels: NDArrayi, n: int, surface: NDArrayb, gro
     up = h_own >= 0.5 * top[lab_own]
     upper_half = np.zeros(own.shape, bool)
     upper_half.reshape(-1)[at_own[up]] = True
-    dist = cv2.distanceTransform(np.pad(upper_half, 1).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    # the distance to the nearest cell outside the upper half, on the windows (each upper cell's nearest
+    # outside cell lies within its component's bounding box + 1, inside its window): as on the whole grid
+    dist = np.zeros(own.shape, np.float32)
+    for win in wins:
+        dist[win] = distance_inside(upper_half[win])
     d_half = np.zeros(n + 1)
     if n:
         np.maximum.at(d_half, lab_own[up], dist.reshape(-1)[at_own[up]] * gsd_m)
