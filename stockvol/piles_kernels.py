@@ -10,6 +10,11 @@ operations, so the result is the same as the OpenCV version's to the bit (``test
 **Geodesic territories** (:func:`stockvol.volume.measure._territories`).  The cells to label take,
 step by step, the largest label of their 3 x 3 neighbourhood once one is labelled: the repeated 3 x 3
 dilation of the label raster, but visiting only each step's frontier instead of the whole grid.
+
+**2 x 2 block means above a plane** (:func:`stockvol.volume.dtm.dtm_plane`).  The means of the finite
+heights above a plane ``a + b col + c row`` over the 2 x 2 blocks of a float32 grid, in one pass instead
+of the plane, the difference and the block sums as whole-grid arrays: the same float32 operations in the
+same order (``(a + b col) + c row``, then ``(top pair) + (bottom pair)``), so the same values to the bit.
 """
 
 from __future__ import annotations
@@ -108,3 +113,38 @@ def geodesic_territories(lab: NDArrayi, todo: NDArrayb) -> int:
                         m += 1
         front, nxt, n = nxt, front, m
     return steps
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _above(h_m: NDArrayf, r: int, c: int, a: np.float32, b: np.float32, cr: np.float32) -> tuple[float, float]:
+    """``(1, h - plane)`` at ``(r, c)`` where it is finite, else ``(0, 0)``, float32 (``v - v`` is 0 for finite ``v`` only)."""
+    v = h_m[r, c] - ((a + b * np.float32(c)) + cr * np.float32(r))
+    if v - v == np.float32(0.0):
+        return np.float32(1.0), v
+    return np.float32(0.0), np.float32(0.0)
+
+
+@njit(cache=True, nogil=True)
+def block_mean_above_plane(h_m: NDArrayf, a: float, b_col: float, c_row: float) -> NDArrayf:
+    """``(ceil(H / 2), ceil(W / 2))`` float32 means of the finite ``h_m - plane`` over each 2 x 2 block (NaN
+    where none; edge blocks partial), ``plane = (a + b_col col) + c_row row`` in float32; ``h_m`` float32."""
+    h, w = h_m.shape
+    out = np.empty(((h + 1) // 2, (w + 1) // 2), np.float32)
+    a32, b32, c32 = np.float32(a), np.float32(b_col), np.float32(c_row)
+    zero = np.float32(0.0)
+    for i in range(out.shape[0]):
+        r = 2 * i
+        for j in range(out.shape[1]):
+            c = 2 * j
+            ok0, v0 = _above(h_m, r, c, a32, b32, c32)
+            ok1, v1, ok2, v2, ok3, v3 = zero, zero, zero, zero, zero, zero  # outside the grid: as padded with 0
+            if c + 1 < w:
+                ok1, v1 = _above(h_m, r, c + 1, a32, b32, c32)
+            if r + 1 < h:
+                ok2, v2 = _above(h_m, r + 1, c, a32, b32, c32)
+                if c + 1 < w:
+                    ok3, v3 = _above(h_m, r + 1, c + 1, a32, b32, c32)
+            cnt = (ok0 + ok1) + (ok2 + ok3)
+            tot = (v0 + v1) + (v2 + v3)
+            out[i, j] = tot / cnt if cnt > zero else np.float32(np.nan)
+    return out

@@ -161,6 +161,23 @@ def test_plane_dtm_on_a_packed_yard(gap_m: float, tol_m: float, warned: bool, ca
     assert any("packed yard" in r.getMessage() for r in caplog.records) == warned
 
 
+@pytest.mark.parametrize("shape", [(64, 64), (101, 77), (300, 301)])
+def test_block_means_above_the_plane_in_one_pass_are_the_arrays_to_the_bit(shape: tuple[int, int]) -> None:
+    """The DTM's 2 x 2 block means of the heights above a plane, compiled in one pass, equal those of
+    the whole-grid arrays (plane, difference, block sums) to the bit: odd sizes, voids, infinities."""
+    from stockvol.volume.dtm import _block_mean, _block_mean_above
+
+    rng = np.random.default_rng(shape[0])
+    z = rng.normal(0.0, 3.0, shape).astype(np.float32)
+    z[rng.random(shape) < 0.2] = np.nan
+    z[rng.random(shape) < 0.01] = np.inf
+    k = np.array([1.3, 0.0123, -0.0071])
+    cols, rows = np.arange(shape[1], dtype=np.float32)[None, :], np.arange(shape[0], dtype=np.float32)[:, None]
+    want = _block_mean(z - (np.float32(k[0]) + np.float32(k[1]) * cols + np.float32(k[2]) * rows).astype(np.float32), 2)
+    assert np.array_equal(_block_mean_above(z, k, 2).view(np.uint32), want.view(np.uint32))
+    assert np.array_equal(_block_mean_above(z, np.zeros(3), 2).view(np.uint32), _block_mean(z, 2).view(np.uint32))
+
+
 def test_harmonic_fill_is_exact_for_planes() -> None:
     rr, cc = np.mgrid[0:40, 0:50]
     plane = 3.0 + 0.2 * rr - 0.1 * cc

@@ -127,6 +127,20 @@ def _block_mean(a: NDArrayf, f: int) -> NDArrayf:
     return np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan).astype(np.float32)
 
 
+def _block_mean_above(dsm: NDArrayf, k: NDArrayf, f: int) -> NDArrayf:
+    """:func:`_block_mean` of ``dsm - plane`` (``plane``: ``(k[0] + k[1] col) + k[2] row`` in float32, as
+    :func:`dtm_plane`'s), for a float32 ``dsm`` and 2 x 2 blocks in one compiled pass
+    (:func:`stockvol.piles_kernels.block_mean_above_plane`: the same float32 operations, the same values)."""
+    if f == 2 and dsm.dtype == np.float32:
+        from stockvol.piles_kernels import block_mean_above_plane
+
+        return block_mean_above_plane(np.ascontiguousarray(dsm), float(k[0]), float(k[1]), float(k[2]))
+    cols = np.arange(dsm.shape[1], dtype=np.float32)[None, :]
+    rows = np.arange(dsm.shape[0], dtype=np.float32)[:, None]
+    return _block_mean(dsm - (np.float32(k[0]) + np.float32(k[1]) * cols + np.float32(k[2]) * rows).astype(np.float32),
+                       f)  # fmt: skip
+
+
 def floor_plane(dsm: NDArrayf, gsd_m: float = 1.0, block_m: float = 80.0, q: float = 5.0,
                 smooth_m: float = 2.0) -> NDArrayf | None:  # fmt: skip
     """``(a, b_col, b_row)`` of a robust plane through the floors of ``block_m`` blocks (wider than the
@@ -137,7 +151,7 @@ def floor_plane(dsm: NDArrayf, gsd_m: float = 1.0, block_m: float = 80.0, q: flo
     the piles' flanks, and a plane started there stays 4.3 m up; its floors are on the ground.
     """
     f = 2 if min(dsm.shape) >= 64 else 1  # on 2 x 2 block means: the smoothing is coarser anyway
-    z = _block_mean(np.asarray(dsm, np.float32), f)
+    z = _block_mean_above(np.asarray(dsm, np.float32), np.zeros(3), f)
     h, w = z.shape
     sm = np.where(np.isfinite(z), _smoothed(z, max(0.5, smooth_m / (gsd_m * f))), np.nan).astype(np.float32)
     b = max(4, int(round(block_m / (gsd_m * f))))
@@ -206,15 +220,14 @@ def dtm_plane(dsm: NDArrayf, percentile: float = 25.0, n_iter: int = 8, tol_min_
     cols = np.arange(w, dtype=np.float32)[None, :]
     rows = np.arange(h, dtype=np.float32)[:, None]
 
-    def plane(coef: NDArrayf) -> NDArrayf:
+    def plane(coef: NDArrayf, cols: NDArrayf = cols, rows: NDArrayf = rows) -> NDArrayf:
         return (np.float32(coef[0]) + np.float32(coef[1]) * cols + np.float32(coef[2]) * rows).astype(np.float32)
 
     # the objects are found on 2 x 2 block means (a quarter of the cells; the smoothing is coarser anyway)
     f = 2 if min(h, w) >= 64 else 1
     r_sub, c_sub = rr.astype(np.int64) // f, cc.astype(np.int64) // f
     for _ in range(2 if blur_m is not None else 0):
-        res = dsm - plane(k)
-        ground = ground_away_from_objects(_block_mean(res, f), gsd_m * f, blur_m)
+        ground = ground_away_from_objects(_block_mean_above(dsm, k, f), gsd_m * f, blur_m)
         ground = ground[np.minimum(r_sub, ground.shape[0] - 1), np.minimum(c_sub, ground.shape[1] - 1)]
         sel = ground & ok
         if sel.sum() < max(3, min_ground_share * ok.sum()):
@@ -222,7 +235,8 @@ def dtm_plane(dsm: NDArrayf, percentile: float = 25.0, n_iter: int = 8, tol_min_
                         "yard; keeping the plane through the %s", int(sel.sum()), 100 * sel.sum() / ok.sum(),
                         "block floors" if start is not None else "trimmed fit")  # fmt: skip
             break
-        r_sel = res[::step, ::step].ravel()[sel]
+        # the heights above the plane on the subsample (each cell's plane height depends on its own col, row only)
+        r_sel = (dsm[::step, ::step] - plane(k, cols[:, ::step], rows[::step])).ravel()[sel]
         keep = np.abs(r_sel - np.median(r_sel)) <= tol_k * max(lower_side_std(r_sel), tol_min_m / tol_k)
         design = np.c_[np.ones(int(keep.sum())), cc[sel][keep], rr[sel][keep]]
         k = np.linalg.lstsq(design, z[sel][keep], rcond=None)[0]
