@@ -51,7 +51,6 @@ from dataclasses import dataclass, fields
 
 import cv2
 import numpy as np
-import scipy.ndimage as ndi
 from scipy.special import ndtri
 
 from stockvol._typing import NDArrayb, NDArrayf, NDArrayi
@@ -223,51 +222,50 @@ def gaussian_reach_px(sigma_px: float) -> int:
 WINDOW_COL_STEP = 64
 
 
-def support_windows(boxes: list[tuple[slice, slice]], shape: tuple[int, int], margin_px: int,
-                    col_step: int = WINDOW_COL_STEP) -> list[tuple[slice, slice]]:  # fmt: skip
-    """Disjoint windows ``(rows, cols)`` of a grid of ``shape`` holding every box of ``boxes`` (those of the
-    support: the cells where a field is not 0) at ``margin_px`` or more from their edges (or at the grid's
-    edge): outside the support, a band of ``margin_px`` cells around each window is outside it too.  A
-    filter of the field reaching at most ``margin_px / 2`` cells is then the same on each window as on the
-    whole grid (its border replicated: the same zeros), and 0 outside every window.  Columns are aligned
-    to ``col_step``; boxes whose windows overlap share one.
+def _runs(profile: NDArrayb, margin_px: int, step: int = 1) -> list[list[int]]:
+    """``[start, stop)`` of the runs of a 1-D bool ``profile``, each widened by ``margin_px`` (start down
+    and stop up to multiples of ``step``, within the profile), those that then overlap merged."""
+    idx = np.flatnonzero(profile)
+    if idx.size == 0:
+        return []
+    cut = np.flatnonzero(np.diff(idx) > 1)
+    out: list[list[int]] = []
+    for a, b in zip(idx[np.r_[0, cut + 1]], idx[np.r_[cut, idx.size - 1]] + 1):
+        a, b = max(0, (int(a) - margin_px) // step * step), min(profile.size, -(-(int(b) + margin_px) // step) * step)
+        if out and a < out[-1][1]:
+            out[-1][1] = max(out[-1][1], b)
+        else:
+            out.append([a, b])
+    return out
 
-    >>> [(r.start, r.stop, c.start, c.stop) for r, c in support_windows(
-    ...     [(slice(10, 12), slice(5, 8)), (slice(30, 31), slice(200, 201)), (slice(12, 14), slice(60, 70))],
-    ...     (40, 300), 4)]
+
+def support_windows(support: NDArrayb, margin_px: int, col_step: int = WINDOW_COL_STEP) -> list[tuple[slice, slice]]:
+    """Disjoint windows ``(rows, cols)`` holding every ``support`` cell at ``margin_px`` or more from their
+    edges (or at the grid's edge), such that the ``margin_px`` cells around each window hold no support
+    cell either: bands of the rows that hold some, then in each band the columns that do, widened by
+    ``margin_px`` (columns aligned to ``col_step``).  A filter of a field that is 0 outside the support,
+    reaching at most ``margin_px / 2`` cells, is then the same on each window as on the whole grid (its
+    border replicated: the same zeros), and 0 outside every window.
+
+    >>> m = np.zeros((40, 300), bool); m[10:12, 5:8] = True; m[30, 200] = True; m[12:14, 60:70] = True
+    >>> [(r.start, r.stop, c.start, c.stop) for r, c in support_windows(m, 4)]
     [(6, 18, 0, 128), (26, 35, 192, 256)]
     """
-    h, w = shape
-    rects = [[max(0, r.start - margin_px), min(h, r.stop + margin_px), max(0, (c.start - margin_px) // col_step * col_step),
-              min(w, -(-(c.stop + margin_px) // col_step) * col_step)] for r, c in boxes]  # fmt: skip
-    merged = True
-    while merged:  # windows that overlap become their bounding box, until none does
-        merged = False
-        out: list[list[int]] = []
-        for r in rects:
-            for o in out:
-                if r[0] < o[1] and o[0] < r[1] and r[2] < o[3] and o[2] < r[3]:
-                    o[:] = [min(r[0], o[0]), max(r[1], o[1]), min(r[2], o[2]), max(r[3], o[3])]
-                    merged = True
-                    break
-            else:
-                out.append(r)
-        rects = out
-    return [(slice(r0, r1), slice(c0, c1)) for r0, r1, c0, c1 in sorted(rects)]
+    return [(slice(r0, r1), slice(c0, c1)) for r0, r1 in _runs(np.any(support, axis=1), margin_px)
+            for c0, c1 in _runs(np.any(support[r0:r1], axis=0), margin_px, col_step)]  # fmt: skip
 
 
-def _windowed_gradient(h_m: NDArrayf, labels: NDArrayi, n: int, inside: NDArrayb, gsd_m: float,
+def _windowed_gradient(h_m: NDArrayf, n: int, inside: NDArrayb, gsd_m: float,
                        smooth_m: float) -> tuple[NDArrayf, NDArrayf, NDArrayf, list[tuple[slice, slice]]]:  # fmt: skip
-    """:func:`gradient_magnitude` of ``h_m``, and the windows of :func:`support_windows` around the components
-    of ``labels`` (``1..n``; ``inside``: ``labels > 0``).  Where ``h_m`` is 0 outside the components (the
-    volume stage's heights: 0 outside the candidates), the gradient is computed on the windows only (a
-    fifth of a yard's cells) and is 0 elsewhere, as it is there on the whole grid: the same values to the
-    bit.  Otherwise, on the whole grid (one window).  :returns: ``(|g|, gx, gy, windows)``."""
+    """:func:`gradient_magnitude` of ``h_m`` and the :func:`support_windows` of the components ``1..n``
+    (``inside``: their cells).  Where ``h_m`` is 0 outside them (the volume stage's heights: 0 outside the
+    candidates), the gradient is computed on the windows only (a fifth of a yard's cells) and is 0
+    elsewhere, as it is there on the whole grid: the same values to the bit.  Otherwise, on the whole
+    grid (one window).  :returns: ``(|g|, gx, gy, windows)``."""
     if n == 0 or np.any((h_m != 0) & ~inside):
         return (*gradient_magnitude(h_m, gsd_m, smooth_m), [(slice(None), slice(None))])
     reach = gaussian_reach_px(smooth_m / gsd_m) + 1  # the blur, then the 3 x 3 Sobel
-    boxes = [b for b in ndi.find_objects(labels, max_label=n) if b is not None]
-    wins = support_windows(boxes, h_m.shape, 2 * reach + 2)
+    wins = support_windows(inside, 2 * reach + 2)
     out = [np.zeros(h_m.shape, np.float32) for _ in range(3)]
     for win in wins:
         for full, part in zip(out, gradient_magnitude(h_m[win], gsd_m, smooth_m)):
@@ -299,6 +297,32 @@ def distance_inside(cells: NDArrayb) -> NDArrayf:
     return dist[1 : 1 + cells.shape[0], 1:-1]
 
 
+def distance_inside_windows(cells: NDArrayb, windows: list[tuple[slice, slice]]) -> NDArrayf:
+    """:func:`distance_inside` of each window of ``cells`` (``(H, W)`` bool), 0 elsewhere, in one transform:
+    the windows stacked, a row and a column of outside cells between and around them (the same values
+    as one by one: each cell's nearest outside cell lies within its component's bounding box + 1).
+
+    >>> c = np.zeros((9, 9), bool); c[1:4, 1:4] = True; c[6:9, 5:8] = True
+    >>> w = [(slice(0, 5), slice(0, 5)), (slice(5, 9), slice(4, 9))]
+    >>> bool(np.array_equal(distance_inside_windows(c, w), distance_inside(c)))
+    True
+    """
+    h, w = cells.shape
+    spans = [(win[0].indices(h)[:2], win[1].indices(w)[:2]) for win in windows]
+    out = np.zeros((h, w), np.float32)
+    if not spans:
+        return out
+    width = max(c1 - c0 for _, (c0, c1) in spans)
+    rows = np.cumsum([0] + [r1 - r0 + 1 for (r0, r1), _ in spans])
+    mosaic = np.zeros((int(rows[-1]) - 1, width), bool)  # the windows, one row of outside cells between them
+    for k, ((r0, r1), (c0, c1)) in enumerate(spans):
+        mosaic[rows[k] : rows[k] + r1 - r0, : c1 - c0] = cells[r0:r1, c0:c1]
+    dist = distance_inside(mosaic)
+    for k, ((r0, r1), (c0, c1)) in enumerate(spans):
+        out[r0:r1, c0:c1] = dist[rows[k] : rows[k] + r1 - r0, : c1 - c0]
+    return out
+
+
 def flank_slopes(h_m: NDArrayf, labels: NDArrayi, n: int, surface: NDArrayb, ground: NDArrayb, gsd_m: float = 1.0,
                  params: ShapeParams = ShapeParams(), noise_m: float = 0.0) -> Shape:  # fmt: skip
     """Measure every component's shape (see the module docstring).
@@ -311,7 +335,7 @@ def flank_slopes(h_m: NDArrayf, labels: NDArrayi, n: int, surface: NDArrayb, gro
     :returns: the :class:`Shape`.
     """
     inside = labels > 0
-    grad, gx, gy, wins = _windowed_gradient(h_m, labels, n, inside, gsd_m, params.smooth_m)
+    grad, gx, gy, wins = _windowed_gradient(h_m, n, inside, gsd_m, params.smooth_m)
     g_noise = math.hypot(robust_std(gx[ground], 0.0), robust_std(gy[ground], 0.0)) / math.sqrt(2.0)
     own = inside & surface
     # a cell within reach of the smoothing of a void or machinery has a gradient that is not the pile's
@@ -357,11 +381,9 @@ def flank_slopes(h_m: NDArrayf, labels: NDArrayi, n: int, surface: NDArrayb, gro
     up = h_own >= 0.5 * top[lab_own]
     upper_half = np.zeros(own.shape, bool)
     upper_half.reshape(-1)[at_own[up]] = True
-    # the distance to the nearest cell outside the upper half, on the windows (each upper cell's nearest
-    # outside cell lies within its component's bounding box + 1, inside its window): as on the whole grid
-    dist = np.zeros(own.shape, np.float32)
-    for win in wins:
-        dist[win] = distance_inside(upper_half[win])
+    # the distance to the nearest cell outside the upper half, on windows around its components (each
+    # upper cell's nearest outside cell lies within its component's bounding box + 1): as on the whole grid
+    dist = distance_inside_windows(upper_half, support_windows(upper_half, 1, 1))
     d_half = np.zeros(n + 1)
     if n:
         np.maximum.at(d_half, lab_own[up], dist.reshape(-1)[at_own[up]] * gsd_m)

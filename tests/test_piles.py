@@ -207,7 +207,7 @@ def test_the_shape_measurement_on_windows_is_the_whole_grids_to_the_bit() -> Non
     """`flank_slopes` takes the gradient and the half-height distances on windows around the components
     (heights 0 outside them, as in the volume stage), one touching the grid's edge, two sharing a window:
     the same values, to the bit, as on the whole grid."""
-    from stockvol.piles import _windowed_gradient, distance_inside, gradient_magnitude
+    from stockvol.piles import _windowed_gradient, distance_inside_windows, gradient_magnitude
 
     rng = np.random.default_rng(3)
     h = np.zeros((300, 700), np.float32)
@@ -217,13 +217,11 @@ def test_the_shape_measurement_on_windows_is_the_whole_grids_to_the_bit() -> Non
         cone = 9.0 - 0.8 * np.hypot(rr - r, cc - c)
         on = (cone > 0) & (labels == 0)
         labels[on], h[on] = k, (cone + rng.normal(0.0, 0.2, h.shape))[on]
-    grad, gx, gy, wins = _windowed_gradient(h, labels, 5, labels > 0, 1.0, 1.0)
+    grad, gx, gy, wins = _windowed_gradient(h, 5, labels > 0, 1.0, 1.0)
     assert 1 < len(wins) < 5 and sum(h_.stop - h_.start for h_, _ in wins) < 300
     for got, want in zip((grad, gx, gy), gradient_magnitude(h, 1.0, 1.0)):
         assert np.array_equal(got.view(np.uint32), want.view(np.uint32))
     upper = (labels > 0) & (h > 4.0)
-    dist = np.zeros(h.shape, np.float32)
-    for win in wins:
-        dist[win] = distance_inside(upper[win])
+    dist = distance_inside_windows(upper, wins)
     want = cv2.distanceTransform(np.pad(upper, 1).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
     assert np.array_equal(dist, want)

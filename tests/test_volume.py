@@ -613,3 +613,18 @@ def test_a_small_void_on_a_piles_edge_is_interpolated_and_a_large_one_is_left_vo
     assert abs(filled / truth - 1) < 0.01
     big = np.where(np.hypot(yy - 100, xx - 135) < 16, np.nan, dsm)  # 804 m2
     assert measure_volume(big, ground, mask, 1.0).volume_m3 / truth - 1 < -0.03
+
+
+def test_labels_spread_on_windows_are_the_whole_grids_dilation() -> None:
+    """The toe ring's and the pile records' label dilation, on windows around the labels (two of them
+    close enough to share one, one at the grid's edge), equals the whole grid's."""
+    import cv2
+
+    from stockvol.piles import disk
+    from stockvol.volume.measure import _spread_labels
+
+    labels = np.zeros((200, 500), np.int32)
+    labels[20:40, 30:90], labels[45:60, 95:120], labels[150:200, 400:500], labels[100, 250] = 3, 1, 2, 4
+    for r in (1, 5, 8):
+        want = cv2.dilate(labels.astype(np.float32), disk(r)).astype(np.int32)
+        assert np.array_equal(_spread_labels(labels, r), want)

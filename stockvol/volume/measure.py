@@ -23,6 +23,7 @@ from stockvol.piles import (
     label_quantile,
     merge_shapes,
     same_heap,
+    support_windows,
 )
 from stockvol.piles import disk as _disk
 from stockvol.stats import robust_std
@@ -386,13 +387,23 @@ def _edge_voids(region: NDArrayb, heights: NDArrayf, h0: NDArrayf, valid: NDArra
     return region | edge, np.where(edge, est, heights).astype(np.float32)
 
 
+def _spread_labels(labels: NDArrayi, radius_px: int) -> NDArrayi:
+    """``(H, W)`` int32: the largest label within a disc of ``radius_px`` of each cell (0: none), the
+    dilation of the label raster, computed on the :func:`~stockvol.piles.support_windows` of the labels only
+    (a dilation is exact; beyond ``radius_px`` of every label it is 0, as on the whole grid)."""
+    out = np.zeros(labels.shape, np.int32)
+    for win in support_windows(labels > 0, 2 * radius_px + 2, 1):
+        out[win] = cv2.dilate(labels[win].astype(np.float32), _disk(radius_px)).astype(np.int32)
+    return out
+
+
 def _toe_ring(labels: NDArrayi, heights: NDArrayf, region: NDArrayb, free: NDArrayb, h0: NDArrayf, toe_tol_m: float,
               gsd_m: float, blur_m: float) -> tuple[NDArrayi, NDArrayf, NDArrayb]:  # fmt: skip
     """Below the growth tolerance lies the rest of the toe, spread by the DSM's blur: the heights as they
     are (noise averages out) join each pile over a ring as wide as that foot (the tolerance over tan 30
     deg plus twice the blur), on the ``free`` cells (valid, no machinery, no other candidate, low)."""
     ring_m = toe_tol_m / math.tan(math.radians(30.0)) + 2.0 * blur_m
-    near = cv2.dilate(labels.astype(np.float32), _disk(max(1, round(ring_m / gsd_m)))).astype(np.int32)
+    near = _spread_labels(labels, max(1, round(ring_m / gsd_m)))
     ring = (near > 0) & ~region & free
     return (np.where(ring, near, labels).astype(np.int32), np.where(ring, h0, heights).astype(np.float32),
             region | ring)  # fmt: skip
@@ -533,9 +544,9 @@ def _pile_records(labels: NDArrayi, n: int, heights: NDArrayf, hgt: NDArrayf, gr
     cx = origin_xy_m[0] + (np.bincount(lab_r, h_r * (c_idx + 0.5), n + 1)[1:] / w_sum) * gsd_m
     cy = origin_xy_m[1] - (np.bincount(lab_r, h_r * (r_idx + 0.5), n + 1)[1:] / w_sum) * gsd_m
     # ground ring of each pile: the ground cells within ring_m of it (label spread by a dilation)
-    near = cv2.dilate(labels.astype(np.float32), _disk(max(1, round(ring_m / gsd_m)))).astype(np.int64)
+    near = _spread_labels(labels, max(1, round(ring_m / gsd_m)))
     ring = ground & (near > 0)
-    ring_lab, ring_h = near[ring], hgt[ring].astype(np.float64)
+    ring_lab, ring_h = near[ring].astype(np.int64), hgt[ring].astype(np.float64)
     order = np.argsort(ring_lab, kind="stable")
     ring_lab, ring_h = ring_lab[order], ring_h[order]
     starts, ends = np.searchsorted(ring_lab, idx, "left"), np.searchsorted(ring_lab, idx, "right")
