@@ -117,7 +117,7 @@ def geodesic_territories(lab: NDArrayi, todo: NDArrayb) -> int:
 
 @njit(cache=True, nogil=True, inline="always")
 def _above(h_m: NDArrayf, r: int, c: int, a: np.float32, b: np.float32, cr: np.float32) -> tuple[float, float]:
-    """``(1, h - plane)`` at ``(r, c)`` where it is finite, else ``(0, 0)``, float32 (``v - v`` is 0 for finite ``v`` only)."""
+    """``(1, h - plane)`` at ``(r, c)`` where it is finite (``v - v == 0``), else ``(0, 0)``; float32."""
     v = h_m[r, c] - ((a + b * np.float32(c)) + cr * np.float32(r))
     if v - v == np.float32(0.0):
         return np.float32(1.0), v

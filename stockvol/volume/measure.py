@@ -63,7 +63,7 @@ def _fill_by_interpolation(h: NDArrayf, known: NDArrayb, todo: NDArrayb) -> NDAr
     """Fill ``todo`` cells of ``h`` from the ``known`` ones by normalised convolution of growing sigma."""
     out = np.array(h, np.float32)
     remaining = todo & ~known
-    val = np.where(known, h, 0).astype(np.float32)
+    val = np.where(known, h, 0).astype(np.float32, copy=False)
     wt = known.astype(np.float32)
     sigma = 1.5
     while remaining.any() and sigma < 4096:
@@ -130,7 +130,7 @@ def noise_excess_m(h0: NDArrayf, quiet: NDArrayb, gsd_m: float, p: PileParams, q
     if np.count_nonzero(quiet) < 1000:
         return 0.0
     ramp = math.tan(math.radians(p.shape.max_repose_deg)) * gsd_m * np.arange(h0.shape[1], dtype=np.float32)
-    tilted = np.where(quiet, h0, 0.0).astype(np.float32) + ramp[None, :]
+    tilted = np.where(quiet, h0, 0.0).astype(np.float32, copy=False) + ramp[None, :]
     excess = tilted - granular_envelope(tilted, gsd_m, p.envelope_slope_deg, p.steep_radius_m)
     return float(np.quantile(excess[quiet], q))
 
@@ -194,13 +194,13 @@ def _territories(seed_labels: NDArrayi, region: NDArrayb) -> tuple[NDArrayi, int
     lut[ids] = np.arange(1, ids.size + 1, dtype=np.int32)
     from stockvol.piles_kernels import geodesic_territories  # (numba: imported where it is used)
 
-    out = np.where(region, lut[seed_labels], 0).astype(np.int32)
+    out = np.where(region, lut[seed_labels], 0).astype(np.int32, copy=False)
     todo = region & (out == 0)
     geodesic_territories(out, todo)  # the repeated 3 x 3 dilation of the labels over todo, by its frontiers
     n = int(ids.size)
     if todo.any():  # seedless pieces (cannot happen for grown seeds; kept for safety)
         extra, k = ndi.label(todo, structure=np.ones((3, 3)))
-        out = np.where(todo, extra + n, out).astype(np.int32)
+        out = np.where(todo, extra + n, out).astype(np.int32, copy=False)
         n += k
     return out, n
 
@@ -357,7 +357,7 @@ def _static_field(static_h: NDArrayf, shape_h: NDArrayf, own: NDArrayb, inside: 
     s_own = own | (inside & s_ok)
     med = np.nan_to_num(static_h)
     s_ok &= np.abs(med - shape_h) <= max(3.0 * math.sqrt(2.0) * float(noise_m), 0.5)
-    s_h = np.where(s_own & s_ok, med, shape_h).astype(np.float32)
+    s_h = np.where(s_own & s_ok, med, shape_h).astype(np.float32, copy=False)
     return s_h, s_own, ground & s_ok & (np.abs(med) < 1.0)
 
 
@@ -384,7 +384,7 @@ def _edge_voids(region: NDArrayb, heights: NDArrayf, h0: NDArrayf, valid: NDArra
     est = _fill_by_interpolation(h0, valid & ~machinery, cells)
     edge = cells & (est > toe_tol_m)
     log.debug("%d void cells on the piles' edges interpolated", int(edge.sum()))
-    return region | edge, np.where(edge, est, heights).astype(np.float32)
+    return region | edge, np.where(edge, est, heights).astype(np.float32, copy=False)
 
 
 def _spread_labels(labels: NDArrayi, radius_px: int) -> NDArrayi:
@@ -405,8 +405,8 @@ def _toe_ring(labels: NDArrayi, heights: NDArrayf, region: NDArrayb, free: NDArr
     ring_m = toe_tol_m / math.tan(math.radians(30.0)) + 2.0 * blur_m
     near = _spread_labels(labels, max(1, round(ring_m / gsd_m)))
     ring = (near > 0) & ~region & free
-    return (np.where(ring, near, labels).astype(np.int32), np.where(ring, h0, heights).astype(np.float32),
-            region | ring)  # fmt: skip
+    return (np.where(ring, near, labels).astype(np.int32, copy=False),
+            np.where(ring, h0, heights).astype(np.float32, copy=False), region | ring)  # fmt: skip
 
 
 def _territory_components(seeds: NDArrayb, lab: NDArrayi, dynamic: NDArrayb, n_band: int,
@@ -424,7 +424,7 @@ def _territory_components(seeds: NDArrayb, lab: NDArrayi, dynamic: NDArrayb, n_b
 def _filled_heights(h0: NDArrayf, region: NDArrayb, bad: NDArrayb) -> NDArrayf:
     """Heights of the ``region`` (0 elsewhere, none below 0), its ``bad`` cells (voids, machinery)
     interpolated from the rest of it."""
-    heights = np.where(region, h0, 0.0).astype(np.float32)
+    heights = np.where(region, h0, 0.0).astype(np.float32, copy=False)
     if bad.any():
         heights = _fill_by_interpolation(heights, region & ~bad, bad)
         heights[~region] = 0.0
@@ -467,11 +467,11 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
     p = params
     valid = np.isfinite(dsm)
     aoi = np.ones(dsm.shape, bool) if aoi is None else np.asarray(aoi, bool)
-    hgt = np.where(valid, dsm - dtm, np.nan).astype(np.float32)
+    hgt = np.where(valid, dsm - dtm, np.nan).astype(np.float32, copy=False)
     cell = gsd_m * gsd_m
     in_band = valid & (hgt >= p.min_height_m) & (hgt <= p.max_height_m)
     volume_strict = float(np.sum(hgt[in_band & mask & aoi], dtype=np.float64) * cell)
-    h0 = np.nan_to_num(hgt, nan=0.0).astype(np.float32)
+    h0 = np.nan_to_num(hgt, nan=0.0).astype(np.float32, copy=False)
     near_band = cv2.dilate(in_band.astype(np.uint8), _disk(max(1, round(p.toe_max_m / gsd_m)))).astype(bool)
     flat = valid & ~near_band & (np.abs(h0) < 1.0)  # the ground away from the band
     machinery, skirt = _machinery(h0, valid, gsd_m, p, flat)
@@ -494,16 +494,18 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
     # the shape is measured on the DSM's own heights: walls cut as machinery belong to their object,
     # only what stands above the component's top (a boom, a mast over a pile) is left out
     own_top = label_quantile(h0[region & ~bad], clab[region & ~bad], cn, 0.95) if cn else np.zeros(1)
-    own = region & valid & ~(machinery & (h0 > np.nan_to_num(own_top)[clab] + 0.5))
-    shape_h = np.where(own, h0, heights).astype(np.float32)
+    own = region & valid
+    over = np.flatnonzero(own & machinery)  # (the test, on the only cells where it can change ``own``)
+    own.reshape(-1)[over] = ~(h0.reshape(-1)[over] > np.nan_to_num(own_top)[clab.reshape(-1)[over]] + 0.5)
+    shape_h = np.where(own, h0, heights).astype(np.float32, copy=False)
     static = None if static_h is None else _static_field(static_h, shape_h, own, region & ~machinery, ground, noise_m)
     cands = _candidates(clab, cn, shape_h, heights, own, quiet, machinery & region, c_dyn, gsd_m, origin_xy_m, p,
                         neighbours, noise_m, static, c_low)  # fmt: skip
-    filled = np.where(clab > 0, heights, h0).astype(np.float32)
+    filled = np.where(clab > 0, heights, h0).astype(np.float32, copy=False)
     keep = np.array([False] + [c.counted for c in cands], bool)  # the candidates are labels 1..cn, in order
     region &= keep[clab]
     labels, n = ndi.label(region, structure=np.ones((3, 3)))
-    labels, heights = labels.astype(np.int32), np.where(region, heights, 0.0).astype(np.float32)
+    labels, heights = labels.astype(np.int32, copy=False), np.where(region, heights, 0.0).astype(np.float32, copy=False)
     if n and p.toe_ring:
         free = valid & ~machinery & (clab == 0) & (h0 <= toe_tol_m)
         labels, heights, region = _toe_ring(labels, heights, region, free, h0, toe_tol_m, gsd_m, p.shape.dsm_blur_m)
@@ -521,7 +523,7 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
     log.info("volume %.0f m3 (strict %.0f m3) +- %.0f m3 in %d piles, %.0f m2; %d candidates, %.0f m3 uncertain",
              volume, volume_strict, unc, n, area_total, len(cands), uncertain_m3)  # fmt: skip
     return DateVolume(volume, volume_strict, area_total, unc, float(noise_m),
-                      np.where(region, heights, np.where(valid, 0.0, np.nan)).astype(np.float32), labels,
+                      np.where(region, heights, np.where(valid, 0.0, np.nan)).astype(np.float32, copy=False), labels,
                       np.asarray(dtm, np.float32), piles, cands, clab, uncertain_m3, filled)  # fmt: skip
 
 
