@@ -628,3 +628,28 @@ def test_labels_spread_on_windows_are_the_whole_grids_dilation() -> None:
     for r in (1, 5, 8):
         want = cv2.dilate(labels.astype(np.float32), disk(r)).astype(np.int32)
         assert np.array_equal(_spread_labels(labels, r), want)
+
+
+def test_the_growth_and_bridge_on_windows_are_the_whole_grids() -> None:
+    """_grow_region grows and closes on windows around the seeds: the same cells as the whole grid's
+    growth and closing (seeds at the grid's edge, near each other, a boom across one)."""
+    import cv2
+
+    from stockvol.piles import disk
+    from stockvol.volume.measure import PileParams, _geodesic_grow, _grow_region, fill_holes
+
+    rng = np.random.default_rng(5)
+    hgt = rng.normal(0.0, 0.3, (220, 400)).astype(np.float32)
+    rr, cc = np.mgrid[0:220, 0:400]
+    for r, c in [(40, 60), (45, 120), (180, 390), (0, 250), (120, 200)]:
+        hgt += np.maximum(0.0, 8.0 - 0.5 * np.hypot(rr - r, cc - c)).astype(np.float32)
+    hgt[rng.random(hgt.shape) < 0.01] = np.nan
+    valid = np.isfinite(hgt)
+    machinery = np.zeros(hgt.shape, bool)
+    machinery[118:122, 150:260] = True
+    seeds = valid & (hgt > 6.0) & ~machinery
+    p = PileParams()
+    grown, region = _grow_region(seeds, hgt, valid, machinery, 0.5, 1.0, p)
+    want = _geodesic_grow(seeds, valid & (hgt > 0.5) & ~machinery, 10)
+    closed = cv2.morphologyEx(want.astype(np.uint8), cv2.MORPH_CLOSE, disk(8)).astype(bool)
+    assert np.array_equal(grown, want) and np.array_equal(region, fill_holes(want | (closed & machinery)))

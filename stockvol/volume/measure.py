@@ -176,12 +176,20 @@ def _machinery(h0: NDArrayf, valid: NDArrayb, gsd_m: float, p: PileParams,
 
 def _grow_region(seeds: NDArrayb, hgt: NDArrayf, valid: NDArrayb, machinery: NDArrayb, toe_tol_m: float,
                  gsd_m: float, p: PileParams) -> tuple[NDArrayb, NDArrayb]:  # fmt: skip
-    """Seeds grown to their toes, then bridged over machinery crossing them and hole-filled: ``(grown, region)``."""
-    allowed = valid & (hgt > toe_tol_m) & ~machinery
-    grown = _geodesic_grow(seeds, allowed, int(math.ceil(p.toe_max_m / gsd_m)))
+    """Seeds grown to their toes, then bridged over machinery crossing them and hole-filled: ``(grown, region)``.
+
+    The growth and the closing run on the :func:`~stockvol.piles.support_windows` of the seeds, with a
+    margin of the growth's steps and twice the closing's radius: what they make of a window's seeds stays
+    inside it, the closing's erosion never reaches its edge, and beyond every window both are empty, as on
+    the whole grid (binary operations: the same cells)."""
+    n_steps = int(math.ceil(p.toe_max_m / gsd_m))
     # machinery crossing a pile (a boom) cuts it: bridge the cut where the pile closes over it
     bridge_px = int(round(p.machinery_buffer_m / gsd_m)) + int(math.ceil(p.bridge_m / (2 * gsd_m)))
-    closed = cv2.morphologyEx(grown.astype(np.uint8), cv2.MORPH_CLOSE, _disk(bridge_px)).astype(bool)
+    grown, closed = np.zeros(seeds.shape, bool), np.zeros(seeds.shape, bool)
+    for win in support_windows(seeds, max(n_steps, 0) + 2 * bridge_px + 1, 1):
+        allowed = valid[win] & (hgt[win] > toe_tol_m) & ~machinery[win]
+        grown[win] = _geodesic_grow(seeds[win], allowed, n_steps)
+        closed[win] = cv2.morphologyEx(grown[win].astype(np.uint8), cv2.MORPH_CLOSE, _disk(bridge_px)).astype(bool)
     return grown, fill_holes(grown | (closed & machinery))
 
 
