@@ -138,7 +138,7 @@ def granular_envelope(h_m: NDArrayf, gsd_m: float = 1.0, slope_deg: float = 55.0
     n = max(1, int(math.ceil(radius_m / gsd_m)))
     h32 = np.ascontiguousarray(h_m, np.float32)
     out = cone_erosion(h32, n, t, t * math.sqrt(2.0))  # min(f, min_side f + t, min_diag f + t sqrt 2), n times
-    out = -cone_erosion(-out, n, t, t * math.sqrt(2.0))  # the dilation by the same cone: -(erosion of -f), exactly
+    out = cone_erosion(out, n, t, t * math.sqrt(2.0), True)  # the dilation by the same cone: -(erosion of -f), exactly
     return np.minimum(out, h32)
 
 

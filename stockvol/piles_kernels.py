@@ -4,7 +4,8 @@
 Each step takes, at every cell, the least of its height, its 4 side neighbours' plus ``t`` and its 4
 diagonal neighbours' plus ``t_diag`` (borders replicated): the 3 x 3 chamfer step of a cone of slope
 ``t`` per cell.  OpenCV's ``erode`` does each neighbourhood in its own pass over the grid, with the
-additions and the minima in more; here a step is one pass.  Additions and minima are float32 and exact
+additions and the minima in more; here a step is one pass, and all the steps run on a band of rows
+(with a halo as deep as the steps) before the next band.  Additions and minima are float32 and exact
 operations, so the result is the same as the OpenCV version's to the bit (``tests/test_piles.py``).
 
 **Geodesic territories** (:func:`stockvol.volume.measure._territories`).  The cells to label take,
@@ -50,18 +51,42 @@ def _row_step(up: NDArrayf, mid: NDArrayf, down: NDArrayf, out: NDArrayf, t: np.
         out[w - 1] = _cell(up, mid, down, w - 1, w - 2, w - 1, t, td)
 
 
+#: rows of the grid eroded at once, all the steps through (with ``n_steps`` rows of halo each side): a
+#: band and its halo stay in the cache for the steps, instead of every step streaming the whole grid
+CONE_BAND_ROWS = 64
+
+
 @njit(cache=True, nogil=True)
-def cone_erosion(h_m: NDArrayf, n_steps: int, t: float, t_diag: float) -> NDArrayf:
-    """``n_steps`` chamfer erosion steps of the float32 ``(H, W)`` heights ``h_m`` (a new array)."""
-    a = h_m.copy()
-    b = np.empty_like(a)
-    rows = a.shape[0]
+def cone_erosion(h_m: NDArrayf, n_steps: int, t: float, t_diag: float, negate: bool = False) -> NDArrayf:
+    """``n_steps`` chamfer erosion steps of the float32 ``(H, W)`` heights ``h_m`` (a new array); with
+    ``negate``, of ``-h_m`` and the result negated (the dilation by the same cone, exactly).
+
+    By bands of :data:`CONE_BAND_ROWS` rows, each with ``n_steps`` rows of the grid above and below: a
+    step changes a cell from its 3 x 3 neighbourhood only, so after ``n_steps`` steps the band's rows are
+    those of the whole grid's steps (the halo's, whose outer rows lack their neighbours, are dropped);
+    at the grid's top and bottom the band's border is the grid's, replicated as there."""
+    rows, w = h_m.shape
+    out = np.empty_like(h_m)
     t32, td32 = np.float32(t), np.float32(t_diag)
-    for _ in range(n_steps):
-        for r in range(rows):
-            _row_step(a[max(r - 1, 0)], a[r], a[min(r + 1, rows - 1)], b[r], t32, td32)
-        a, b = b, a
-    return a
+    halo = max(n_steps, 0)
+    a_buf = np.empty((min(CONE_BAND_ROWS + 2 * halo, rows), w), np.float32)
+    b_buf = np.empty_like(a_buf)
+    for r0 in range(0, rows, CONE_BAND_ROWS):
+        r1 = min(r0 + CONE_BAND_ROWS, rows)
+        lo, hi = max(r0 - halo, 0), min(r1 + halo, rows)
+        m = hi - lo
+        a, b = a_buf[:m], b_buf[:m]
+        for r in range(m):
+            for c in range(w):
+                a[r, c] = -h_m[lo + r, c] if negate else h_m[lo + r, c]
+        for _ in range(n_steps):
+            for r in range(m):
+                _row_step(a[max(r - 1, 0)], a[r], a[min(r + 1, m - 1)], b[r], t32, td32)
+            a, b = b, a
+        for r in range(r0, r1):
+            for c in range(w):
+                out[r, c] = -a[r - lo, c] if negate else a[r - lo, c]
+    return out
 
 
 @njit(cache=True, nogil=True)

@@ -152,7 +152,7 @@ def _envelope_by_opencv(h_m: np.ndarray, gsd_m: float, slope_deg: float, radius_
     return np.minimum(out, np.asarray(h_m, np.float32))
 
 
-@pytest.mark.parametrize("shape", [(1, 1), (1, 9), (7, 1), (2, 3), (40, 57)])
+@pytest.mark.parametrize("shape", [(1, 1), (1, 9), (7, 1), (2, 3), (40, 57), (150, 33), (129, 5)])  # > 64 rows: bands
 def test_granular_envelope_compiled_equals_opencv_to_the_bit(shape: tuple[int, int]) -> None:
     rng = np.random.default_rng(sum(shape))
     h = np.clip(rng.normal(2.0, 4.0, shape), 0.0, None).astype(np.float32)
