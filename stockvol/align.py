@@ -40,6 +40,7 @@ from typing import Any
 import cv2
 import numpy as np
 import scipy.fft
+from numpy.lib.stride_tricks import sliding_window_view
 
 from stockvol._typing import NDArrayb, NDArrayf
 from stockvol.errors import InputError
@@ -298,16 +299,15 @@ def consensus_surface(ref: NDArrayf, ref_ok: NDArrayb, tba: NDArrayf, tba_ok: ND
     flat = flat[:: max(1, flat.size // max_samples)]
     rows, cols = np.divmod(flat, w)
     rv = ref[rows, cols]
-    tba_flat, ok_flat = tba.reshape(-1), tba_ok.reshape(-1)
-    offsets = np.arange(-m, m + 1)
-    for i, dr in enumerate(offsets):  # every column shift of one row shift at once: (2m+1, n) gathers
-        idx = (flat - dr * w)[None, :] - offsets[:, None]
-        valid = ok_flat.take(idx)
-        n = np.count_nonzero(valid, axis=1)
-        agree = np.count_nonzero(valid & (np.abs(rv[None, :] - tba_flat.take(idx)) < tol_m), axis=1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            score[i] = np.where(n >= 16, agree / np.maximum(n, 1), np.nan)
-    return score
+    # every shift at once: the (2m+1, 2m+1) neighbourhood of each sampled cell, [a, b] = tba(r - m + a, c - m + b),
+    # is the tba moved by (m - a, m - b): the shift (dr, dc) = (i - m, j - m) reads [2m - i, 2m - j]
+    k = 2 * m + 1
+    near = sliding_window_view(tba, (k, k))[rows - m, cols - m]
+    valid = sliding_window_view(tba_ok, (k, k))[rows - m, cols - m]
+    n = np.count_nonzero(valid, axis=0)[::-1, ::-1]
+    agree = np.count_nonzero(valid & (np.abs(rv[:, None, None] - near) < tol_m), axis=0)[::-1, ::-1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n >= 16, agree / np.maximum(n, 1), np.nan)
 
 
 def _integer_peak(ref_hp: NDArrayf, ref_ok: NDArrayb, tba_hp: NDArrayf, tba_ok: NDArrayb, m: int,
