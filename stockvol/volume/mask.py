@@ -168,4 +168,4 @@ def without_machinery(dsm: NDArrayf, dtm: NDArrayf, gsd_m: float = 1.0, max_heig
     opened = cv2.morphologyEx(hgt, cv2.MORPH_OPEN, _disk(max(1, int(math.ceil(thin_width_m / (2 * gsd_m))))))
     tall = (hgt > max_height_m) | (hgt - opened > thin_excess_m)
     tall = cv2.dilate(tall.astype(np.uint8), _disk(max(1, round(buffer_m / gsd_m)))).astype(bool)
-    return np.where(tall, np.nan, dsm).astype(np.float32)
+    return np.where(tall, np.nan, dsm).astype(np.float32, copy=False)

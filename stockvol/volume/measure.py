@@ -202,7 +202,8 @@ def _territories(seed_labels: NDArrayi, region: NDArrayb) -> tuple[NDArrayi, int
     lut[ids] = np.arange(1, ids.size + 1, dtype=np.int32)
     from stockvol.piles_kernels import geodesic_territories  # (numba: imported where it is used)
 
-    out = np.where(region, lut[seed_labels], 0).astype(np.int32, copy=False)
+    out = np.zeros(region.shape, np.int32)
+    out[region] = lut[seed_labels[region]]  # (the look-up on the region's cells only)
     todo = region & (out == 0)
     geodesic_territories(out, todo)  # the repeated 3 x 3 dilation of the labels over todo, by its frontiers
     n = int(ids.size)
