@@ -22,10 +22,6 @@ from stockvol.rpc import RPCModel
 
 log = logging.getLogger(__name__)
 
-#: Step of the central differences of the RPC projection w.r.t. ECEF, metres.
-_JAC_STEP_M = 1.0
-
-
 def _euler_derivatives(phi: float, theta: float, alpha: float) -> tuple[NDArrayf, NDArrayf, NDArrayf]:
     """Partial derivatives of :func:`camera.euler_to_matrix` w.r.t. ``phi, theta, alpha``."""
     cp, sp = np.cos(phi), np.sin(phi)
@@ -110,20 +106,32 @@ class _Problem:
         y, _ = self.rotated_points(angles, xyz)
         return (self.project(y) - self.obs).ravel()
 
+    def project_partials(self, y: NDArrayf) -> NDArrayf:
+        """``(n_obs, 2, 3)`` analytic ``d(col, row) / dY`` (pixels per metre) at the rotated ECEF points ``y``.
+
+        The chain rule through the geodetic coordinates: each RPC's polynomial partials
+        (:meth:`~stockvol.rpc.RPCModel.projection_partials`, per degree and metre) times the closed-form
+        partials of the ECEF -> geodetic conversion (:func:`~stockvol.geo.lonlatalt_partials`).
+        """
+        lon, lat, alt = geo.ecef_to_lonlatalt(y[:, 0], y[:, 1], y[:, 2])
+        j_geo = geo.lonlatalt_partials(lon, lat, alt)
+        j_rpc = np.empty((y.shape[0], 2, 3))
+        for m, rpc in enumerate(self.rpcs):
+            sel = self.image_index == m
+            if np.any(sel):
+                j_rpc[sel] = rpc.projection_partials(lon[sel], lat[sel], alt[sel])[2]
+        return np.matmul(j_rpc, j_geo)
+
     def blocks(self, params: NDArrayf) -> tuple[NDArrayf, NDArrayf]:
         """Per-observation Jacobian blocks: ``(j_angle, j_point)``, each ``(n_obs, 2, 3)``.
 
-        ``j_angle`` is zero for observations of fixed cameras.  ``d(col,row)/dY`` comes from
-        central differences of the RPC projection along the ECEF axes (1 m steps).
+        ``j_angle`` is zero for observations of fixed cameras.  ``d(col,row)/dY`` is analytic
+        (:meth:`project_partials`).
         """
         angles, xyz = self.unpack(params)
         y, d = self.rotated_points(angles, xyz)
         n = y.shape[0]
-        jy = np.empty((n, 2, 3))
-        for c in range(3):
-            step = np.zeros(3)
-            step[c] = _JAC_STEP_M
-            jy[:, :, c] = (self.project(y + step) - self.project(y - step)) / (2 * _JAC_STEP_M)
+        jy = self.project_partials(y)
         rots = np.stack([camera.euler_to_matrix(*a) for a in angles])
         j_point = np.einsum("nkj,nji->nki", jy, rots[self.image_index])
         j_ang = np.zeros((n, 2, 3))
@@ -241,25 +249,18 @@ def _robust_cost(err_px: NDArrayf, loss: str, f_scale_px: float) -> float:
     return float(0.5 * f_scale_px**2 * np.sum(rho))
 
 
-def _track_pairs(problem: _Problem) -> tuple[NDArrayi, NDArrayi]:
-    """Pairs of observations of one track (including ``i == j``) whose cameras are both free.
+def _sum_by(index: NDArrayi, values: NDArrayf, n: int) -> NDArrayf:
+    """Sum of the rows of ``values`` ``(k, ...)`` with the same ``index`` ``(k,)`` in ``0..n-1``: ``(n, ...)``.
 
-    They are the blocks of the reduced camera system, ``(n_pairs,)`` observation indices each.
+    The same sums as ``np.add.at`` (in the rows' order), by one ``np.bincount`` over the flattened entries.
+
+    >>> _sum_by(np.array([1, 0, 1]), np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]]), 3).tolist()
+    [[3.0, 4.0], [6.0, 8.0], [0.0, 0.0]]
     """
-    cam = problem.free_cam[problem.image_index]
-    tid = problem.track_id
-    order = np.argsort(tid, kind="stable")
-    lengths = np.bincount(tid, minlength=problem.n_tracks)
-    start = np.concatenate([[0], np.cumsum(lengths)])[:-1]
-    pi, pj = [], []
-    for length in np.unique(lengths):
-        ks = np.flatnonzero(lengths == length)
-        ii, jj = np.meshgrid(np.arange(length), np.arange(length), indexing="ij")
-        pi.append(order[(start[ks][:, None] + ii.ravel()[None, :]).ravel()])
-        pj.append(order[(start[ks][:, None] + jj.ravel()[None, :]).ravel()])
-    pair_i, pair_j = np.concatenate(pi), np.concatenate(pj)
-    keep = (cam[pair_i] >= 0) & (cam[pair_j] >= 0)
-    return pair_i[keep], pair_j[keep]
+    size = int(np.prod(values.shape[1:], dtype=np.int64))
+    flat = (np.asarray(index, dtype=np.int64)[:, None] * size + np.arange(size)[None, :]).ravel()
+    out = np.bincount(flat, weights=values.reshape(-1), minlength=n * size)
+    return out.reshape((n,) + values.shape[1:])
 
 
 @dataclass(frozen=True)
@@ -267,13 +268,14 @@ class _Normal:
     """The re-weighted normal equations at one iterate, by blocks (:func:`_normal_equations`).
 
     :ivar u: ``(n_free, 3, 3)`` camera blocks. :ivar v: ``(n_tracks, 3, 3)`` point blocks.
-    :ivar w_obs: ``(n_obs, 3, 3)`` camera-point coupling per observation.
+    :ivar w_track: ``(n_tracks, n_free, 3, 3)`` camera-point coupling per track and free camera (zero
+        where the camera does not see the track; the sum when it has several of its observations).
     :ivar g_a: ``(n_free, 3)`` camera gradient. :ivar g_p: ``(n_tracks, 3)`` point gradient (with the prior's).
     """
 
     u: NDArrayf
     v: NDArrayf
-    w_obs: NDArrayf
+    w_track: NDArrayf
     g_a: NDArrayf
     g_p: NDArrayf
 
@@ -291,67 +293,50 @@ def _normal_equations(problem: _Problem, params: NDArrayf, res: NDArrayf, loss: 
     w_obs = np.einsum("nki,nkj->nij", jaw, jp)  # (n, 3 angle, 3 point)
     ga = np.einsum("nki,nk->ni", jaw, res)
     gp = np.einsum("nki,nk->ni", jpw, res)
-    v = np.zeros((nt, 3, 3))
-    np.add.at(v, tid, v_obs)
-    g_p = np.zeros((nt, 3))
-    np.add.at(g_p, tid, gp)
+    v = _sum_by(tid, v_obs, nt)
+    g_p = _sum_by(tid, gp, nt)
     if problem.gauge_u is not None:
         g_p += problem.gauge_u * problem.prior_residual(params)
-    u = np.zeros((nf, 3, 3))
-    g_a = np.zeros((nf, 3))
     fsel = cam >= 0
-    np.add.at(u, cam[fsel], u_obs[fsel])
-    np.add.at(g_a, cam[fsel], ga[fsel])
-    return _Normal(u, v, w_obs, g_a, g_p)
+    u = _sum_by(cam[fsel], u_obs[fsel], nf)
+    g_a = _sum_by(cam[fsel], ga[fsel], nf)
+    w_track = _sum_by(tid[fsel] * nf + cam[fsel], w_obs[fsel], nt * nf).reshape(nt, nf, 3, 3)
+    return _Normal(u, v, w_track, g_a, g_p)
 
 
-def _damped_step(problem: _Problem, ne: _Normal, lam: float, pair_i: NDArrayi,
-                 pair_j: NDArrayi) -> tuple[NDArrayf, NDArrayf]:  # fmt: skip
+def _damped_step(problem: _Problem, ne: _Normal, lam: float) -> tuple[NDArrayf, NDArrayf]:
     """The Levenberg-Marquardt step ``(d_angles (3 n_free,), d_points (n_tracks, 3))`` at damping ``lam``.
 
     The point blocks are eliminated (Schur complement), the reduced camera system solved, then the
-    points back-substituted; the gauge prior's rank-one point term by Sherman-Morrison.
+    points back-substituted; the gauge prior's rank-one point term by Sherman-Morrison.  With ``W_k``
+    the ``(3 n_free, 3)`` coupling of track ``k`` (:attr:`_Normal.w_track`), the reduced system is
+    ``S = U - sum_k W_k V_k^-1 W_k^T`` (one matrix product over the tracks).
 
     :raises numpy.linalg.LinAlgError: when the reduced system is singular (raise the damping).
     """
-    nf = problem.n_free
-    cam = problem.free_cam[problem.image_index]
-    tid = problem.track_id
-    fsel = cam >= 0
-    gu, w_obs, g_p = problem.gauge_u, ne.w_obs, ne.g_p
+    nf, nt = problem.n_free, problem.n_tracks
+    gu, g_p = problem.gauge_u, ne.g_p
+    w_k = ne.w_track.reshape(nt, 3 * nf, 3)  # rows: camera angles, columns: point coordinates
     vd = ne.v + lam * np.einsum("nii->ni", ne.v)[:, :, None] * np.eye(3) + 1e-12 * np.eye(3)
     v_inv = np.linalg.inv(vd)
     ud = ne.u + lam * np.einsum("nii->ni", ne.u)[:, :, None] * np.eye(3)
     s_mat = np.zeros((3 * nf, 3 * nf))
     for m in range(nf):
         s_mat[3 * m : 3 * m + 3, 3 * m : 3 * m + 3] = ud[m]
-    y_obs = np.einsum("nij,njk->nik", w_obs, v_inv[tid])  # W V^-1 (n, 3, 3)
-    blocks = np.einsum("nij,nkj->nik", y_obs[pair_i], w_obs[pair_j])
-    idx_r = 3 * cam[pair_i][:, None, None] + np.arange(3)[None, :, None]
-    idx_c = 3 * cam[pair_j][:, None, None] + np.arange(3)[None, None, :]
-    flat = np.broadcast_to(idx_r * 3 * nf + idx_c, blocks.shape).ravel()
-    s_mat -= np.bincount(flat, weights=blocks.ravel(), minlength=9 * nf * nf).reshape(3 * nf, 3 * nf)
-    b = ne.g_a.ravel().copy()
+    y_k = np.matmul(w_k, v_inv)  # W_k V_k^-1, (n_tracks, 3 n_free, 3)
+    s_mat -= np.tensordot(y_k, w_k, axes=([0, 2], [0, 2]))
     vg = np.einsum("nij,nj->ni", v_inv, g_p)  # V^-1 g_p per track
-    yb = np.einsum("nij,nj->ni", w_obs, vg[tid])
-    b_sub = np.zeros((nf, 3))
-    np.add.at(b_sub, cam[fsel], yb[fsel])
-    b -= b_sub.ravel()
+    b = ne.g_a.ravel() - np.einsum("nai,ni->a", w_k, vg)
     if gu is not None:
         # (V + u u^T)^-1 = V^-1 - z z^T / beta with z = V^-1 u, beta = 1 + u^T z
         z = np.einsum("nij,nj->ni", v_inv, gu)
         beta = 1.0 + float(np.sum(gu * z))
-        wz = np.zeros((nf, 3))
-        np.add.at(wz, cam[fsel], np.einsum("nij,nj->ni", w_obs[fsel], z[tid[fsel]]))
-        wz = wz.ravel()
+        wz = np.einsum("nai,ni->a", w_k, z)
         s_mat += np.outer(wz, wz) / beta
         b += wz * (float(np.sum(z * g_p)) / beta)
     da = -np.linalg.solve(s_mat, b) if nf else np.zeros(0)
-    # back-substitution: dp_k = -V_k^-1 (g_p_k + sum_i W_i^T da_cam(i))
-    wt_da = np.zeros((tid.size, 3))
-    wt_da[fsel] = np.einsum("nij,ni->nj", w_obs[fsel], da.reshape(-1, 3)[cam[fsel]])
-    acc = g_p.copy()
-    np.add.at(acc, tid, wt_da)
+    # back-substitution: dp_k = -V_k^-1 (g_p_k + W_k^T da)
+    acc = g_p + np.einsum("nai,a->ni", w_k, da)
     dp = -np.einsum("nij,nj->ni", v_inv, acc)
     if gu is not None:
         dp += z * (float(np.sum(z * acc)) / beta)
@@ -381,7 +366,6 @@ def solve_schur(
     all the points, is a rank-one term of the point block, inverted by the Sherman-Morrison formula
     (the reduced system gets a rank-one update).  Returns ``(params, converged)``.
     """
-    pair_i, pair_j = _track_pairs(problem)
     params = params0.copy()
     res = problem.residuals(params).reshape(-1, 2)
     cost = _cost(problem, params, res, loss, f_scale_px)
@@ -390,7 +374,7 @@ def solve_schur(
         ne = _normal_equations(problem, params, res, loss, f_scale_px)
         while True:
             try:
-                da, dp = _damped_step(problem, ne, lam, pair_i, pair_j)
+                da, dp = _damped_step(problem, ne, lam)
             except np.linalg.LinAlgError:
                 lam *= 10.0
                 continue

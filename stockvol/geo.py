@@ -43,6 +43,55 @@ def ecef_to_lonlatalt(x: NDArrayf, y: NDArrayf, z: NDArrayf) -> tuple[NDArrayf, 
     return np.asarray(lon), np.asarray(lat), np.asarray(alt)
 
 
+@lru_cache(maxsize=1)
+def _wgs84_axes() -> tuple[float, float]:
+    """``(a, e^2)``: semi-major axis (metres) and first eccentricity squared of the WGS84 ellipsoid (pyproj's)."""
+    ell = CRS.from_string(WGS84_3D).ellipsoid
+    f = 1.0 / ell.inverse_flattening
+    return float(ell.semi_major_metre), f * (2.0 - f)
+
+
+def lonlatalt_partials(lon: NDArrayf, lat: NDArrayf, alt: NDArrayf) -> NDArrayf:
+    """Closed-form partials of the ECEF -> geodetic conversion at geodetic ``(lon, lat, alt)``.
+
+    The geodetic -> ECEF Jacobian has orthogonal columns ``(N + h) cos(lat) E``, ``(M + h) N_`` and
+    ``U`` (``E, N_, U`` the East, North, Up unit vectors, ``N`` and ``M`` the prime-vertical and
+    meridian radii of curvature), so its inverse has rows ``E / ((N + h) cos(lat))``,
+    ``N_ / (M + h)`` and ``U``.
+
+    :param lon: longitude, degrees (WGS84), any shape ``S``.
+    :param lat: latitude, degrees.
+    :param alt: height above the ellipsoid, metres.
+    :returns: ``S + (3, 3)``: rows ``(lon, lat, alt)``, columns ECEF ``(x, y, z)``, in degrees per
+        metre (the first two rows) and metres per metre.
+
+    On the equator at longitude 0, East is ECEF ``+y`` (one degree of longitude per ``a`` radians' arc),
+    North ``+z`` and Up ``+x``:
+
+    >>> j = lonlatalt_partials(0.0, 0.0, 0.0)
+    >>> round(float(np.degrees(1.0) / j[0, 1]), 3), np.argmax(np.abs(j), axis=1).tolist()
+    (6378137.0, [1, 2, 0])
+    """
+    a, e2 = _wgs84_axes()
+    lo, la = np.radians(np.asarray(lon, dtype=np.float64)), np.radians(np.asarray(lat, dtype=np.float64))
+    h = np.asarray(alt, dtype=np.float64)
+    lo, la, h = np.broadcast_arrays(lo, la, h)
+    sl, cl, sp, cp = np.sin(lo), np.cos(lo), np.sin(la), np.cos(la)
+    w2 = 1.0 - e2 * sp * sp
+    n_m = a / np.sqrt(w2)
+    m_m = a * (1.0 - e2) / (w2 * np.sqrt(w2))
+    deg = 180.0 / np.pi
+    k_lon = deg / ((n_m + h) * cp)
+    k_lat = deg / (m_m + h)
+    zero = np.zeros_like(sl)
+    rows = [
+        np.stack([-sl * k_lon, cl * k_lon, zero], -1),
+        np.stack([-sp * cl * k_lat, -sp * sl * k_lat, cp * k_lat], -1),
+        np.stack([cp * cl, cp * sl, sp], -1),
+    ]
+    return np.stack(rows, -2)
+
+
 def utm_epsg(lon: float, lat: float) -> int:
     """EPSG code of the WGS84 UTM zone containing ``(lon, lat)``.
 

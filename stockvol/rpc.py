@@ -66,6 +66,34 @@ def _monomials(x: NDArrayf, y: NDArrayf, z: NDArrayf) -> NDArrayf:
     )  # fmt: skip
 
 
+def _monomial_partials(x: NDArrayf, y: NDArrayf, z: NDArrayf) -> NDArrayf:
+    """Partial derivatives of :func:`_monomials` w.r.t. normalised ``x, y, z``.
+
+    :returns: array of shape ``(3, 20) + broadcast shape``: ``[d/dx, d/dy, d/dz]`` of each term.
+    """
+    x, y, z = np.broadcast_arrays(x, y, z)
+    zero, one = np.zeros_like(x), np.ones_like(x)
+    d_dx = [
+        zero, one, zero, zero,
+        y, z, zero, 2 * x, zero, zero,
+        y * z, 3 * x * x, y * y, z * z, 2 * x * y,
+        zero, zero, 2 * x * z, zero, zero,
+    ]  # fmt: skip
+    d_dy = [
+        zero, zero, one, zero,
+        x, zero, z, zero, 2 * y, zero,
+        x * z, zero, 2 * x * y, zero, x * x,
+        3 * y * y, z * z, zero, 2 * y * z, zero,
+    ]  # fmt: skip
+    d_dz = [
+        zero, zero, zero, one,
+        zero, x, y, zero, zero, 2 * z,
+        x * y, zero, zero, 2 * x * z, zero,
+        zero, 2 * y * z, x * x, y * y, 3 * z * z,
+    ]  # fmt: skip
+    return np.stack([np.stack(d_dx), np.stack(d_dy), np.stack(d_dz)])
+
+
 @dataclass(frozen=True, eq=False)
 class RPCModel:
     """An RPC00B camera.  Offsets and scales in pixels, degrees and metres.
@@ -148,6 +176,39 @@ class RPCModel:
         col = col_n * self.col_scale + self.col_off + HALF_PIXEL
         row = row_n * self.row_scale + self.row_off + HALF_PIXEL
         return col, row
+
+    def projection_partials(
+        self, lon: NDArrayf, lat: NDArrayf, alt: NDArrayf
+    ) -> tuple[NDArrayf, NDArrayf, NDArrayf]:
+        """:meth:`projection` and its analytic partial derivatives (the rational polynomials' quotient rule).
+
+        :param lon: longitude, degrees (WGS84), any shape ``S``.
+        :param lat: latitude, degrees.
+        :param alt: height above the WGS84 ellipsoid, metres.
+        :returns: ``(col, row, jac)``: ``col, row`` exactly as :meth:`projection` (pixels, top-left
+            corner convention), and ``jac`` of shape ``S + (2, 3)``: rows ``(col, row)``, columns
+            ``(lon, lat, alt)``, in pixels per degree, per degree and per metre.
+
+        >>> rpc = RPCModel.identity_like()
+        >>> col, row, jac = rpc.projection_partials(0.001, 0.002, 0.0)
+        >>> jac.round(6).tolist()
+        [[1000.0, 0.0, 0.0], [0.0, 1000.0, 0.0]]
+        """
+        x, y, z = self._normalise(lon, lat, alt)
+        mono = _monomials(x, y, z)
+        dmono = _monomial_partials(x, y, z)
+        scales = np.array([self.lon_scale, self.lat_scale, self.alt_scale])
+        out = []
+        parts = []
+        for num_c, den_c, scale, off in ((self.col_num, self.col_den, self.col_scale, self.col_off),
+                                         (self.row_num, self.row_den, self.row_scale, self.row_off)):  # fmt: skip
+            num, den = np.tensordot(num_c, mono, axes=1), np.tensordot(den_c, mono, axes=1)
+            out.append(num / den * scale + off + HALF_PIXEL)
+            d_num, d_den = np.tensordot(dmono, num_c, axes=([1], [0])), np.tensordot(dmono, den_c, axes=([1], [0]))
+            # d(num/den) = (d_num den - num d_den) / den^2, per normalised unit -> per degree / metre
+            parts.append((d_num * den - num * d_den) / (den * den) * (scale / scales.reshape((3,) + (1,) * den.ndim)))
+        jac = np.moveaxis(np.stack(parts), (0, 1), (-2, -1))
+        return out[0], out[1], jac
 
     def _projection_jacobian(
         self, lon: NDArrayf, lat: NDArrayf, alt: NDArrayf, step_deg: float = 1e-7

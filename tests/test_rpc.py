@@ -50,6 +50,41 @@ def test_agrees_with_gdal(shared_data: Path, name: str, width: int, height: int)
     assert np.max(np.hypot(c - cols, r - rows)) < 1e-6
 
 
+@pytest.mark.parametrize("name", SKYSAT)
+def test_analytic_partials_match_central_differences(shared_data: Path, name: str) -> None:
+    rpc = RPCModel.from_file(shared_data / name)
+    rng = np.random.default_rng(3)
+    lon = rpc.lon_off + rpc.lon_scale * rng.uniform(-1, 1, 200)
+    lat = rpc.lat_off + rpc.lat_scale * rng.uniform(-1, 1, 200)
+    alt = rpc.alt_off + rpc.alt_scale * rng.uniform(-1, 1, 200)
+    col, row, jac = rpc.projection_partials(lon, lat, alt)
+    assert np.array_equal(np.stack([col, row]), np.stack(rpc.projection(lon, lat, alt)))
+    num = np.zeros_like(jac)
+    for k, step in enumerate((1e-6, 1e-6, 1.0)):  # degrees, degrees, metres
+        hi, lo = [lon, lat, alt], [lon, lat, alt]
+        hi[k], lo[k] = hi[k] + step, lo[k] - step
+        c_hi, r_hi = rpc.projection(*hi)
+        c_lo, r_lo = rpc.projection(*lo)
+        num[:, :, k] = np.stack([c_hi - c_lo, r_hi - r_lo], -1) / (2 * step)
+    np.testing.assert_allclose(jac, num, rtol=0, atol=1e-7 * np.abs(num).max())
+    assert rpc.projection_partials(lon[:3].reshape(3, 1), lat[:3], alt[0])[2].shape == (3, 3, 2, 3)
+
+
+def test_geodetic_partials_invert_pyprojs_conversion() -> None:
+    rng = np.random.default_rng(4)
+    lon, lat, alt = rng.uniform(-180, 180, 300), rng.uniform(-85, 85, 300), rng.uniform(-500, 9000, 300)
+    xyz = np.stack(geo.lonlatalt_to_ecef(lon, lat, alt), -1)
+    jac = geo.lonlatalt_partials(lon, lat, alt)
+    num = np.zeros_like(jac)
+    for k in range(3):
+        step = np.zeros(3)
+        step[k] = 1.0  # metre
+        hi = np.stack(geo.ecef_to_lonlatalt(*(xyz + step).T), -1)
+        num[:, :, k] = (hi - np.stack(geo.ecef_to_lonlatalt(*(xyz - step).T), -1)) / 2.0
+    np.testing.assert_allclose(jac[:, :2], num[:, :2], rtol=0, atol=1e-12)  # degrees per metre (~1e-5)
+    np.testing.assert_allclose(jac[:, 2], num[:, 2], rtol=0, atol=1e-8)  # metres per metre
+
+
 def test_broadcasting_shapes(shared_data: Path) -> None:
     rpc = RPCModel.from_file(shared_data / SKYSAT[0])
     col, row = rpc.projection(np.full((2, 3), rpc.lon_off), rpc.lat_off, np.zeros((1, 3)))
