@@ -14,7 +14,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse
-from scipy.optimize import least_squares
 
 from stockvol import camera, geo
 from stockvol._typing import NDArrayf, NDArrayi
@@ -214,6 +213,8 @@ def solve(
     The gauge prior, when the problem has one, is one more residual (its robust loss is the
     same, but it stays in the quadratic part: its value is a fraction of a sigma).
     """
+    from scipy.optimize import least_squares  # here: 0.5-0.8 s of imports the default solver does without
+
     res = least_squares(
         problem.residuals_with_prior, params0, jac=problem.jacobian_with_prior, method="trf", tr_solver="lsmr",
         loss=loss, f_scale=f_scale_px, x_scale="jac", max_nfev=max_nfev, xtol=xtol, ftol=1e-12, gtol=1e-12,

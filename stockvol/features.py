@@ -23,7 +23,6 @@ from typing import Literal
 
 import cv2
 import numpy as np
-from scipy.spatial import cKDTree
 
 from stockvol._typing import NDArrayb, NDArrayf, NDArrayi
 from stockvol.aoi import AOI
@@ -246,6 +245,8 @@ def _ratio_epipolar(
     kp1: Keypoints, kp2: Keypoints, a: NDArrayf, b: NDArrayf, band_px: float, ratio: float, chunk: int = 4096
 ) -> NDArrayi:
     """Ratio test among the keypoints of image 2 within ``band_px`` of each segment ``a-b``."""
+    from scipy.spatial import cKDTree  # here: 0.3-0.5 s of imports that the keypoint jobs (no matching) do without
+
     tree = cKDTree(kp2.xy_colrow)
     mid = 0.5 * (a + b)
     radius = 0.5 * np.linalg.norm(b - a, axis=1) + band_px
