@@ -16,7 +16,10 @@ rule bundle:
         "logs/bundle/{date}.log",
     benchmark:
         "benchmarks/bundle/{date}.tsv"
-    threads: 2
+    # One thread: the adjustment has no parallel part, and Snakemake sets OPENBLAS_NUM_THREADS to the job's
+    # threads: with 2, each refined RPC's fit (np.linalg.lstsq on 4008 x 39, 56 calls) waits on the second BLAS
+    # thread, 1.4 s -> 15.5 s of the job when the machine is loaded (BENCHMARKS, issue #12 session 9).
+    threads: 1
     resources:
         mem_mb=3000,
     conda:

@@ -19,6 +19,6 @@ set-resources:
     cpus_per_task: 2
   bundle:
     mem_mb: 3000
-    cpus_per_task: 2
+    cpus_per_task: 1
   volume:
     mem_mb: 8000
