@@ -8,6 +8,10 @@ split, with the zoo's truth (``stock_m``: true stock heights), into
 - ``measure``: counted volume minus true stock on the candidates that are stock (blur, compression,
   DTM, toe).
 ``dtm`` is the part of ``measure`` that the DTM's error under those piles makes (the zoo's true ground).
+``s_rand``, ``s_dtm``, ``s_stereo``, ``s_class`` are the stated 1-sigma's terms
+(:func:`stockvol.volume.uncertainty_terms`); ``--sigma`` compares each with the error it stands for:
+``dtm`` for ``s_dtm``, ``measure - dtm`` for ``s_rand`` and ``s_stereo`` together, and the classification
+error of the candidates of class uncertain (``class_unc``) for ``s_class``.
 ``oracle`` is the error had exactly the stock candidates been counted, with the same measurement:
 the floor that a better classification alone can reach; ``oracle_nc`` is that floor without the height
 compression the zoo draws for the stereo (0-1.5 %), which the volume stage cannot know.
@@ -18,6 +22,7 @@ compression the zoo draws for the stereo (0-1.5 %), which the volume stage canno
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 from pathlib import Path
@@ -29,7 +34,8 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from yard_zoo import GSD_M, KINDS, SIZE_PX, make_yard, seeds_of  # noqa: E402
 
-from stockvol.volume import SeriesParams, volume_series  # noqa: E402
+from stockvol.volume import SeriesParams, uncertainty_terms, volume_series  # noqa: E402
+from stockvol.piles import UNCERTAIN  # noqa: E402
 
 
 def breakdown(seed: int, params: SeriesParams) -> list[dict[str, float]]:
@@ -50,13 +56,17 @@ def breakdown(seed: int, params: SeriesParams) -> list[dict[str, float]]:
         owner = np.where(v.labels > 0, pile_cand[v.labels], clab)
         truth_o = np.bincount(owner.ravel(), stock.ravel(), n_c + 1)
         meas_o = np.bincount(owner.ravel(), np.where(v.labels > 0, v.ndsm, 0.0).ravel().astype(np.float64), n_c + 1) * cell
-        missed = false = measure = oracle = 0.0
+        missed = false = measure = oracle = class_unc = 0.0
         stock_pile = np.zeros(n_c + 1, bool)
         kind = yard.kind_m[t]
         by: dict[str, float] = {}
+        uncertain = []
         for c in v.candidates:
             k = c.label
             is_stock = truth_c[k] * cell >= 0.5 * max(c.volume_m3, 1e-9)
+            if c.cls == UNCERTAIN:
+                uncertain.append({"volume_m3": c.volume_m3, "stock_m3": float(truth_c[k] * cell), "counted": c.counted,
+                                  "reason": c.reason.split(":")[0].split("(")[0].strip()})  # fmt: skip
             if c.counted:
                 if is_stock:
                     measure += meas_o[k] - truth_o[k] * cell
@@ -64,11 +74,13 @@ def breakdown(seed: int, params: SeriesParams) -> list[dict[str, float]]:
                     stock_pile[k] = True
                 else:
                     false += meas_o[k] - truth_o[k] * cell
+                    class_unc += (meas_o[k] - truth_o[k] * cell) if c.cls == UNCERTAIN else 0.0
                     ks = np.bincount(kind[clab == k].astype(np.int64) + 1, minlength=len(KINDS) + 1)[1:]
                     key = "false:" + (KINDS[int(np.argmax(ks))] if ks.any() else "ground") + f"/{c.cls}"
                     by[key] = by.get(key, 0.0) + 100 * (meas_o[k] - truth_o[k] * cell) / truth
             elif is_stock:
                 missed += truth_c[k] * cell
+                class_unc -= truth_c[k] * cell if c.cls == UNCERTAIN else 0.0
                 key = f"missed:{c.cls}"
                 by[key] = by.get(key, 0.0) - 100 * truth_c[k] * cell / truth
                 oracle += c.volume_m3
@@ -76,11 +88,33 @@ def breakdown(seed: int, params: SeriesParams) -> list[dict[str, float]]:
         on = stock_pile[owner] & (v.labels > 0)
         dtm = -float(np.sum(np.where(on, v.dtm - yard.ground_m[t], 0.0), dtype=np.float64)) * cell
         outside = truth - inside
+        pp = params.piles
+        doubt = [c for c in v.candidates if c.cls == UNCERTAIN]
+        terms = uncertainty_terms(v.piles, v.area_m2, v.noise_m, GSD_M, pp.corr_length_m, v.volume_m3,
+                                  pp.stereo_bias_pct, sum(c.volume_m3 for c in doubt if c.counted),
+                                  sum(c.volume_m3 for c in doubt if not c.counted))  # fmt: skip
         out.append({"seed": seed, "t": t, "err": 100 * (v.volume_m3 - truth) / truth,
                     "missed": -100 * missed / truth, "outside": -100 * outside / truth,
                     "false": 100 * false / truth, "measure": 100 * measure / truth, "dtm": 100 * dtm / truth,
-                    "oracle": 100 * (oracle - truth) / truth, "oracle_nc": 100 * (oracle / float(yard.compressed_truth_m3[t]) - 1), "flags": ";".join(res.rows[t].flags), "by": by})  # fmt: skip
+                    "oracle": 100 * (oracle - truth) / truth, "oracle_nc": 100 * (oracle / float(yard.compressed_truth_m3[t]) - 1),
+                    "class_unc": 100 * class_unc / truth, "sigma": 100 * terms.total_m3 / truth,
+                    **{"s_" + k[:-3]: 100 * val / truth for k, val in terms._asdict().items()}, "truth": truth,
+                    "uncertain": uncertain, "flags": ";".join(res.rows[t].flags), "by": by})  # fmt: skip
     return out
+
+
+def sigma_summary(rows: list[dict[str, float]]) -> None:
+    """Each stated 1-sigma term beside the error it stands for: how often it covers it, and their medians."""
+    col = {k: np.array([r[k] for r in rows], float) for k in ("err", "sigma", "s_rand", "s_dtm", "s_stereo",
+                                                             "s_class", "dtm", "measure", "class_unc")}  # fmt: skip
+    pairs = {"total": (col["err"], col["sigma"]), "dtm": (col["dtm"], col["s_dtm"]),
+             "measure - dtm": (col["measure"] - col["dtm"], np.hypot(col["s_rand"], col["s_stereo"])),
+             "class (uncertain)": (col["class_unc"], col["s_class"])}  # fmt: skip
+    print("stated 1 sigma against the error it stands for (% of the truth):")
+    for name, (e, s) in pairs.items():
+        c1, c2 = 100 * np.mean(np.abs(e) <= s), 100 * np.mean(np.abs(e) <= 2 * s)
+        print(f"  {name:18s} median |error| {np.median(np.abs(e)):6.2f}  median sigma {np.median(s):6.2f}  "
+              f"|error| <= 1 sigma {c1:3.0f} %, <= 2 sigma {c2:3.0f} %")
 
 
 def main() -> None:
@@ -88,6 +122,8 @@ def main() -> None:
     ap.add_argument("--seeds", default="heldout")
     ap.add_argument("--n", type=int, default=30)
     ap.add_argument("--dtm", default="plane", help="volume.dtm method")
+    ap.add_argument("--sigma", action="store_true", help="compare each 1-sigma term with the error it stands for")
+    ap.add_argument("--json", type=Path, help="also write every date's terms and its uncertain candidates here")
     args = ap.parse_args()
     rows = []
     keys = ("err", "missed", "outside", "false", "measure", "dtm", "oracle", "oracle_nc")
@@ -100,6 +136,10 @@ def main() -> None:
     for k in keys:
         a = np.array([r[k] for r in rows])
         print(f"  {k:8s} median |.| {np.median(np.abs(a)):6.2f}  mean {a.mean():+7.2f}  worst {a[np.argmax(np.abs(a))]:+7.2f}")
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1, default=float))
+    if args.sigma:
+        sigma_summary(rows)
     tot: dict[str, list[float]] = {}
     for r in rows:
         for key, val in r["by"].items():

@@ -26,8 +26,10 @@ from stockvol.volume import (
     series_from_config,
     series_dataset,
     track_piles,
+    uncertainty_terms,
     volume_series,
 )
+from stockvol.volume.records import Pile
 
 ORIGIN = (X0, Y0)
 REPO = __import__("pathlib").Path(__file__).resolve().parents[1]
@@ -428,7 +430,8 @@ def test_static_cut_windrow_is_a_pile_and_a_building_is_not() -> None:
 
 def test_low_unchanged_components_are_uncertain_and_in_the_uncertainty() -> None:
     """A 4 m heap that never changed: a blurred 4 m wall would look as gentle, so it is counted in doubt
-    and its whole volume enters the 1-sigma; a 4 m flat roof beside it is not counted, also in doubt."""
+    and half its volume (a fair coin's std) enters the 1-sigma; a 4 m flat roof beside it is not counted,
+    also in doubt, with half its volume, of the other sign."""
     yy, xx = np.mgrid[0:120, 0:200] + 0.5
     heap = np.clip(np.tan(np.radians(36)) * (14 - np.hypot(yy - 60, xx - 50)), 0, 4.0)
     dsm = heap.copy()
@@ -438,9 +441,45 @@ def test_low_unchanged_components_are_uncertain_and_in_the_uncertainty() -> None
     vol = measure_volume(dsm, ground, outside, 1.0)
     by_cls = sorted((c.cls, c.counted, round(c.fullness, 2)) for c in vol.candidates)
     assert [b[:2] for b in by_cls] == [("uncertain", False), ("uncertain", True)], by_cls
-    assert vol.uncertain_m3 > vol.volume_m3 and vol.uncertainty_m3 > vol.uncertain_m3
+    doubt_in = sum(c.volume_m3 for c in vol.candidates if c.counted)
+    doubt_out = sum(c.volume_m3 for c in vol.candidates if not c.counted)
+    assert vol.uncertain_m3 == pytest.approx(doubt_in + doubt_out) and vol.uncertain_m3 > vol.volume_m3
+    assert 0.5 * math.hypot(doubt_in, doubt_out) <= vol.uncertainty_m3 < 0.55 * math.hypot(doubt_in, doubt_out)
     changed = measure_volume(dsm, ground, np.hypot(yy - 60, xx - 50) < 16, 1.0)  # the heap changed: a pile
     assert [c.cls for c in changed.candidates if c.counted] == ["pile"]
+
+
+def _ring_pile(label: int, area_m2: float, ring_median_m: float) -> Pile:
+    return Pile(label, 3.0 * area_m2, area_m2, 6.0, 0.0, 0.0, ring_median_m, 0.3, 900)
+
+
+def test_the_dtm_term_adds_a_shared_offset_linearly_and_the_rings_noise_in_quadrature() -> None:
+    """Ten piles whose rings all read +0.2 m: the DTM is off under all of them, 0.2 m x their area; the
+    same rings reading +-0.2 m in turn: the offsets cancel, only the rings' noise of the mean is left."""
+    area = 1000.0
+    shared = uncertainty_terms([_ring_pile(k, area, 0.2) for k in range(1, 11)], 10 * area, 0.3)
+    mixed = uncertainty_terms([_ring_pile(k, area, 0.2 * (-1) ** k) for k in range(1, 11)], 10 * area, 0.3)
+    ring_noise = math.sqrt(10) * area * 0.3 / math.sqrt(900 / 9.0)  # s_i / sqrt(n_i / L^2), L = 3 m
+    assert shared.dtm_m3 == pytest.approx(math.hypot(10 * area * 0.2, ring_noise))
+    assert mixed.dtm_m3 == pytest.approx(ring_noise)
+    # a pile with no ground ring: an unmeasured offset as large as the noise
+    lone = uncertainty_terms([Pile(1, 3000.0, area, 6.0, 0.0, 0.0, math.nan, math.nan, 0)], area, 0.3)
+    assert lone.dtm_m3 == pytest.approx(0.3 * area)
+
+
+def test_the_ground_ring_leaves_out_the_piles_own_toe() -> None:
+    """A flat ground at exactly 0 under a blurred cone, 0.4 m of noise (so the growth stops 0.8 m up its toe):
+    the toe ring's cells are the cone's own skirt, counted in its volume, so the ground ring beyond them
+    reads the ground, 0 within the noise of its median (with the toe ring in it: +0.04..+0.09 m, every seed)."""
+    yy, xx = np.mgrid[0:160, 0:160] + 0.5
+    clean = ndimage.gaussian_filter(np.clip(np.tan(np.radians(36)) * (25 - np.hypot(yy - 80, xx - 80)), 0, None), 1.6)
+    medians = []
+    for seed in range(4):
+        noise = ndimage.gaussian_filter(np.random.default_rng(seed).normal(0, 1, clean.shape), 1.0) * 0.4 / 0.28
+        vol = measure_volume(clean + noise, np.zeros(clean.shape), np.ones(clean.shape, bool), 1.0)
+        assert len(vol.piles) == 1
+        medians.append(vol.piles[0].dtm_bias_m)
+    assert abs(np.mean(medians)) < 0.025, medians
 
 
 def test_the_toe_below_the_growth_tolerance_is_integrated_by_the_toe_ring() -> None:

@@ -37,8 +37,9 @@ Heights are metres on the site grid (NaN = void); volumes are m^3, areas m^2.
   hold no band core are candidates too (a low heap whose blurred top barely reaches 3 m); an unchanged
   one is only counted on a neighbour's evidence.  **Unchanged components** are measured on the series'
   per-cell median heights (:func:`_median_heights`), which carry less noise than any one date.
-* **Uncertainty** (documented in :func:`volume_uncertainty`): random height noise over the piles'
-  area with a correlation length, plus each pile's local DTM error measured on a ground ring around it.
+* **Uncertainty** (documented in :func:`uncertainty_terms`): random height noise over the piles' area
+  with a correlation length, the DTM's error from each pile's ground ring (summed with signs), the
+  stereo's bias, and the decisions in doubt (half the volume of each uncertain component).
 """
 
 from stockvol.piles import granular_envelope
@@ -54,7 +55,15 @@ from stockvol.volume.dtm import (
 )
 from stockvol.volume.export import date_summary, dsm_dataset, piles_geojson, results_dataset, series_dataset
 from stockvol.volume.mask import DynamicMask, dynamic_mask, height_std, otsu_threshold, without_machinery
-from stockvol.volume.measure import Neighbour, PileParams, fill_holes, measure_volume, volume_uncertainty
+from stockvol.volume.measure import (
+    Neighbour,
+    PileParams,
+    UncertaintyTerms,
+    fill_holes,
+    measure_volume,
+    uncertainty_terms,
+    volume_uncertainty,
+)
 from stockvol.volume.records import Candidate, DateVolume, Pile
 from stockvol.volume.series import (
     VOLUME_COLUMNS,
@@ -76,5 +85,5 @@ __all__ = [
     "dtm_percentile", "dtm_plane", "dynamic_mask", "estimate_dtm", "fill_holes", "granular_envelope", "ground_csf",
     "ground_morph", "harmonic_fill", "height_std", "measure_volume", "otsu_threshold", "params_from_config",
     "piles_geojson", "results_dataset", "series_dataset", "series_flags", "series_from_config", "surface_from_ground",
-    "track_piles", "volume_series", "volume_uncertainty", "without_machinery",
+    "track_piles", "uncertainty_terms", "UncertaintyTerms", "volume_series", "volume_uncertainty", "without_machinery",
 ]  # fmt: skip

@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -525,9 +526,12 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
                           [by_label[int(k)] for k in cand_of_pile[1:]])  # fmt: skip
     volume = float(np.sum(heights, dtype=np.float64) * cell)
     area_total = float(region.sum() * cell)
-    uncertain_m3 = float(sum(c.volume_m3 for c in cands if c.cls == UNCERTAIN))
+    doubt_in = float(sum(c.volume_m3 for c in cands if c.cls == UNCERTAIN and c.counted))
+    doubt_out = float(sum(c.volume_m3 for c in cands if c.cls == UNCERTAIN and not c.counted))
+    uncertain_m3 = doubt_in + doubt_out
     unc = volume_uncertainty(piles, area_total, float(noise_m), gsd_m, p.corr_length_m, volume_m3=volume,
-                             stereo_bias_pct=p.stereo_bias_pct, uncertain_m3=uncertain_m3)  # fmt: skip
+                             stereo_bias_pct=p.stereo_bias_pct, doubt_in_m3=doubt_in,
+                             doubt_out_m3=doubt_out)  # fmt: skip
     _log_decisions(cands, volume)
     log.info("volume %.0f m3 (strict %.0f m3) +- %.0f m3 in %d piles, %.0f m2; %d candidates, %.0f m3 uncertain",
              volume, volume_strict, unc, n, area_total, len(cands), uncertain_m3)  # fmt: skip
@@ -554,9 +558,10 @@ def _pile_records(labels: NDArrayi, n: int, heights: NDArrayf, hgt: NDArrayf, gr
     w_sum = np.maximum(w_sum, 1e-9)
     cx = origin_xy_m[0] + (np.bincount(lab_r, h_r * (c_idx + 0.5), n + 1)[1:] / w_sum) * gsd_m
     cy = origin_xy_m[1] - (np.bincount(lab_r, h_r * (r_idx + 0.5), n + 1)[1:] / w_sum) * gsd_m
-    # ground ring of each pile: the ground cells within ring_m of it (label spread by a dilation)
+    # ground ring of each pile: the ground cells within ring_m of it (label spread by a dilation) that no
+    # pile holds: the toe ring's cells are the pile's own skirt, counted in its volume, not ground
     near = _spread_labels(labels, max(1, round(ring_m / gsd_m)))
-    ring = ground & (near > 0)
+    ring = ground & (near > 0) & (labels == 0)
     ring_lab, ring_h = near[ring].astype(np.int64), hgt[ring].astype(np.float64)
     order = np.argsort(ring_lab, kind="stable")
     ring_lab, ring_h = ring_lab[order], ring_h[order]
@@ -573,35 +578,72 @@ def _pile_records(labels: NDArrayi, n: int, heights: NDArrayf, hgt: NDArrayf, gr
     return tuple(piles)
 
 
-def volume_uncertainty(piles: list[Pile] | tuple[Pile, ...], area_m2: float, noise_m: float, gsd_m: float = 1.0,
-                       corr_length_m: float = 3.0, volume_m3: float = 0.0, stereo_bias_pct: float = 0.0,
-                       uncertain_m3: float = 0.0) -> float:  # fmt: skip
-    """1-sigma volume uncertainty of a date, m^3.
+class UncertaintyTerms(NamedTuple):
+    """The 1-sigma terms of a date's volume uncertainty, m^3 (:func:`uncertainty_terms`)."""
 
-    ``sigma_V**2 = sigma_rand**2 + (sum_i A_i * sigma_dtm_i)**2 + (b V)**2 + U**2`` where
+    rand_m3: float
+    dtm_m3: float
+    stereo_m3: float
+    class_m3: float
+
+    @property
+    def total_m3(self) -> float:
+        """The terms summed in quadrature (independent errors)."""
+        return float(math.sqrt(self.rand_m3**2 + self.dtm_m3**2 + self.stereo_m3**2 + self.class_m3**2))
+
+
+def uncertainty_terms(piles: list[Pile] | tuple[Pile, ...], area_m2: float, noise_m: float, gsd_m: float = 1.0,
+                      corr_length_m: float = 3.0, volume_m3: float = 0.0, stereo_bias_pct: float = 0.0,
+                      doubt_in_m3: float = 0.0, doubt_out_m3: float = 0.0) -> UncertaintyTerms:  # fmt: skip
+    """The 1-sigma terms of a date's volume uncertainty, m^3.
+
+    ``sigma_V**2 = sigma_rand**2 + sigma_dtm**2 + (b V)**2 + sigma_class**2`` where
 
     * ``sigma_rand = noise_m * sqrt(area_m2 * L**2)`` (``L = max(corr_length_m, gsd_m)``): the cell
       heights' random noise, averaging over independent patches of ``L x L``;
-    * ``sigma_dtm_i = sqrt(b_i**2 + (s_i / sqrt(n_i / L**2))**2)``: pile ``i``'s DTM error, with ``b_i``
-      the median and ``s_i`` the robust std of the heights above the DTM on its ground ring (``n_i``
-      cells); a systematic offset, summed linearly over the piles (conservative: the DTM is shared);
+    * ``sigma_dtm**2 = (sum_i A_i b_i)**2 + sum_i (A_i s_i / sqrt(n_i / L**2))**2``: the DTM's error under
+      the piles, with ``b_i`` the median and ``s_i`` the robust std of the heights above the DTM on pile
+      ``i``'s ground ring (``n_i`` cells).  The medians are summed with their signs: an offset that the DTM
+      shares under every pile adds up linearly, while the rings' own noise, which ``b_i`` also holds
+      (``s_i / sqrt(n_i / L**2)``, the second sum), averages out over independent rings.  A pile without a
+      ground ring adds ``A_i * noise_m`` to the first sum, an offset as large as the noise, of either sign;
     * ``b = stereo_bias_pct / 100``: the stereo's systematic height error, shared by every pair of a
       date (the merged DSMs' heights on the true pile footprints are 0.3-2.0 % low on the simulator);
-    * ``U = uncertain_m3``: the volume of the components whose class is uncertain, counted or not.
+    * ``sigma_class = sqrt(U_in**2 + U_out**2) / 2``, with ``U_in`` (``doubt_in_m3``) the volume of the
+      components of uncertain class that are counted and ``U_out`` (``doubt_out_m3``) of those left out.
+      Each is a decision, in or out, whose error is its whole volume; with no probability known for it,
+      its std is a fair coin's, half its volume.  The decisions of one side err the same way (a counted
+      one can only add volume that is not stock, a left-out one only lose stock) and a rule that errs on
+      one object errs on its like, so each side's volumes add linearly; the two sides, of opposite signs,
+      in quadrature.  Measured on the yard zoo's development seeds (BENCHMARKS, #11 session 9): the
+      uncertain components' RMS error is 0.43 of their RMS volume (a fair coin: 0.5), and the
+      classification error of those components is within this 2 sigma on 96 % of the dates.
 
-    >>> round(volume_uncertainty([], 0.0, 0.0, volume_m3=1000.0, stereo_bias_pct=1.0, uncertain_m3=0.0), 6)
+    >>> round(uncertainty_terms([], 0.0, 0.0, volume_m3=1000.0, stereo_bias_pct=1.0).total_m3, 6)
     10.0
+    >>> uncertainty_terms([], 0.0, 0.0, doubt_in_m3=300.0, doubt_out_m3=400.0).class_m3  # coins of 150 and 200
+    250.0
     """
     length = max(corr_length_m, gsd_m)
     noise = noise_m if np.isfinite(noise_m) else 0.0
     rand = noise * math.sqrt(max(area_m2, 0.0) * length**2)
-    sys_sum = 0.0
+    offset = unmeasured = ring_var = 0.0
     for p in piles:
         if p.ring_n == 0 or not np.isfinite(p.dtm_bias_m):
-            s_dtm = noise
+            unmeasured += p.area_m2 * noise
         else:
             n_eff = max(p.ring_n * gsd_m**2 / length**2, 1.0)
-            s_dtm = math.sqrt(p.dtm_bias_m**2 + (p.ring_std_m if np.isfinite(p.ring_std_m) else noise) ** 2 / n_eff)
-        sys_sum += p.area_m2 * s_dtm
+            offset += p.area_m2 * p.dtm_bias_m
+            ring_var += (p.area_m2 * (p.ring_std_m if np.isfinite(p.ring_std_m) else noise)) ** 2 / n_eff
+    dtm = math.sqrt((abs(offset) + unmeasured) ** 2 + ring_var)
     bias = stereo_bias_pct / 100.0 * volume_m3
-    return float(math.sqrt(rand**2 + sys_sum**2 + bias**2 + uncertain_m3**2))
+    doubt = 0.5 * math.hypot(doubt_in_m3, doubt_out_m3)
+    return UncertaintyTerms(float(rand), float(dtm), float(bias), doubt)
+
+
+def volume_uncertainty(piles: list[Pile] | tuple[Pile, ...], area_m2: float, noise_m: float, gsd_m: float = 1.0,
+                       corr_length_m: float = 3.0, volume_m3: float = 0.0, stereo_bias_pct: float = 0.0,
+                       doubt_in_m3: float = 0.0, doubt_out_m3: float = 0.0) -> float:  # fmt: skip
+    """1-sigma volume uncertainty of a date, m^3: :func:`uncertainty_terms` summed in quadrature."""
+    return uncertainty_terms(piles, area_m2, noise_m, gsd_m, corr_length_m, volume_m3, stereo_bias_pct,
+                             doubt_in_m3, doubt_out_m3).total_m3  # fmt: skip
