@@ -78,7 +78,11 @@ class TreeSampler(threading.Thread):
 
     def run(self) -> None:
         while not self.done.is_set():
-            for proc in self.root.children(recursive=True):
+            try:  # a child that ends while the tree is walked makes the walk itself raise
+                procs = self.root.children(recursive=True)
+            except psutil.Error:
+                procs = []
+            for proc in procs:
                 try:
                     with proc.oneshot():
                         t = proc.cpu_times()
