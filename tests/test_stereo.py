@@ -47,6 +47,23 @@ def test_rectification_aligns_rows_and_orders_disparity_by_height(pleiades):
     assert abs(rect.disp_per_m) > 0.1  # a 15 deg pair: ~0.27 px per metre
 
 
+def test_lattice_lookup_is_scipys_trilinear_with_its_border_clamping() -> None:
+    """The compiled look-up of the four fields against ``map_coordinates(order=1, mode="nearest")``, with
+    coordinates beyond every face of the lattice (clamped to the border values) and on its last nodes."""
+    import scipy.ndimage
+
+    rng = np.random.default_rng(3)
+    fields = rng.normal(5e5, 1e5, (4, 7, 9, 5))
+    lat_ = stereo.RectifiedLattice((10.0, -3.0, 0.5), (32.0, 16.0, 2.0), fields)
+    n = 20000
+    idx = np.stack([rng.uniform(-1.5, 7.5, n), rng.uniform(-2.0, 10.0, n), rng.uniform(-0.7, 5.2, n)])
+    idx[:, :3] = [[6.0, 0.0, 6.0], [8.0, 8.0, 0.0], [4.0, 4.0, 4.0]]  # the far corner and faces exactly
+    v, u, d = (o + s * c for o, s, c in zip(lat_.start, lat_.step, idx))
+    got = np.stack(lat_.points(u, v, d))
+    want = np.stack([scipy.ndimage.map_coordinates(f, idx, order=1, mode="nearest") for f in fields])
+    assert np.max(np.abs(got - want) / np.abs(want)) < 1e-12
+
+
 def test_lattice_triangulation_is_mm_accurate(pleiades):
     """The trilinear lattice against the exact intersection of the RPC rays, and the true point."""
     ra, rb = pleiades["rpc_a"], pleiades["rpc_b"]

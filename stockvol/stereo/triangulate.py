@@ -73,9 +73,18 @@ class RectifiedLattice:
 
     def points(self, u: NDArrayf, v: NDArrayf, d: NDArrayf) -> tuple[NDArrayf, NDArrayf, NDArrayf, NDArrayf]:
         """``(x_m, y_m, h_m, miss_m)`` of the matches ``(u, v, d)`` (trilinear; clamped at the lattice's border)."""
-        coords = np.stack([(np.asarray(c, np.float64) - o) / s for c, o, s in zip((v, u, d), self.start, self.step)])
-        out = [scipy.ndimage.map_coordinates(f, coords, order=1, mode="nearest") for f in self.fields]
-        return out[0], out[1], out[2], out[3]
+        c0, c1, c2 = (np.ascontiguousarray((np.asarray(c, np.float64).ravel() - o) / s)
+                      for c, o, s in zip((v, u, d), self.start, self.step))  # fmt: skip
+        fields = np.ascontiguousarray(self.fields, np.float64)
+        if min(fields.shape[1:]) < 2:  # a lattice one node thick (never built by :meth:`build`)
+            coords = np.stack([c0, c1, c2])
+            out = np.stack([scipy.ndimage.map_coordinates(f, coords, order=1, mode="nearest") for f in fields])
+        else:
+            from stockvol.stereo.lattice_kernels import trilinear  # numba: loaded by the stereo jobs only
+
+            out = trilinear(fields, c0, c1, c2)
+        shape = np.shape(u)
+        return out[0].reshape(shape), out[1].reshape(shape), out[2].reshape(shape), out[3].reshape(shape)
 
 
 @functools.lru_cache(maxsize=8)
