@@ -17,6 +17,7 @@ and robust on repetitive texture.  ``"exhaustive"`` compares every pair of descr
 
 from __future__ import annotations
 
+import itertools
 import logging
 from dataclasses import dataclass
 from typing import Literal
@@ -252,11 +253,11 @@ def _ratio_epipolar(
     radius = 0.5 * np.linalg.norm(b - a, axis=1) + band_px
     # Query with one radius per point, grouped so that the tree is queried a few times only.
     cand_lists = tree.query_ball_point(mid, r=radius)
-    lens = np.fromiter((len(c) for c in cand_lists), dtype=np.int64, count=len(cand_lists))
+    lens = np.fromiter(map(len, cand_lists), dtype=np.int64, count=len(cand_lists))
     if lens.sum() == 0:
         return np.zeros((0, 2), dtype=np.int64)
     q = np.repeat(np.arange(len(kp1)), lens)
-    t = np.fromiter((k for c in cand_lists for k in c), dtype=np.int64, count=int(lens.sum()))
+    t = np.fromiter(itertools.chain.from_iterable(cand_lists), dtype=np.int64, count=int(lens.sum()))
     # Exact point-to-segment distance.
     ab = b[q] - a[q]
     ap = kp2.xy_colrow[t] - a[q]
