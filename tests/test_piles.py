@@ -126,12 +126,15 @@ def test_a_gallery_holds_too_little_material_for_a_heap_of_its_top(blur_m: float
 @pytest.mark.parametrize("seed", [0, 3])
 def test_zoo_yard_every_date_off_by_more_than_3_percent_is_flagged(seed: int) -> None:
     """Development yards of the zoo (tests/yard_zoo.py): a date the volume stage gets wrong by more
-    than 3 % says so in its flags, and every candidate carries a class and a reason."""
+    than 3 % says so in its flags, its stated 1 sigma covers its error at 2 sigma (on 94 % of the
+    development dates, BENCHMARKS #11 session 9; on all eight of these), and every candidate carries a
+    class and a reason."""
     yard = make_yard(seed, n_dates=4)
     res = volume_series(yard.dsms, yard.dates, GSD_M, (0.0, SIZE_PX * GSD_M), aoi=yard.aoi, workers=2)
     for t, row in enumerate(res.rows):
         err = abs(row.volume_m3 / yard.truth_m3[t] - 1)
         assert err <= 0.03 or row.flags, (row.date, err, row.flags)
+        assert err <= 2.0 * row.uncertainty_m3 / yard.truth_m3[t], (row.date, err, row.uncertainty_m3)
         assert all(c.cls and c.reason for c in res.volumes[t].candidates)
 
 
