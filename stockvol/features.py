@@ -17,6 +17,7 @@ and robust on repetitive texture.  ``"exhaustive"`` compares every pair of descr
 
 from __future__ import annotations
 
+import concurrent.futures
 import itertools
 import logging
 from dataclasses import dataclass
@@ -396,21 +397,27 @@ def match_date(
     min_matches: int = 10,
     seed: int = 0,
     coarse_band_px: float = MatchingParams.coarse_band_px,
+    workers: int = 1,
 ) -> list[PairMatches]:
-    """:func:`match_pair` over the pairs ``(i, j)`` of one date (same parameters)."""
-    out = []
+    """:func:`match_pair` over the pairs ``(i, j)`` of one date (same parameters), on ``workers`` threads
+    (numpy, BLAS and OpenCV release the GIL; each pair's RANSAC is seeded on its own thread, whose OpenCV
+    random generator is the thread's own: the same matches as on one thread)."""
     ends: dict[int, NDArrayf] = {}
-    for p in pairs:
-        i, j = int(p[0]), int(p[1])
-        if mode == "epipolar" and i not in ends:
+    if mode == "epipolar":
+        for i in sorted({int(p[0]) for p in pairs}):
             ends[i] = ray_ends_lonlat(keypoints[i].xy_colrow, rpcs[i], alt_range)
-        out.append(
-            match_pair(
-                keypoints[i], keypoints[j], rpcs[i], rpcs[j], alt_range, mode, ratio, band_px, ransac_px,
-                coarse_band_px=coarse_band_px, min_matches=min_matches, seed=seed, i=i, j=j, ends_lonlat=ends.get(i),
-            )
+
+    def one(p: tuple[int, int]) -> PairMatches:
+        i, j = int(p[0]), int(p[1])
+        return match_pair(
+            keypoints[i], keypoints[j], rpcs[i], rpcs[j], alt_range, mode, ratio, band_px, ransac_px,
+            coarse_band_px=coarse_band_px, min_matches=min_matches, seed=seed, i=i, j=j, ends_lonlat=ends.get(i),
         )  # fmt: skip
-    return out
+
+    if workers > 1 and len(pairs) > 1:
+        with concurrent.futures.ThreadPoolExecutor(workers) as pool:
+            return list(pool.map(one, pairs))
+    return [one(p) for p in pairs]
 
 
 def aoi_mask(

@@ -257,6 +257,7 @@ def tracks_for_date(
     min_convergence_deg: float = MatchingParams.min_convergence_deg,
     min_matches: int = 10,
     seed: int = 0,
+    workers: int = 1,
 ) -> tuple[Tracks, DateMatchStats]:
     """Pair choice, matching, union-find tracks and tie-point initialisation of one date (``matching:``).
 
@@ -279,6 +280,7 @@ def tracks_for_date(
     :param min_convergence_deg: minimum convergence angle of a matched pair, degrees.
     :param min_matches: minimum ratio-test matches for a pair to be kept.
     :param seed: RANSAC seed.
+    :param workers: threads matching the pairs (the same matches on any number).
     :returns: the initialised tracks and the statistics.
     """
     import time
@@ -296,7 +298,7 @@ def tracks_for_date(
         matches = features.match_date(
             keypoints, rpcs, [(int(p.a), int(p.b)) for p in chosen], alt_range,
             mode="epipolar" if epipolar else "exhaustive", ratio=ratio, band_px=epipolar_band_px,
-            ransac_px=ransac_px, min_matches=min_matches, seed=seed, coarse_band_px=coarse_band_px,
+            ransac_px=ransac_px, min_matches=min_matches, seed=seed, coarse_band_px=coarse_band_px, workers=workers,
         )  # fmt: skip
     tracks = build_tracks(matches, keypoints, scene_ids=scene_ids)
     tracks = initialise_points(tracks, rpcs, alt_range, matches)

@@ -66,6 +66,11 @@ def test_tracks_from_rendered_images_and_round_trip(tmp_path) -> None:
     tex = texture()
     kps = [features.detect_sift(render(c, 400, 300, tex), max_keypoints=1000) for c in d.cams_true]
     matches = features.match_date(kps, d.rpcs, [(0, 1), (0, 2), (1, 2)], (-10.0, 40.0))
+    # on two threads: the same matches, pair by pair (each pair's RANSAC seeded on its own thread)
+    threaded = features.match_date(kps, d.rpcs, [(0, 1), (0, 2), (1, 2)], (-10.0, 40.0), workers=2)
+    for one, two in zip(matches, threaded, strict=True):
+        assert (one.i, one.j) == (two.i, two.j)
+        np.testing.assert_array_equal(one.idx, two.idx)
     tr = initialise_points(build_tracks(matches, kps), d.rpcs, d.alt_range, matches)
     assert tr.n_tracks > 200
     assert np.sum(tr.track_lengths() == 3) > 100

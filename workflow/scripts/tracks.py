@@ -38,6 +38,7 @@ low_m, high_m = snakemake.params.height_range_m
 tracks, stats = tracks_for_date(
     [k for _, k, _ in items], [r for _, _, r in items], [s for s, _, _ in items], (ground + low_m, ground + high_m),
     io.read_aoi(snakemake.input.aoi), ground, **asdict(params), seed=snakemake.params.seed,
+    workers=int(snakemake.threads),
 )  # fmt: skip
 io.write_tracks(snakemake.output.tracks, tracks)
 io.write_json(snakemake.output.stats, stats.to_dict())
