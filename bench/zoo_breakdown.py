@@ -34,7 +34,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from yard_zoo import GSD_M, KINDS, SIZE_PX, make_yard, seeds_of  # noqa: E402
 
-from stockvol.volume import SeriesParams, uncertainty_terms, volume_series  # noqa: E402
+from stockvol.volume import SeriesParams, volume_series  # noqa: E402
 from stockvol.piles import UNCERTAIN  # noqa: E402
 
 
@@ -88,11 +88,7 @@ def breakdown(seed: int, params: SeriesParams) -> list[dict[str, float]]:
         on = stock_pile[owner] & (v.labels > 0)
         dtm = -float(np.sum(np.where(on, v.dtm - yard.ground_m[t], 0.0), dtype=np.float64)) * cell
         outside = truth - inside
-        pp = params.piles
-        doubt = [c for c in v.candidates if c.cls == UNCERTAIN]
-        terms = uncertainty_terms(v.piles, v.area_m2, v.noise_m, GSD_M, pp.corr_length_m, v.volume_m3,
-                                  pp.stereo_bias_pct, sum(c.volume_m3 for c in doubt if c.counted),
-                                  sum(c.volume_m3 for c in doubt if not c.counted))  # fmt: skip
+        terms = v.sigma_terms
         out.append({"seed": seed, "t": t, "err": 100 * (v.volume_m3 - truth) / truth,
                     "missed": -100 * missed / truth, "outside": -100 * outside / truth,
                     "false": 100 * false / truth, "measure": 100 * measure / truth, "dtm": 100 * dtm / truth,

@@ -58,13 +58,12 @@ from stockvol.volume.mask import DynamicMask, dynamic_mask, height_std, otsu_thr
 from stockvol.volume.measure import (
     Neighbour,
     PileParams,
-    UncertaintyTerms,
     fill_holes,
     measure_volume,
     uncertainty_terms,
     volume_uncertainty,
 )
-from stockvol.volume.records import Candidate, DateVolume, Pile
+from stockvol.volume.records import Candidate, DateVolume, Pile, UncertaintyTerms
 from stockvol.volume.series import (
     VOLUME_COLUMNS,
     VOLUME_KEYS,

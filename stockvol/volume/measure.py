@@ -5,7 +5,6 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -28,7 +27,7 @@ from stockvol.piles import (
 )
 from stockvol.piles import disk as _disk
 from stockvol.stats import robust_std
-from stockvol.volume.records import Candidate, DateVolume, Pile
+from stockvol.volume.records import Candidate, DateVolume, Pile, UncertaintyTerms
 
 log = logging.getLogger(__name__)
 
@@ -529,15 +528,15 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
     doubt_in = float(sum(c.volume_m3 for c in cands if c.cls == UNCERTAIN and c.counted))
     doubt_out = float(sum(c.volume_m3 for c in cands if c.cls == UNCERTAIN and not c.counted))
     uncertain_m3 = doubt_in + doubt_out
-    unc = volume_uncertainty(piles, area_total, float(noise_m), gsd_m, p.corr_length_m, volume_m3=volume,
-                             stereo_bias_pct=p.stereo_bias_pct, doubt_in_m3=doubt_in,
-                             doubt_out_m3=doubt_out)  # fmt: skip
+    terms = uncertainty_terms(piles, area_total, float(noise_m), gsd_m, p.corr_length_m, volume_m3=volume,
+                              stereo_bias_pct=p.stereo_bias_pct, doubt_in_m3=doubt_in, doubt_out_m3=doubt_out)
+    unc = terms.total_m3
     _log_decisions(cands, volume)
     log.info("volume %.0f m3 (strict %.0f m3) +- %.0f m3 in %d piles, %.0f m2; %d candidates, %.0f m3 uncertain",
              volume, volume_strict, unc, n, area_total, len(cands), uncertain_m3)  # fmt: skip
     return DateVolume(volume, volume_strict, area_total, unc, float(noise_m),
                       np.where(region, heights, np.where(valid, 0.0, np.nan)).astype(np.float32, copy=False), labels,
-                      np.asarray(dtm, np.float32), piles, cands, clab, uncertain_m3, filled)  # fmt: skip
+                      np.asarray(dtm, np.float32), piles, cands, clab, uncertain_m3, filled, terms)  # fmt: skip
 
 
 def _pile_records(labels: NDArrayi, n: int, heights: NDArrayf, hgt: NDArrayf, ground: NDArrayb, gsd_m: float,
@@ -576,20 +575,6 @@ def _pile_records(labels: NDArrayi, n: int, heights: NDArrayf, hgt: NDArrayf, gr
                           med, rstd, int(vals.size), dynamic=c.dynamic, cls=c.cls, reason=c.reason,
                           candidate=c.label))  # fmt: skip
     return tuple(piles)
-
-
-class UncertaintyTerms(NamedTuple):
-    """The 1-sigma terms of a date's volume uncertainty, m^3 (:func:`uncertainty_terms`)."""
-
-    rand_m3: float
-    dtm_m3: float
-    stereo_m3: float
-    class_m3: float
-
-    @property
-    def total_m3(self) -> float:
-        """The terms summed in quadrature (independent errors)."""
-        return float(math.sqrt(self.rand_m3**2 + self.dtm_m3**2 + self.stereo_m3**2 + self.class_m3**2))
 
 
 def uncertainty_terms(piles: list[Pile] | tuple[Pile, ...], area_m2: float, noise_m: float, gsd_m: float = 1.0,

@@ -6,6 +6,7 @@ import math
 
 import logging
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -76,6 +77,20 @@ class Candidate:
     material: float = math.inf  #: cross-section over the least a heap of its top holds (>= 1 for a heap)
 
 
+class UncertaintyTerms(NamedTuple):
+    """The 1-sigma terms of a date's volume uncertainty, m^3 (:func:`uncertainty_terms`)."""
+
+    rand_m3: float
+    dtm_m3: float
+    stereo_m3: float
+    class_m3: float
+
+    @property
+    def total_m3(self) -> float:
+        """The terms summed in quadrature (independent errors)."""
+        return float(math.sqrt(self.rand_m3**2 + self.dtm_m3**2 + self.stereo_m3**2 + self.class_m3**2))
+
+
 @dataclass(frozen=True)
 class DateVolume:
     """Volume of one date.
@@ -91,6 +106,7 @@ class DateVolume:
     :ivar candidate_labels: ``(H, W)`` int32 labels of the candidates (0 = none).
     :ivar uncertain_m3: volume of the components whose class is uncertain (counted or not), m^3.
     :ivar heights_m: ``(H, W)`` float32 heights above the DTM, voids and machinery inside candidates filled.
+    :ivar sigma_terms: the terms of ``uncertainty_m3`` (:func:`stockvol.volume.uncertainty_terms`).
     """
 
     volume_m3: float
@@ -106,6 +122,7 @@ class DateVolume:
     candidate_labels: NDArrayi | None = None
     uncertain_m3: float = 0.0
     heights_m: NDArrayf | None = None
+    sigma_terms: UncertaintyTerms | None = None
 
     @property
     def confident(self) -> NDArrayb:
