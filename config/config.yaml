@@ -43,7 +43,7 @@ bundle:
   loss_scale_px: 1.0
   outlier_px: 2.0
   min_tracks: 30
-  gauge_sigma_m: 30.0
+  gauge_sigma_m: 1.0
   max_rms_before_px: 100.0
 pairs:
   min_convergence_deg: 5.0

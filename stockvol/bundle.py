@@ -10,9 +10,11 @@ convention), ``C_m`` the perspective centre of its projective approximation
 (paper eq. 2, :func:`stockvol.camera.euler_to_matrix`) and ``X_k`` the tie points, ECEF.  One
 reference camera is held fixed.  That leaves one near-gauge freedom: the tie-point cloud can slide
 along the reference camera's rays while the other cameras rotate to follow (on a small site the
-reprojection errors barely change, and noise drives the cloud hundreds of metres off); a weak prior
-(:func:`gauge_prior`, ``gauge_sigma_m``) keeps the cloud's mean depth along those rays at its
-initial triangulation with the input RPCs, within their geolocation error.  Tie points are
+reprojection errors barely change, and noise drives the cloud hundreds of metres off); a prior
+(:func:`gauge_prior`, ``gauge_sigma_m``) pins the cloud's mean depth along those rays at its
+initial triangulation with the input RPCs.  The reference camera's own pointing error is the date's
+geolocation error, so it is chosen from the delivered geometry (:func:`choose_reference`), never from
+the keypoints: the date's datum then moves by millimetres, not metres, when a few tracks change.  Tie points are
 parametrised as offsets (metres, ECEF axes) from their initial triangulation, which keeps the
 problem well conditioned.  The Jacobian is sparse
 (each residual depends on the 3 angles of its camera and the 3 coordinates of its point) and is
@@ -40,7 +42,7 @@ import scipy.sparse
 from scipy.sparse.csgraph import connected_components
 
 from stockvol import camera, geo
-from stockvol._typing import NDArrayf, NDArrayi
+from stockvol._typing import NDArrayb, NDArrayf, NDArrayi
 from stockvol.bundle_solver import _obs_errors_px, _Problem, gauge_prior, project_ecef, solve, solve_schur
 from stockvol.params import BundleParams
 from stockvol.rpc import RPCModel, fit_rpc
@@ -258,16 +260,25 @@ class _Solution:
 
 
 def _linked_scenes(tracks: Tracks, scene_ids: list[str], reference: int | str | None, acquired: list[str] | None,
-                   date: str) -> tuple[int, NDArrayf, dict[int, list[str]]]:  # fmt: skip
-    """The reference camera, the scenes linked to it by tracks (bool ``(M,)``) and the others' flags."""
+                   incidence_deg: NDArrayf, date: str) -> tuple[int, NDArrayf, dict[int, list[str]]]:  # fmt: skip
+    """The reference camera, the scenes linked to it by tracks (bool ``(M,)``) and the others' flags.
+
+    Chosen (``reference`` empty) in the largest group of scenes linked by tracks (most scenes, then most
+    tracks) by :func:`choose_reference`.
+    """
     per_track = tracks.tracks_per_image()
+    comp = _scene_components(tracks)
     if reference is None or reference == "":
-        ref = choose_reference(per_track, scene_ids, acquired)
+        seen = per_track > 0
+        n_comp = comp.max() + 1 if comp.size else 0
+        size = np.bincount(comp[seen], minlength=n_comp)
+        weight = np.bincount(comp[seen], weights=per_track[seen], minlength=n_comp)
+        best = min(range(n_comp), key=lambda c: (-int(size[c]), -float(weight[c]), c)) if seen.any() else -1
+        ref = choose_reference(incidence_deg, scene_ids, acquired, candidates=(comp == best) & seen)
     else:
         if isinstance(reference, str) and reference not in scene_ids:
             raise ValueError(f"date {date}: reference scene {reference!r} is not one of the date's scenes")
         ref = scene_ids.index(reference) if isinstance(reference, str) else int(reference)
-    comp = _scene_components(tracks)
     linked = (comp == comp[ref]) & (per_track > 0)
     scene_flags: dict[int, list[str]] = {m: [FLAG_UNLINKED] for m in range(len(scene_ids)) if not linked[m]}
     for m in scene_flags:
@@ -401,7 +412,7 @@ def adjust_date(
     :param shapes: ``(height, width)`` of each scene, pixels.
     :param scene_ids: scene identifiers for the report (default ``"0", "1", ...``). :param date: its label.
     :param reference: index or identifier of the fixed camera (``None`` or ``""``: :func:`choose_reference`,
-        the one in most tracks).
+        the most vertical view).
     :param min_tracks: fewer tracks than this: input RPCs kept, flagged ``too_few_tracks``.
     :param loss: robust loss (one of :func:`scipy.optimize.least_squares`'s), scale ``loss_scale_px`` pixels.
     :param outlier_px: after the first solve, observations with a larger error are rejected, pixels.
@@ -412,10 +423,10 @@ def adjust_date(
         reduced-camera-system iterations) or ``"scipy"`` (:func:`~stockvol.bundle_solver.solve`:
         ``scipy.optimize.least_squares``, TRF + LSMR with the sparse Jacobian; same minimum, but
         hundreds of evaluations on SkySat-size dates).  :param rtol: ``schur`` stops below this relative decrease.
-    :param gauge_sigma_m: standard deviation, metres, of the weak prior keeping the tie points'
+    :param gauge_sigma_m: standard deviation, metres, of the prior pinning the tie points'
         mean depth along the reference camera's rays at their initial triangulation with the
-        input RPCs (:func:`~stockvol.bundle_solver.gauge_prior`; the input RPCs' geolocation
-        accuracy).  ``None``: no prior (the cloud may then slide along those rays).
+        input RPCs (:func:`~stockvol.bundle_solver.gauge_prior`; the reprojections do not observe
+        that depth).  ``None``: no prior (the cloud may then slide along those rays).
     :param acquired: ISO acquisition time per scene (breaks ties of the reference choice).
     :param max_rms_before_px, max_height_shift_m: :func:`sanity_flags` thresholds, pixels and metres.
     :returns: the refined RPCs, angles and report.
@@ -435,7 +446,8 @@ def adjust_date(
     if tracks.n_tracks < min_tracks:
         return _kept(date, scene_ids, rpcs, centers, tracks, [FLAG_TOO_FEW_TRACKS], t0,
                      {m: [FLAG_UNLINKED] for m in range(n_scenes) if not np.any(tracks.image_index == m)})  # fmt: skip
-    ref, linked, scene_flags = _linked_scenes(tracks, scene_ids, reference, acquired, date)
+    incidence_deg = view_incidence_deg(centers, rpcs)
+    ref, linked, scene_flags = _linked_scenes(tracks, scene_ids, reference, acquired, incidence_deg, date)
     tracks = tracks.subset_observations(linked[tracks.image_index])
     if tracks.n_tracks < min_tracks:
         return _kept(date, scene_ids, rpcs, centers, tracks, [FLAG_TOO_FEW_TRACKS], t0, scene_flags)
@@ -455,16 +467,45 @@ def adjust_date(
     return BundleResult(out_rpcs, sol.angles, centers, sol.tracks.with_points(sol.xyz), report, rotations)
 
 
-def choose_reference(per_track: NDArrayi, scene_ids: list[str], acquired: list[str] | None = None) -> int:
-    """The fixed camera, chosen from the data: most tracks; ties by acquisition time, then scene id.
+def view_incidence_deg(centers_ecef: NDArrayf, rpcs: list[RPCModel]) -> NDArrayf:
+    """``(M,)`` angle, degrees, between each camera's line of sight and the vertical at the date's ground point.
 
+    The ground point is the mean of the delivered RPCs' ground offsets (``lon_off, lat_off, alt_off``, ECEF
+    mean): it depends on the delivered metadata only, never on the keypoints.
+
+    :param centers_ecef: ``(M, 3)`` camera centres (:func:`stockvol.camera.approximate_rpc`), ECEF metres.
+    :param rpcs: the ``M`` delivered RPCs.
+    """
+    offsets = np.array([geo.lonlatalt_to_ecef(r.lon_off, r.lat_off, r.alt_off) for r in rpcs], dtype=np.float64)
+    ground = offsets.mean(axis=0)
+    lon, lat, _ = geo.ecef_to_lonlatalt(*ground)
+    lon_r, lat_r = np.radians(lon), np.radians(lat)
+    up = np.array([np.cos(lat_r) * np.cos(lon_r), np.cos(lat_r) * np.sin(lon_r), np.sin(lat_r)])
+    sight = np.asarray(centers_ecef, dtype=np.float64) - ground
+    cos_i = sight @ up / np.linalg.norm(sight, axis=1)
+    return np.degrees(np.arccos(np.clip(cos_i, -1.0, 1.0)))
+
+
+def choose_reference(incidence_deg: NDArrayf, scene_ids: list[str], acquired: list[str] | None = None,
+                     candidates: NDArrayb | None = None) -> int:  # fmt: skip
+    """The fixed camera: the candidate that looks most vertically at the site; ties by acquisition time, then id.
+
+    The reference camera's pointing error becomes the whole date's geolocation error (the others are
+    rotated onto it), so the choice must not depend on the keypoints: chosen by the number of tracks, a
+    near tie (4888 against 4863 observations on the simulated ``small`` site) flipped with 0.4 % of the
+    tracks and moved the date by 3.6 m east, 1.7 m north and 1 m up.  The view angle is the delivered
+    geometry's; the most vertical view is also the shortest, so a pointing error moves its ground the least.
     File names or their sort order never decide it (unless everything else ties).
 
-    >>> choose_reference(np.array([5, 7, 7]), ["c", "b", "a"], ["t2", "t1", "t1"])
+    :param incidence_deg: ``(M,)`` :func:`view_incidence_deg`. :param scene_ids: the scenes' ids.
+    :param acquired: ISO acquisition time per scene. :param candidates: ``(M,)`` bool, default every scene.
+
+    >>> choose_reference(np.array([20.0, 12.0, 12.0]), ["c", "b", "a"], ["t2", "t1", "t1"])
     2
     """
     times = list(acquired) if acquired is not None else [""] * len(scene_ids)
-    return min(range(len(scene_ids)), key=lambda m: (-int(per_track[m]), times[m], scene_ids[m]))
+    pool = [m for m in range(len(scene_ids)) if candidates is None or candidates[m]] or list(range(len(scene_ids)))
+    return min(pool, key=lambda m: (float(incidence_deg[m]), times[m], scene_ids[m]))
 
 
 def sanity_flags(rms_before_px: float, height_shift_m: float, max_rms_before_px: float = BundleParams.max_rms_before_px,

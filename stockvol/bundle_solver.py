@@ -176,7 +176,10 @@ def gauge_prior(
     hundreds of metres off (the paper fixes a reference camera "to avoid large drifts in object
     space"; this closes the drift it leaves).  The prior is on that one mode only: the mean slide
     ``s = mean_k d_k . (X_k - A_k)`` away from the tie points' initial triangulation ``A`` with the
-    delivered RPCs, whose geolocation error it is, ``s ~ N(0, sigma_m^2)``.  Its whitened residual
+    delivered RPCs, ``s ~ N(0, sigma_m^2)``.  The data do not observe ``s``: on a SkySat date (8 scenes,
+    13 k tracks) the reprojection RMS is 0.1839 px whether the prior lets the cloud slide by 6.3 m
+    (``sigma_m`` = 30 m, the RPCs' geolocation error) or by 8 mm (1 m), so a loose prior leaves the
+    datum to the keypoint noise; ``sigma_m`` of a metre or less pins it.  Its whitened residual
     ``r = s / sigma_m`` enters the cost as ``r^2 / 2``, beside the reprojection errors in pixels
     (unit weight: one sigma of slide costs as much as a 1 px residual).  The prior is linear in the
     points: ``r = r0 + sum_k u_k . (X_k - X0_k)``.
@@ -184,7 +187,7 @@ def gauge_prior(
     :param xyz0_ecef: ``(n, 3)`` tie points from which the problem's offsets are counted, ECEF m.
     :param anchor_ecef: ``(n, 3)`` initial triangulation of the same tracks, ECEF metres.
     :param reference_center_ecef: ``(3,)`` centre ``C_ref`` of the reference camera, ECEF metres.
-    :param sigma_m: standard deviation of the mean slide, metres (the RPCs' geolocation error).
+    :param sigma_m: standard deviation of the mean slide, metres.
     :returns: ``(u, r0)``: ``(n, 3)`` weights, 1/m, and the residual at the offsets' origin.
     """
     if not sigma_m > 0 or not np.isfinite(sigma_m):

@@ -71,11 +71,12 @@ class MatchingParams:
 class BundleParams:
     """``bundle:`` date-wise bundle adjustment (:func:`stockvol.bundle.adjust_date_isolating`).
 
-    :ivar reference: scene id of the fixed camera; ``""`` = the scene in most tracks.
+    :ivar reference: scene id of the fixed camera; ``""`` = the most vertical view (:func:`stockvol.bundle.choose_reference`).
     :ivar loss_scale_px: scale of the robust (soft-L1) loss, pixels.
     :ivar outlier_px: observations with a larger residual after the first solve are removed, pixels.
     :ivar min_tracks: fewer tracks and the date keeps its delivered RPCs (flagged), count.
-    :ivar gauge_sigma_m: sigma of the prior on the tie points' mean depth along the reference rays, metres.
+    :ivar gauge_sigma_m: sigma of the prior pinning the tie points' mean depth along the reference rays, metres
+        (a mode the reprojections do not observe, :func:`stockvol.bundle_solver.gauge_prior`).
     :ivar max_rms_before_px: reprojection RMS with the delivered RPCs beyond which the pointing is
         implausible (``rms_before_implausible``), pixels.
     """
@@ -84,7 +85,7 @@ class BundleParams:
     loss_scale_px: float = 1.0
     outlier_px: float = 2.0
     min_tracks: int = 30
-    gauge_sigma_m: float = 30.0
+    gauge_sigma_m: float = 1.0
     max_rms_before_px: float = 100.0
 
 

@@ -296,14 +296,53 @@ def test_date_without_scene_is_flagged() -> None:
     json.dumps(res.report.to_dict())
 
 
-def test_reference_camera_is_chosen_from_the_data() -> None:
-    """Most tracks; ties by acquisition time, then scene id -- never by the input order."""
-    per_track = np.array([40, 55, 55, 10])
+def test_reference_camera_is_chosen_from_the_geometry() -> None:
+    """Most vertical view; ties by acquisition time, then scene id -- never by the input order."""
+    incidence = np.array([14.0, 9.5, 9.5, 20.0])
     ids, times = ["d", "c", "b", "a"], ["t3", "t2", "t2", "t1"]
-    assert bundle.choose_reference(per_track, ids, times) == 2
+    assert bundle.choose_reference(incidence, ids, times) == 2
     order = [3, 1, 0, 2]  # the same scenes listed in another order
-    assert order[bundle.choose_reference(per_track[order], [ids[k] for k in order], [times[k] for k in order])] == 2
-    assert bundle.choose_reference(per_track, ids, ["t3", "t1", "t2", "t1"]) == 1
+    assert order[bundle.choose_reference(incidence[order], [ids[k] for k in order], [times[k] for k in order])] == 2
+    assert bundle.choose_reference(incidence, ids, ["t3", "t1", "t2", "t1"]) == 1
+    assert bundle.choose_reference(incidence, ids, times, candidates=np.array([True, False, False, True])) == 0
+
+
+def test_view_incidence_is_the_angle_from_the_vertical() -> None:
+    d = make_date(4, sigma_urad=0.0)
+    centers = np.stack([c.center_ecef for c in d.cams_true])
+    got = bundle.view_incidence_deg(centers, d.rpcs)
+    # make_date puts the centres 500 km up the site's local vertical, offset by these fractions north and east
+    tilts = np.array([(-0.15 + 0.3 * i / 3, 0.02 * (-1) ** i) for i in range(4)])
+    np.testing.assert_allclose(got, np.degrees(np.arctan(np.hypot(*tilts.T))), atol=0.02)
+
+
+def test_datum_does_not_move_with_a_few_tracks() -> None:
+    """The reference camera's pointing error is the date's: chosen by track counts, a near tie flips with a
+    few tracks and the whole date moves by metres (here 11.9 m, against 3 mm) while the reprojections stay as good."""
+    d = make_date(4, sigma_urad=30.0, seed=3)
+    tracks, _ = make_tracks(d, 400, noise_px=0.2, extent_m=100.0, seed=2)
+    tracks = initialise_points(tracks, d.rpcs, d.alt_range)
+    per_track = tracks.tracks_per_image()
+    assert np.all(per_track > 0.9 * per_track.max())  # every camera sees almost every track: near ties
+    rng = np.random.default_rng(0)
+    subsets = []
+    for m in (1, 2):  # lose 3 % of the observations of every camera but one middle camera, then the other
+        drop = (tracks.image_index != m) & (rng.random(tracks.n_obs) < 0.03)
+        subsets.append(tracks.subset_observations(~drop))
+
+    def datum_shift_m(a: bundle.BundleResult, b: bundle.BundleResult) -> float:
+        assert a.tracks.n_tracks == b.tracks.n_tracks == tracks.n_tracks  # same tracks, same order
+        return float(np.linalg.norm(np.mean(a.tracks.xyz_ecef - b.tracks.xyz_ecef, axis=0)))
+
+    runs = [bundle.adjust_date(t, d.rpcs, d.shapes) for t in subsets]
+    assert runs[0].report.reference == runs[1].report.reference
+    assert datum_shift_m(*runs) < 0.05
+    # the old rule (the camera in most tracks) fixes a different camera in each, and the date moves
+    most = [int(t.tracks_per_image().argmax()) for t in subsets]
+    assert most[0] != most[1]
+    old = [bundle.adjust_date(t, d.rpcs, d.shapes, reference=m) for t, m in zip(subsets, most)]
+    assert datum_shift_m(*old) > 1.0
+    assert max(r.report.rms_after_px for r in old) < min(r.report.rms_after_px for r in runs) + 0.01
 
 
 @pytest.mark.allow_warnings

@@ -131,7 +131,7 @@ properties:
       reference:
         type: string
         default: ""
-        description: scene id of the fixed reference camera; empty = the scene linked to most tracks
+        description: scene id of the fixed reference camera; empty = the linked scene that views the site most vertically (its pointing error is the date's geolocation error)
       loss_scale_px:
         type: number
         exclusiveMinimum: 0
@@ -150,8 +150,8 @@ properties:
       gauge_sigma_m:
         type: number
         exclusiveMinimum: 0
-        default: 30.0
-        description: sigma of the weak prior keeping the tie points' mean depth along the reference camera's rays at their triangulation with the delivered RPCs (their geolocation accuracy), metres
+        default: 1.0
+        description: sigma of the prior pinning the tie points' mean depth along the reference camera's rays at their triangulation with the delivered RPCs, metres; the reprojections do not observe that depth (SkySat 2020-04-13, 8 scenes -- RMS 0.1839 px whether it slides by 6.3 m or 0.008 m), so it must be pinned well under a metre
       max_rms_before_px:
         type: number
         exclusiveMinimum: 0
