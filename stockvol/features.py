@@ -36,6 +36,23 @@ log = logging.getLogger(__name__)
 #: OpenCV SIFT ``pt`` -> stockvol (col, row): +0.5 (centre -> corner origin) -0.25 (SIFT's x2 octave bias).
 OPENCV_SIFT_TO_CORNER_PX = 0.25
 
+#: :func:`detect_sift` runs SIFT on a window whose origin is a multiple of this, pixels: OpenCV's octave
+#: ``o >= 0`` keeps every ``2**o``-th pixel from the window's origin, so octaves -1..6 sample the image's own
+#: grid (a 1349 px high scene has 10, octave 6 held no kept keypoint on the SkySat scenes; 3 of 8000 in 5).
+SIFT_WINDOW_ALIGN_PX = 64
+#: Margin of that window beyond the mask's bounding box, pixels.  OpenCV blurs by truncated Gaussians (radius
+#: 4 sigma), so a keypoint of octave ``o`` reads the image up to 77 * 2**o - 6 px away (the blurs up to its
+#: scale, then the 38 octave-px radius of its descriptor): 32 / 71 / 148 / 302 px for octaves -1 / 0 / 1 / 2.
+#: With 128, octaves -1 and 0 (86 % of the keypoints kept on SkySat) are the whole image's to the bit, octave 1
+#: (8 %) too but within 20 px of the bounding box; larger ones may differ near a window edge inside the image.
+SIFT_WINDOW_MARGIN_PX = 128
+#: OpenCV keeps its ``nfeatures`` strongest keypoints of the whole window *before* the mask: asked for this
+#: many times ``max_keypoints`` over the mask's share of the window (0.85-0.89 needed on the SkySat scenes), it
+#: computes the descriptors of few more than are kept.  Fewer than ``max_keypoints`` in the mask and the
+#: weakest of them clearly above SIFT's own floor on the response (``contrastThreshold / nOctaveLayers``;
+#: 1.0001-1.004 times it when nothing was cut, 1.3-7 when cut, on the simulated sites): SIFT runs again, uncut.
+SIFT_NFEATURES_FACTOR = 1.5
+
 
 @dataclass(frozen=True)
 class Keypoints:
@@ -133,6 +150,33 @@ def aoi_pixel_polygon(rpc: RPCModel, aoi_lonlat: NDArrayf, alt_m: float | None =
     return np.stack([col, row], axis=1)
 
 
+def sift_window(
+    mask: NDArrayb, margin_px: int = SIFT_WINDOW_MARGIN_PX, align_px: int = SIFT_WINDOW_ALIGN_PX
+) -> tuple[slice, slice] | None:
+    """The window of an image that :func:`detect_sift` runs SIFT on: the mask's bounding box plus ``margin_px``,
+    its origin rounded down to a multiple of ``align_px``, clipped to the image.
+
+    :param mask: ``(h, w)`` bool.
+    :returns: ``(rows, cols)`` slices, or ``None`` for an empty mask.
+
+    >>> m = np.zeros((1000, 2000), bool)
+    >>> m[300:400, 700:900] = True
+    >>> sift_window(m, 128, 64)
+    (slice(128, 528, None), slice(512, 1028, None))
+    """
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if rows.size == 0:
+        return None
+    r0, c0 = (max(int(v) - margin_px, 0) // align_px * align_px for v in (rows[0], cols[0]))
+    r1, c1 = (min(int(v) + 1 + margin_px, n) for v, n in ((rows[-1], mask.shape[0]), (cols[-1], mask.shape[1])))
+    return slice(r0, r1), slice(c0, c1)
+
+
+def _empty_keypoints(shape: tuple[int, int]) -> Keypoints:
+    empty = np.zeros(0)
+    return Keypoints(np.zeros((0, 2)), np.zeros((0, 128), np.float32), empty, empty, empty, shape)
+
+
 def detect_sift(
     image: NDArrayf,
     mask: NDArrayb | NDArrayf | None = None,
@@ -140,8 +184,16 @@ def detect_sift(
     low_pct: float = 0.5,
     high_pct: float = 99.5,
     contrast_threshold: float = 0.02,
+    window_margin_px: int | None = SIFT_WINDOW_MARGIN_PX,
 ) -> Keypoints:
     """SIFT keypoints of one scene, restricted to a mask, strongest ``max_keypoints`` kept.
+
+    SIFT runs on :func:`sift_window` of the mask only (OpenCV builds its pyramid over all it is given, the first
+    octave up-sampled x2, whatever the mask): the keypoints are the whole image's but for large ones near a
+    window edge inside the image (:data:`SIFT_WINDOW_MARGIN_PX`).  The 8-bit stretch reads the mask's pixels, as
+    on the whole image.  OpenCV's octave count, ``round(log2(2 * min(h, w)) - 2) + 1``, is the image's while
+    the window's smaller side is >= 725 px (10 for SkySat's 1349 px); a smaller window only leaves out octaves
+    under 3 px wide in it, where SIFT's 5 px border leaves no keypoint.
 
     :param image: ``(h, w)`` uint16 (or any numeric) scene.
     :param mask: ``(h, w)`` bool array, or a polygon ``(n, 2)`` in ``(col, row)`` pixels
@@ -150,11 +202,14 @@ def detect_sift(
     :param low_pct: lower percentile of the 8-bit stretch.
     :param high_pct: upper percentile of the 8-bit stretch.
     :param contrast_threshold: OpenCV SIFT ``contrastThreshold``.
-    :returns: the keypoints sorted by decreasing response.
+    :param window_margin_px: margin of the window beyond the mask's bounding box, pixels
+        (:data:`SIFT_WINDOW_MARGIN_PX`); ``None``: SIFT on the whole image.
+    :returns: the keypoints in the whole image's frame, sorted by decreasing response (ties: by angle, col, row).
     """
     image = np.asarray(image)
     if image.ndim != 2:
         raise ValueError(f"detect_sift expects a single-band image, got shape {image.shape}")
+    shape = (int(image.shape[0]), int(image.shape[1]))
     if mask is None:
         mask_b = np.ones(image.shape, dtype=bool)
     elif np.asarray(mask).dtype == bool:
@@ -163,25 +218,36 @@ def detect_sift(
             raise ValueError(f"mask shape {mask_b.shape} differs from image shape {image.shape}")
     else:
         mask_b = polygon_mask(image.shape, np.asarray(mask, dtype=np.float64))
-    img8 = stretch_to_uint8(image, mask_b & (image > 0), low_pct, high_pct)
-    # OpenCV keeps its nfeatures best before splitting orientations and discarding borders: ask for more.
-    sift = cv2.SIFT_create(nfeatures=3 * max_keypoints, contrastThreshold=contrast_threshold)
-    kps, desc = sift.detectAndCompute(img8, mask_b.astype(np.uint8) * 255)
+    win = sift_window(mask_b, max(shape) if window_margin_px is None else window_margin_px)
+    if win is None:
+        log.info("no SIFT keypoint: the mask is empty")
+        return _empty_keypoints(shape)
+    image_w, mask_w = image[win], np.ascontiguousarray(mask_b[win])
+    img8 = stretch_to_uint8(image_w, mask_w & (image_w > 0), low_pct, high_pct)  # the mask's pixels: as the whole
+    mask8 = mask_w.astype(np.uint8) * 255
+    nfeatures = int(np.ceil(SIFT_NFEATURES_FACTOR * max_keypoints * mask_w.size / max(int(mask_w.sum()), 1)))
+    sift = cv2.SIFT_create(nfeatures=nfeatures, contrastThreshold=contrast_threshold)
+    kps, desc = sift.detectAndCompute(img8, mask8)
+    floor = contrast_threshold / sift.getNOctaveLayers()  # OpenCV drops the extrema of a lower |DoG| response
+    if len(kps) < max_keypoints and not mask_w.all() and min((k.response for k in kps), default=np.inf) > 1.05 * floor:
+        log.info("%d SIFT keypoints in the mask, the weakest above %.4f: cut by nfeatures %d; again, uncut",
+                 len(kps), 1.05 * floor, nfeatures)  # fmt: skip
+        kps, desc = cv2.SIFT_create(nfeatures=0, contrastThreshold=contrast_threshold).detectAndCompute(img8, mask8)
     n = len(kps)
     if n == 0:
-        log.info("no SIFT keypoint found in the mask (%d pixels)", int(mask_b.sum()))
-        empty = np.zeros(0)
-        return Keypoints(np.zeros((0, 2)), np.zeros((0, 128), np.float32), empty, empty, empty, image.shape)
-    xy = np.array([k.pt for k in kps], dtype=np.float64) + OPENCV_SIFT_TO_CORNER_PX
+        log.info("no SIFT keypoint found in the mask (%d pixels)", int(mask_w.sum()))
+        return _empty_keypoints(shape)
+    r0, c0 = win[0].start, win[1].start
+    xy = np.array([k.pt for k in kps], dtype=np.float64) + OPENCV_SIFT_TO_CORNER_PX + [c0, r0]
     resp = np.array([k.response for k in kps], dtype=np.float64)
     size = np.array([k.size for k in kps], dtype=np.float64)
     ang = np.array([k.angle for k in kps], dtype=np.float64)
-    order = np.argsort(-resp, kind="stable")[:max_keypoints]
-    log.info("%d SIFT keypoints detected, %d kept", n, len(order))
-    return Keypoints(
-        xy[order], np.asarray(desc, dtype=np.float32)[order], resp[order], size[order], ang[order],
-        (int(image.shape[0]), int(image.shape[1])),
-    )  # fmt: skip
+    # one orientation per row, several rows per extremum, of the same response: OpenCV's order of these
+    # depends on the whole set it ranked (nth_element), the window's or the image's; ours does not
+    order = np.lexsort((xy[:, 1], xy[:, 0], ang, -resp))[:max_keypoints]
+    log.info("%d SIFT keypoints detected in the %d x %d px window at (col %d, row %d), %d kept",
+             n, img8.shape[1], img8.shape[0], c0, r0, len(order))  # fmt: skip
+    return Keypoints(xy[order], np.asarray(desc, dtype=np.float32)[order], resp[order], size[order], ang[order], shape)
 
 
 # -------------------------------------------------------------------------------- matching

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+
 import cv2
 import numpy as np
 import pytest
@@ -109,3 +111,64 @@ def test_stretch_of_uint16_by_table_equals_the_float_stretch() -> None:
     mask = np.zeros(img.shape, bool)
     mask[10:50, 5:70] = True
     assert np.array_equal(features.stretch_to_uint8(img, mask), features.stretch_to_uint8(img.astype(np.float32), mask))
+
+
+def test_sift_on_the_window_finds_the_whole_image_keypoints() -> None:
+    """SIFT on the mask's window gives the whole image's keypoints, in the whole image's frame.
+
+    The blobs (sigma 1.5-4 px: octaves -1..1) lie >= 148 px inside the window's edges, beyond the support of
+    their pyramid levels and descriptors, and the window's origin is a multiple of 64 px: the two pyramids are
+    the same numbers there.  Positions then agree to OpenCV's float32 coordinates (1e-4 px at 1000 px), well
+    within 1e-3 px; a wrong offset moves them by whole pixels, a window origin off the octaves' grid by
+    0.01-0.1 px and changes the descriptors.
+    """
+    rng = np.random.default_rng(5)
+    h, w = 600, 800
+    yy, xx = np.mgrid[0:h, 0:w]
+    img = np.full((h, w), 1000.0) + rng.normal(0.0, 3.0, (h, w))
+    grid = [(c, r) for r in range(255, 420, 40) for c in range(355, 630, 40)]  # >= 18 px inside the mask
+    centres = np.array(grid, float) + rng.uniform(-4, 4, (len(grid), 2))
+    for (x0, y0), sigma in zip(centres, rng.choice([1.5, 2.5, 4.0], len(centres))):
+        img += rng.choice([-1, 1]) * 800.0 * np.exp(-((xx - x0) ** 2 + (yy - y0) ** 2) / (2 * sigma**2))
+    img16 = np.clip(img, 0, None).astype(np.uint16)
+    mask = np.zeros((h, w), bool)
+    mask[230:430, 333:640] = True
+    assert features.sift_window(mask) == (slice(64, 558), slice(192, 768))  # inside the image on all four sides
+    kw = {"max_keypoints": 500, "low_pct": 0.0, "high_pct": 100.0}  # no saturated blob top
+    whole = features.detect_sift(img16, mask, **kw, window_margin_px=None)
+    win = features.detect_sift(img16, mask, **kw)
+    assert 100 < len(win) == len(whole) < 500
+    np.testing.assert_allclose(win.xy_colrow, whole.xy_colrow, rtol=0, atol=1e-3)
+    np.testing.assert_array_equal(win.descriptors, whole.descriptors)
+    np.testing.assert_array_equal(win.response, whole.response)
+    assert win.image_shape == (h, w)
+    # and the frame is the image's: each blob centred on array position (x0, y0) is found at (x0 + 0.5, y0 + 0.5)
+    dist = np.hypot(*(win.xy_colrow[None, :, :] - (centres[:, None, :] + 0.5)).transpose(2, 0, 1)).min(axis=1)
+    assert np.all(dist < 0.05)
+
+
+def test_keypoints_crowded_out_of_the_mask_are_searched_again(caplog) -> None:
+    """OpenCV keeps its ``nfeatures`` strongest of the window before it applies the mask: when strong texture
+    around a faint mask leaves fewer than ``max_keypoints`` in it, SIFT runs again uncut and finds them all."""
+    rng = np.random.default_rng(7)
+    h, w = 500, 500
+    yy, xx = np.mgrid[0:h, 0:w]
+    img = 1000.0 + 900.0 * np.tanh(cv2.GaussianBlur(rng.normal(0, 1, (h, w)), (0, 0), 2.0) * 4)
+    img[170:330, 170:330] = 1000.0
+    mask = np.zeros((h, w), bool)
+    mask[200:300, 200:300] = True
+    for r in range(215, 290, 16):
+        for c in range(215, 290, 16):
+            img += 200.0 * np.exp(-((xx - c - rng.uniform(-2, 2)) ** 2 + (yy - r) ** 2) / (2 * 2.0**2))
+    img[203, 203], img[296, 296] = 1900.0, 100.0  # the range of the stretch: the mask stays faint
+    img16 = img.astype(np.uint16)
+    img8 = features.stretch_to_uint8(img16, mask, 0.0, 100.0)
+    ref = cv2.SIFT_create(nfeatures=0, contrastThreshold=0.02).detect(img8, mask.astype(np.uint8) * 255)
+    ref = sorted(ref, key=lambda k: -k.response)[:100]  # the mask's 100 strongest, on the whole image, uncut
+    with caplog.at_level(logging.INFO, logger="stockvol.features"):
+        kp = features.detect_sift(img16, mask, max_keypoints=100, low_pct=0.0, high_pct=100.0)
+    assert "again, uncut" in caplog.text
+    assert len(kp) == len(ref) == 100
+    ref_xy = np.array([k.pt for k in ref]) + features.OPENCV_SIFT_TO_CORNER_PX
+    got = kp.xy_colrow[np.lexsort(kp.xy_colrow.T)]
+    np.testing.assert_allclose(got, ref_xy[np.lexsort(ref_xy.T)], rtol=0, atol=1e-3)
