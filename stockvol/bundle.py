@@ -351,9 +351,22 @@ def _refined_cameras(sol: _Solution, rpcs: list[RPCModel], shapes: list[tuple[in
         if m == ref:
             fl.append(FLAG_REFERENCE)
         elif linked[m]:
-            rotations[m] = camera.euler_to_matrix(*sol.angles[m])
-            refined, fit_err = refine_rpc(rpcs[m], rotations[m], centers[m], shapes[m], alt_range)
-            out_rpcs[m], adjusted = refined, True
+            rotation = camera.euler_to_matrix(*sol.angles[m])
+            try:
+                with np.errstate(invalid="ignore", over="ignore"):
+                    refined, fit_err = refine_rpc(rpcs[m], rotation, centers[m], shapes[m], alt_range)
+                if not np.isfinite(fit_err):
+                    raise ValueError(f"fit error {fit_err}")
+            except (np.linalg.LinAlgError, ValueError) as exc:
+                # a wild solution (e.g. a wrong RPC held fixed) moves the scene's volume out of its RPC's domain
+                fl.append(FLAG_FIT_ERROR)
+                fit_err = math.inf
+                log.warning("date %s: scene %s: no RPC fits its adjusted camera (rotation %s urad: %s), "
+                            "delivered RPC kept", date, sid, np.round(sol.angles[m] * 1e6).tolist(), exc)  # fmt: skip
+                cams.append(CameraReport(sid, int(sel_b.sum()), rb, mb, ra, ma, tuple(float(a * 1e6) for a in
+                                         sol.angles[m]), fit_err, False, tuple(fl)))  # fmt: skip
+                continue
+            rotations[m], out_rpcs[m], adjusted = rotation, refined, True
             if fit_err > fit_tol_px:
                 fl.append(FLAG_FIT_ERROR)
                 log.warning("date %s: scene %s refined RPC fit error %.3g px", date, sid, fit_err)

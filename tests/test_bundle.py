@@ -374,3 +374,27 @@ def test_a_neighbours_rpc_is_found_and_left_out(date_exact_ref) -> None:
     assert res.report.rms_after_px < 0.05
     # with the right RPCs nothing is left out
     assert bundle.adjust_date_isolating(tracks, d.rpcs, d.shapes, ["a", "b", "c", "d"], d.alt_range)[1] is None
+
+
+@pytest.mark.allow_warnings
+def test_a_camera_no_rpc_fits_keeps_its_delivered_rpc(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A wild solution (a neighbour's RPC held fixed, tiny site with a swapped RPC: rotations of 20-50 mrad)
+    takes a scene's volume out of its RPC's domain and the refined fit fails: that scene keeps its delivered
+    RPC, flagged, and the date's report (with its sanity flags) is still written -- the job does not fail."""
+    d = make_date(3, sigma_urad=20.0, seed=1)
+    tracks, _ = make_tracks(d, 300, noise_px=0.2, extent_m=100.0, seed=3)
+    tracks = initialise_points(tracks, d.rpcs, d.alt_range)
+    real = bundle.refine_rpc
+
+    def refine(rpc: RPCModel, *args: object) -> object:
+        if rpc is d.rpcs[2]:
+            raise np.linalg.LinAlgError("SVD did not converge in Linear Least Squares")
+        return real(rpc, *args)
+
+    monkeypatch.setattr(bundle, "refine_rpc", refine)
+    res = bundle.adjust_date(tracks, d.rpcs, d.shapes, reference=0)
+    cam = res.report.cameras[2]
+    assert res.rpcs[2] is d.rpcs[2] and not cam.adjusted and bundle.FLAG_FIT_ERROR in cam.flags
+    assert res.report.cameras[1].adjusted and res.rpcs[1] is not d.rpcs[1]
+    np.testing.assert_array_equal(res.rotations[2], np.eye(3))
+    json.dumps(res.report.to_dict())
