@@ -107,20 +107,22 @@ def test_rasterize_no_points_is_all_nan():
     assert np.isnan(dsm).all() and cnt.sum() == 0
 
 
-def test_lr_check_rejects_inconsistent_matches():
+@pytest.mark.parametrize("lr_check", ["two_pass", "opencv"])
+def test_lr_check_rejects_inconsistent_matches(lr_check: str):
+    params = stereo.StereoParams(lr_check=lr_check)
     rng = np.random.default_rng(1)
     base = (rng.random((120, 200)) * 255).astype(np.uint8)
     left = base.copy()
     right = np.roll(base, -7, axis=1)  # left(x) = right(x - 7)
     valid = np.ones(base.shape, bool)
-    d = stereo.match_rectified(left, right, valid, valid, 32, stereo.StereoParams())
+    d = stereo.match_rectified(left, right, valid, valid, 32, params)
     sel = np.isfinite(d[:, 40:-40])
     assert sel.mean() > 0.9
     assert np.median(np.abs(d[:, 40:-40][sel] - 7.0)) < 0.1
     # occluded band: a region of the left image that does not exist in the right one
     left2 = left.copy()
     left2[:, 100:130] = (rng.random((120, 30)) * 255).astype(np.uint8)
-    d2 = stereo.match_rectified(left2, right, valid, valid, 32, stereo.StereoParams())
+    d2 = stereo.match_rectified(left2, right, valid, valid, 32, params)
     assert np.isfinite(d2[:, 105:125]).mean() < 0.3
 
 

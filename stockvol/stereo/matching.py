@@ -15,12 +15,15 @@ from stockvol._typing import NDArrayb, NDArrayf
 from stockvol.stereo.params import StereoParams
 
 
-def _sgbm(left: NDArrayf, right: NDArrayf, num_disp: int, params: StereoParams) -> NDArrayf:
-    """One direction of OpenCV's semi-global matching, speckles filtered; NaN = no match."""
+def _sgbm(left: NDArrayf, right: NDArrayf, num_disp: int, params: StereoParams, disp12_max_diff: int = -1) -> NDArrayf:
+    """One direction of OpenCV's semi-global matching, speckles filtered; NaN = no match.
+
+    :param disp12_max_diff: OpenCV's own left-right check, whole pixels (-1: none).
+    """
     bs2 = params.block_size**2
     matcher = cv2.StereoSGBM_create(
         minDisparity=0, numDisparities=num_disp, blockSize=params.block_size, P1=params.p1 * bs2,
-        P2=params.p2 * bs2, disp12MaxDiff=-1, preFilterCap=63, uniquenessRatio=params.uniqueness_pct,
+        P2=params.p2 * bs2, disp12MaxDiff=disp12_max_diff, preFilterCap=63, uniquenessRatio=params.uniqueness_pct,
         speckleWindowSize=0, speckleRange=0,
         mode=cv2.STEREO_SGBM_MODE_HH if params.sgm_8_paths else cv2.STEREO_SGBM_MODE_SGBM_3WAY,
     )  # fmt: skip
@@ -43,13 +46,19 @@ def match_rectified(
     :returns: float32 disparities (1/16 px sub-pixel), NaN where rejected.
     """
     num_disp = int(16 * math.ceil(max(num_disp, 16) / 16))
-    d_lr = _sgbm(left, right, num_disp, params)
-    d_rl = _sgbm(right[:, ::-1].copy(), left[:, ::-1].copy(), num_disp, params)[:, ::-1]
-    rows, cols = d_lr.shape
-    jj = np.arange(cols)[None, :] - np.nan_to_num(d_lr, nan=0.0)
-    jr = np.clip(np.rint(jj).astype(np.int64), 0, cols - 1)
-    back = d_rl[np.arange(rows)[:, None], jr]
-    ok = np.isfinite(d_lr) & np.isfinite(back) & (np.abs(d_lr - back) <= params.lr_max_diff_px)
+    rows, cols = left.shape
+    if params.lr_check == "opencv":
+        d_lr = _sgbm(left, right, num_disp, params, max(int(math.floor(params.lr_max_diff_px)), 0))
+        jj = np.arange(cols)[None, :] - np.nan_to_num(d_lr, nan=0.0)
+        jr = np.clip(np.rint(jj).astype(np.int64), 0, cols - 1)
+        ok = np.isfinite(d_lr)
+    else:
+        d_lr = _sgbm(left, right, num_disp, params)
+        d_rl = _sgbm(right[:, ::-1].copy(), left[:, ::-1].copy(), num_disp, params)[:, ::-1]
+        jj = np.arange(cols)[None, :] - np.nan_to_num(d_lr, nan=0.0)
+        jr = np.clip(np.rint(jj).astype(np.int64), 0, cols - 1)
+        back = d_rl[np.arange(rows)[:, None], jr]
+        ok = np.isfinite(d_lr) & np.isfinite(back) & (np.abs(d_lr - back) <= params.lr_max_diff_px)
     ok &= valid_left & valid_right[np.arange(rows)[:, None], jr] & (jj >= 0)
     out = np.where(ok, d_lr, np.nan).astype(np.float32)
     return out

@@ -17,7 +17,8 @@ SMOOTH_FITS = ("mean_correction", "quadratic")
 REFINE_WEIGHTINGS = ("gradient", "normalised")
 REFINE_MODELS = ("field", "centre")
 INTERPOLATIONS = ("cubic", "lanczos4")
-_CHOICES = {"matcher": MATCHERS, "refine_smooth_fit": SMOOTH_FITS, "refine_weighting": REFINE_WEIGHTINGS,
+LR_CHECKS = ("two_pass", "opencv")
+_CHOICES = {"matcher": MATCHERS, "lr_check": LR_CHECKS, "refine_smooth_fit": SMOOTH_FITS, "refine_weighting": REFINE_WEIGHTINGS,
             "refine_model": REFINE_MODELS, "refine_interpolation": INTERPOLATIONS, "sift_correction": SIFT_CORRECTION}
 
 
@@ -49,6 +50,9 @@ class StereoParams:
     :ivar speckle_window_px: max size of a disparity blob regarded as speckle, pixels (0 = off).
     :ivar speckle_range_px: max disparity variation inside a blob, pixels.
     :ivar lr_max_diff_px: left-right consistency tolerance, pixels.
+    :ivar lr_check: ``sgbm`` only; ``"two_pass"``: the right view matched again by a second SGBM over the
+        flipped images; ``"opencv"``: SGBM's own check (``disp12MaxDiff``, the right view's winners taken from
+        the same aggregated costs, whole pixels): one pass instead of two.
     :ivar refine_iters: Gauss-Newton iterations of the sub-pixel refinement (0 = SGBM's 1/16 px values).
     :ivar refine_window_px: window of the refinement, pixels.
     :ivar refine_smooth_px: the refined disparities are denoised over this window, pixels (0 = not).
@@ -97,6 +101,7 @@ class StereoParams:
     speckle_window_px: int = 100
     speckle_range_px: int = 2
     lr_max_diff_px: float = 1.0
+    lr_check: str = "two_pass"
     refine_iters: int = 3
     refine_window_px: int = 5
     refine_smooth_px: int = 15

@@ -243,6 +243,11 @@ properties:
         minimum: 0
         default: 1.0
         description: left-right consistency tolerance, pixels
+      lr_check:
+        type: string
+        enum: [two_pass, opencv]
+        default: two_pass
+        description: "sgbm only: two_pass matches the right view again with a second SGBM over the flipped images; opencv uses SGBM's own check (disp12MaxDiff, the right view's winners from the same aggregated costs, whole pixels), one pass: a skysat date's stereo 21 % less CPU, but heights compressed more (k -0.90 % against -0.54 %, BENCHMARKS #12 session 10)"
       refine_iters:
         type: integer
         minimum: 0
