@@ -112,7 +112,11 @@ def read_json(path: str | Path) -> Any:
 def write_raster(
     path: str | Path, array: NDArrayf, grid: Grid, nodata: float | None = np.nan, tags: dict[str, Any] | None = None
 ) -> None:
-    """Write a single-band GeoTIFF on ``grid`` (tiled, deflate, CRS, nodata), atomically."""
+    """Write a single-band GeoTIFF on ``grid`` (tiled, deflate, CRS, nodata), atomically.
+
+    DEFLATE, which every GIS reads, at zlib level 1: a skysat pair DSM (1721 x 1121 cells) is written in
+    0.057 s instead of level 6's 0.113 s, 2 % larger (2.97 against 2.91 MB), the same values.
+    """
     path = ensure_parent(path)
     array = np.asarray(array)
     if array.shape != grid.shape:
@@ -121,7 +125,7 @@ def write_raster(
     profile = {
         "driver": "GTiff", "dtype": dtype, "width": grid.width, "height": grid.height, "count": 1,
         "crs": CRS.from_epsg(grid.epsg), "transform": grid.transform, "nodata": nodata,
-        "compress": "deflate", "predictor": 3 if dtype == np.float32 else 2,
+        "compress": "deflate", "zlevel": 1, "predictor": 3 if dtype == np.float32 else 2,
         "tiled": grid.width >= 256 and grid.height >= 256, "blockxsize": 256, "blockysize": 256,
     }  # fmt: skip
     if not profile["tiled"]:
