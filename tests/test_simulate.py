@@ -283,3 +283,24 @@ def test_presets_load_every_value_of_their_file(preset):
             expected = tuple(float(v) for v in value) if isinstance(value, list) else value
             assert got == expected and (type(got) is type(expected) or (type(got), type(value)) == (float, int)), (
                 f"{preset}: {section}.{key} = {got!r}, the file says {value!r}")
+
+
+def test_a_zoo_yard_turned_into_the_simulator_holds_the_zoo_stock() -> None:
+    """bench/zoo_rendered.py's adapter: a zoo yard's objects, turned by its orientation about a UTM centre,
+    painted by the simulator's world builder, hold the stock volume the zoo draws (its union of piles)."""
+    from yard_zoo import TurnedThing, make_yard, yard_objects
+
+    from stockvol.grid import Grid
+    from stockvol.simulate.world import COAL, _paint
+
+    seed = 3
+    _, az, per_date, _ = yard_objects(seed)
+    cx, cy = 500_000.0, 7_000_000.0
+    grid = Grid.from_bounds(32736, cx - 260.0, cy - 260.0, cx + 260.0, cy + 260.0, 0.5)
+    piles = [TurnedThing(th, cx, cy, az, COAL) for th in per_date[0] if th.stock]
+    hmax, owner, material = np.zeros(grid.shape), np.full(grid.shape, -1, np.int32), np.zeros(grid.shape, np.int8)
+    _paint(grid, list(enumerate(piles)), hmax, owner, material)
+    truth = float(make_yard(seed).truth_m3[0])
+    assert float(hmax.sum()) * 0.25 == pytest.approx(truth, rel=5e-3)
+    bbox = piles[0].bbox()  # the turned bounding box holds the object
+    assert bbox[0] < bbox[2] and bbox[1] < bbox[3] and piles[0].volume_m3() > 0

@@ -692,3 +692,27 @@ def test_the_growth_and_bridge_on_windows_are_the_whole_grids() -> None:
     want = _geodesic_grow(seeds, valid & (hgt > 0.5) & ~machinery, 10)
     closed = cv2.morphologyEx(want.astype(np.uint8), cv2.MORPH_CLOSE, disk(8)).astype(bool)
     assert np.array_equal(grown, want) and np.array_equal(region, fill_holes(want | (closed & machinery)))
+
+
+def test_static_walls_are_steep_on_every_date_and_noise_is_not() -> None:
+    """A dome standing all series long is a wall on every date; on a 40 deg flank, 0.9 m of noise correlated
+    over 3 m (the drawn zoo's noisiest) steepens cells beyond 55 deg on single dates, not on all."""
+    from stockvol.volume.mask import static_walls, steeper_than
+
+    yy, xx = np.mgrid[0:160, 0:160] + 0.5
+    r = np.hypot(yy - 50, xx - 50)
+    dome = np.where(r < 20, np.sqrt(np.maximum(20.0**2 - r**2, 0.0)), 0.0)  # a hemisphere: vertical at its foot
+    flank = np.clip(math.tan(math.radians(40.0)) * (xx - 100.0), 0.0, 40.0)  # a granular flank from col 100
+    rng = np.random.default_rng(0)
+
+    def noise() -> np.ndarray:
+        f = ndimage.gaussian_filter(rng.standard_normal(xx.shape), 1.5)
+        return 0.9 * f / f.std()
+
+    dsms = np.stack([dome + flank + noise() for _ in range(5)]).astype(np.float32)
+    steep = np.stack([steeper_than(d, 1.0, 55.0) for d in dsms])
+    walls = static_walls(steep, np.isfinite(dsms), 1.0, 1.6)
+    assert walls[(r > 18.5) & (r < 19.5)].mean() > 0.9  # the dome's foot, steep on every date
+    assert not walls[r < 10].any()  # its gentle top
+    on_flank = (xx > 110) & (xx < 150) & (yy > 10) & (yy < 150)
+    assert steep[:, on_flank].mean() > 0.005 and walls[on_flank].mean() < 0.002  # measured 1.2-1.4 % and 0

@@ -306,12 +306,53 @@ def _correlated_noise(rng: np.random.Generator, shape: tuple[int, int], sigma_m:
     return (f / max(float(f.std()), 1e-9) * sigma_m).astype(np.float32)
 
 
-def make_yard(seed: int, n_dates: int | None = None) -> Yard:
-    """Draw yard ``seed``: 4-6 dates (or ``n_dates``) of DSMs on a 600 x 600 m, 1 m grid, and their truth."""
+@dataclass(frozen=True)
+class TurnedThing:
+    """A zoo object as a simulator shape: heights at UTM ``(x, y)`` through the yard's turn about its centre."""
+
+    thing: Thing
+    cx: float
+    cy: float
+    az: float
+    material: int
+
+    def _uv(self, x_m: np.ndarray, y_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        dx, dy = np.asarray(x_m) - self.cx, np.asarray(y_m) - self.cy
+        c, s = math.cos(self.az), math.sin(self.az)
+        return dx * c + dy * s, -dx * s + dy * c
+
+    def height(self, x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray:
+        return np.asarray(self.thing.fn(*self._uv(x_m, y_m)), dtype=np.float64)
+
+    def bbox(self) -> tuple[float, float, float, float]:
+        umin, vmin, umax, vmax = self.thing.bbox
+        u, v = np.array([umin, umax, umax, umin]), np.array([vmin, vmin, vmax, vmax])
+        c, s = math.cos(self.az), math.sin(self.az)
+        x, y = self.cx + u * c - v * s, self.cy + u * s + v * c
+        return float(x.min()), float(y.min()), float(x.max()), float(y.max())
+
+    def volume_m3(self, step_m: float = 0.25) -> float:
+        """The object's own volume (its height field over its bounding box, ``step_m`` sub-cells)."""
+        umin, vmin, umax, vmax = self.thing.bbox
+        uu, vv = np.meshgrid(np.arange(umin, umax, step_m) + step_m / 2, np.arange(vmin, vmax, step_m) + step_m / 2)
+        return float(np.sum(self.thing.fn(uu, vv)) * step_m**2)
+
+
+
+def yard_objects(seed: int, n_dates: int | None = None) -> tuple[np.random.Generator, float, list[list[Thing]], dict]:
+    """The objects of yard ``seed`` (yard frame) date by date, and its orientation ``az`` (rad, the yard's ``u``
+    axis from east): ``(rng, az, per_date, meta)``, ``rng`` left where :func:`make_yard` goes on drawing."""
     rng = np.random.default_rng(seed)
     n_dates = int(rng.integers(4, 7)) if n_dates is None else n_dates
     az = rng.uniform(0.0, math.pi)
     per_date, meta = _layout(rng, n_dates)
+    return rng, az, per_date, meta
+
+
+def make_yard(seed: int, n_dates: int | None = None) -> Yard:
+    """Draw yard ``seed``: 4-6 dates (or ``n_dates``) of DSMs on a 600 x 600 m, 1 m grid, and their truth."""
+    rng, az, per_date, meta = yard_objects(seed, n_dates)
+    n_dates = len(per_date)
     n = SIZE_PX * SUB
     centers = (np.arange(n) + 0.5) * GSD_M / SUB - SIZE_PX * GSD_M / 2
     x, y = np.meshgrid(centers, -centers)  # east, north about the grid centre

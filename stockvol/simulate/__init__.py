@@ -277,16 +277,19 @@ CAMERA_CONVENTION = (
 )
 
 
-def run_simulation(cfg: SimConfig, outdir: str | Path) -> SitePlan:
+def run_simulation(cfg: SimConfig, outdir: str | Path, plan: SitePlan | None = None) -> SitePlan:
     """Generate the whole delivery and truth into ``outdir`` (files via :mod:`stockvol.io`).
 
     Dates are written one by one, so an interruption keeps the dates already finished.
+
+    :param plan: :func:`plan_site`'s plan of ``cfg`` with its layout or piles replaced (e.g. another yard's
+        objects, ``bench/zoo_rendered.py``); default ``plan_site(cfg)``.
     """
     from stockvol import io
 
     outdir = Path(outdir)
     t0 = time.perf_counter()
-    plan = plan_site(cfg)
+    plan = plan_site(cfg) if plan is None else plan
     s = cfg.site
     log.info("%s: %d dates x %d scenes of %d x %d px; world grid %d x %d at %.2f m; planned in %.1f s", cfg.name,
              len(plan.dates), cfg.sensor.n_scenes, cfg.sensor.width_px, cfg.sensor.height_px, plan.world_grid.width,

@@ -169,3 +169,34 @@ def without_machinery(dsm: NDArrayf, dtm: NDArrayf, gsd_m: float = 1.0, max_heig
     tall = (hgt > max_height_m) | (hgt - opened > thin_excess_m)
     tall = cv2.dilate(tall.astype(np.uint8), _disk(max(1, round(buffer_m / gsd_m)))).astype(bool)
     return np.where(tall, np.nan, dsm).astype(np.float32, copy=False)
+
+
+def steeper_than(dsm: NDArrayf, gsd_m: float, max_slope_deg: float, smooth_m: float = 1.0) -> NDArrayb:
+    """``(H, W)`` bool: the DSM, smoothed by ``smooth_m`` (1 sigma; voids read as their neighbours), is steeper
+    than ``max_slope_deg`` there; False on voids."""
+    z = np.asarray(dsm, np.float32)
+    ok = np.isfinite(z)
+    fill = float(np.median(z[ok])) if ok.any() else 0.0
+    sm = cv2.GaussianBlur(np.where(ok, z, fill).astype(np.float32), (0, 0), max(smooth_m / gsd_m, 0.5))
+    gx = cv2.Sobel(sm, cv2.CV_32F, 1, 0, ksize=3, scale=1.0 / (8.0 * gsd_m))
+    gy = cv2.Sobel(sm, cv2.CV_32F, 0, 1, ksize=3, scale=1.0 / (8.0 * gsd_m))
+    return ok & (np.hypot(gx, gy) > math.tan(math.radians(max_slope_deg)))
+
+
+def static_walls(steep: NDArrayb, valid: NDArrayb, gsd_m: float, buffer_m: float) -> NDArrayb:
+    """The cells steeper than any granular surface on every date that sees them (at least two), grown by
+    ``buffer_m`` (the DSM's blur): the walls of what stands all series long (buildings, domes, towers).
+
+    There a stereo DSM's height changes by metres from one pass to the next (each pass's occlusions and
+    its matching across the wall) with nothing moved: on a dome of the rendered zoo yard 0
+    (``bench/zoo_rendered.py``) the std over 6 dates is 0.25 / 0.33 m where the DSM is gentler than
+    20 / 45 deg and 0.83 / 0.93 m at 45-60 / 60-90 deg, and that ring, filled, made the whole dome a
+    changed component, counted.  A wall on every date is no stock operation: a reclaimer's cut face stands
+    on some dates only, and noise steepens a cell on one date, not on all (on the drawn zoo's noisiest
+    yards, 0.9 m of noise, a per-date test took the flanks of changed piles out of the std).
+
+    :param steep: ``(T, H, W)`` bool, :func:`steeper_than` of each used date. :param valid: ``(T, H, W)`` bool.
+    """
+    seen = valid.sum(axis=0)
+    always = (seen >= 2) & np.all(steep | ~valid, axis=0)
+    return cv2.dilate(always.astype(np.uint8), _disk(max(1, round(buffer_m / gsd_m)))).astype(bool)

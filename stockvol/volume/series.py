@@ -17,7 +17,7 @@ from stockvol.piles import (
 )
 from stockvol.stats import robust_std
 from stockvol.volume.dtm import estimate_dtm
-from stockvol.volume.mask import DynamicMask, dynamic_mask, without_machinery
+from stockvol.volume.mask import DynamicMask, dynamic_mask, static_walls, steeper_than, without_machinery
 from stockvol.volume.measure import Neighbour, PileParams, measure_volume
 from stockvol.volume.records import DateVolume
 
@@ -349,6 +349,12 @@ def _dtms_and_mask(pool: Any, dsms: NDArrayf, use: list[int], coverage_pct: NDAr
     still = np.full(dsms.shape, np.nan, np.float32)
     for t, s in zip(use, pool.map(lambda t: without_machinery(dsms[t], dtms[t], gsd_m, p.piles.max_height_m), use)):
         still[t] = s
+    # so do the walls of what stands all series long (mask.static_walls): steeper than any granular surface
+    sh = p.piles.shape
+    if use:
+        steep = np.stack(list(pool.map(lambda t: steeper_than(dsms[t], gsd_m, p.piles.envelope_slope_deg, sh.smooth_m),
+                                       use)))  # fmt: skip
+        still[:, static_walls(steep, np.isfinite(dsms[use]), gsd_m, sh.dsm_blur_m)] = np.nan
     dm = dynamic_mask(still, coverage_pct, gsd_m, p.std_threshold_m, p.min_coverage_pct, dilate_m=p.mask_dilate_m,
                       pool=pool)  # fmt: skip
     return dtms, dm, failed
