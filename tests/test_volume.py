@@ -711,7 +711,7 @@ def test_static_walls_are_steep_on_every_date_and_noise_is_not() -> None:
 
     dsms = np.stack([dome + flank + noise() for _ in range(5)]).astype(np.float32)
     steep = np.stack([steeper_than(d, 1.0, 55.0) for d in dsms])
-    walls = static_walls(steep, np.isfinite(dsms), 1.0, 1.6)
+    walls = static_walls(np.all(steep | ~np.isfinite(dsms), axis=0), np.isfinite(dsms).sum(axis=0), 1.0, 1.6)
     assert walls[(r > 18.5) & (r < 19.5)].mean() > 0.9  # the dome's foot, steep on every date
     assert not walls[r < 10].any()  # its gentle top
     on_flank = (xx > 110) & (xx < 150) & (yy > 10) & (yy < 150)

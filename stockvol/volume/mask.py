@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import scipy.ndimage as ndi
 
-from stockvol._typing import NDArrayb, NDArrayf
+from stockvol._typing import NDArrayb, NDArrayf, NDArrayi
 from stockvol.piles import (
     disk as _disk,
 )
@@ -172,18 +172,20 @@ def without_machinery(dsm: NDArrayf, dtm: NDArrayf, gsd_m: float = 1.0, max_heig
 
 
 def steeper_than(dsm: NDArrayf, gsd_m: float, max_slope_deg: float, smooth_m: float = 1.0) -> NDArrayb:
-    """``(H, W)`` bool: the DSM, smoothed by ``smooth_m`` (1 sigma; voids read as their neighbours), is steeper
-    than ``max_slope_deg`` there; False on voids."""
+    """``(H, W)`` bool: the DSM, smoothed by ``smooth_m`` (1 sigma, normalised over its valid cells), is
+    steeper than ``max_slope_deg`` there; False on voids."""
     z = np.asarray(dsm, np.float32)
     ok = np.isfinite(z)
-    fill = float(np.median(z[ok])) if ok.any() else 0.0
-    sm = cv2.GaussianBlur(np.where(ok, z, fill).astype(np.float32), (0, 0), max(smooth_m / gsd_m, 0.5))
+    sigma = max(smooth_m / gsd_m, 0.5)
+    num = cv2.GaussianBlur(np.where(ok, z, np.float32(0.0)), (0, 0), sigma)
+    den = cv2.GaussianBlur(ok.astype(np.float32), (0, 0), sigma)
+    sm = num / np.maximum(den, np.float32(1e-3))
     gx = cv2.Sobel(sm, cv2.CV_32F, 1, 0, ksize=3, scale=1.0 / (8.0 * gsd_m))
     gy = cv2.Sobel(sm, cv2.CV_32F, 0, 1, ksize=3, scale=1.0 / (8.0 * gsd_m))
-    return ok & (np.hypot(gx, gy) > math.tan(math.radians(max_slope_deg)))
+    return ok & (gx * gx + gy * gy > np.float32(math.tan(math.radians(max_slope_deg)) ** 2))
 
 
-def static_walls(steep: NDArrayb, valid: NDArrayb, gsd_m: float, buffer_m: float) -> NDArrayb:
+def static_walls(steep_or_void: NDArrayb, n_valid: NDArrayi, gsd_m: float, buffer_m: float) -> NDArrayb:
     """The cells steeper than any granular surface on every date that sees them (at least two), grown by
     ``buffer_m`` (the DSM's blur): the walls of what stands all series long (buildings, domes, towers).
 
@@ -195,8 +197,8 @@ def static_walls(steep: NDArrayb, valid: NDArrayb, gsd_m: float, buffer_m: float
     on some dates only, and noise steepens a cell on one date, not on all (on the drawn zoo's noisiest
     yards, 0.9 m of noise, a per-date test took the flanks of changed piles out of the std).
 
-    :param steep: ``(T, H, W)`` bool, :func:`steeper_than` of each used date. :param valid: ``(T, H, W)`` bool.
+    :param steep_or_void: ``(H, W)`` bool, on every used date :func:`steeper_than` or a void there.
+    :param n_valid: ``(H, W)`` the number of used dates with a height there.
     """
-    seen = valid.sum(axis=0)
-    always = (seen >= 2) & np.all(steep | ~valid, axis=0)
+    always = (n_valid >= 2) & steep_or_void
     return cv2.dilate(always.astype(np.uint8), _disk(max(1, round(buffer_m / gsd_m)))).astype(bool)

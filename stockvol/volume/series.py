@@ -351,10 +351,16 @@ def _dtms_and_mask(pool: Any, dsms: NDArrayf, use: list[int], coverage_pct: NDAr
         still[t] = s
     # so do the walls of what stands all series long (mask.static_walls): steeper than any granular surface
     sh = p.piles.shape
-    if use:
-        steep = np.stack(list(pool.map(lambda t: steeper_than(dsms[t], gsd_m, p.piles.envelope_slope_deg, sh.smooth_m),
-                                       use)))  # fmt: skip
-        still[:, static_walls(steep, np.isfinite(dsms[use]), gsd_m, sh.dsm_blur_m)] = np.nan
+    steep_or_void, n_valid = np.ones(dsms.shape[1:], bool), np.zeros(dsms.shape[1:], np.int16)
+
+    def wall_evidence(t: int) -> tuple[NDArrayb, NDArrayb]:
+        ok = np.isfinite(dsms[t])
+        return steeper_than(dsms[t], gsd_m, p.piles.envelope_slope_deg, sh.smooth_m) | ~ok, ok
+
+    for st, ok in pool.map(wall_evidence, use):
+        steep_or_void &= st
+        n_valid += ok
+    still[:, static_walls(steep_or_void, n_valid, gsd_m, sh.dsm_blur_m)] = np.nan
     dm = dynamic_mask(still, coverage_pct, gsd_m, p.std_threshold_m, p.min_coverage_pct, dilate_m=p.mask_dilate_m,
                       pool=pool)  # fmt: skip
     return dtms, dm, failed
