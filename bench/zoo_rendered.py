@@ -9,7 +9,7 @@ end to end: SIFT, bundle adjustment, stereo, merge, alignment, volume.  The trut
 simulator's raster of the union of its stock heights over the AOI (merging piles counted once).  Machines
 and structures are not stock.  Only this script reads the truth, to measure.
 
-    .venv/bin/python bench/zoo_rendered.py --seeds 0-1 --outdir /tmp/zoo_rendered [--jobs 2]
+    .venv/bin/python bench/zoo_rendered.py --seeds 0-1 --outdir /tmp/zoo_rendered [--jobs 2] [--json F]
 
 It prints each yard's per-date errors, its flags, and the worst case over the yards.
 """
@@ -21,6 +21,7 @@ import csv
 import json
 import logging
 import math
+import shutil
 import subprocess
 import sys
 from dataclasses import replace
@@ -32,6 +33,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
 from yard_zoo import TurnedThing, seeds_of, yard_objects  # noqa: E402
 
+from stockvol import io  # noqa: E402
 from stockvol.demo import snakemake_command  # noqa: E402
 from stockvol.simulate import load_config, plan_site, run_simulation  # noqa: E402
 from stockvol.simulate.config import config_from_dict  # noqa: E402
@@ -64,7 +66,10 @@ def rendered_site(seed: int, site_dir: Path, preset: str = "small") -> list[tupl
     plan = replace(plan, layout=layout, dates=tuple(replace(dp, state=st) for dp, st in zip(plan.dates, states)))
     run_simulation(cfg, site_dir, plan)
     info = json.loads((site_dir / "truth" / "site.json").read_text())
-    return [(d["date"], float(d["volume_raster_m3"])) for d in info["dates"]]
+    truth = [(d["date"], float(d["volume_raster_m3"])) for d in info["dates"]]
+    # the simulator's volumes.csv sums each pile's own volume; the zoo's merging piles overlap: the union
+    io.write_csv(site_dir / "truth" / "volumes.csv", ["date", "volume_m3"], [[d, v] for d, v in truth])
+    return truth
 
 
 def main() -> None:
@@ -73,6 +78,11 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=2)
     ap.add_argument("--outdir", type=Path, required=True)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--json", type=Path, help="also write every date's row here")
+    ap.add_argument("--forcerun", nargs="*", default=["volume"],
+                    help="rules Snakemake runs again on a kept run folder (a change of stockvol's code does not "
+                         "trigger them); default the volume stage; --fresh to run everything again")
+    ap.add_argument("--fresh", action="store_true", help="delete each yard's run folder first")
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     rows = []
@@ -84,7 +94,10 @@ def main() -> None:
         else:
             info = json.loads((site / "truth" / "site.json").read_text())
             truth = [(d["date"], float(d["volume_raster_m3"])) for d in info["dates"]]
-        rc = subprocess.call(snakemake_command(site, out / "run", args.jobs), cwd=REPO)
+        if args.fresh and (out / "run").exists():
+            shutil.rmtree(out / "run")
+        extra = ["--forcerun", *args.forcerun] if args.forcerun and (out / "run" / "results").exists() else []
+        rc = subprocess.call(snakemake_command(site, out / "run", args.jobs, extra=extra), cwd=REPO)
         if rc:
             log.error("zoo yard %d: the workflow failed (exit %d), see %s", seed, rc, out / "run" / "logs")
             continue
@@ -98,6 +111,9 @@ def main() -> None:
             rows.append((seed, date, true_m3, vol, err, 100.0 * unc / true_m3, r.get("flags", "")))
             print(f"zoo {seed:4d} {date}  truth {true_m3:9.0f}  volume {vol:9.0f}  error {err:+6.2f} %  "
                   f"1 sigma {100.0 * unc / true_m3:5.1f} %  {r.get('flags', '')}", flush=True)
+    if args.json:
+        keys = ("seed", "date", "truth_m3", "volume_m3", "err_pct", "sigma_pct", "flags")
+        args.json.write_text(json.dumps([dict(zip(keys, r)) for r in rows], indent=1))
     if not rows:
         return
     err = np.array([r[4] for r in rows])
