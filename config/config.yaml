@@ -87,6 +87,7 @@ volume:
   band_ratio_tol: 0.05
   jump_share: 0.10
   uncertain_share: 0.01
+  min_pair_sigmas: 2.0
 validate:
   train_share: 0.85
   split: chronological

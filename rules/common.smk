@@ -142,6 +142,10 @@ def get_all_shifts(wildcards):
     return [f"results/aligned/{d}.json" for d in DATES]
 
 
+def get_all_pair_std(wildcards):
+    return [f"results/dsm_merged/{d}_std.tif" for d in DATES]
+
+
 def get_noba_info(wildcards):
     """The no-bundle-adjustment merged DSM info (the paper's Fig. 2d), when configured."""
     if config["noba_std"]:

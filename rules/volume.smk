@@ -5,6 +5,7 @@ rule volume:
     input:
         aligned=get_all_aligned,
         shifts=get_all_shifts,
+        pair_std=get_all_pair_std,
         qa=get_all_qa,
         grid="results/site/grid.json",
         aoi=AOI,

@@ -42,6 +42,7 @@ def test_scripts_end_to_end(tmp_path: Path) -> None:
         piles = [shapes.Windrow(X0 + 110, Y0 - 80, 120 - 20 * k, 30, 10.0 - k), shapes.Cone(X0 + 190, Y0 - 150, 15 + k)]
         dsm, _ = render(g, piles, offset_m=(0.7 * k, -0.5 * k))
         io.write_raster(tmp_path / "merged" / f"{date}.tif", noisy(dsm + 0.3 * k, 0.2, rng), g)
+        io.write_raster(tmp_path / "merged" / f"{date}_std.tif", np.full(g.shape, 0.25, np.float32), g)
         io.write_json(tmp_path / "qa" / f"{date}.json", {"n_scenes": 4, "n_pairs": 3, "ba_rms_px": 0.2,
                                                          "inter_pair_std_m": 0.35})  # fmt: skip
         truths.append(sum(p.volume_m3 for p in piles))
@@ -60,6 +61,7 @@ def test_scripts_end_to_end(tmp_path: Path) -> None:
     _run("volume", tmp_path,
          input={"aligned": [str(tmp_path / "aligned" / f"{d}.tif") for d in dates],
                 "shifts": [str(tmp_path / "aligned" / f"{d}.json") for d in dates],
+                "pair_std": [str(tmp_path / "merged" / f"{d}_std.tif") for d in dates],
                 "qa": [str(tmp_path / "qa" / f"{d}.json") for d in dates], "grid": str(tmp_path / "grid.json"),
                 "aoi": str(tmp_path / "aoi.geojson")},
          output={"table": str(res / "volumes.csv"), "revisions": str(res / "volumes_revisions.csv"),

@@ -106,6 +106,8 @@ def dynamic_mask(
     dilate_m: float = 5.0,
     min_threshold_m: float = 0.5,
     pool: Executor | None = None,
+    pair_std_m: NDArrayf | None = None,
+    min_pair_sigmas: float = 2.0,
 ) -> DynamicMask:
     """Mask of the dynamic parts of the site from the per-cell std of the aligned heights.
 
@@ -122,6 +124,16 @@ def dynamic_mask(
     :param min_threshold_m: floor of the data-driven threshold, metres (a stockpile operation moves
         metres of material; sub-metre std is stereo noise and edge effects).
     :param pool: threads for the std (:func:`height_std`); ``None``: this thread.
+    :param pair_std_m: ``(H, W)`` the dates' mean inter-pair std of their merged heights, metres (NaN:
+        unknown), or ``None``.  A cell's std over time is evidence of change only beyond ``min_pair_sigmas``
+        times it: where a date's own pairs disagree by a metre (steep walls, textureless roofs, thin
+        galleries), the heights differ from pass to pass with nothing moved.  On the rendered zoo's dev
+        yards 1-5 (``bench/zoo_rendered.py``) stock cells read 0.25-0.29 m of pair std against 0.56-1.03 m
+        of std over time; sheds 0.39-0.54 m against 0.20-0.37 m, domes 0.39-0.69 m against 0.31-0.85 m,
+        galleries 0.60-1.57 m against 0.31-0.72 m.  With 2 (a 2-sigma change) 48-66 % of the stock cells
+        stay above the threshold and 0-17 % of those structures' cells; with 3, 39-52 % and 0-6 %, but whole
+        changed piles of dev yards 2 and 5 then read unchanged and were left out (-18..-28 %).
+    :param min_pair_sigmas: see ``pair_std_m``.
     :returns: the :class:`DynamicMask`.
     """
     t, h, w = dsms.shape
@@ -139,6 +151,8 @@ def dynamic_mask(
         static = finite[finite < otsu]
         threshold_m = max(3.0 * float(np.median(static)) if static.size else otsu, min_threshold_m)
     raw = np.nan_to_num(std, nan=0.0) > threshold_m
+    if pair_std_m is not None:
+        raw &= ~(np.nan_to_num(std, nan=0.0) <= min_pair_sigmas * np.nan_to_num(pair_std_m, nan=0.0))
     m = raw.astype(np.uint8)
     m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disk(round(open_m / gsd_m)))
     m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _disk(round(close_m / gsd_m)))

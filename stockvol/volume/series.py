@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import math
+import warnings
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -171,6 +172,7 @@ class SeriesParams:
     band_ratio_tol: float = 0.05
     jump_share: float = 0.10
     uncertain_share: float = 0.01
+    min_pair_sigmas: float = 2.0
     piles: PileParams = PileParams()
 
 
@@ -241,7 +243,7 @@ def series_flags(dates: list[str] | tuple[str, ...], vols: list[DateVolume | Non
 def volume_series(dsms: NDArrayf, dates: list[str] | tuple[str, ...], gsd_m: float = 1.0,
                   origin_xy_m: tuple[float, float] = (0.0, 0.0), qa: list[DateQA] | None = None,
                   shifts: list[Any] | None = None, params: SeriesParams = SeriesParams(), workers: int = 1,
-                  aoi: NDArrayb | None = None) -> SeriesResult:  # fmt: skip
+                  aoi: NDArrayb | None = None, pair_std_m: NDArrayf | None = None) -> SeriesResult:  # fmt: skip
     """Dynamic mask, DTMs, piles and volumes of a series of aligned DSMs.
 
     A date is unusable -- a flagged row with unknown (NaN) volumes that takes no part in the dynamic
@@ -258,6 +260,9 @@ def volume_series(dsms: NDArrayf, dates: list[str] | tuple[str, ...], gsd_m: flo
     :param params: the :class:`SeriesParams`. :param workers: dates run at once (threads; the kernels release the GIL).
     :param aoi: ``(H, W)`` bool AOI cells (``None`` = the whole grid): coverage is measured and piles
         are counted inside it.
+    :param pair_std_m: ``(T, H, W)`` each date's per-cell inter-pair std of its merged heights on the aligned
+        grid, metres (NaN = none), or ``None``: change must exceed ``min_pair_sigmas`` times their mean
+        (:func:`~stockvol.volume.mask.dynamic_mask`).
     :returns: the :class:`SeriesResult`.
     """
     from concurrent.futures import ThreadPoolExecutor
@@ -272,7 +277,7 @@ def volume_series(dsms: NDArrayf, dates: list[str] | tuple[str, ...], gsd_m: flo
     use = [t for t in range(n_t) if usable[t]]
     pool = ThreadPoolExecutor(max(1, workers))
     try:
-        dtms, dm, no_dtm = _dtms_and_mask(pool, dsms, use, np.where(usable, coverage, 0.0), gsd_m, p)
+        dtms, dm, no_dtm = _dtms_and_mask(pool, dsms, use, np.where(usable, coverage, 0.0), gsd_m, p, pair_std_m)
         for t, why in no_dtm.items():
             usable[t] = False
             log.error("%s: no DTM could be built (%s): the date is unusable, the other dates are measured", dates[t], why)
@@ -326,7 +331,7 @@ def volume_series(dsms: NDArrayf, dates: list[str] | tuple[str, ...], gsd_m: flo
 
 
 def _dtms_and_mask(pool: Any, dsms: NDArrayf, use: list[int], coverage_pct: NDArrayf, gsd_m: float,
-                   p: SeriesParams) -> tuple[list[NDArrayf | None], DynamicMask, dict[int, str]]:  # fmt: skip
+                   p: SeriesParams, pair_std_m: NDArrayf | None = None) -> tuple[list[NDArrayf | None], DynamicMask, dict[int, str]]:  # fmt: skip
     """Each usable date's DTM (``None`` for the others) and the dynamic mask, the dates run on ``pool``.
 
     A date whose DTM cannot be built (no ground cells) is removed from ``use``, with the reason in the
@@ -361,8 +366,13 @@ def _dtms_and_mask(pool: Any, dsms: NDArrayf, use: list[int], coverage_pct: NDAr
         steep_or_void &= st
         n_valid += ok
     still[:, static_walls(steep_or_void, n_valid, gsd_m, sh.dsm_blur_m)] = np.nan
+    pair_mean = None
+    if pair_std_m is not None and use:  # the used dates' mean inter-pair std (NaN where none has one)
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            pair_mean = np.nanmean(pair_std_m[use], axis=0)
     dm = dynamic_mask(still, coverage_pct, gsd_m, p.std_threshold_m, p.min_coverage_pct, dilate_m=p.mask_dilate_m,
-                      pool=pool)  # fmt: skip
+                      pool=pool, pair_std_m=pair_mean, min_pair_sigmas=p.min_pair_sigmas)  # fmt: skip
     return dtms, dm, failed
 
 
@@ -450,7 +460,7 @@ def _empty_volume(shape: tuple[int, ...]) -> DateVolume:
 VOLUME_KEYS = frozenset({"dtm", "dtm_percentile", "min_height_m", "max_height_m", "toe_tolerance_m", "std_threshold_m",
                          "max_void_share", "toe_max_m", "low_seed_m", "min_pile_area_m2", "mask_dilate_m", "static_piles", "classify",
                          "max_repose_deg", "dsm_blur_m", "min_dsm_blur_m", "envelope_slope_deg", "stereo_bias_pct", "band_ratio_tol",
-                         "jump_share", "uncertain_share", "toe_ring", "max_void_fill_m2"})  # fmt: skip
+                         "jump_share", "uncertain_share", "toe_ring", "max_void_fill_m2", "min_pair_sigmas"})  # fmt: skip
 
 
 def params_from_config(cfg: dict[str, Any]) -> SeriesParams:
@@ -488,11 +498,13 @@ def params_from_config(cfg: dict[str, Any]) -> SeriesParams:
                         mask_dilate_m=get("mask_dilate_m", d_s.mask_dilate_m),
                         band_ratio_tol=get("band_ratio_tol", d_s.band_ratio_tol),
                         jump_share=get("jump_share", d_s.jump_share),
-                        uncertain_share=get("uncertain_share", d_s.uncertain_share), piles=piles)  # fmt: skip
+                        uncertain_share=get("uncertain_share", d_s.uncertain_share),
+                        min_pair_sigmas=get("min_pair_sigmas", d_s.min_pair_sigmas), piles=piles)  # fmt: skip
 
 
 def series_from_config(dsms: NDArrayf, dates: list[str], grid: Grid, qa: list[DateQA], shifts: list[Any],
-                       cfg: dict[str, Any], workers: int = 1, aoi: NDArrayb | None = None) -> SeriesResult:  # fmt: skip
+                       cfg: dict[str, Any], workers: int = 1, aoi: NDArrayb | None = None,
+                       pair_std_m: NDArrayf | None = None) -> SeriesResult:  # fmt: skip
     """:func:`volume_series` with the workflow's ``volume:`` config section (:func:`params_from_config`)."""
     return volume_series(dsms, dates, grid.gsd_m, (grid.x0_m, grid.y0_m), qa, shifts, params_from_config(cfg),
-                         workers=workers, aoi=aoi)  # fmt: skip
+                         workers=workers, aoi=aoi, pair_std_m=pair_std_m)  # fmt: skip

@@ -504,6 +504,11 @@ properties:
         minimum: 0
         default: 0.01
         description: flag uncertain_classes when components of uncertain class hold this share of the date's volume or more
+      min_pair_sigmas:
+        type: number
+        minimum: 0
+        default: 2.0
+        description: a cell's height std over time is evidence of change (the dynamic mask) only beyond this many times the dates' mean inter-pair std there (results/dsm_merged/{date}_std.tif); where a date's own pairs disagree (walls, textureless roofs, galleries) heights differ from pass to pass with nothing moved; 0 = off
   validate:
     type: object
     description: fit of the on-site weights; stockvol/params.py ValidateParams, used by stockvol/validate.py validate_series (rule validate, rules/volume.smk)
