@@ -716,3 +716,25 @@ def test_static_walls_are_steep_on_every_date_and_noise_is_not() -> None:
     assert not walls[r < 10].any()  # its gentle top
     on_flank = (xx > 110) & (xx < 150) & (yy > 10) & (yy < 150)
     assert steep[:, on_flank].mean() > 0.005 and walls[on_flank].mean() < 0.002  # measured 1.2-1.4 % and 0
+
+
+def test_change_must_exceed_the_dates_own_pair_disagreement() -> None:
+    """A roof whose pairs disagree by 0.7 m reads a std over time of as much with nothing moved: not change.
+    A pile that grows by metres where the pairs agree to 0.25 m is change, with or without the pair std."""
+    from stockvol.volume.mask import dynamic_mask
+
+    rng = np.random.default_rng(1)
+    t_n, shape = 5, (120, 120)
+    dsms = np.zeros((t_n,) + shape, np.float32)
+    pair = np.full((t_n,) + shape, 0.1, np.float32)
+    for t in range(t_n):
+        err = ndimage.gaussian_filter(rng.normal(0.0, 1.0, (30, 30)), 3.0)  # smooth, as stereo errors are
+        dsms[t, 20:50, 20:50] = 8.0 + 0.8 * err / err.std()  # a roof the stereo cannot pin
+        pair[t, 20:50, 20:50] = 0.7
+        dsms[t, 70:100, 70:100] = 2.0 + 1.5 * t  # a heap growing by 1.5 m a date
+        pair[t, 70:100, 70:100] = 0.25
+    dsms += rng.normal(0.0, 0.05, dsms.shape).astype(np.float32)
+    plain = dynamic_mask(dsms, gsd_m=1.0, threshold_m=0.5).mask
+    paired = dynamic_mask(dsms, gsd_m=1.0, threshold_m=0.5, pair_std_m=pair.mean(axis=0), min_pair_sigmas=2.0).mask
+    assert plain[25:45, 25:45].mean() > 0.9 and paired[25:45, 25:45].mean() < 0.05
+    assert plain[75:95, 75:95].all() and paired[75:95, 75:95].all()
