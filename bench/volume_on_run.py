@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import csv
 import os
-from dataclasses import replace
 from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -22,7 +21,7 @@ import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 
 from stockvol import io  # noqa: E402
-from stockvol.align import AlignResult, apply_shift  # noqa: E402
+from stockvol.align import AlignResult, apply_shift_xy  # noqa: E402
 from stockvol.grid import Grid, aoi_cells  # noqa: E402
 from stockvol.volume import DateQA, series_from_config  # noqa: E402
 
@@ -45,8 +44,7 @@ def main() -> None:
     for t, (d, sh) in enumerate(zip(dates, shifts)):
         path = res_dir / "dsm_merged" / f"{d}_std.tif"
         if path.exists():
-            std_m = io.read_raster(path)[0]
-            pair_std[t] = apply_shift(std_m, replace(sh, dz_m=0.0), grid.gsd_m) if np.isfinite(sh.dx_m) else std_m
+            pair_std[t] = apply_shift_xy(io.read_raster(path)[0], sh, grid.gsd_m)
     res = series_from_config(dsms, dates, grid, qa, shifts, dict(cfg.get("volume", {})), workers=2, aoi=aoi,
                              pair_std_m=pair_std)  # fmt: skip
     truth: dict[str, float] = {}

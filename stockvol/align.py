@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import cv2
@@ -504,6 +504,14 @@ UNUSABLE = "unusable"
 FLAG_FAILED = "failed"
 FLAG_SKIPPED = "skipped_unusable_date"
 FLAG_NO_REFERENCE = "no_reference"
+
+
+def apply_shift_xy(array: NDArrayf, result: AlignResult, gsd_m: float = 1.0) -> NDArrayf:
+    """A per-cell quantity that is no height (a spread, a count) moved like its date's DSM: :func:`apply_shift`
+    without ``dz_m``; unshifted when the date could not be aligned (NaN shift, as its DSM)."""
+    if not (np.isfinite(result.dx_m) and np.isfinite(result.dy_m)):
+        return np.asarray(array, np.float32)
+    return apply_shift(array, replace(result, dz_m=0.0), gsd_m)
 
 
 def is_usable(qa: dict[str, Any]) -> bool:

@@ -47,18 +47,15 @@ def match_rectified(
     """
     num_disp = int(16 * math.ceil(max(num_disp, 16) / 16))
     rows, cols = left.shape
-    if params.lr_check == "opencv":
-        d_lr = _sgbm(left, right, num_disp, params, max(int(math.floor(params.lr_max_diff_px)), 0))
-        jj = np.arange(cols)[None, :] - np.nan_to_num(d_lr, nan=0.0)
-        jr = np.clip(np.rint(jj).astype(np.int64), 0, cols - 1)
-        ok = np.isfinite(d_lr)
-    else:
-        d_lr = _sgbm(left, right, num_disp, params)
+    one_pass = params.lr_check == "opencv"
+    d_lr = _sgbm(left, right, num_disp, params, max(int(math.floor(params.lr_max_diff_px)), 0) if one_pass else -1)
+    jj = np.arange(cols)[None, :] - np.nan_to_num(d_lr, nan=0.0)
+    jr = np.clip(np.rint(jj).astype(np.int64), 0, cols - 1)
+    ok = np.isfinite(d_lr)
+    if not one_pass:
         d_rl = _sgbm(right[:, ::-1].copy(), left[:, ::-1].copy(), num_disp, params)[:, ::-1]
-        jj = np.arange(cols)[None, :] - np.nan_to_num(d_lr, nan=0.0)
-        jr = np.clip(np.rint(jj).astype(np.int64), 0, cols - 1)
         back = d_rl[np.arange(rows)[:, None], jr]
-        ok = np.isfinite(d_lr) & np.isfinite(back) & (np.abs(d_lr - back) <= params.lr_max_diff_px)
+        ok &= np.isfinite(back) & (np.abs(d_lr - back) <= params.lr_max_diff_px)
     ok &= valid_left & valid_right[np.arange(rows)[:, None], jr] & (jj >= 0)
     out = np.where(ok, d_lr, np.nan).astype(np.float32)
     return out

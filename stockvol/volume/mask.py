@@ -150,9 +150,10 @@ def dynamic_mask(
         otsu = otsu_threshold(np.clip(finite, 0, np.percentile(finite, 99)))
         static = finite[finite < otsu]
         threshold_m = max(3.0 * float(np.median(static)) if static.size else otsu, min_threshold_m)
-    raw = np.nan_to_num(std, nan=0.0) > threshold_m
+    std0 = np.nan_to_num(std, nan=0.0)
+    raw = std0 > threshold_m
     if pair_std_m is not None:
-        raw &= ~(np.nan_to_num(std, nan=0.0) <= min_pair_sigmas * np.nan_to_num(pair_std_m, nan=0.0))
+        raw &= std0 > min_pair_sigmas * np.nan_to_num(pair_std_m, nan=0.0)
     m = raw.astype(np.uint8)
     m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disk(round(open_m / gsd_m)))
     m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _disk(round(close_m / gsd_m)))

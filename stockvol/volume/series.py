@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import logging
 import math
-import warnings
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -367,10 +366,13 @@ def _dtms_and_mask(pool: Any, dsms: NDArrayf, use: list[int], coverage_pct: NDAr
         n_valid += ok
     still[:, static_walls(steep_or_void, n_valid, gsd_m, sh.dsm_blur_m)] = np.nan
     pair_mean = None
-    if pair_std_m is not None and use:  # the used dates' mean inter-pair std (NaN where none has one)
-        with np.errstate(invalid="ignore"), warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            pair_mean = np.nanmean(pair_std_m[use], axis=0)
+    if pair_std_m is not None:  # the used dates' mean inter-pair std (0 where none has one: no constraint)
+        total, count = np.zeros(dsms.shape[1:], np.float64), np.zeros(dsms.shape[1:], np.int16)
+        for t in use:
+            ok = np.isfinite(pair_std_m[t])
+            total += np.where(ok, pair_std_m[t], 0.0)
+            count += ok
+        pair_mean = (total / np.maximum(count, 1)).astype(np.float32)
     dm = dynamic_mask(still, coverage_pct, gsd_m, p.std_threshold_m, p.min_coverage_pct, dilate_m=p.mask_dilate_m,
                       pool=pool, pair_std_m=pair_mean, min_pair_sigmas=p.min_pair_sigmas)  # fmt: skip
     return dtms, dm, failed

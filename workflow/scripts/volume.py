@@ -2,13 +2,12 @@
 
 import logging
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from stockvol import io, report
-from stockvol.align import AlignResult, apply_shift
+from stockvol.align import AlignResult, apply_shift_xy
 from stockvol.grid import Grid, aoi_cells
 from stockvol.qa import REVISION_COLUMNS, UNUSABLE, volume_revisions
 from stockvol.volume import DateQA, date_summary, dsm_dataset, piles_geojson, results_dataset, series_from_config
@@ -26,11 +25,9 @@ aoi = aoi_cells(grid, io.read_aoi(snakemake.input.aoi))
 # the measured cubes while the other outputs are written
 writer = ThreadPoolExecutor(1)
 dsm_nc = writer.submit(lambda: io.start_netcdf(snakemake.output.series, dsm_dataset(dsms, dates, grid)))
-# each date's inter-pair std, moved like its DSM (its height shift left out: a spread is no height)
-pair_std = np.full(dsms.shape, np.nan, np.float32)
-for t, (path, sh) in enumerate(zip(snakemake.input.pair_std, shifts)):
-    std_m, _ = io.read_raster(path)
-    pair_std[t] = apply_shift(std_m, replace(sh, dz_m=0.0), grid.gsd_m) if np.isfinite(sh.dx_m) else std_m
+# each date's inter-pair std, moved like its DSM
+pair_std = np.stack([apply_shift_xy(io.read_raster(p)[0], sh, grid.gsd_m)
+                     for p, sh in zip(snakemake.input.pair_std, shifts)])
 res = series_from_config(dsms, dates, grid, qa, shifts, dict(snakemake.params.volume), workers=snakemake.threads, aoi=aoi,
                          pair_std_m=pair_std)  # fmt: skip
 bad = [r.date for r in res.rows if {"mostly_void", UNUSABLE} & set(r.flags)]
