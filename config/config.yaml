@@ -88,6 +88,7 @@ volume:
   jump_share: 0.10
   uncertain_share: 0.01
   min_pair_sigmas: 2.0
+  max_pair_std_ratio: 1.5
 validate:
   train_share: 0.85
   split: chronological

@@ -738,3 +738,34 @@ def test_change_must_exceed_the_dates_own_pair_disagreement() -> None:
     paired = dynamic_mask(dsms, gsd_m=1.0, threshold_m=0.5, pair_std_m=pair.mean(axis=0), min_pair_sigmas=2.0).mask
     assert plain[25:45, 25:45].mean() > 0.9 and paired[25:45, 25:45].mean() < 0.05
     assert plain[75:95, 75:95].all() and paired[75:95, 75:95].all()
+
+
+def test_an_unchanged_heap_in_doubt_whose_pairs_disagree_like_a_roofs_is_left_out() -> None:
+    """A changing 10 m cone whose pairs agree to 0.25 m and, beside it, an unchanged 4 m mound that its
+    shape cannot tell from a blurred roof (counted in doubt).  Where the mound's pairs disagree 3 x as
+    much as on the changing cone (a textureless roof) it is left out, in doubt, with the reason; where
+    they agree like the cone's it stays counted; with no pair std, or no changing pile to compare with,
+    nothing changes."""
+    yy, xx = np.mgrid[0:120, 0:220] + 0.5
+    cone = np.clip(np.tan(np.radians(36)) * (16 - np.hypot(yy - 60, xx - 50)), 0, None)
+    mound = np.clip(np.tan(np.radians(36)) * (14 - np.hypot(yy - 60, xx - 160)), 0, 4.0)
+    dsm = ndimage.gaussian_filter(np.maximum(cone, mound), 1.6)
+    dsm += ndimage.gaussian_filter(np.random.default_rng(3).normal(0.0, 0.3, dsm.shape), 1.0)
+    ground = np.zeros(dsm.shape)
+    changed = np.hypot(yy - 60, xx - 50) < 20  # only the cone moved over the series
+    near_mound = np.hypot(yy - 60, xx - 160) < 18
+
+    def mound_of(pair_std: np.ndarray | None, mask: np.ndarray = changed) -> tuple[bool, str]:
+        vol = measure_volume(dsm, ground, mask, 1.0, pair_std_m=pair_std)
+        c = min(vol.candidates, key=lambda c: math.hypot(c.centroid_x_m - 160, c.centroid_y_m + 60))
+        return c.counted, c.reason
+
+    no_pairs = mound_of(None)
+    assert no_pairs[0] and "too low for the slope to rule out a wall" in no_pairs[1], no_pairs
+    roof_like = np.where(near_mound, 0.8, 0.25).astype(np.float32)
+    counted, why = mound_of(roof_like)
+    assert not counted and "pairs disagree 3.2 x" in why, why
+    assert mound_of(np.where(near_mound, 0.3, 0.25).astype(np.float32))[0]  # agrees like the cone: stock
+    assert mound_of(roof_like, np.zeros(dsm.shape, bool))[0]  # nothing changed: no reference, no verdict
+    off = measure_volume(dsm, ground, changed, 1.0, params=PileParams(max_pair_std_ratio=0.0), pair_std_m=roof_like)
+    assert all(c.counted for c in off.candidates)

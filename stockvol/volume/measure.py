@@ -105,6 +105,7 @@ class PileParams:
     stereo_bias_pct: float = 1.0
     toe_ring: bool = True
     max_void_fill_m2: float = 400.0
+    max_pair_std_ratio: float = 1.5
     shape: ShapeParams = ShapeParams()
 
 
@@ -231,15 +232,54 @@ def _vouched(region: NDArrayb, heights: NDArrayf, neighbours: tuple[Neighbour, .
     return out
 
 
+def _disagreeing(lab: NDArrayi, n: int, surface: NDArrayb, pair_std: NDArrayf | None, cls: list[str],
+                 counted: NDArrayb, dynamic: NDArrayb, max_ratio: float, min_cells: int, reason: list[str]) -> NDArrayb:
+    """Unchanged components counted in doubt whose pair DSMs disagree like a structure's: left out (in place).
+
+    The inter-pair std measures how well the date's pairs agree on a surface.  A rough, textured heap
+    gives every pair the same heights; a textureless roof, a dome or the occlusions beside a wall give each
+    pair its own.  The reference is the date's own changing piles (``pile`` class and changed): the same
+    sensor, date and material.  An unchanged component in doubt (its shape could not rule out a wall),
+    whose median pair std exceeds ``max_ratio`` times that reference, is left out (``uncertain``, its
+    volume in the uncertainty).  Measured on the rendered zoo's development yards 0-5 (35 dates): the
+    unchanged stock components read 0.74-1.46 of the reference, the structures counted in doubt (sheds,
+    domes, galleries, buildings) 1.41-5.94, 63 of 65 of them above 1.5.  No reference (no changing pile
+    on the date, or no pair std) or fewer than ``min_cells`` cells with a pair std: nothing is decided.
+    :returns: ``(n + 1,)`` bool, the components left out here.
+    """
+    out = np.zeros(n + 1, bool)
+    if pair_std is None or max_ratio <= 0 or not n:
+        return out
+    has = surface & (lab > 0) & np.isfinite(pair_std)
+    comp_std = label_quantile(pair_std[has], lab[has], n, 0.5)
+    n_cells = np.bincount(lab[has], minlength=n + 1)
+    ref_k = np.array([False] + [cls[k] == PILE and bool(dynamic[k]) for k in range(1, n + 1)])
+    ref_cells = has & ref_k[lab]
+    if ref_cells.sum() < min_cells:
+        return out
+    ref = float(np.median(pair_std[ref_cells]))
+    for k in range(1, n + 1):
+        if not (cls[k] == UNCERTAIN and counted[k] and not dynamic[k]) or n_cells[k] < min_cells:
+            continue
+        if comp_std[k] > max_ratio * ref:
+            counted[k], out[k] = False, True
+            reason[k] = (f"unchanged, and its pairs disagree {comp_std[k] / ref:.1f} x as much as on this date's "
+                         f"changing piles ({comp_std[k]:.2f} against {ref:.2f} m): a textureless roof or a wall's "
+                         f"occlusions, not stock as this yard's shows; {reason[k]}")  # fmt: skip
+    return out
+
+
 def _candidates(lab: NDArrayi, n: int, shape_h: NDArrayf, heights: NDArrayf, surface: NDArrayb, ground: NDArrayb,
                 machinery: NDArrayb, dynamic: NDArrayb,
                 gsd_m: float, origin_xy_m: tuple[float, float], p: PileParams, neighbours: tuple[Neighbour, ...],
                 noise_m: float, static: tuple[NDArrayf, NDArrayb, NDArrayb] | None = None,
-                low: NDArrayb | None = None) -> tuple[Candidate, ...]:  # fmt: skip
+                low: NDArrayb | None = None, pair_std: NDArrayf | None = None) -> tuple[Candidate, ...]:  # fmt: skip
     """Shape, class and reason of every component ``1..n`` of ``lab`` (:mod:`stockvol.piles`).
 
     ``static``: ``(heights, surface, ground)`` of the series' median heights, on which the unchanged
-    components are measured.  ``low``: ``(n + 1,)`` bool, components below the height band."""
+    components are measured.  ``low``: ``(n + 1,)`` bool, components below the height band.
+    ``pair_std``: ``(H, W)`` the date's inter-pair std, metres (NaN = none), or ``None``
+    (:func:`_disagreeing`)."""
     if not n:
         return ()
     shape = flank_slopes(shape_h, lab, n, surface, ground, gsd_m, p.shape, noise_m)
@@ -268,12 +308,15 @@ def _candidates(lab: NDArrayi, n: int, shape_h: NDArrayf, heights: NDArrayf, sur
         for k in np.nonzero(low & ~dynamic & counted)[0] if low is not None else ():
             cls[k], counted[k] = UNCERTAIN, False
             reason[k] = f"below the {p.min_height_m:g} m band and unchanged: nothing says it is stock; {reason[k]}"
+        vetoed = _disagreeing(lab, n, surface, pair_std, cls, counted, dynamic, p.max_pair_std_ratio,
+                              max(1, round(p.min_pile_area_m2 / (gsd_m * gsd_m))), reason)  # fmt: skip
     else:  # the paper: every band component is stock
         cls, counted, reason = (
             [PILE] * (n + 1),
             np.ones(n + 1, bool),
             ["not classified (volume.classify: false)"] * (n + 1),
         )
+        vetoed = np.zeros(n + 1, bool)
     cell = gsd_m * gsd_m
     at = np.flatnonzero(lab)  # the components' cells (each label's sums as over the grid, in the same order)
     lab_at, h_at = lab.reshape(-1)[at], heights.reshape(-1)[at]
@@ -295,7 +338,7 @@ def _candidates(lab: NDArrayi, n: int, shape_h: NDArrayf, heights: NDArrayf, sur
             elif by:  # the same heights, a clear pile there and a clear rejection here: in doubt, not dropped
                 cls[k], counted[k] = UNCERTAIN, True
                 reason[k] = f"a pile on {', '.join(by)} with the same heights, but here: {reason[k]}"
-            elif cls[k] == UNCERTAIN and not counted[k]:
+            elif cls[k] == UNCERTAIN and not counted[k] and not vetoed[k]:
                 by = _vouched(lab[win] == k, heights[win], neighbours, noise_m, confident=False, window=win)
                 if by:  # counted there, in doubt, with the same heights: not dropped here
                     counted[k] = True
@@ -455,7 +498,7 @@ def _log_decisions(cands: tuple[Candidate, ...], volume_m3: float) -> None:
 def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 1.0,
                    origin_xy_m: tuple[float, float] = (0.0, 0.0), params: PileParams = PileParams(),
                    aoi: NDArrayb | None = None, neighbours: tuple[Neighbour, ...] = (),
-                   static_h: NDArrayf | None = None) -> DateVolume:  # fmt: skip
+                   static_h: NDArrayf | None = None, pair_std_m: NDArrayf | None = None) -> DateVolume:  # fmt: skip
     """Piles and volumes of one date (see the module docstring and :mod:`stockvol.piles`).
 
     Steps: seeds (:func:`_band_seeds`, :func:`_low_seeds`) without machinery (:func:`_machinery`);
@@ -471,6 +514,9 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
         its band lies inside; the grid's margin beyond the AOI only gives shifted dates room.
     :param static_h: ``(H, W)`` the series' per-cell median of the heights above each date's DTM
         (NaN where never valid): the shape of a component that did not change is measured on it.
+    :param pair_std_m: ``(H, W)`` the date's inter-pair std on the aligned grid, metres (NaN = none), or
+        ``None``: an unchanged component in doubt whose pairs disagree like a structure's is left out
+        (``max_pair_std_ratio``, :func:`_disagreeing`).
     :returns: the :class:`DateVolume`.
     """
     p = params
@@ -509,7 +555,7 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
     shape_h = np.where(own, h0, heights).astype(np.float32, copy=False)
     static = None if static_h is None else _static_field(static_h, shape_h, own, region & ~machinery, ground, noise_m)
     cands = _candidates(clab, cn, shape_h, heights, own, quiet, machinery & region, c_dyn, gsd_m, origin_xy_m, p,
-                        neighbours, noise_m, static, c_low)  # fmt: skip
+                        neighbours, noise_m, static, c_low, pair_std_m)  # fmt: skip
     filled = np.where(clab > 0, heights, h0).astype(np.float32, copy=False)
     keep = np.array([False] + [c.counted for c in cands], bool)  # the candidates are labels 1..cn, in order
     region &= keep[clab]

@@ -261,7 +261,8 @@ def volume_series(dsms: NDArrayf, dates: list[str] | tuple[str, ...], gsd_m: flo
         are counted inside it.
     :param pair_std_m: ``(T, H, W)`` each date's per-cell inter-pair std of its merged heights on the aligned
         grid, metres (NaN = none), or ``None``: change must exceed ``min_pair_sigmas`` times their mean
-        (:func:`~stockvol.volume.mask.dynamic_mask`).
+        (:func:`~stockvol.volume.mask.dynamic_mask`), and an unchanged component in doubt whose pairs
+        disagree beyond ``max_pair_std_ratio`` times the date's changing piles is left out (:func:`measure_volume`).
     :returns: the :class:`SeriesResult`.
     """
     from concurrent.futures import ThreadPoolExecutor
@@ -283,7 +284,8 @@ def volume_series(dsms: NDArrayf, dates: list[str] | tuple[str, ...], gsd_m: flo
         static_h = _median_heights(dsms, dtms, use, pool) if len(use) > 1 else None
 
         def vol_of(t: int, neighbours: tuple[Neighbour, ...] = ()) -> DateVolume:
-            return measure_volume(dsms[t], dtms[t], dm.mask, gsd_m, origin_xy_m, p.piles, aoi, neighbours, static_h)
+            ps = pair_std_m[t] if pair_std_m is not None else None
+            return measure_volume(dsms[t], dtms[t], dm.mask, gsd_m, origin_xy_m, p.piles, aoi, neighbours, static_h, ps)
 
         vols: list[DateVolume | None] = [None] * n_t
         for t, v in zip(use, pool.map(vol_of, use)):
@@ -462,7 +464,8 @@ def _empty_volume(shape: tuple[int, ...]) -> DateVolume:
 VOLUME_KEYS = frozenset({"dtm", "dtm_percentile", "min_height_m", "max_height_m", "toe_tolerance_m", "std_threshold_m",
                          "max_void_share", "toe_max_m", "low_seed_m", "min_pile_area_m2", "mask_dilate_m", "static_piles", "classify",
                          "max_repose_deg", "dsm_blur_m", "min_dsm_blur_m", "envelope_slope_deg", "stereo_bias_pct", "band_ratio_tol",
-                         "jump_share", "uncertain_share", "toe_ring", "max_void_fill_m2", "min_pair_sigmas"})  # fmt: skip
+                         "jump_share", "uncertain_share", "toe_ring", "max_void_fill_m2", "min_pair_sigmas",
+                         "max_pair_std_ratio"})  # fmt: skip
 
 
 def params_from_config(cfg: dict[str, Any]) -> SeriesParams:
@@ -493,7 +496,7 @@ def params_from_config(cfg: dict[str, Any]) -> SeriesParams:
                     envelope_slope_deg=get("envelope_slope_deg", d_p.envelope_slope_deg),
                     stereo_bias_pct=get("stereo_bias_pct", d_p.stereo_bias_pct),
                     toe_ring=get("toe_ring", d_p.toe_ring), max_void_fill_m2=get("max_void_fill_m2", d_p.max_void_fill_m2),
-                    shape=shape)  # fmt: skip
+                    max_pair_std_ratio=get("max_pair_std_ratio", d_p.max_pair_std_ratio), shape=shape)  # fmt: skip
     return SeriesParams(dtm_method=get("dtm", d_s.dtm_method), dtm_percentile=get("dtm_percentile", d_s.dtm_percentile),
                         std_threshold_m=thr if thr > 0 else None,
                         min_coverage_pct=100.0 * (1.0 - get("max_void_share", 1.0 - d_s.min_coverage_pct / 100.0)),
