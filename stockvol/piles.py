@@ -81,6 +81,10 @@ class ShapeParams:
     :ivar corr_length_m: correlation length of the gradient field (independent cells for the error).
     :ivar min_dsm_blur_m: the least blur of the DSM, 1-sigma metres: a heap's crest loses at least
         ``0.8 tan(repose) x`` this (:attr:`Shape.material`).
+    :ivar slope_accuracy_deg: the flank slope's systematic accuracy, degrees: orientation, 0.1-1 m of noise
+        and the DSM's blur move it by up to about 2 deg (``tests/test_piles.py``), and the stereo as much (a
+        44.8 deg cone of the rendered zoo reads 46.6-47.5 deg).  An unchanged component is a wall only
+        beyond the repose limit by this plus 2 standard errors; closer, it is at the limit, in doubt.
     """
 
     max_repose_deg: float = 45.0
@@ -93,6 +97,7 @@ class ShapeParams:
     convex_margin: float = 0.5
     corr_length_m: float = 3.0
     min_dsm_blur_m: float = 1.0
+    slope_accuracy_deg: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -490,9 +495,9 @@ def classify(shape: Shape, dynamic: NDArrayb, params: ShapeParams = ShapeParams(
                 c, ok, why = UNCERTAIN, True, f"steeper at its foot than above, but changing ({desc})"
             else:
                 c, ok, why = CONVEX, False, f"steeper at its foot than above: a dome or a roof on walls ({desc})"
-        elif s > rep + tol and (not dynamic[k] or s >= wall - tol):
+        elif (s > rep + tol + params.slope_accuracy_deg and not dynamic[k]) or (s > rep + tol and s >= wall - tol):
             c, ok, why = WALL, False, f"steeper than any angle of repose ({desc})"
-        elif s > rep + tol:
+        elif s > rep + tol and dynamic[k]:
             c, ok, why = UNCERTAIN, True, f"steeper than repose but gentler than a wall, and changed: cut faces? ({desc})"
         elif not dynamic[k] and s > rep - tol and shape.fullness[k] < params.ridge_fullness:
             c, ok, why = UNCERTAIN, True, (f"unchanged, at the repose limit, and less than {params.ridge_fullness:g} "

@@ -228,3 +228,21 @@ def test_the_shape_measurement_on_windows_is_the_whole_grids_to_the_bit() -> Non
     dist = distance_inside_windows(upper, wins)
     want = cv2.distanceTransform(np.pad(upper, 1).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
     assert np.array_equal(dist, want)
+
+
+def test_an_unchanged_cone_read_2_deg_steeper_than_repose_is_in_doubt_not_a_wall() -> None:
+    """A 45 deg cone whose DSM reads 2 deg steep (the slope's systematic accuracy: orientation, noise, the
+    stereo) is still at the repose limit: counted in doubt by its profile, not dropped as a wall; read
+    beyond the limit by more than that accuracy plus its errors, it is a wall.  The 12 m building stays a wall."""
+    cone = _measure(_turned(lambda u, v: np.clip(math.tan(math.radians(47.0)) * (20.0 - np.hypot(u, v)), 0, None),
+                            25.0), 0.3)  # fmt: skip
+    assert 46.0 < cone.slope_deg[1] < 48.5 and cone.fullness[1] < 0.5, (cone.slope_deg[1], cone.fullness[1])
+    v = classify(cone, np.zeros(2, bool), ShapeParams())
+    assert (v.cls[1], bool(v.counted[1])) == (UNCERTAIN, True), v.reason[1]
+    strict = classify(cone, np.zeros(2, bool), ShapeParams(slope_accuracy_deg=0.0))
+    assert strict.cls[1] == WALL, strict.reason[1]
+    steep = _measure(_turned(lambda u, v: np.clip(math.tan(math.radians(52.0)) * (20.0 - np.hypot(u, v)), 0, None),
+                             25.0), 0.3)  # fmt: skip
+    assert classify(steep, np.zeros(2, bool), ShapeParams()).cls[1] == WALL
+    building = _measure(_turned(box(0.0, 0.0, 40.0, 25.0, 12.0, 0.3)[0], 25.0), 0.3)
+    assert classify(building, np.zeros(2, bool), ShapeParams()).cls[1] == WALL
