@@ -83,6 +83,9 @@ def main() -> None:
                     help="rules Snakemake runs again on a kept run folder (a change of stockvol's code does not "
                          "trigger them); default the volume stage; --fresh to run everything again")
     ap.add_argument("--fresh", action="store_true", help="delete each yard's run folder first")
+    ap.add_argument("--configfile", type=Path, action="append", default=[],
+                    help="a YAML override layered on config/config.yaml (repeatable), e.g. a stereo variant; a "
+                         "kept run folder then runs again what the changed parameters touch")
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     rows = []
@@ -97,7 +100,9 @@ def main() -> None:
         if args.fresh and (out / "run").exists():
             shutil.rmtree(out / "run")
         extra = ["--forcerun", *args.forcerun] if args.forcerun and (out / "run" / "results").exists() else []
-        rc = subprocess.call(snakemake_command(site, out / "run", args.jobs, extra=extra), cwd=REPO)
+        cmd = snakemake_command(site, out / "run", args.jobs, extra=extra,
+                                configfiles=[str(c.resolve()) for c in args.configfile])
+        rc = subprocess.call(cmd, cwd=REPO)
         if rc:
             log.error("zoo yard %d: the workflow failed (exit %d), see %s", seed, rc, out / "run" / "logs")
             continue

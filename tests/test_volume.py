@@ -744,8 +744,8 @@ def test_an_unchanged_heap_in_doubt_whose_pairs_disagree_like_a_roofs_is_left_ou
     """A changing 10 m cone whose pairs agree to 0.25 m and, beside it, an unchanged 4 m mound that its
     shape cannot tell from a blurred roof (counted in doubt).  Where the mound's pairs disagree 3 x as
     much as on the changing cone (a textureless roof) it is left out, in doubt, with the reason; where
-    they agree like the cone's it stays counted; with no pair std, or no changing pile to compare with,
-    nothing changes."""
+    they agree like the cone's, or disagree more by less than the DSM's height noise, it stays counted;
+    with no pair std, or no changing pile to compare with, nothing changes."""
     yy, xx = np.mgrid[0:120, 0:220] + 0.5
     cone = np.clip(np.tan(np.radians(36)) * (16 - np.hypot(yy - 60, xx - 50)), 0, None)
     mound = np.clip(np.tan(np.radians(36)) * (14 - np.hypot(yy - 60, xx - 160)), 0, 4.0)
@@ -767,5 +767,7 @@ def test_an_unchanged_heap_in_doubt_whose_pairs_disagree_like_a_roofs_is_left_ou
     assert not counted and "pairs disagree 3.2 x" in why, why
     assert mound_of(np.where(near_mound, 0.3, 0.25).astype(np.float32))[0]  # agrees like the cone: stock
     assert mound_of(roof_like, np.zeros(dsm.shape, bool))[0]  # nothing changed: no reference, no verdict
+    # 1.7 x, but 0.07 m more than the cone's: within the DSM's own height noise (~0.09 m here), no evidence
+    assert mound_of(np.where(near_mound, 0.17, 0.10).astype(np.float32))[0]
     off = measure_volume(dsm, ground, changed, 1.0, params=PileParams(max_pair_std_ratio=0.0), pair_std_m=roof_like)
     assert all(c.counted for c in off.candidates)

@@ -233,15 +233,18 @@ def _vouched(region: NDArrayb, heights: NDArrayf, neighbours: tuple[Neighbour, .
 
 
 def _disagreeing(lab: NDArrayi, n: int, surface: NDArrayb, pair_std: NDArrayf | None, cls: list[str],
-                 counted: NDArrayb, dynamic: NDArrayb, max_ratio: float, min_cells: int, reason: list[str]) -> NDArrayb:
+                 counted: NDArrayb, dynamic: NDArrayb, max_ratio: float, min_cells: int, noise_m: float,
+                 reason: list[str]) -> NDArrayb:  # fmt: skip
     """Unchanged components counted in doubt whose pair DSMs disagree like a structure's: left out (in place).
 
     The inter-pair std measures how well the date's pairs agree on a surface.  A rough, textured heap
     gives every pair the same heights; a textureless roof, a dome or the occlusions beside a wall give each
     pair its own.  The reference is the date's own changing piles (``pile`` class and changed): the same
     sensor, date and material.  An unchanged component in doubt (its shape could not rule out a wall),
-    whose median pair std exceeds ``max_ratio`` times that reference, is left out (``uncertain``, its
-    volume in the uncertainty).  Measured on the rendered zoo's development yards 0-5 (35 dates): the
+    whose median pair std exceeds ``max_ratio`` times that reference, and the reference by more than the
+    DSM's own height noise ``noise_m`` (less is no evidence: the tiny site's one changing pile reads 0.14 m
+    and a heap beside it 0.23 m, 1.6 x, with 0.22 m of noise), is left out (``uncertain``, its volume in the
+    uncertainty).  Measured on the rendered zoo's development yards 0-5 (35 dates): the
     unchanged stock components read 0.74-1.46 of the reference, the structures counted in doubt (sheds,
     domes, galleries, buildings) 1.41-5.94, 63 of 65 of them above 1.5.  No reference (no changing pile
     on the date, or no pair std) or fewer than ``min_cells`` cells with a pair std: nothing is decided.
@@ -261,7 +264,7 @@ def _disagreeing(lab: NDArrayi, n: int, surface: NDArrayb, pair_std: NDArrayf | 
     for k in range(1, n + 1):
         if not (cls[k] == UNCERTAIN and counted[k] and not dynamic[k]) or n_cells[k] < min_cells:
             continue
-        if comp_std[k] > max_ratio * ref:
+        if comp_std[k] > max_ratio * ref and comp_std[k] - ref > noise_m:
             counted[k], out[k] = False, True
             reason[k] = (f"unchanged, and its pairs disagree {comp_std[k] / ref:.1f} x as much as on this date's "
                          f"changing piles ({comp_std[k]:.2f} against {ref:.2f} m): a textureless roof or a wall's "
@@ -309,7 +312,7 @@ def _candidates(lab: NDArrayi, n: int, shape_h: NDArrayf, heights: NDArrayf, sur
             cls[k], counted[k] = UNCERTAIN, False
             reason[k] = f"below the {p.min_height_m:g} m band and unchanged: nothing says it is stock; {reason[k]}"
         vetoed = _disagreeing(lab, n, surface, pair_std, cls, counted, dynamic, p.max_pair_std_ratio,
-                              max(1, round(p.min_pile_area_m2 / (gsd_m * gsd_m))), reason)  # fmt: skip
+                              max(1, round(p.min_pile_area_m2 / (gsd_m * gsd_m))), noise_m, reason)  # fmt: skip
     else:  # the paper: every band component is stock
         cls, counted, reason = (
             [PILE] * (n + 1),
