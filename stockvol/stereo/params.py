@@ -105,10 +105,10 @@ class StereoParams:
     refine_iters: int = 3
     refine_window_px: int = 5
     refine_smooth_px: int = 15
-    refine_smooth_fit: str = "mean_correction"
-    refine_weighting: str = "gradient"
-    refine_model: str = "field"
-    refine_interpolation: str = "cubic"
+    refine_smooth_fit: str = "quadratic"
+    refine_weighting: str = "normalised"
+    refine_model: str = "centre"
+    refine_interpolation: str = "lanczos4"
     refine_guided_eps_px: float = 0.0
     tile_size_px: int = 1200
     margin_px: int = 16

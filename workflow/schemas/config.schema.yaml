@@ -266,22 +266,22 @@ properties:
       refine_smooth_fit:
         type: string
         enum: [mean_correction, quadratic]
-        default: mean_correction
+        default: quadratic
         description: "how the refined disparities are denoised over refine_smooth_px (stockvol/stereo/matching.py refine_disparity): mean_correction = the window's mean correction added to SGBM's disparities (or the guided filter, refine_guided_eps_px); quadratic = a local quadratic (Savitzky-Golay) fit of the refined disparities themselves (quadratic_smoothing)"
       refine_weighting:
         type: string
         enum: [gradient, normalised]
-        default: gradient
-        description: "weights of the sub-pixel refinement's window pixels (stockvol/stereo/matching.py refine_disparity): gradient = each pixel's equation by its squared gradient (least squares; one strong edge, e.g. a dark pile's toe on bright ground, outweighs the window's texture and gives the lower flank the ground's disparity); normalised = each equation divided by sqrt(g^2 + s^2), s the gradient's noise measured on the image, so every textured pixel counts about equally (BENCHMARKS, issue #12 session 7: the simulator's small piles and cones gain, the real Pleiades pair loses 0.012 m, so not the default)"
+        default: normalised
+        description: "weights of the sub-pixel refinement's window pixels (stockvol/stereo/matching.py refine_disparity): gradient = each pixel's equation by its squared gradient (least squares; one strong edge, e.g. a dark pile's toe on bright ground, outweighs the window's texture and gives the lower flank the ground's disparity); normalised = each equation divided by sqrt(g^2 + s^2), s the gradient's noise measured on the image, so every textured pixel counts about equally (BENCHMARKS, issue #12 sessions 7, 8 and 11: the simulator's small piles and cones gain, the real Pleiades pair moves 0.016 m further from s2p's DSM; the default since session 11, with refine_model centre, refine_interpolation lanczos4 and refine_smooth_fit quadratic)"
       refine_model:
         type: string
         enum: [field, centre]
-        default: field
+        default: centre
         description: "model of the sub-pixel refinement's window (stockvol/stereo/matching.py refine_disparity): field = each window pixel sampled at its own current disparity and the window's step added to the centre's (coupled: it does not converge and keeps part of SGBM's pixel locking, so a small pile's volume depends on the pair's sampling phase); centre = the classic Lucas-Kanade, the window shifted by the centre's disparity and solved at every step (with refine_interpolation lanczos4 and refine_smooth_fit quadratic the disparities no longer depend on the sampling phase; BENCHMARKS, issue #12 session 8)"
       refine_interpolation:
         type: string
         enum: [cubic, lanczos4]
-        default: cubic
+        default: lanczos4
         description: "resampling of image B in the sub-pixel refinement: cubic (its phase response biases a sub-pixel shift by up to 0.025 px) or lanczos4 (0.003 px)"
       refine_guided_eps_px:
         type: number
