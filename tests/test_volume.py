@@ -29,7 +29,7 @@ from stockvol.volume import (
     uncertainty_terms,
     volume_series,
 )
-from stockvol.volume.records import Pile
+from stockvol.volume.records import Candidate, Pile
 
 ORIGIN = (X0, Y0)
 REPO = __import__("pathlib").Path(__file__).resolve().parents[1]
@@ -771,3 +771,25 @@ def test_an_unchanged_heap_in_doubt_whose_pairs_disagree_like_a_roofs_is_left_ou
     assert mound_of(np.where(near_mound, 0.17, 0.10).astype(np.float32))[0]
     off = measure_volume(dsm, ground, changed, 1.0, params=PileParams(max_pair_std_ratio=0.0), pair_std_m=roof_like)
     assert all(c.counted for c in off.candidates)
+
+
+def test_an_unchanged_clear_pile_whose_pairs_disagree_like_a_roofs_is_left_out_in_doubt() -> None:
+    """A 10 m unchanged cone that its shape calls a pile (a blurred wall of its height would look far
+    steeper): where its pairs disagree 3 x as much as on the changing cone beside it, as on a dome whose
+    walls the stereo softened, it is left out, in doubt (class ``uncertain``, its volume in the 1 sigma)."""
+    yy, xx = np.mgrid[0:120, 0:240] + 0.5
+    changing = np.clip(np.tan(np.radians(36)) * (16 - np.hypot(yy - 60, xx - 50)), 0, None)
+    still = np.clip(np.tan(np.radians(36)) * (16 - np.hypot(yy - 60, xx - 170)), 0, None)
+    dsm = ndimage.gaussian_filter(np.maximum(changing, still), 1.6)
+    dsm += ndimage.gaussian_filter(np.random.default_rng(4).normal(0.0, 0.3, dsm.shape), 1.0)
+    ground, mask = np.zeros(dsm.shape), np.hypot(yy - 60, xx - 50) < 20
+    near = np.hypot(yy - 60, xx - 170) < 20
+
+    def still_of(pair_std: np.ndarray) -> Candidate:
+        vol = measure_volume(dsm, ground, mask, 1.0, pair_std_m=pair_std)
+        return min(vol.candidates, key=lambda c: math.hypot(c.centroid_x_m - 170, c.centroid_y_m + 60))
+
+    agree = still_of(np.full(dsm.shape, 0.25, np.float32))
+    assert (agree.cls, agree.counted) == ("pile", True), agree.reason
+    apart = still_of(np.where(near, 0.8, 0.25).astype(np.float32))
+    assert (apart.cls, apart.counted) == ("uncertain", False) and "pairs disagree" in apart.reason, apart.reason

@@ -235,18 +235,21 @@ def _vouched(region: NDArrayb, heights: NDArrayf, neighbours: tuple[Neighbour, .
 def _disagreeing(lab: NDArrayi, n: int, surface: NDArrayb, pair_std: NDArrayf | None, cls: list[str],
                  counted: NDArrayb, dynamic: NDArrayb, max_ratio: float, min_cells: int, noise_m: float,
                  reason: list[str]) -> NDArrayb:  # fmt: skip
-    """Unchanged components counted in doubt whose pair DSMs disagree like a structure's: left out (in place).
+    """Unchanged components counted on their shape whose pair DSMs disagree like a structure's: left out (in place).
 
     The inter-pair std measures how well the date's pairs agree on a surface.  A rough, textured heap
     gives every pair the same heights; a textureless roof, a dome or the occlusions beside a wall give each
     pair its own.  The reference is the date's own changing piles (``pile`` class and changed): the same
-    sensor, date and material.  An unchanged component in doubt (its shape could not rule out a wall),
+    sensor, date and material.  An unchanged component counted on its shape alone (``pile`` or in doubt),
     whose median pair std exceeds ``max_ratio`` times that reference, and the reference by more than the
     DSM's own height noise ``noise_m`` (less is no evidence: the tiny site's one changing pile reads 0.14 m
     and a heap beside it 0.23 m, 1.6 x, with 0.22 m of noise), is left out (``uncertain``, its volume in the
     uncertainty).  Measured on the rendered zoo's development yards 0-5 (35 dates): the
     unchanged stock components read 0.74-1.46 of the reference, the structures counted in doubt (sheds,
-    domes, galleries, buildings) 1.41-5.94, 63 of 65 of them above 1.5.  No reference (no changing pile
+    domes, galleries, buildings) 1.41-5.94, 63 of 65 of them above 1.5.  With the session-11 refinement
+    (normalised weights) a structure's walls soften and some read as clear piles: dev yard 3's dome (42 deg,
+    1.75-2.06 x, on all 6 dates) is one; 2 of the 90 unchanged stock piles (crossed by a rail and a boom) read
+    1.55-1.70 x, with 0.15-0.16 m of excess.  No reference (no changing pile
     on the date, or no pair std) or fewer than ``min_cells`` cells with a pair std: nothing is decided.
     :returns: ``(n + 1,)`` bool, the components left out here.
     """
@@ -262,10 +265,10 @@ def _disagreeing(lab: NDArrayi, n: int, surface: NDArrayb, pair_std: NDArrayf | 
         return out
     ref = float(np.median(pair_std[ref_cells]))
     for k in range(1, n + 1):
-        if not (cls[k] == UNCERTAIN and counted[k] and not dynamic[k]) or n_cells[k] < min_cells:
+        if not (cls[k] in (UNCERTAIN, PILE) and counted[k] and not dynamic[k]) or n_cells[k] < min_cells:
             continue
         if comp_std[k] > max_ratio * ref and comp_std[k] - ref > noise_m:
-            counted[k], out[k] = False, True
+            cls[k], counted[k], out[k] = UNCERTAIN, False, True
             reason[k] = (f"unchanged, and its pairs disagree {comp_std[k] / ref:.1f} x as much as on this date's "
                          f"changing piles ({comp_std[k]:.2f} against {ref:.2f} m): a textureless roof or a wall's "
                          f"occlusions, not stock as this yard's shows; {reason[k]}")  # fmt: skip
