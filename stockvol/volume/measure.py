@@ -521,8 +521,8 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
     :param static_h: ``(H, W)`` the series' per-cell median of the heights above each date's DTM
         (NaN where never valid): the shape of a component that did not change is measured on it.
     :param pair_std_m: ``(H, W)`` the date's inter-pair std on the aligned grid, metres (NaN = none), or
-        ``None``: an unchanged component in doubt whose pairs disagree like a structure's is left out
-        (``max_pair_std_ratio``, :func:`_disagreeing`).
+        ``None``: an unchanged component counted on its shape whose pairs disagree like a structure's is
+        left out (``max_pair_std_ratio``, :func:`_disagreeing`).
     :returns: the :class:`DateVolume`.
     """
     p = params

@@ -261,8 +261,8 @@ def volume_series(dsms: NDArrayf, dates: list[str] | tuple[str, ...], gsd_m: flo
         are counted inside it.
     :param pair_std_m: ``(T, H, W)`` each date's per-cell inter-pair std of its merged heights on the aligned
         grid, metres (NaN = none), or ``None``: change must exceed ``min_pair_sigmas`` times their mean
-        (:func:`~stockvol.volume.mask.dynamic_mask`), and an unchanged component in doubt whose pairs
-        disagree beyond ``max_pair_std_ratio`` times the date's changing piles is left out (:func:`measure_volume`).
+        (:func:`~stockvol.volume.mask.dynamic_mask`), and an unchanged component counted on its shape whose
+        pairs disagree beyond ``max_pair_std_ratio`` times the date's changing piles is left out (:func:`measure_volume`).
     :returns: the :class:`SeriesResult`.
     """
     from concurrent.futures import ThreadPoolExecutor

@@ -513,7 +513,7 @@ properties:
         type: number
         minimum: 0
         default: 1.5
-        description: an unchanged component counted in doubt (its shape cannot rule out a wall) is left out, in doubt, when its median inter-pair std exceeds this many times that of the date's changing piles (textureless roofs, domes and the occlusions beside walls give each pair its own heights; a textured heap does not); measured on the rendered zoo's dev yards (unchanged stock 0.74-1.46, structures counted in doubt 1.41-5.94); 0 = off
+        description: an unchanged component counted on its shape alone (a pile, or in doubt) is left out, in doubt, when its median inter-pair std exceeds this many times that of the date's changing piles, and that by more than the DSM's height noise (textureless roofs, domes and the occlusions beside walls give each pair its own heights; a textured heap does not); measured on the rendered zoo's dev yards (unchanged stock 0.74-1.46, structures counted in doubt 1.41-5.94); 0 = off
   validate:
     type: object
     description: fit of the on-site weights; stockvol/params.py ValidateParams, used by stockvol/validate.py validate_series (rule validate, rules/volume.smk)
