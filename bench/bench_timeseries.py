@@ -43,13 +43,18 @@ from stockvol.volume import (SeriesParams, date_summary, dsm_dataset, piles_geoj
 log = logging.getLogger("bench_timeseries")
 
 
+def site_boxes() -> tuple[Box, ...]:
+    """The site's static buildings, silos and bunkers."""
+    return tuple(Box(X0 + 100 + 300 * i, Y0 - 60, 12, 8, 9.0) for i in range(5)) + tuple(
+        Box(X0 + 60 + 290 * i, Y0 - 950, 8 + i, 5, 6.0 + i) for i in range(6)) + tuple(
+        Box(X0 + 1560, Y0 - 150 - 160 * i, 6, 10 + i, 11.0) for i in range(5))
+
+
 def site(n_dates: int, seed: int = 0):
     """Per-date DSMs (shifted, noisy), their truth volumes and the injected shifts."""
     rng = np.random.default_rng(seed)
     g = Grid(32631, X0, Y0, 1.0, 1600, 1000)
-    boxes = tuple(Box(X0 + 100 + 300 * i, Y0 - 60, 12, 8, 9.0) for i in range(5)) + tuple(
-        Box(X0 + 60 + 290 * i, Y0 - 950, 8 + i, 5, 6.0 + i) for i in range(6)) + tuple(
-        Box(X0 + 1560, Y0 - 150 - 160 * i, 6, 10 + i, 11.0) for i in range(5))  # buildings, silos, bunkers
+    boxes = site_boxes()
     slots = [(X0 + 150 + 260 * (k % 6), Y0 - 250 - 280 * (k // 6)) for k in range(18)]
     dsms, truths, shifts, counts = [], [], [], []
     for t in range(n_dates):
@@ -75,11 +80,23 @@ def site(n_dates: int, seed: int = 0):
     return g, dsms, np.array(truths), np.array(shifts), counts
 
 
+def pair_std_cube(g: Grid, n_dates: int, seed: int = 1) -> np.ndarray:
+    """``(T, H, W)`` inter-pair std on the aligned grid: 0.25 m with a 20 % log-normal scatter per cell and
+    date, 0.7 m on the site's buildings (the static boxes of :func:`site`)."""
+    rng = np.random.default_rng(seed)
+    roofs = render(g, [], boxes=site_boxes(), supersample=1)[0] > 1.0
+    base = np.where(roofs, 0.7, 0.25).astype(np.float32)
+    return np.stack([base * rng.lognormal(0.0, 0.2, base.shape).astype(np.float32) for _ in range(n_dates)])
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dates", type=int, default=43)
     ap.add_argument("--dtm", default="plane")
     ap.add_argument("--workers", type=int, default=2, help="dates aligned concurrently (Snakemake jobs)")
+    ap.add_argument("--pair-std", action="store_true",
+                    help="also give the series a per-date inter-pair std, as the workflow does (0.25 m x a 20 %% "
+                         "log-normal scatter, 0.7 m on the buildings: textureless roofs and walls' occlusions)")
     ap.add_argument("--keep", type=Path, default=None,
                     help="write the outputs to this folder (GeoJSON, NetCDF, one JSON per date, the shifts) "
                          "instead of a temporary one: two runs compare with diff -r")  # fmt: skip
@@ -87,6 +104,7 @@ def main() -> int:
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
     t0 = time.perf_counter()
     g, dsms, truths, injected, n_true = site(args.dates)
+    pair_std = pair_std_cube(g, len(dsms)) if args.pair_std else None
     sys.stderr.write(f"site built in {time.perf_counter() - t0:.1f} s (not timed)\n")
 
     load0 = os.getloadavg()[0]
@@ -107,7 +125,8 @@ def main() -> int:
         # the NetCDF's DSM cube is compressed while the series is measured, as in workflow/scripts/volume.py
         dsm_nc = writer.submit(lambda: io.start_netcdf(nc_path, dsm_dataset(aligned, dates, g)))
         res = volume_series(aligned, dates, g.gsd_m, (g.x0_m, g.y0_m), shifts=res_shift,
-                            params=SeriesParams(dtm_method=args.dtm), workers=args.workers)  # fmt: skip
+                            params=SeriesParams(dtm_method=args.dtm), workers=args.workers,
+                            pair_std_m=pair_std)  # fmt: skip
         t_volume = time.perf_counter() - t0
         c_volume = time.process_time() - c0
         c0 = time.process_time()
