@@ -156,12 +156,15 @@ def refine_disparity(
     grad_var = np.float32(image_noise_std(right32, valid_right) ** 2 / 2.0) if weighting == "normalised" else None
     flag = cv2.INTER_LANCZOS4 if interpolation == "lanczos4" else cv2.INTER_CUBIC
     d_ref = np.float32(np.median(d0[ok]))
+    # the image and its gradient are resampled in one pass (the same taps for both channels: identical values)
+    right_grad = np.dstack([right32, grad])
+    valid_u8, my = valid_right.astype(np.uint8), np.ascontiguousarray(ii)
     for _ in range(n_iter):
         mx = np.ascontiguousarray(jj - d)
-        r_w = cv2.remap(right32, mx, np.ascontiguousarray(ii), flag, borderMode=cv2.BORDER_REPLICATE)
-        g_w = cv2.remap(grad, mx, np.ascontiguousarray(ii), flag, borderMode=cv2.BORDER_REPLICATE)
-        inside = cv2.remap(valid_right.astype(np.uint8), mx, np.ascontiguousarray(ii), cv2.INTER_NEAREST,
-                           borderMode=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)  # fmt: skip
+        rg_w = cv2.remap(right_grad, mx, my, flag, borderMode=cv2.BORDER_REPLICATE)
+        r_w, g_w = rg_w[..., 0], rg_w[..., 1]
+        inside = cv2.remap(valid_u8, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                           borderValue=0).astype(bool)  # fmt: skip
         w = (ok & inside).astype(np.float32)
         if grad_var is not None:  # each equation scaled by 1 / sqrt(g^2 + s^2)
             w = w / np.sqrt(g_w * g_w + max(grad_var, np.float32(1e-12)))
