@@ -773,47 +773,6 @@ def test_an_unchanged_heap_in_doubt_whose_pairs_disagree_like_a_roofs_is_left_ou
     assert all(c.counted for c in off.candidates)
 
 
-def test_the_pairs_agreement_of_an_unchanged_component_is_weighed_over_the_series() -> None:
-    """Four dates of a cone growing from 8 to 11 m (pairs agreeing to 0.25 m) beside an unchanged 4 m mound.  Each
-    date samples the pairs' noise anew: a roof that disagrees 2 x as much on three dates and 1.4 x on the
-    fourth is left out on all four, the reason saying the series' ratio; a heap that agrees like the cone on
-    three dates and disagrees 1.7 x on one is counted on all four.  Alone, the odd date decides the other
-    way in both cases (fails without the series' evidence)."""
-    yy, xx = np.mgrid[0:120, 0:220] + 0.5
-    mound = np.clip(np.tan(np.radians(36)) * (14 - np.hypot(yy - 60, xx - 160)), 0, 4.0)
-    rng = np.random.default_rng(8)
-    dsms = []
-    for top_m in (8.0, 9.0, 10.0, 11.0):  # growing: no date jumps against both neighbours
-        cone = np.clip(np.tan(np.radians(36)) * (top_m / np.tan(np.radians(36)) - np.hypot(yy - 60, xx - 50)), 0, None)
-        dsm = ndimage.gaussian_filter(np.maximum(cone, mound), 1.6)
-        dsms.append(dsm + ndimage.gaussian_filter(rng.normal(0.0, 0.3, dsm.shape), 1.0))
-    dsms = np.stack(dsms).astype(np.float32)
-    dates = ["2020-01-01", "2020-01-15", "2020-02-01", "2020-02-20"]
-    near_mound = np.hypot(yy - 60, xx - 160) < 18
-
-    def series_of(mound_std_m: tuple[float, ...]) -> list[Candidate]:
-        pair_std = np.stack([np.where(near_mound, s, 0.25) for s in mound_std_m]).astype(np.float32)
-        res = volume_series(dsms, dates, 1.0, (0.0, 0.0), pair_std_m=pair_std)
-        return [min(v.candidates, key=lambda c: math.hypot(c.centroid_x_m - 160, c.centroid_y_m + 60))
-                for v in res.volumes]
-
-    def alone(t: int, mound_std_m: float) -> bool:  # the date with its own pairs only, on its own DTM
-        pair_std = np.where(near_mound, mound_std_m, 0.25).astype(np.float32)
-        dtm = np.zeros(dsms[t].shape, np.float32)
-        changed = np.hypot(yy - 60, xx - 50) < 20
-        c = min(measure_volume(dsms[t], dtm, changed, 1.0, pair_std_m=pair_std).candidates,
-                key=lambda c: math.hypot(c.centroid_x_m - 160, c.centroid_y_m + 60))
-        return c.counted
-
-    roof = series_of((0.35, 0.5, 0.5, 0.5))
-    assert not any(c.counted for c in roof), [(c.counted, c.reason) for c in roof]
-    assert "over the series its pairs disagree 2.0 x" in roof[0].reason, roof[0].reason
-    assert alone(0, 0.35)  # 1.4 x alone: counted
-    heap = series_of((0.42, 0.25, 0.25, 0.25))
-    assert all(c.counted for c in heap), [(c.counted, c.reason) for c in heap]
-    assert not alone(0, 0.42)  # 1.7 x alone: left out
-
-
 def test_an_unchanged_clear_pile_whose_pairs_disagree_like_a_roofs_is_left_out_in_doubt() -> None:
     """A 10 m unchanged cone that its shape calls a pile (a blurred wall of its height would look far
     steeper): where its pairs disagree 3 x as much as on the changing cone beside it, as on a dome whose

@@ -119,20 +119,6 @@ class Neighbour:
     counted: NDArrayb | None = None  #: all its counted cells, confident or in doubt (``None``: ``confident``)
 
 
-@dataclass(frozen=True)
-class PooledPairs:
-    """The series' pair agreement, for :func:`_disagreeing`: each date's inter-pair std over its changing piles'.
-
-    :ivar ratio: ``(H, W)`` float32, the per-cell median over the dates of ``pair_std / ref`` (NaN = none).
-    :ivar ref_m: the median over the dates of their reference ``ref`` (the changing piles' median std), metres.
-    :ivar noise_m: the median over the same dates of the DSM's height noise, metres.
-    """
-
-    ratio: NDArrayf
-    ref_m: float
-    noise_m: float
-
-
 def noise_excess_m(h0: NDArrayf, quiet: NDArrayb, gsd_m: float, p: PileParams, q: float = 0.999) -> float:
     """How far the DSM's noise alone stands above the granular envelope on a flank at the repose limit.
 
@@ -248,8 +234,7 @@ def _vouched(region: NDArrayb, heights: NDArrayf, neighbours: tuple[Neighbour, .
 
 def _disagreeing(lab: NDArrayi, n: int, surface: NDArrayb, pair_std: NDArrayf | None, cls: list[str],
                  counted: NDArrayb, dynamic: NDArrayb, max_ratio: float, min_cells: int, noise_m: float,
-                 reason: list[str], pooled: PooledPairs | None = None,
-                 same: NDArrayb | None = None) -> tuple[NDArrayb, float]:  # fmt: skip
+                 reason: list[str]) -> NDArrayb:  # fmt: skip
     """Unchanged components counted on their shape whose pair DSMs disagree like a structure's: left out (in place).
 
     The inter-pair std measures how well the date's pairs agree on a surface.  A rough, textured heap
@@ -266,81 +251,54 @@ def _disagreeing(lab: NDArrayi, n: int, surface: NDArrayb, pair_std: NDArrayf | 
     1.75-2.06 x, on all 6 dates) is one; 2 of the 90 unchanged stock piles (crossed by a rail and a boom) read
     1.55-1.70 x, with 0.15-0.16 m of excess.  No reference (no changing pile
     on the date, or no pair std) or fewer than ``min_cells`` cells with a pair std: nothing is decided.
-
-    ``pooled``: the series' evidence (:class:`PooledPairs`, from the first pass over the dates).  A component
-    that did not change and has the series' heights (``same``, ``(n + 1,)`` bool) is the same surface on
-    every date, as its shape is (:func:`merge_shapes`): its ratio is the median over its cells of the
-    dates' per-cell median ratio, which one date's sampling of the pairs' noise does not move (held-out
-    rendered yard 1009: a 5.3 m building read 1.79-2.01 x on five dates and 1.48 x on the sixth, where it
-    was counted, +15 % of that date), and its excess is the series' median reference times ``ratio - 1``,
-    against the series' median height noise: the same surface gets the same verdict on every date.
-    :returns: ``(n + 1,)`` bool, the components left out here; the date's reference, metres (NaN: none).
+    :returns: ``(n + 1,)`` bool, the components left out here.
     """
     out = np.zeros(n + 1, bool)
     if pair_std is None or max_ratio <= 0 or not n:
-        return out, math.nan
+        return out
     has = surface & (lab > 0) & np.isfinite(pair_std)
     comp_std = label_quantile(pair_std[has], lab[has], n, 0.5)
     n_cells = np.bincount(lab[has], minlength=n + 1)
     ref_k = np.array([False] + [cls[k] == PILE and bool(dynamic[k]) for k in range(1, n + 1)])
     ref_cells = has & ref_k[lab]
-    ref = float(np.median(pair_std[ref_cells])) if ref_cells.sum() >= min_cells else math.nan
-    ratio = np.full(n + 1, np.nan)
-    if math.isfinite(ref):
-        ratio = comp_std / ref
-    use_pooled = np.zeros(n + 1, bool)
-    if pooled is not None and same is not None:
-        at = surface & (lab > 0) & np.isfinite(pooled.ratio)
-        p_ratio = label_quantile(pooled.ratio[at], lab[at], n, 0.5)
-        use_pooled = same & ~dynamic & (np.bincount(lab[at], minlength=n + 1) >= min_cells)
-        ratio = np.where(use_pooled, p_ratio, ratio)
+    if ref_cells.sum() < min_cells:
+        return out
+    ref = float(np.median(pair_std[ref_cells]))
     for k in range(1, n + 1):
-        if not (cls[k] in (UNCERTAIN, PILE) and counted[k] and not dynamic[k]):
+        if not (cls[k] in (UNCERTAIN, PILE) and counted[k] and not dynamic[k]) or n_cells[k] < min_cells:
             continue
-        if not (use_pooled[k] or n_cells[k] >= min_cells):
-            continue
-        ref_use, floor_m = (pooled.ref_m, pooled.noise_m) if use_pooled[k] else (ref, noise_m)
-        if not math.isfinite(ratio[k] * ref_use):
-            continue
-        if ratio[k] > max_ratio and (ratio[k] - 1.0) * ref_use > floor_m:
+        if comp_std[k] > max_ratio * ref and comp_std[k] - ref > noise_m:
             cls[k], counted[k], out[k] = UNCERTAIN, False, True
-            if use_pooled[k]:
-                what = (f"over the series its pairs disagree {ratio[k]:.1f} x as much as on the dates' changing piles "
-                        f"({ref_use:.2f} m; here {comp_std[k]:.2f} against {ref:.2f} m)")  # fmt: skip
-            else:
-                what = (f"its pairs disagree {ratio[k]:.1f} x as much as on this date's changing piles "
-                        f"({comp_std[k]:.2f} against {ref_use:.2f} m)")  # fmt: skip
-            reason[k] = (f"unchanged, and {what}: a textureless roof or a wall's occlusions, not stock as this "
-                         f"yard's shows; {reason[k]}")  # fmt: skip
-    return out, ref
+            reason[k] = (f"unchanged, and its pairs disagree {comp_std[k] / ref:.1f} x as much as on this date's "
+                         f"changing piles ({comp_std[k]:.2f} against {ref:.2f} m): a textureless roof or a wall's "
+                         f"occlusions, not stock as this yard's shows; {reason[k]}")  # fmt: skip
+    return out
 
 
 def _candidates(lab: NDArrayi, n: int, shape_h: NDArrayf, heights: NDArrayf, surface: NDArrayb, ground: NDArrayb,
                 machinery: NDArrayb, dynamic: NDArrayb,
                 gsd_m: float, origin_xy_m: tuple[float, float], p: PileParams, neighbours: tuple[Neighbour, ...],
                 noise_m: float, static: tuple[NDArrayf, NDArrayb, NDArrayb] | None = None,
-                low: NDArrayb | None = None, pair_std: NDArrayf | None = None,
-                pooled: PooledPairs | None = None) -> tuple[tuple[Candidate, ...], float]:  # fmt: skip
+                low: NDArrayb | None = None, pair_std: NDArrayf | None = None) -> tuple[Candidate, ...]:  # fmt: skip
     """Shape, class and reason of every component ``1..n`` of ``lab`` (:mod:`stockvol.piles`).
 
     ``static``: ``(heights, surface, ground)`` of the series' median heights, on which the unchanged
     components are measured.  ``low``: ``(n + 1,)`` bool, components below the height band.
-    ``pair_std``: ``(H, W)`` the date's inter-pair std, metres (NaN = none), or ``None``, and ``pooled`` the
-    series' (:func:`_disagreeing`).  Returns the candidates and the date's pair-std reference (NaN: none)."""
+    ``pair_std``: ``(H, W)`` the date's inter-pair std, metres (NaN = none), or ``None``
+    (:func:`_disagreeing`)."""
     if not n:
-        return (), math.nan
+        return ()
     shape = flank_slopes(shape_h, lab, n, surface, ground, gsd_m, p.shape, noise_m)
-    same = np.zeros(n + 1, bool)  # unchanged, with the series' heights
     if static is not None and not dynamic[1:].all():
         # an unchanged component looks the same on every date: its shape is measured on the series'
         # median heights, whose noise is the dates' noise over about sqrt(T)
         # (only where this date has the same heights: machinery left out of the change mask, or a pile
         # standing there on most dates, is not this component)
-        pooled_shape = flank_slopes(static[0], lab, n, static[1], static[2], gsd_m, p.shape, noise_m)
+        pooled = flank_slopes(static[0], lab, n, static[1], static[2], gsd_m, p.shape, noise_m)
         both = surface & static[1] & (lab > 0)
         dh = label_quantile(np.abs(static[0] - shape_h)[both], lab[both], n, 0.5)
-        same = (np.nan_to_num(dh, nan=np.inf) <= max(3.0 * math.sqrt(2.0) * noise_m, 0.5)) & ~dynamic
-        shape = merge_shapes(shape, pooled_shape, same)
+        same = np.nan_to_num(dh, nan=np.inf) <= max(3.0 * math.sqrt(2.0) * noise_m, 0.5)
+        shape = merge_shapes(shape, pooled, ~dynamic & same)
     if p.classify:
         verdict = classify(shape, dynamic, p.shape)
         cls, counted, reason = list(verdict.cls), verdict.counted.copy(), list(verdict.reason)
@@ -356,16 +314,15 @@ def _candidates(lab: NDArrayi, n: int, shape_h: NDArrayf, heights: NDArrayf, sur
         for k in np.nonzero(low & ~dynamic & counted)[0] if low is not None else ():
             cls[k], counted[k] = UNCERTAIN, False
             reason[k] = f"below the {p.min_height_m:g} m band and unchanged: nothing says it is stock; {reason[k]}"
-        vetoed, pair_ref = _disagreeing(lab, n, surface, pair_std, cls, counted, dynamic, p.max_pair_std_ratio,
-                                        max(1, round(p.min_pile_area_m2 / (gsd_m * gsd_m))), noise_m, reason,
-                                        pooled, same)  # fmt: skip
+        vetoed = _disagreeing(lab, n, surface, pair_std, cls, counted, dynamic, p.max_pair_std_ratio,
+                              max(1, round(p.min_pile_area_m2 / (gsd_m * gsd_m))), noise_m, reason)  # fmt: skip
     else:  # the paper: every band component is stock
         cls, counted, reason = (
             [PILE] * (n + 1),
             np.ones(n + 1, bool),
             ["not classified (volume.classify: false)"] * (n + 1),
         )
-        vetoed, pair_ref = np.zeros(n + 1, bool), math.nan
+        vetoed = np.zeros(n + 1, bool)
     cell = gsd_m * gsd_m
     at = np.flatnonzero(lab)  # the components' cells (each label's sums as over the grid, in the same order)
     lab_at, h_at = lab.reshape(-1)[at], heights.reshape(-1)[at]
@@ -397,7 +354,7 @@ def _candidates(lab: NDArrayi, n: int, shape_h: NDArrayf, heights: NDArrayf, sur
                              float(shape.wall_slope_deg[k]), float(shape.ridge_deg[k]), float(shape.fullness[k]),
                              float(shape.convexity[k]),
                              bool(dynamic[k]), float(cx[k]), float(cy[k]), float(shape.material[k])))  # fmt: skip
-    return tuple(out), pair_ref
+    return tuple(out)
 
 
 def _band_seeds(core: NDArrayb, mask: NDArrayb, aoi: NDArrayb, gsd_m: float,
@@ -547,8 +504,7 @@ def _log_decisions(cands: tuple[Candidate, ...], volume_m3: float) -> None:
 def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 1.0,
                    origin_xy_m: tuple[float, float] = (0.0, 0.0), params: PileParams = PileParams(),
                    aoi: NDArrayb | None = None, neighbours: tuple[Neighbour, ...] = (),
-                   static_h: NDArrayf | None = None, pair_std_m: NDArrayf | None = None,
-                   pooled_pairs: PooledPairs | None = None) -> DateVolume:  # fmt: skip
+                   static_h: NDArrayf | None = None, pair_std_m: NDArrayf | None = None) -> DateVolume:  # fmt: skip
     """Piles and volumes of one date (see the module docstring and :mod:`stockvol.piles`).
 
     Steps: seeds (:func:`_band_seeds`, :func:`_low_seeds`) without machinery (:func:`_machinery`);
@@ -567,8 +523,6 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
     :param pair_std_m: ``(H, W)`` the date's inter-pair std on the aligned grid, metres (NaN = none), or
         ``None``: an unchanged component counted on its shape whose pairs disagree like a structure's is
         left out (``max_pair_std_ratio``, :func:`_disagreeing`).
-    :param pooled_pairs: the series' pair agreement (:class:`PooledPairs`), which decides that rule for the
-        components that did not change, or ``None``: this date's alone.
     :returns: the :class:`DateVolume`.
     """
     p = params
@@ -606,9 +560,8 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
     own.reshape(-1)[over] = ~(h0.reshape(-1)[over] > np.nan_to_num(own_top)[clab.reshape(-1)[over]] + 0.5)
     shape_h = np.where(own, h0, heights).astype(np.float32, copy=False)
     static = None if static_h is None else _static_field(static_h, shape_h, own, region & ~machinery, ground, noise_m)
-    cands, pair_ref = _candidates(clab, cn, shape_h, heights, own, quiet, machinery & region, c_dyn, gsd_m,
-                                  origin_xy_m, p, neighbours, noise_m, static, c_low, pair_std_m,
-                                  pooled_pairs)  # fmt: skip
+    cands = _candidates(clab, cn, shape_h, heights, own, quiet, machinery & region, c_dyn, gsd_m, origin_xy_m, p,
+                        neighbours, noise_m, static, c_low, pair_std_m)  # fmt: skip
     filled = np.where(clab > 0, heights, h0).astype(np.float32, copy=False)
     keep = np.array([False] + [c.counted for c in cands], bool)  # the candidates are labels 1..cn, in order
     region &= keep[clab]
@@ -635,8 +588,7 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
              volume, volume_strict, unc, n, area_total, len(cands), uncertain_m3)  # fmt: skip
     return DateVolume(volume, volume_strict, area_total, unc, float(noise_m),
                       np.where(region, heights, np.where(valid, 0.0, np.nan)).astype(np.float32, copy=False), labels,
-                      np.asarray(dtm, np.float32), piles, cands, clab, uncertain_m3, filled, terms,
-                      pair_ref)  # fmt: skip
+                      np.asarray(dtm, np.float32), piles, cands, clab, uncertain_m3, filled, terms)  # fmt: skip
 
 
 def _pile_records(labels: NDArrayi, n: int, heights: NDArrayf, hgt: NDArrayf, ground: NDArrayb, gsd_m: float,

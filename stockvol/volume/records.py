@@ -107,7 +107,6 @@ class DateVolume:
     :ivar uncertain_m3: volume of the components whose class is uncertain (counted or not), m^3.
     :ivar heights_m: ``(H, W)`` float32 heights above the DTM, voids and machinery inside candidates filled.
     :ivar sigma_terms: the terms of ``uncertainty_m3`` (:func:`stockvol.volume.uncertainty_terms`).
-    :ivar pair_std_ref_m: the median inter-pair std over the date's changing piles, metres (NaN: none).
     """
 
     volume_m3: float
@@ -124,7 +123,6 @@ class DateVolume:
     uncertain_m3: float = 0.0
     heights_m: NDArrayf | None = None
     sigma_terms: UncertaintyTerms | None = None
-    pair_std_ref_m: float = math.nan
 
     @property
     def confident(self) -> NDArrayb:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import logging
 import math
-import warnings
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -14,14 +13,12 @@ from stockvol._typing import NDArrayb, NDArrayf, NDArrayi
 from stockvol.grid import Grid
 from stockvol.piles import (
     PILE,
-    UNCERTAIN,
     ShapeParams,
-    label_quantile,
 )
 from stockvol.stats import robust_std
 from stockvol.volume.dtm import estimate_dtm
 from stockvol.volume.mask import DynamicMask, dynamic_mask, static_walls, steeper_than, without_machinery
-from stockvol.volume.measure import Neighbour, PileParams, PooledPairs, measure_volume
+from stockvol.volume.measure import Neighbour, PileParams, measure_volume
 from stockvol.volume.records import DateVolume
 
 log = logging.getLogger(__name__)
@@ -265,9 +262,7 @@ def volume_series(dsms: NDArrayf, dates: list[str] | tuple[str, ...], gsd_m: flo
     :param pair_std_m: ``(T, H, W)`` each date's per-cell inter-pair std of its merged heights on the aligned
         grid, metres (NaN = none), or ``None``: change must exceed ``min_pair_sigmas`` times their mean
         (:func:`~stockvol.volume.mask.dynamic_mask`), and an unchanged component counted on its shape whose
-        pairs disagree beyond ``max_pair_std_ratio`` times the date's changing piles is left out (:func:`measure_volume`);
-        for one with the series' heights the ratio is weighed over the dates (:func:`_pooled_pairs`), so the
-        dates it could change are measured again with it.
+        pairs disagree beyond ``max_pair_std_ratio`` times the date's changing piles is left out (:func:`measure_volume`).
     :returns: the :class:`SeriesResult`.
     """
     from concurrent.futures import ThreadPoolExecutor
@@ -288,23 +283,20 @@ def volume_series(dsms: NDArrayf, dates: list[str] | tuple[str, ...], gsd_m: flo
             log.error("%s: no DTM could be built (%s): the date is unusable, the other dates are measured", dates[t], why)
         static_h = _median_heights(dsms, dtms, use, pool) if len(use) > 1 else None
 
-        def vol_of(t: int, neighbours: tuple[Neighbour, ...] = (), pooled: PooledPairs | None = None) -> DateVolume:
+        def vol_of(t: int, neighbours: tuple[Neighbour, ...] = ()) -> DateVolume:
             ps = pair_std_m[t] if pair_std_m is not None else None
-            return measure_volume(dsms[t], dtms[t], dm.mask, gsd_m, origin_xy_m, p.piles, aoi, neighbours, static_h,
-                                  ps, pooled)  # fmt: skip
+            return measure_volume(dsms[t], dtms[t], dm.mask, gsd_m, origin_xy_m, p.piles, aoi, neighbours, static_h, ps)
 
         vols: list[DateVolume | None] = [None] * n_t
         for t, v in zip(use, pool.map(vol_of, use)):
             vols[t] = v
-        pooled = _pooled_pairs(pair_std_m, vols, use) if p.piles.classify else None
 
         def revisit(t: int) -> DateVolume:
             nb = tuple(Neighbour(dates[k], vols[k].confident, vols[k].heights_m, vols[k].labels > 0)
                        for k in _neighbours(t, usable))  # fmt: skip
-            return vol_of(t, nb, pooled)
+            return vol_of(t, nb)
 
-        redo = [t for t in use if len(use) > 1 and (_could_change(vols[t], [vols[k] for k in _neighbours(t, usable)])
-                                                    or _pooled_could_change(vols[t], pooled, p.piles, gsd_m))]  # fmt: skip
+        redo = [t for t in use if len(use) > 1 and _could_change(vols[t], [vols[k] for k in _neighbours(t, usable)])]
         for t, v in zip(redo, list(pool.map(revisit, redo))):
             changed = sum(a.counted != b.counted or a.cls != b.cls for a, b in zip(v.candidates, vols[t].candidates))
             if changed:
@@ -403,50 +395,6 @@ def _row(
     return VolumeRow(date, vals[0], vals[1], vals[2], q.n_scenes, q.n_pairs, coverage_pct, q.ba_rms_px,
                      q.inter_pair_std_m, sh.dx_m if sh else nan, sh.dy_m if sh else nan, sh.dz_m if sh else nan,
                      tuple(dict.fromkeys(flags)), vals[3], len(v.piles), v.noise_m, vals[4], vals[5])  # fmt: skip
-
-
-def _pooled_pairs(pair_std_m: NDArrayf | None, vols: list[DateVolume | None], use: list[int]) -> PooledPairs | None:
-    """The series' pair agreement (:class:`~stockvol.volume.measure.PooledPairs`) on the cells of the components
-    that the rule decides (unchanged, counted on their shape or left out by it) on some date, from the first
-    pass's per-date references; ``None`` with fewer than two dates that have one."""
-    ref = {t: vols[t].pair_std_ref_m for t in use if vols[t] is not None and math.isfinite(vols[t].pair_std_ref_m)}
-    if pair_std_m is None or len(ref) < 2:
-        return None
-    static = np.zeros(pair_std_m.shape[1:], bool)
-    for t in ref:
-        v = vols[t]
-        if v.candidate_labels is not None and v.candidates:
-            decided = np.array([False] + [not c.dynamic and c.cls in (PILE, UNCERTAIN)
-                                          and (c.counted or "pairs disagree" in c.reason) for c in v.candidates])
-            static |= decided[v.candidate_labels]
-    ratio = np.full(pair_std_m.shape[1:], np.nan, np.float32)
-    if static.any():
-        ts = sorted(ref)
-        stack = pair_std_m[ts][:, static] / np.array([ref[t] for t in ts], np.float32)[:, None]
-        with warnings.catch_warnings():  # cells no date has a std for stay NaN
-            warnings.simplefilter("ignore", RuntimeWarning)
-            ratio[static] = np.nanmedian(stack, axis=0)
-    return PooledPairs(ratio, float(np.median(list(ref.values()))), float(np.median([vols[t].noise_m for t in ref])))
-
-
-def _pooled_could_change(v: DateVolume, pooled: PooledPairs | None, p: PileParams, gsd_m: float) -> bool:
-    """Some unchanged candidate of ``v`` that the pair-agreement rule decides (counted on its shape, or left
-    out by it) would be decided the other way by the series' evidence (its median pooled ratio over all its
-    cells: an estimate, the revisit measures it on the component's own surface)."""
-    if pooled is None or v.candidate_labels is None or not v.candidates or p.max_pair_std_ratio <= 0:
-        return False
-    n = len(v.candidates)
-    at = (v.candidate_labels > 0) & np.isfinite(pooled.ratio)
-    ratio = label_quantile(pooled.ratio[at], v.candidate_labels[at], n, 0.5)
-    area_m2 = np.bincount(v.candidate_labels[at], minlength=n + 1) * gsd_m * gsd_m
-    for c in v.candidates:
-        vetoed = "pairs disagree" in c.reason
-        if c.dynamic or c.cls not in (PILE, UNCERTAIN) or not (c.counted or vetoed) or area_m2[c.label] < p.min_pile_area_m2:
-            continue
-        out = ratio[c.label] > p.max_pair_std_ratio and (ratio[c.label] - 1.0) * pooled.ref_m > pooled.noise_m
-        if out != vetoed:
-            return True
-    return False
 
 
 def _could_change(v: DateVolume, neighbours: list[DateVolume]) -> bool:
