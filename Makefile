@@ -15,13 +15,16 @@ LOCK := requirements.lock
 
 # The venv is exactly the lock (every version and file hash checked), then stockvol itself, built
 # with the locked setuptools.  `make lock` after editing pyproject.toml's dependencies.
-# --no-compile: pip would byte-compile all 6600 modules of the venv (20 of its 57 s); Python writes
-# the bytecode of the few hundred a run imports on first import instead (hence the unexport above:
-# an environment's PYTHONDONTWRITEBYTECODE would make every Snakemake job compile them again).
+# The venv's bytecode is compiled once, in parallel (pip's own compile is serial: 20 of its 57 s): a job
+# that cannot write it (a read-only venv on a cluster's nodes, PYTHONDONTWRITEBYTECODE set when snakemake
+# is called directly) would otherwise compile every module it imports, every time: +1.0 s of CPU for a
+# features job, +2.0 s for a stereo job, +3.0 s for Snakemake itself (BENCHMARKS, #12 session 12).
 $(BIN)/stockvol: $(LOCK) pyproject.toml
 	test -d $(VENV) || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --no-compile --require-hashes -r $(LOCK)
 	$(BIN)/pip install --quiet --no-compile --no-deps --no-build-isolation -e .
+	$(BIN)/python -m compileall -q -j 0 $$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])') \
+		stockvol > /dev/null || echo "compileall: some modules were left to compile on import"
 	touch $(BIN)/stockvol
 
 .venv: $(BIN)/stockvol
