@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import math
 
 import numpy as np
@@ -771,6 +772,26 @@ def test_an_unchanged_heap_in_doubt_whose_pairs_disagree_like_a_roofs_is_left_ou
     assert mound_of(np.where(near_mound, 0.17, 0.10).astype(np.float32))[0]
     off = measure_volume(dsm, ground, changed, 1.0, params=PileParams(max_pair_std_ratio=0.0), pair_std_m=roof_like)
     assert all(c.counted for c in off.candidates)
+
+
+def test_the_band_heights_no_candidate_holds_are_reported(caplog) -> None:
+    """A 10 m cone with a 20 m high, 4 m wide boom standing on its edge: the boom is cut out as machinery with
+    the end of the cone under it, which no candidate holds.  That band volume is reported (the date's summary,
+    an INFO line), not dropped without a word; with no boom there is none."""
+    yy, xx = np.mgrid[0:140, 0:160] + 0.5
+    cone = np.clip(np.tan(np.radians(36)) * (10 / np.tan(np.radians(36)) - np.hypot(yy - 70, xx - 60)), 0, None)
+    boom = np.where((np.abs(yy - 70) < 2) & (xx > 68) & (xx < 100), 20.0, 0.0)
+    dsm = ndimage.gaussian_filter(np.maximum(cone, boom), 1.0)
+    ground, changed = np.zeros(dsm.shape), np.hypot(yy - 70, xx - 60) < 20
+    with caplog.at_level(logging.INFO, logger="stockvol.volume.measure"):
+        vol = measure_volume(dsm, ground, changed, 1.0)
+    machinery_m3, other_m3 = vol.band_outside_m3
+    boom_band = float(np.sum(np.where((dsm >= 3) & (boom > 0), dsm, 0.0)))
+    assert 0.5 * boom_band < machinery_m3 < 3.0 * boom_band, (machinery_m3, boom_band)
+    assert other_m3 == 0.0, other_m3
+    assert any("in no candidate" in r.getMessage() for r in caplog.records)
+    quiet = measure_volume(ndimage.gaussian_filter(cone, 1.0), ground, changed, 1.0)
+    assert quiet.band_outside_m3 == (0.0, 0.0)
 
 
 def test_an_unchanged_clear_pile_whose_pairs_disagree_like_a_roofs_is_left_out_in_doubt() -> None:

@@ -166,5 +166,6 @@ def date_summary(result: SeriesResult, index: int) -> dict[str, Any]:
                      "class": p.cls, "reason": p.reason}
                     for p in vol.piles]  # fmt: skip
     out["candidates"] = [_candidate_props(c) for c in vol.candidates]
+    out["band_outside_candidates_m3"] = dict(zip(("machinery", "other"), vol.band_outside_m3))
     out["mask_threshold_m"] = result.mask.threshold_m
     return out  # NaN and inf become null in stockvol.io.write_json

@@ -489,6 +489,21 @@ def _filled_heights(h0: NDArrayf, region: NDArrayb, bad: NDArrayb) -> NDArrayf:
     return np.clip(heights, 0.0, None)
 
 
+def _band_beside_piles(loose: NDArrayb, machinery: NDArrayb, piles: NDArrayb, hgt: NDArrayf,
+                       cell_m2: float) -> tuple[float, float]:  # fmt: skip
+    """``(machinery, other)`` m^3: the heights of the ``loose`` band cells (in no candidate) whose connected
+    piece touches a counted pile, on machinery cells and on the others."""
+    if not loose.any() or not piles.any():
+        return 0.0, 0.0
+    lab, n = ndi.label(loose, structure=np.ones((3, 3)))
+    touch = np.zeros(n + 1, bool)
+    touch[np.unique(lab[cv2.dilate(piles.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & (lab > 0)])] = True
+    touch[0] = False
+    near = touch[lab]
+    return (float(np.sum(hgt[near & machinery], dtype=np.float64) * cell_m2),
+            float(np.sum(hgt[near & ~machinery], dtype=np.float64) * cell_m2))
+
+
 def _log_decisions(cands: tuple[Candidate, ...], volume_m3: float) -> None:
     """INFO: every rejected candidate holding >= 1 % of the date's volume, and every one counted in doubt."""
     for c in cands:
@@ -577,6 +592,13 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
                           [by_label[int(k)] for k in cand_of_pile[1:]])  # fmt: skip
     volume = float(np.sum(heights, dtype=np.float64) * cell)
     area_total = float(region.sum() * cell)
+    # what of the band next to the counted piles no candidate holds: nothing of it is dropped without a word
+    outside = _band_beside_piles(in_band & aoi & (clab == 0) & ~region, machinery, region, hgt, cell)
+    if sum(outside) >= 0.01 * max(volume, 1.0):
+        log.info("%.0f m3 of band heights (%g-%g m above the DTM) touching the counted piles are in no candidate: %.0f m3 "
+                 "cut out as machinery or structures (with whatever stock they stand on: a machine on a pile's edge "
+                 "stops the pile there), %.0f m3 in pieces too small or too thin to be a pile", sum(outside),
+                 p.min_height_m, p.max_height_m, *outside)  # fmt: skip
     doubt_in = float(sum(c.volume_m3 for c in cands if c.cls == UNCERTAIN and c.counted))
     doubt_out = float(sum(c.volume_m3 for c in cands if c.cls == UNCERTAIN and not c.counted))
     uncertain_m3 = doubt_in + doubt_out
@@ -588,7 +610,8 @@ def measure_volume(dsm: NDArrayf, dtm: NDArrayf, mask: NDArrayb, gsd_m: float = 
              volume, volume_strict, unc, n, area_total, len(cands), uncertain_m3)  # fmt: skip
     return DateVolume(volume, volume_strict, area_total, unc, float(noise_m),
                       np.where(region, heights, np.where(valid, 0.0, np.nan)).astype(np.float32, copy=False), labels,
-                      np.asarray(dtm, np.float32), piles, cands, clab, uncertain_m3, filled, terms)  # fmt: skip
+                      np.asarray(dtm, np.float32), piles, cands, clab, uncertain_m3, filled, terms,
+                      outside)  # fmt: skip
 
 
 def _pile_records(labels: NDArrayi, n: int, heights: NDArrayf, hgt: NDArrayf, ground: NDArrayb, gsd_m: float,

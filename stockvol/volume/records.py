@@ -107,6 +107,9 @@ class DateVolume:
     :ivar uncertain_m3: volume of the components whose class is uncertain (counted or not), m^3.
     :ivar heights_m: ``(H, W)`` float32 heights above the DTM, voids and machinery inside candidates filled.
     :ivar sigma_terms: the terms of ``uncertainty_m3`` (:func:`stockvol.volume.uncertainty_terms`).
+    :ivar band_outside_m3: ``(machinery, other)``: the band's heights (inside the AOI) that no candidate holds
+        and that touch a counted pile, m^3: cut out as machinery or structures (and whatever stock they stand
+        on), and in pieces too small or too thin to seed a pile.
     """
 
     volume_m3: float
@@ -123,6 +126,7 @@ class DateVolume:
     uncertain_m3: float = 0.0
     heights_m: NDArrayf | None = None
     sigma_terms: UncertaintyTerms | None = None
+    band_outside_m3: tuple[float, float] = (0.0, 0.0)
 
     @property
     def confident(self) -> NDArrayb:

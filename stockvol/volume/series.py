@@ -458,7 +458,7 @@ def _empty_volume(shape: tuple[int, ...]) -> DateVolume:
     """The :class:`DateVolume` of an unusable date: nothing measured."""
     z = np.zeros(shape, np.float32)
     return DateVolume(math.nan, math.nan, math.nan, math.nan, math.nan, np.full(shape, np.nan, np.float32),
-                      np.zeros(shape, np.int32), z, ())  # fmt: skip
+                      np.zeros(shape, np.int32), z, (), band_outside_m3=(math.nan, math.nan))  # fmt: skip
 
 
 VOLUME_KEYS = frozenset({"dtm", "dtm_percentile", "min_height_m", "max_height_m", "toe_tolerance_m", "std_threshold_m",
