@@ -495,11 +495,7 @@ def _band_beside_piles(loose: NDArrayb, machinery: NDArrayb, piles: NDArrayb, hg
     piece touches a counted pile, on machinery cells and on the others."""
     if not loose.any() or not piles.any():
         return 0.0, 0.0
-    lab, n = ndi.label(loose, structure=np.ones((3, 3)))
-    touch = np.zeros(n + 1, bool)
-    touch[np.unique(lab[cv2.dilate(piles.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & (lab > 0)])] = True
-    touch[0] = False
-    near = touch[lab]
+    near = _hysteresis(loose, cv2.dilate(piles.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool))
     return (float(np.sum(hgt[near & machinery], dtype=np.float64) * cell_m2),
             float(np.sum(hgt[near & ~machinery], dtype=np.float64) * cell_m2))
 
