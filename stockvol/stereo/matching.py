@@ -116,8 +116,9 @@ def refine_disparity(
     window is shifted by the centre's disparity ``d_c``, ``right(x' - d_c)`` linearised about the current
     field, ``right(x' - d(x')) + g(x') (d(x') - d_c)``, and ``d_c`` solved outright at every step (each
     pixel its own 2-unknown problem, Gauss-Newton, converged in a few steps whatever the start).
-    ``interpolation="lanczos4"`` samples ``right`` with OpenCV's Lanczos-4 instead of bicubic (whose
-    phase response biases a sub-pixel shift by up to 0.025 px).  With both, and a smoothing that fits the
+    ``interpolation="lanczos4"`` samples ``right`` with Lanczos-4 instead of OpenCV's bicubic (whose
+    phase response biases a sub-pixel shift by up to 0.025 px), along the rows at the exact position
+    (:mod:`stockvol.stereo.resample_kernels`: OpenCV's own rounds it to 1/32 px, at 8 x the taps).  With both, and a smoothing that fits the
     refined values themselves (``smooth_fit="quadratic"``, the mean correction adds back SGBM's locking),
     the disparities no longer depend on the sampling phase.
 
@@ -156,15 +157,20 @@ def refine_disparity(
     grad_var = np.float32(image_noise_std(right32, valid_right) ** 2 / 2.0) if weighting == "normalised" else None
     flag = cv2.INTER_LANCZOS4 if interpolation == "lanczos4" else cv2.INTER_CUBIC
     d_ref = np.float32(np.median(d0[ok]))
-    # the image and its gradient are resampled in one pass (the same taps for both channels: identical values)
-    right_grad = np.dstack([right32, grad])
-    valid_u8, my = valid_right.astype(np.uint8), np.ascontiguousarray(ii)
+    if interpolation == "lanczos4":  # along the rows only, at the exact position (resample_kernels)
+        from stockvol.stereo.resample_kernels import sample_rows_lanczos4
+    else:  # the image and its gradient in one remap (the same taps for both channels)
+        right_grad = np.dstack([right32, grad])
+        valid_u8, my = valid_right.astype(np.uint8), np.ascontiguousarray(ii)
     for _ in range(n_iter):
-        mx = np.ascontiguousarray(jj - d)
-        rg_w = cv2.remap(right_grad, mx, my, flag, borderMode=cv2.BORDER_REPLICATE)
-        r_w, g_w = rg_w[..., 0], rg_w[..., 1]
-        inside = cv2.remap(valid_u8, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
-                           borderValue=0).astype(bool)  # fmt: skip
+        if interpolation == "lanczos4":
+            r_w, g_w, inside = sample_rows_lanczos4(right32, grad, valid_right, d)
+        else:
+            mx = np.ascontiguousarray(jj - d)
+            rg_w = cv2.remap(right_grad, mx, my, flag, borderMode=cv2.BORDER_REPLICATE)
+            r_w, g_w = rg_w[..., 0], rg_w[..., 1]
+            inside = cv2.remap(valid_u8, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                               borderValue=0).astype(bool)  # fmt: skip
         w = (ok & inside).astype(np.float32)
         if grad_var is not None:  # each equation scaled by 1 / sqrt(g^2 + s^2)
             w = w / np.sqrt(g_w * g_w + max(grad_var, np.float32(1e-12)))
