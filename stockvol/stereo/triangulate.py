@@ -137,17 +137,27 @@ def rasterize_points(
     """
     row, col = grid.index(x_m, y_m)
     ok = (row >= 0) & (row < grid.height) & (col >= 0) & (col < grid.width) & np.isfinite(z_m)
-    flat = row[ok] * grid.width + col[ok]
-    size = grid.width * grid.height
-    cnt = np.bincount(flat, minlength=size).reshape(grid.shape)
-    tot = np.bincount(flat, weights=z_m[ok], minlength=size).reshape(grid.shape)
+    dsm = np.full(grid.shape, np.nan)
+    cnt = np.zeros(grid.shape, np.int64)
+    if not ok.any():
+        return dsm, cnt
+    # on the points' bounding box (a pair covers part of the site grid), one empty cell around it for the filling
+    r0, c0 = max(int(row[ok].min()) - 1, 0), max(int(col[ok].min()) - 1, 0)
+    r1, c1 = min(int(row[ok].max()) + 2, grid.height), min(int(col[ok].max()) + 2, grid.width)
+    shape = (r1 - r0, c1 - c0)
+    flat = (row[ok] - r0) * shape[1] + (col[ok] - c0)
+    size = shape[0] * shape[1]
+    cnt_b = np.bincount(flat, minlength=size).reshape(shape)
+    tot = np.bincount(flat, weights=z_m[ok], minlength=size).reshape(shape)
     with np.errstate(invalid="ignore", divide="ignore"):
-        dsm = np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan)
+        dsm_b = np.where(cnt_b > 0, tot / np.maximum(cnt_b, 1), np.nan)
     if fill_min_neighbours > 0:
 
         def box3(v: NDArrayf) -> NDArrayf:
             return cv2.boxFilter(v.astype(np.float64), -1, (3, 3), normalize=False, borderType=cv2.BORDER_CONSTANT)
 
-        gap = (cnt == 0) & (box3(cnt > 0) >= fill_min_neighbours)
-        dsm[gap] = (box3(tot) / np.maximum(box3(cnt), 1))[gap]
+        gap = (cnt_b == 0) & (box3(cnt_b > 0) >= fill_min_neighbours)
+        dsm_b[gap] = (box3(tot) / np.maximum(box3(cnt_b), 1))[gap]
+    dsm[r0:r1, c0:c1] = dsm_b
+    cnt[r0:r1, c0:c1] = cnt_b
     return dsm, cnt
