@@ -266,11 +266,17 @@ def _ratio_exhaustive(d1: NDArrayf, d2: NDArrayf, ratio: float, chunk: int = 102
     for s0 in range(0, len(a_all), chunk):
         a = a_all[s0 : s0 + chunk]
         sq = nb[None, :] - 2.0 * (a @ b.T)  # |a - b|^2 - |a|^2
-        two = np.argpartition(sq, 1, axis=1)[:, :2]
+        # the two smallest by two argmin passes (a tie between them fails the ratio test, one with the third
+        # gives the same second distance): the same pairs as argpartition's, at a third of its cost
+        rows = np.arange(len(a))
+        i1 = np.argmin(sq, axis=1)
+        v1 = sq[rows, i1].copy()
+        sq[rows, i1] = np.inf
+        two = np.stack([i1, np.argmin(sq, axis=1)], axis=1)
+        sq[rows, i1] = v1
         v = np.take_along_axis(sq, two, axis=1) + np.einsum("ij,ij->i", a, a)[:, None]
         first = np.argmin(v, axis=1)
         dist = np.sqrt(np.maximum(v, 0.0)).astype(np.float64)
-        rows = np.arange(len(a))
         best_d, second_d = dist[rows, first], dist[rows, 1 - first]
         ok = best_d < ratio * second_d
         out.append(np.stack([s0 + rows[ok], two[rows, first][ok]], axis=1))
