@@ -14,6 +14,7 @@ import argparse
 import csv
 import os
 from pathlib import Path
+from typing import Any
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
@@ -26,12 +27,10 @@ from stockvol.grid import Grid, aoi_cells  # noqa: E402
 from stockvol.volume import DateQA, series_from_config  # noqa: E402
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("run", type=Path, help="the run folder (holds results/)")
-    ap.add_argument("site", type=Path, help="the site folder (holds aoi.geojson, truth/)")
-    args = ap.parse_args()
-    res_dir = args.run / "results"
+def load_run(run: Path, site: Path) -> dict[str, Any]:
+    """What the volume rule reads from a finished run: aligned DSMs, dates, grid, QA, shifts, the run's config
+    (``volume:``), the AOI cells and the pair std moved like the DSMs (keyword arguments of ``series_from_config``)."""
+    res_dir = run / "results"
     cfg = yaml.safe_load((res_dir / "provenance" / "config.yaml").read_text())
     grid = Grid.from_dict(io.read_json(res_dir / "site" / "grid.json"))
     tifs = sorted((res_dir / "aligned").glob("*.tif"))
@@ -39,24 +38,39 @@ def main() -> None:
     dsms = np.stack([io.read_raster(p)[0].astype(np.float32) for p in tifs])
     shifts = [AlignResult.from_dict(io.read_json(p.with_suffix(".json"))) for p in tifs]
     qa = [DateQA.from_dict(io.read_json(res_dir / "qa" / f"{d}.json")) for d in dates]
-    aoi = aoi_cells(grid, io.read_aoi(args.site / "aoi.geojson"))
+    aoi = aoi_cells(grid, io.read_aoi(site / "aoi.geojson"))
     pair_std = np.full(dsms.shape, np.nan, np.float32)  # as workflow/scripts/volume.py: moved like the DSM
     for t, (d, sh) in enumerate(zip(dates, shifts)):
         path = res_dir / "dsm_merged" / f"{d}_std.tif"
         if path.exists():
             pair_std[t] = apply_shift_xy(io.read_raster(path)[0], sh, grid.gsd_m)
-    res = series_from_config(dsms, dates, grid, qa, shifts, dict(cfg.get("volume", {})), workers=2, aoi=aoi,
-                             pair_std_m=pair_std)  # fmt: skip
-    truth: dict[str, float] = {}
-    tcsv = args.site / "truth" / "volumes.csv"
-    if tcsv.exists():
-        with open(tcsv) as f:
-            truth = {r["date"]: float(r["volume_m3"]) for r in csv.DictReader(f)}
-    for r in res.rows:
-        t = truth.get(r.date)
-        err = f"{100 * (r.volume_m3 - t) / t:+7.2f} %" if t else "      -"
-        print(f"{r.date}  {r.volume_m3:10.0f} +- {r.uncertainty_m3:8.0f} m3  truth {t or float('nan'):10.0f}  {err}  "
-              f"{';'.join(r.flags)}")  # fmt: skip
+    return {"dsms": dsms, "dates": dates, "grid": grid, "qa": qa, "shifts": shifts, "cfg": dict(cfg.get("volume", {})),
+            "aoi": aoi, "pair_std_m": pair_std}  # fmt: skip
+
+
+def site_truth(site: Path) -> dict[str, float]:
+    """``date -> true volume, m3`` from ``SITE/truth/volumes.csv`` (empty without one)."""
+    tcsv = site / "truth" / "volumes.csv"
+    if not tcsv.exists():
+        return {}
+    with open(tcsv) as f:
+        return {r["date"]: float(r["volume_m3"]) for r in csv.DictReader(f)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run", type=Path, help="the run folder (holds results/)")
+    ap.add_argument("site", type=Path, help="the site folder (holds aoi.geojson, truth/)")
+    args = ap.parse_args()
+    r = load_run(args.run, args.site)
+    res = series_from_config(r["dsms"], r["dates"], r["grid"], r["qa"], r["shifts"], r["cfg"], workers=2, aoi=r["aoi"],
+                             pair_std_m=r["pair_std_m"])  # fmt: skip
+    truth = site_truth(args.site)
+    for row in res.rows:
+        t = truth.get(row.date)
+        err = f"{100 * (row.volume_m3 - t) / t:+7.2f} %" if t else "      -"
+        print(f"{row.date}  {row.volume_m3:10.0f} +- {row.uncertainty_m3:8.0f} m3  truth {t or float('nan'):10.0f}  {err}  "
+              f"{';'.join(row.flags)}")  # fmt: skip
 
 
 if __name__ == "__main__":
