@@ -48,6 +48,14 @@ def load_run(run: Path, site: Path) -> dict[str, Any]:
             "aoi": aoi, "pair_std_m": pair_std}  # fmt: skip
 
 
+def run_series(r: dict[str, Any], dsms: np.ndarray | None = None) -> Any:
+    """:func:`series_from_config` on what :func:`load_run` read, as the volume rule runs it (``dsms``: others in their
+    place, e.g. perturbed)."""
+    heights = r["dsms"] if dsms is None else dsms
+    return series_from_config(heights, r["dates"], r["grid"], r["qa"], r["shifts"], r["cfg"], workers=2, aoi=r["aoi"],
+                              pair_std_m=r["pair_std_m"])  # fmt: skip
+
+
 def site_truth(site: Path) -> dict[str, float]:
     """``date -> true volume, m3`` from ``SITE/truth/volumes.csv`` (empty without one)."""
     tcsv = site / "truth" / "volumes.csv"
@@ -62,9 +70,7 @@ def main() -> None:
     ap.add_argument("run", type=Path, help="the run folder (holds results/)")
     ap.add_argument("site", type=Path, help="the site folder (holds aoi.geojson, truth/)")
     args = ap.parse_args()
-    r = load_run(args.run, args.site)
-    res = series_from_config(r["dsms"], r["dates"], r["grid"], r["qa"], r["shifts"], r["cfg"], workers=2, aoi=r["aoi"],
-                             pair_std_m=r["pair_std_m"])  # fmt: skip
+    res = run_series(load_run(args.run, args.site))
     truth = site_truth(args.site)
     for row in res.rows:
         t = truth.get(row.date)

@@ -25,15 +25,11 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from volume_on_run import load_run, site_truth  # noqa: E402
-
-from stockvol.volume import series_from_config  # noqa: E402
+from volume_on_run import load_run, run_series, site_truth  # noqa: E402
 
 
 def volumes(r: dict, dsms: np.ndarray) -> list[float]:
-    res = series_from_config(dsms, r["dates"], r["grid"], r["qa"], r["shifts"], r["cfg"], workers=2, aoi=r["aoi"],
-                             pair_std_m=r["pair_std_m"])  # fmt: skip
-    return [row.volume_m3 for row in res.rows]
+    return [row.volume_m3 for row in run_series(r, dsms).rows]
 
 
 def main() -> None:

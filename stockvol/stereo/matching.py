@@ -117,9 +117,10 @@ def refine_disparity(
     field, ``right(x' - d(x')) + g(x') (d(x') - d_c)``, and ``d_c`` solved outright at every step (each
     pixel its own 2-unknown problem, Gauss-Newton, converged in a few steps whatever the start).
     ``interpolation="lanczos4"`` samples ``right`` with Lanczos-4 instead of OpenCV's bicubic (whose
-    phase response biases a sub-pixel shift by up to 0.025 px), along the rows at the exact position
-    (:mod:`stockvol.stereo.resample_kernels`: OpenCV's own rounds it to 1/32 px, at 8 x the taps).  With both, and a smoothing that fits the
-    refined values themselves (``smooth_fit="quadratic"``, the mean correction adds back SGBM's locking),
+    phase response biases a sub-pixel shift by up to 0.025 px), along the rows to 1/2048 px
+    (:mod:`stockvol.stereo.resample_kernels`; OpenCV's remap rounds to 1/32 px, at 8 x the taps).  With
+    both, and a smoothing that fits the refined values themselves (``smooth_fit="quadratic"``, the mean
+    correction adds back SGBM's locking),
     the disparities no longer depend on the sampling phase.
 
     :param left: float rectified left image ``(rows, cols)``.
@@ -155,9 +156,8 @@ def refine_disparity(
 
     # the central difference's noise variance: half the image noise's
     grad_var = np.float32(image_noise_std(right32, valid_right) ** 2 / 2.0) if weighting == "normalised" else None
-    flag = cv2.INTER_LANCZOS4 if interpolation == "lanczos4" else cv2.INTER_CUBIC
     d_ref = np.float32(np.median(d0[ok]))
-    if interpolation == "lanczos4":  # along the rows only, at the exact position (resample_kernels)
+    if interpolation == "lanczos4":  # along the rows only, to 1/2048 px (resample_kernels)
         from stockvol.stereo.resample_kernels import sample_rows_lanczos4
     else:  # the image and its gradient in one remap (the same taps for both channels)
         right_grad = np.dstack([right32, grad])
@@ -167,7 +167,7 @@ def refine_disparity(
             r_w, g_w, inside = sample_rows_lanczos4(right32, grad, valid_right, d)
         else:
             mx = np.ascontiguousarray(jj - d)
-            rg_w = cv2.remap(right_grad, mx, my, flag, borderMode=cv2.BORDER_REPLICATE)
+            rg_w = cv2.remap(right_grad, mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
             r_w, g_w = rg_w[..., 0], rg_w[..., 1]
             inside = cv2.remap(valid_u8, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
                                borderValue=0).astype(bool)  # fmt: skip

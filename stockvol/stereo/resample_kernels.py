@@ -4,8 +4,8 @@ The sub-pixel refinement (:func:`stockvol.stereo.matching.refine_disparity`) sam
 at ``(col - d, row)``: the row is always a whole pixel.  OpenCV's ``remap`` with ``INTER_LANCZOS4``
 still applies its full 8 x 8 kernel (the vertical taps are ``[0, 0, 0, 1, 0, 0, 0, 0]`` there) and
 rounds every position to 1/32 px (its fixed-point tables), which leaves a sawtooth of up to 1/64 px in
-the refined disparity (BENCHMARKS, issue #12 session 12).  Here the 8 horizontal taps are computed
-at the exact position: 8 instead of 64 products per channel, no quantisation.
+the refined disparity (BENCHMARKS, issue #12 session 12).  Here the 8 horizontal taps are tabulated at
+1/1024 px and the position rounded to 1/2048 px (32 x finer): 8 instead of 64 products per channel.
 
 The taps are OpenCV's Lanczos-4 (``a = 4``, normalised to a unit sum; a whole-pixel position takes
 that pixel), at columns ``floor(x) - 3 .. floor(x) + 4``, clamped to the row (``BORDER_REPLICATE``).
@@ -47,7 +47,7 @@ def lanczos4_taps(frac: float, out: NDArrayf) -> None:
 
 @njit(cache=True, nogil=True)
 def lanczos4_table(n_steps: int) -> NDArrayf:
-    """``(n_steps + 1, 8)`` taps of the positions ``k / n_steps``, ``k = 0 .. n_steps`` (the last is the next pixel's)."""
+    """``(n_steps + 1, 8)`` taps of the positions ``k / n_steps``, ``k = 0 .. n_steps`` (the last: the next pixel)."""
     out = np.zeros((n_steps + 1, 8))
     for k in range(n_steps):
         lanczos4_taps(k / n_steps, out[k])

@@ -40,22 +40,20 @@ def scenes_and_roi(name: str) -> tuple[Scene, Scene, tuple[float, float, float, 
     return sa, sb, roi_in_image(sa.rpc, pair_polygon(sa, sb, aoi.lonlat, ground), alts, sa.width, sa.height)
 
 
+pairs = {name: scenes_and_roi(name) for name in names}
+
+
 def one(name: str) -> None:
-    sa, sb, roi = scenes_and_roi(name)
+    sa, sb, roi = pairs[name]
     dsm, info = pair_dsm(imgs[sa.name], imgs[sb.name], sa.rpc, sb.rpc, roi, alts, grid, params, refined_rpcs=refined)
     io.write_raster(out / f"{name}.tif", dsm, grid)
     io.write_json(out / f"{name}.json", {"pair": name, "roi_a": list(roi), **info.to_dict()})
     log.info("%s: %d valid cells, %.1f s", name, info.n_valid_cells, info.seconds)
 
 
-def roi_area_px(name: str) -> float:
-    _, _, (_, _, width, height) = scenes_and_roi(name)
-    return width * height
-
-
 cv2.setNumThreads(1)  # the pairs are the parallelism: OpenCV's own threads would only compete with them
 log.info("%d pairs on %d threads", len(names), snakemake.threads)
 # the largest regions of interest first: the last pairs to finish are short ones, and no thread idles long
-by_size = sorted(names, key=roi_area_px, reverse=True)
+by_size = sorted(names, key=lambda name: pairs[name][2][2] * pairs[name][2][3], reverse=True)
 with concurrent.futures.ThreadPoolExecutor(max(int(snakemake.threads), 1)) as pool:
     list(pool.map(one, by_size))
