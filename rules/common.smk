@@ -72,7 +72,7 @@ def get_date_rpcs(wildcards):
 
 def get_ground_scenes(wildcards):
     """The date's images and RPCs when its ground height is estimated from them; none when the AOI or the
-    config gives it (a replaced scene then re-runs only its own features, not the whole date's)."""
+    config gives it (a replaced scene then leaves the date's ground height alone)."""
     if _AOI.ground_alt_m is not None or config["ground_alt_m"] is not None:
         return []
     return get_date_images(wildcards) + get_date_rpcs(wildcards)
@@ -83,8 +83,14 @@ def get_listing_problems(wildcards):
     return [p.to_dict() for p in LISTING.problems]
 
 
-def get_date_features(wildcards):
-    return [f"results/features/{wildcards.date}/{s}.npz" for s in SCENES[wildcards.date]]
+def get_date_scene_files(wildcards):
+    """``scene id -> [image file, RPC file]`` of the date's candidate scenes (the features read them)."""
+    return {s: [str(c.image), str(c.rpc or c.image)] for s, c in SCENES[wildcards.date].items()}
+
+
+def list_date_scenes(wildcards):
+    """The date's candidate scene ids, in the listing's order (the tracks read their keypoints in it)."""
+    return list(SCENES[wildcards.date])
 
 
 def get_date_image_files(wildcards):

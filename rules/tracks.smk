@@ -2,22 +2,25 @@
 
 
 rule features:
+    # One job per date, its scenes on the job's threads: one process start-up (~0.5 s of CPU) a date instead
+    # of a scene, and no core idle between scenes; the keypoints stay one file per scene in the folder.
     input:
-        image=get_scene_image,
-        rpc=get_scene_rpc,
+        images=get_date_images,
+        rpcs=get_date_rpcs,
         aoi=AOI,
         ground="results/ground/{date}.json",
     output:
-        features="results/features/{date}/{scene}.npz",
+        features=directory("results/features/{date}"),
     params:
+        scenes=get_date_scene_files,
         features=config["features"],
     log:
-        "logs/features/{date}/{scene}.log",
+        "logs/features/{date}.log",
     benchmark:
-        "benchmarks/features/{date}/{scene}.tsv"
-    threads: 1
+        "benchmarks/features/{date}.tsv"
+    threads: 2
     resources:
-        mem_mb=2000,
+        mem_mb=3000,
     conda:
         "../envs/stockvol.yaml"
     script:
@@ -26,7 +29,7 @@ rule features:
 
 rule tracks:
     input:
-        features=get_date_features,
+        features="results/features/{date}",
         rpcs=get_date_rpcs,
         inventory="results/inventory/{date}.json",
         aoi=AOI,
@@ -34,6 +37,7 @@ rule tracks:
         tracks="results/tracks/{date}/tracks.npz",
         stats="results/tracks/{date}/matches.json",
     params:
+        scenes=list_date_scenes,
         matching=config["matching"],
         height_range_m=config["height_range_m"],
         seed=config["seed"],

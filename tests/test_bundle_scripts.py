@@ -21,31 +21,28 @@ class _Files(SimpleNamespace):
         return getattr(self, key, default)
 
 
-def _run(name: str, log: Path, inp: dict, out: dict, params: dict, date: str) -> None:
+def _run(name: str, log: Path, inp: dict, out: dict, params: dict, date: str, threads: int = 1) -> None:
     smk = SimpleNamespace(input=_Files(**inp), output=_Files(**out), params=_Files(**params), log=[str(log)],
-                          wildcards=SimpleNamespace(date=date), threads=1)  # fmt: skip
+                          wildcards=SimpleNamespace(date=date), threads=threads)  # fmt: skip
     runpy.run_path(str(SCRIPTS / f"{name}.py"), init_globals={"snakemake": smk})
 
 
 def _date_chain(site: Path, date: str, work: Path) -> tuple[dict, Path]:
-    """Inventory, then features of every candidate, tracks and bundle as the rules run them."""
+    """Inventory, then the date's features (every candidate, on 2 threads), tracks and bundle as the rules run them."""
     aoi = io.read_aoi(site / "aoi.geojson")
     cands = list_candidates(site).dates[date]
     inv_path, ground_path = work / "inventory.json", work / "ground.json"
     io.write_json(inv_path, build_inventory(date, cands, aoi.lonlat, 0.0).to_dict())
     io.write_json(ground_path, GroundHeight(0.0, "config").to_dict())
-    feats = []
-    for c in cands:
-        f = work / "features" / f"{c.scene_id}.npz"
-        _run("features", work / f"f_{c.scene_id}.log", {"image": str(c.image), "rpc": str(c.rpc or c.image),
-             "aoi": str(site / "aoi.geojson"), "ground": str(ground_path)}, {"features": str(f)},
-             {"features": {"max_keypoints": 2000}}, date)  # fmt: skip
-        feats.append(str(f))
+    scenes = {c.scene_id: [str(c.image), str(c.rpc or c.image)] for c in cands}
+    _run("features", work / "features.log", {"aoi": str(site / "aoi.geojson"), "ground": str(ground_path)},
+         {"features": str(work / "features")}, {"scenes": scenes, "features": {"max_keypoints": 2000}}, date,
+         threads=2)  # fmt: skip
     rpcs = [str(c.rpc or c.image) for c in cands]
-    _run("tracks", work / "tracks.log", {"features": feats, "rpcs": rpcs, "inventory": str(inv_path),
+    _run("tracks", work / "tracks.log", {"features": str(work / "features"), "rpcs": rpcs, "inventory": str(inv_path),
                                          "aoi": str(site / "aoi.geojson")},
          {"tracks": str(work / "tracks.npz"), "stats": str(work / "matches.json")},
-         {"matching": {}, "height_range_m": [-20.0, 60.0], "seed": 0}, date)  # fmt: skip
+         {"scenes": list(scenes), "matching": {}, "height_range_m": [-20.0, 60.0], "seed": 0}, date)  # fmt: skip
     _run("bundle", work / "bundle.log", {"tracks": str(work / "tracks.npz"), "rpcs": rpcs, "inventory": str(inv_path)},
          {"rpc_dir": str(work / "rpc"), "report": str(work / "report.json")},
          {"bundle": {"min_tracks": 30, "gauge_sigma_m": 30.0}, "height_range_m": [-20.0, 60.0]},

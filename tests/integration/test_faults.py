@@ -117,9 +117,9 @@ def test_rpc_faults_exclude_their_scenes(faulty_run: tuple[Path, Path], tiny_run
     assert "LINE_NUM_COEFF" in reasons[tifs[0].name] and rpc_of(tifs[0]).name in reasons[tifs[0].name]
     assert "NaN" in reasons[tifs[1].name] and rpc_of(tifs[1]).name in reasons[tifs[1].name]
     assert "missing RPC" in reasons[tifs[2].name]
+    log = (work / "logs" / "features" / f"{RPCS}.log").read_text()
     for tif in tifs:  # the features stage names the file instead of raising
-        log = work / "logs" / "features" / RPCS / f"{tif.stem.removesuffix('_basic_panchromatic_dn')}.log"
-        assert tif.stem in log.read_text()
+        assert tif.stem in log
     flags = _qa_flags(work, RPCS)
     assert {"bad_rpc", "unusable", "no_scene"} <= set(flags)
     row = read_volumes(work)[RPCS]

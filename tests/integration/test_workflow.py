@@ -96,8 +96,7 @@ def test_new_date_schedules_only_that_date(tiny_run: Path, wf_site: Path) -> Non
         jobs = planned_jobs(wf_site, tiny_run, "tiny")
     finally:
         shutil.rmtree(wf_site / new)
-    n_scenes = len(list((wf_site / dates[-1]).glob("*.tif")))
-    per_date = {"ground": 1, "inventory": 1, "features": n_scenes, "tracks": 1, "bundle": 1, "pairs": 1, "stereo": 1,
+    per_date = {"ground": 1, "inventory": 1, "features": 1, "tracks": 1, "bundle": 1, "pairs": 1, "stereo": 1,
                 "merge": 1, "qa": 1, "align": 1}  # fmt: skip
     for rule, n in per_date.items():
         assert jobs.pop(rule) == n, (rule, jobs)

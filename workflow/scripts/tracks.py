@@ -21,8 +21,8 @@ rpc_of = {s.scene_id: s.rpc_path for s in inventory.scenes}
 for problem in inventory.excluded:
     log.info("%s: excluded by the inventory (%s)", problem.path, problem.reason)
 items = []
-for f in snakemake.input.features:
-    scene = Path(f).stem
+for scene in snakemake.params.scenes:
+    f = Path(snakemake.input.features) / f"{scene}.npz"
     if scene not in rpc_of:
         log.info("%s: not a valid scene of the inventory, left out", scene)
         continue
