@@ -14,6 +14,9 @@ set-resources:
     mem_mb: 4000
     cpus_per_task: 2
     runtime: 30
+  features:
+    mem_mb: 3000
+    cpus_per_task: 2
   tracks:
     mem_mb: 3000
     cpus_per_task: 2
