@@ -10,7 +10,7 @@ on the reduced camera system) is the default, :func:`solve` the same problem thr
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse
@@ -40,6 +40,23 @@ def project_ecef(rpc: RPCModel, xyz_ecef: NDArrayf) -> tuple[NDArrayf, NDArrayf]
 
 
 @dataclass(frozen=True)
+class _Evaluation:
+    """The model at one parameter vector (:meth:`_Problem.evaluate`), kept for its Jacobian blocks there.
+
+    Levenberg-Marquardt takes its normal equations at the last accepted step, whose residuals it has just
+    computed: the rotated points, their geodetic coordinates and the RPC monomials serve both.
+    """
+
+    params: NDArrayf  # (3 n_free + 3 n_tracks,)
+    angles: NDArrayf  # (M, 3) radians
+    rots: NDArrayf  # (M, 3, 3) the cameras' rotations
+    d: NDArrayf  # (n_obs, 3) X_k - C_m, ECEF metres
+    lonlatalt: tuple[NDArrayf, NDArrayf, NDArrayf]  # (n_obs,) each: geodetic Y (degrees, metres)
+    monomials: tuple[NDArrayf | None, ...]  # per camera: RPC monomials (20, its n_obs) of its observations, or None
+    res: NDArrayf  # (n_obs, 2) projection - observation, pixels
+
+
+@dataclass(frozen=True)
 class _Problem:
     rpcs: list[RPCModel]
     centers: NDArrayf  # (M, 3) ECEF
@@ -52,6 +69,14 @@ class _Problem:
     # gauge prior (see :func:`gauge_prior`): r = gauge_r0 + sum_k gauge_u_k . dX_k, cost 0.5 r^2
     gauge_u: NDArrayf | None = None  # (n_tracks, 3) whitened weights, 1/m; None: no prior
     gauge_r0: float = 0.0  # value of r at params = 0 (xyz0 may differ from the prior's anchor)
+    #: per camera, the indices of its observations (increasing): ``flatnonzero(image_index == m)``
+    obs_of_camera: tuple[NDArrayi, ...] = field(init=False, repr=False, compare=False)
+    centers_obs: NDArrayf = field(init=False, repr=False, compare=False)  # (n_obs, 3) centre of each obs' camera
+
+    def __post_init__(self) -> None:
+        index = np.asarray(self.image_index)
+        object.__setattr__(self, "obs_of_camera", tuple(np.flatnonzero(index == m) for m in range(len(self.rpcs))))
+        object.__setattr__(self, "centers_obs", self.centers[index])
 
     @property
     def n_tracks(self) -> int:
@@ -83,67 +108,85 @@ class _Problem:
         angles[free] = params[: 3 * self.n_free].reshape(-1, 3)[self.free_cam[free]]
         return angles, self.xyz0 + params[3 * self.n_free :].reshape(-1, 3)
 
-    def rotated_points(self, angles: NDArrayf, xyz: NDArrayf) -> tuple[NDArrayf, NDArrayf]:
-        """Per observation: ``Y = R_m (X_k - C_m) + C_m`` and ``X_k - C_m`` (both ``(n_obs, 3)``)."""
-        rots = np.stack([camera.euler_to_matrix(*a) for a in angles])
-        d = xyz[self.track_id] - self.centers[self.image_index]
-        y = np.einsum("nij,nj->ni", rots[self.image_index], d) + self.centers[self.image_index]
+    def rotated_points(self, rots: NDArrayf, xyz: NDArrayf) -> tuple[NDArrayf, NDArrayf]:
+        """Per observation: ``Y = R_m (X_k - C_m) + C_m`` and ``X_k - C_m`` (both ``(n_obs, 3)``).
+
+        :param rots: ``(M, 3, 3)`` the cameras' rotations. :param xyz: ``(n_tracks, 3)`` tie points, ECEF metres.
+        """
+        d = xyz[self.track_id] - self.centers_obs
+        y = np.einsum("nij,nj->ni", rots[self.image_index], d) + self.centers_obs
         return y, d
 
-    def project(self, y: NDArrayf) -> NDArrayf:
-        """``(n_obs, 2)`` RPC projections of the (rotated) ECEF points of the observations."""
-        out = np.empty((y.shape[0], 2))
+    def evaluate(self, params: NDArrayf) -> _Evaluation:
+        """The residuals at ``params`` with what :meth:`blocks` needs of the same point."""
+        angles, xyz = self.unpack(params)
+        rots = np.stack([camera.euler_to_matrix(*a) for a in angles])
+        y, d = self.rotated_points(rots, xyz)
         lon, lat, alt = geo.ecef_to_lonlatalt(y[:, 0], y[:, 1], y[:, 2])
-        for m, rpc in enumerate(self.rpcs):
-            sel = self.image_index == m
-            if np.any(sel):
-                out[sel, 0], out[sel, 1] = rpc.projection(lon[sel], lat[sel], alt[sel])
-        return out
+        proj = np.empty((y.shape[0], 2))
+        monos: list[NDArrayf | None] = []
+        for rpc, sel in zip(self.rpcs, self.obs_of_camera):
+            mono = None
+            if sel.size:
+                lon_m, lat_m, alt_m = lon[sel], lat[sel], alt[sel]
+                mono = rpc.monomials(lon_m, lat_m, alt_m)
+                proj[sel, 0], proj[sel, 1] = rpc.projection(lon_m, lat_m, alt_m, mono)
+            monos.append(mono)
+        return _Evaluation(params, angles, rots, d, (lon, lat, alt), tuple(monos), proj - self.obs)
 
     def residuals(self, params: NDArrayf) -> NDArrayf:
-        angles, xyz = self.unpack(params)
-        y, _ = self.rotated_points(angles, xyz)
-        return (self.project(y) - self.obs).ravel()
+        """``(2 n_obs,)`` reprojection errors ``(col, row)`` per observation, pixels."""
+        return self.evaluate(params).res.ravel()
 
-    def project_partials(self, y: NDArrayf) -> NDArrayf:
-        """``(n_obs, 2, 3)`` analytic ``d(col, row) / dY`` (pixels per metre) at the rotated ECEF points ``y``.
+    def project_partials(self, ev: _Evaluation) -> NDArrayf:
+        """``(n_obs, 2, 3)`` analytic ``d(col, row) / dY`` (pixels per metre) at the rotated ECEF points of ``ev``.
 
         The chain rule through the geodetic coordinates: each RPC's polynomial partials
         (:meth:`~stockvol.rpc.RPCModel.projection_partials`, per degree and metre) times the closed-form
         partials of the ECEF -> geodetic conversion (:func:`~stockvol.geo.lonlatalt_partials`).
         """
-        lon, lat, alt = geo.ecef_to_lonlatalt(y[:, 0], y[:, 1], y[:, 2])
+        lon, lat, alt = ev.lonlatalt
         j_geo = geo.lonlatalt_partials(lon, lat, alt)
-        j_rpc = np.empty((y.shape[0], 2, 3))
-        for m, rpc in enumerate(self.rpcs):
-            sel = self.image_index == m
-            if np.any(sel):
-                j_rpc[sel] = rpc.projection_partials(lon[sel], lat[sel], alt[sel])[2]
+        j_rpc = np.empty((lon.shape[0], 2, 3))
+        for rpc, sel, mono in zip(self.rpcs, self.obs_of_camera, ev.monomials):
+            if mono is not None:
+                j_rpc[sel] = rpc.projection_partials(lon[sel], lat[sel], alt[sel], mono)[2]
         return np.matmul(j_rpc, j_geo)
 
-    def blocks(self, params: NDArrayf) -> tuple[NDArrayf, NDArrayf]:
-        """Per-observation Jacobian blocks: ``(j_angle, j_point)``, each ``(n_obs, 2, 3)``.
+    def blocks(self, ev: _Evaluation) -> tuple[NDArrayf, NDArrayf]:
+        """Per-observation Jacobian blocks at the point of ``ev``: ``(j_angle, j_point)``, each ``(n_obs, 2, 3)``.
 
         ``j_angle`` is zero for observations of fixed cameras.  ``d(col,row)/dY`` is analytic
         (:meth:`project_partials`).
         """
-        angles, xyz = self.unpack(params)
-        y, d = self.rotated_points(angles, xyz)
-        n = y.shape[0]
-        jy = self.project_partials(y)
-        rots = np.stack([camera.euler_to_matrix(*a) for a in angles])
-        j_point = np.einsum("nkj,nji->nki", jy, rots[self.image_index])
-        j_ang = np.zeros((n, 2, 3))
-        for m in np.flatnonzero(self.free_cam >= 0):
-            om = self.image_index == m
-            derivs = _euler_derivatives(*angles[m])
-            for c in range(3):
-                j_ang[om, :, c] = np.einsum("nkj,nj->nk", jy[om], d[om] @ derivs[c].T)
+        jy = self.project_partials(ev)
+        j_point, j_ang = np.empty(jy.shape), np.zeros(jy.shape)
+        for m, om in enumerate(self.obs_of_camera):
+            if not om.size:
+                continue
+            jy_m, rot = jy[om], ev.rots[m]
+            # dY/dX = R_m, dY/dangle_c = dR_m/dangle_c (X - C_m), column by column on the camera's observations
+            # (long 1-D products instead of einsums with 3-long inner loops; the sums in einsum's order, so
+            # the same bits: left to right for "nkj,nji->nki", (term 0 + term 2) + term 1 for its contiguous
+            # "nkj,nj->nk")
+            block = np.empty(jy_m.shape)
+            for k in range(2):
+                for i in range(3):
+                    block[:, k, i] = jy_m[:, k, 0] * rot[0, i] + jy_m[:, k, 1] * rot[1, i] + jy_m[:, k, 2] * rot[2, i]
+            j_point[om] = block
+            if self.free_cam[m] < 0:
+                continue
+            d_m = ev.d[om]
+            for c, deriv in enumerate(_euler_derivatives(*ev.angles[m])):
+                t = d_m @ deriv.T
+                for k in range(2):
+                    block[:, k, c] = (jy_m[:, k, 0] * t[:, 0] + jy_m[:, k, 2] * t[:, 2]) + jy_m[:, k, 1] * t[:, 1]
+            j_ang[om] = block
         return j_ang, j_point
 
     def jacobian(self, params: NDArrayf) -> scipy.sparse.csr_matrix:
         """Sparse ``(2 n_obs, 3 n_free + 3 n_tracks)`` Jacobian of :meth:`residuals`."""
-        j_ang, j_point = self.blocks(params)
+        j_ang, j_point = self.blocks(self.evaluate(params))
         n = j_ang.shape[0]
         obs_rows = np.broadcast_to(np.arange(n)[:, None, None] * 2 + np.arange(2)[None, :, None], (n, 2, 3))
         base = 3 * self.n_free
@@ -253,18 +296,34 @@ def _robust_cost(err_px: NDArrayf, loss: str, f_scale_px: float) -> float:
     return float(0.5 * f_scale_px**2 * np.sum(rho))
 
 
-def _sum_by(index: NDArrayi, values: NDArrayf, n: int) -> NDArrayf:
-    """Sum of the rows of ``values`` ``(k, ...)`` with the same ``index`` ``(k,)`` in ``0..n-1``: ``(n, ...)``.
+def _gram_sums(index: NDArrayi, a: NDArrayf, b: NDArrayf, n: int) -> NDArrayf:
+    """``(n, 3, 3)`` sums of ``a_r^T b_r`` over the rows ``r`` with the same ``index`` ``(k,)`` in ``0..n-1``.
 
-    The same sums as ``np.add.at`` (in the rows' order), by one ``np.bincount`` over the flattened entries.
+    ``a, b``: ``(k, 2, 3)`` Jacobian blocks.  Entry by entry: two products of 1-D columns added, then one
+    ``np.bincount`` (the rows' order), so the same sums, to the bit, as ``np.einsum("nki,nkj->nij", a, b)``
+    accumulated by ``np.add.at``, without the ``(k, 3, 3)`` intermediate (whose 3-long inner loops were slow).
 
-    >>> _sum_by(np.array([1, 0, 1]), np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]]), 3).tolist()
-    [[3.0, 4.0], [6.0, 8.0], [0.0, 0.0]]
+    >>> a = np.arange(12.0).reshape(2, 2, 3)
+    >>> _gram_sums(np.array([1, 1]), a, a, 2)[1].tolist()
+    [[126.0, 144.0, 162.0], [144.0, 166.0, 188.0], [162.0, 188.0, 214.0]]
     """
-    size = int(np.prod(values.shape[1:], dtype=np.int64))
-    flat = (np.asarray(index, dtype=np.int64)[:, None] * size + np.arange(size)[None, :]).ravel()
-    out = np.bincount(flat, weights=values.reshape(-1), minlength=n * size)
-    return out.reshape((n,) + values.shape[1:])
+    out = np.empty((n, 3, 3))
+    for i in range(3):
+        for j in range(3):
+            out[:, i, j] = np.bincount(index, weights=a[:, 0, i] * b[:, 0, j] + a[:, 1, i] * b[:, 1, j], minlength=n)
+    return out
+
+
+def _dot_sums(index: NDArrayi, a: NDArrayf, r: NDArrayf, n: int) -> NDArrayf:
+    """``(n, 3)`` sums of ``a_r^T r_r`` (``a``: ``(k, 2, 3)``, ``r``: ``(k, 2)``) by ``index``, as :func:`_gram_sums`.
+
+    >>> _dot_sums(np.array([0, 0]), np.ones((2, 2, 3)), np.array([[1.0, 2.0], [3.0, 4.0]]), 1).tolist()
+    [[10.0, 10.0, 10.0]]
+    """
+    out = np.empty((n, 3))
+    for i in range(3):
+        out[:, i] = np.bincount(index, weights=a[:, 0, i] * r[:, 0] + a[:, 1, i] * r[:, 1], minlength=n)
+    return out
 
 
 @dataclass(frozen=True)
@@ -284,27 +343,24 @@ class _Normal:
     g_p: NDArrayf
 
 
-def _normal_equations(problem: _Problem, params: NDArrayf, res: NDArrayf, loss: str, f_scale_px: float) -> _Normal:
-    """IRLS normal equations at ``params`` (``res``: its ``(n_obs, 2)`` residuals, pixels)."""
+def _normal_equations(problem: _Problem, ev: _Evaluation, loss: str, f_scale_px: float) -> _Normal:
+    """IRLS normal equations at the point of ``ev`` (:meth:`_Problem.evaluate`)."""
     nf, nt = problem.n_free, problem.n_tracks
     cam = problem.free_cam[problem.image_index]
     tid = problem.track_id
+    res = ev.res
     w = _robust_weights(np.hypot(res[:, 0], res[:, 1]), loss, f_scale_px)
-    ja, jp = problem.blocks(params)
+    ja, jp = problem.blocks(ev)
     jaw, jpw = ja * w[:, None, None], jp * w[:, None, None]
-    u_obs = np.einsum("nki,nkj->nij", jaw, ja)
-    v_obs = np.einsum("nki,nkj->nij", jpw, jp)
-    w_obs = np.einsum("nki,nkj->nij", jaw, jp)  # (n, 3 angle, 3 point)
-    ga = np.einsum("nki,nk->ni", jaw, res)
-    gp = np.einsum("nki,nk->ni", jpw, res)
-    v = _sum_by(tid, v_obs, nt)
-    g_p = _sum_by(tid, gp, nt)
+    v = _gram_sums(tid, jpw, jp, nt)
+    g_p = _dot_sums(tid, jpw, res, nt)
     if problem.gauge_u is not None:
-        g_p += problem.gauge_u * problem.prior_residual(params)
+        g_p += problem.gauge_u * problem.prior_residual(ev.params)
     fsel = cam >= 0
-    u = _sum_by(cam[fsel], u_obs[fsel], nf)
-    g_a = _sum_by(cam[fsel], ga[fsel], nf)
-    w_track = _sum_by(tid[fsel] * nf + cam[fsel], w_obs[fsel], nt * nf).reshape(nt, nf, 3, 3)
+    cam_f, jaw_f = cam[fsel], jaw[fsel]
+    u = _gram_sums(cam_f, jaw_f, ja[fsel], nf)
+    g_a = _dot_sums(cam_f, jaw_f, res[fsel], nf)
+    w_track = _gram_sums(tid[fsel] * nf + cam_f, jaw_f, jp[fsel], nt * nf).reshape(nt, nf, 3, 3)
     return _Normal(u, v, w_track, g_a, g_p)
 
 
@@ -371,11 +427,11 @@ def solve_schur(
     (the reduced system gets a rank-one update).  Returns ``(params, converged)``.
     """
     params = params0.copy()
-    res = problem.residuals(params).reshape(-1, 2)
-    cost = _cost(problem, params, res, loss, f_scale_px)
+    ev = problem.evaluate(params)
+    cost = _cost(problem, params, ev.res, loss, f_scale_px)
     lam, converged = 1e-3, False
     for it in range(max_iter):
-        ne = _normal_equations(problem, params, res, loss, f_scale_px)
+        ne = _normal_equations(problem, ev, loss, f_scale_px)
         while True:
             try:
                 da, dp = _damped_step(problem, ne, lam)
@@ -383,8 +439,8 @@ def solve_schur(
                 lam *= 10.0
                 continue
             new_params = params + np.concatenate([da, dp.ravel()])
-            new_res = problem.residuals(new_params).reshape(-1, 2)
-            new_cost = _cost(problem, new_params, new_res, loss, f_scale_px)
+            new_ev = problem.evaluate(new_params)
+            new_cost = _cost(problem, new_params, new_ev.res, loss, f_scale_px)
             if new_cost <= cost:
                 break
             lam *= 4.0
@@ -392,7 +448,7 @@ def solve_schur(
                 log.debug("solve_schur: damping exhausted at iteration %d", it)
                 return params, converged
         rel = (cost - new_cost) / max(cost, 1e-300)
-        params, res, cost = new_params, new_res, new_cost
+        params, ev, cost = new_params, new_ev, new_cost
         lam = max(lam / 3.0, 1e-9)
         log.info("solve_schur: iteration %d cost %.6g (rel. decrease %.2e, damping %.1e)", it, cost, rel, lam)
         tiny_step = (da.size == 0 or np.max(np.abs(da)) < 1e-11) and np.max(np.abs(dp)) < 1e-5

@@ -83,13 +83,11 @@ def lonlatalt_partials(lon: NDArrayf, lat: NDArrayf, alt: NDArrayf) -> NDArrayf:
     deg = 180.0 / np.pi
     k_lon = deg / ((n_m + h) * cp)
     k_lat = deg / (m_m + h)
-    zero = np.zeros_like(sl)
-    rows = [
-        np.stack([-sl * k_lon, cl * k_lon, zero], -1),
-        np.stack([-sp * cl * k_lat, -sp * sl * k_lat, cp * k_lat], -1),
-        np.stack([cp * cl, cp * sl, sp], -1),
-    ]
-    return np.stack(rows, -2)
+    out = np.zeros(sl.shape + (3, 3))  # written in place (no stack of rows)
+    out[..., 0, 0], out[..., 0, 1] = -sl * k_lon, cl * k_lon
+    out[..., 1, 0], out[..., 1, 1], out[..., 1, 2] = -sp * cl * k_lat, -sp * sl * k_lat, cp * k_lat
+    out[..., 2, 0], out[..., 2, 1], out[..., 2, 2] = cp * cl, cp * sl, sp
+    return out
 
 
 def utm_epsg(lon: float, lat: float) -> int:

@@ -52,46 +52,46 @@ class RPCError(InputError):
 def _monomials(x: NDArrayf, y: NDArrayf, z: NDArrayf) -> NDArrayf:
     """The 20 RPC00B monomials of normalised ``x = lon``, ``y = lat``, ``z = alt``.
 
+    Each term is written into its row of the output (no stack of temporaries), the cubic ones from the
+    quadratic ones by the same products, in the same order, as ``x * y * y`` etc. (bit for bit).
+
     :returns: array of shape ``(20,) + broadcast shape``, in the RPC00B term order.
     """
     x, y, z = np.broadcast_arrays(x, y, z)
-    one = np.ones_like(x)
-    return np.stack(
-        [
-            one, x, y, z,
-            x * y, x * z, y * z, x * x, y * y, z * z,
-            x * y * z, x**3, x * y * y, x * z * z, x * x * y,
-            y**3, y * z * z, x * x * z, y * y * z, z**3,
-        ]
-    )  # fmt: skip
+    out = np.empty((20,) + x.shape, dtype=np.result_type(x, y, z))
+    row = [out[k, ...] for k in range(20)]  # views, 0-d for scalar inputs
+    row[0][...] = 1
+    row[1][...], row[2][...], row[3][...] = x, y, z
+    for k, (a, b) in {4: (x, y), 5: (x, z), 6: (y, z), 7: (x, x), 8: (y, y), 9: (z, z)}.items():
+        np.multiply(a, b, out=row[k])
+    # (x y) z, (x y) y, (x z) z, (x x) y, (y z) z, (x x) z, (y y) z: the left-to-right order of ``x * y * z``
+    for k, (a, b) in {10: (4, z), 12: (4, y), 13: (5, z), 14: (7, y), 16: (6, z), 17: (7, z), 18: (8, z)}.items():
+        np.multiply(row[a], b, out=row[k])
+    for k, a in ((11, x), (15, y), (19, z)):
+        np.power(a, 3, out=row[k])  # libm's pow, as ``x**3`` (not x * x * x, which rounds differently)
+    return out
 
 
 def _monomial_partials(x: NDArrayf, y: NDArrayf, z: NDArrayf) -> NDArrayf:
     """Partial derivatives of :func:`_monomials` w.r.t. normalised ``x, y, z``.
 
-    :returns: array of shape ``(3, 20) + broadcast shape``: ``[d/dx, d/dy, d/dz]`` of each term.
+    The terms are the last axis (each point's 20 contiguous), the layout of the dot products with the
+    coefficients in :meth:`RPCModel.projection_partials` (one matrix for the four of them, no transposed copy).
+
+    :returns: array of shape ``(3,) + broadcast shape + (20,)``: ``[d/dx, d/dy, d/dz]`` of each term.
     """
     x, y, z = np.broadcast_arrays(x, y, z)
-    zero, one = np.zeros_like(x), np.ones_like(x)
-    d_dx = [
-        zero, one, zero, zero,
-        y, z, zero, 2 * x, zero, zero,
-        y * z, 3 * x * x, y * y, z * z, 2 * x * y,
-        zero, zero, 2 * x * z, zero, zero,
-    ]  # fmt: skip
-    d_dy = [
-        zero, zero, one, zero,
-        x, zero, z, zero, 2 * y, zero,
-        x * z, zero, 2 * x * y, zero, x * x,
-        3 * y * y, z * z, zero, 2 * y * z, zero,
-    ]  # fmt: skip
-    d_dz = [
-        zero, zero, zero, one,
-        zero, x, y, zero, zero, 2 * z,
-        x * y, zero, zero, 2 * x * z, zero,
-        zero, 2 * y * z, x * x, y * y, 3 * z * z,
-    ]  # fmt: skip
-    return np.stack([np.stack(d_dx), np.stack(d_dy), np.stack(d_dz)])
+    out = np.zeros((3,) + x.shape + (20,), dtype=np.result_type(x, y, z))
+    one = np.ones_like(x)
+    terms = (
+        {1: one, 4: y, 5: z, 7: 2 * x, 10: y * z, 11: 3 * x * x, 12: y * y, 13: z * z, 14: 2 * x * y, 17: 2 * x * z},
+        {2: one, 4: x, 6: z, 8: 2 * y, 10: x * z, 12: 2 * x * y, 14: x * x, 15: 3 * y * y, 16: z * z, 18: 2 * y * z},
+        {3: one, 5: x, 6: y, 9: 2 * z, 10: x * y, 13: 2 * x * z, 16: 2 * y * z, 17: x * x, 18: y * y, 19: 3 * z * z},
+    )  # the non-zero terms of d/dx, d/dy, d/dz
+    for axis, nonzero in enumerate(terms):
+        for k, value in nonzero.items():
+            out[axis, ..., k] = value
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -157,20 +157,31 @@ class RPCModel:
         z = (np.asarray(alt, dtype=np.float64) - self.alt_off) / self.alt_scale
         return x, y, z
 
-    def projection(self, lon: NDArrayf, lat: NDArrayf, alt: NDArrayf) -> tuple[NDArrayf, NDArrayf]:
+    def monomials(self, lon: NDArrayf, lat: NDArrayf, alt: NDArrayf) -> NDArrayf:
+        """The ``(20,) + S`` RPC00B monomials of the normalised ground coordinates (degrees, metres).
+
+        What :meth:`projection` and :meth:`projection_partials` evaluate: a caller that needs both at the
+        same points (the bundle adjustment) computes them once and passes them to each.
+        """
+        return _monomials(*self._normalise(lon, lat, alt))
+
+    def projection(
+        self, lon: NDArrayf, lat: NDArrayf, alt: NDArrayf, mono: NDArrayf | None = None
+    ) -> tuple[NDArrayf, NDArrayf]:
         """Project ground points to the image.
 
         :param lon: longitude, degrees (WGS84).
         :param lat: latitude, degrees (WGS84).
         :param alt: height above the WGS84 ellipsoid, metres.
+        :param mono: :meth:`monomials` of ``lon, lat, alt`` when already computed (the same result).
         :returns: ``(col, row)`` in pixels, (0, 0) = top-left corner of the top-left pixel.
 
         >>> rpc = RPCModel.identity_like()
         >>> [round(float(v), 6) for v in rpc.projection(0.001, 0.002, 0.0)]
         [1.5, 2.5]
         """
-        x, y, z = self._normalise(lon, lat, alt)
-        mono = _monomials(x, y, z)
+        if mono is None:
+            mono = self.monomials(lon, lat, alt)
         col_n = np.tensordot(self.col_num, mono, axes=1) / np.tensordot(self.col_den, mono, axes=1)
         row_n = np.tensordot(self.row_num, mono, axes=1) / np.tensordot(self.row_den, mono, axes=1)
         col = col_n * self.col_scale + self.col_off + HALF_PIXEL
@@ -178,13 +189,14 @@ class RPCModel:
         return col, row
 
     def projection_partials(
-        self, lon: NDArrayf, lat: NDArrayf, alt: NDArrayf
+        self, lon: NDArrayf, lat: NDArrayf, alt: NDArrayf, mono: NDArrayf | None = None
     ) -> tuple[NDArrayf, NDArrayf, NDArrayf]:
         """:meth:`projection` and its analytic partial derivatives (the rational polynomials' quotient rule).
 
         :param lon: longitude, degrees (WGS84), any shape ``S``.
         :param lat: latitude, degrees.
         :param alt: height above the WGS84 ellipsoid, metres.
+        :param mono: :meth:`monomials` of ``lon, lat, alt`` when already computed (the same result).
         :returns: ``(col, row, jac)``: ``col, row`` exactly as :meth:`projection` (pixels, top-left
             corner convention), and ``jac`` of shape ``S + (2, 3)``: rows ``(col, row)``, columns
             ``(lon, lat, alt)``, in pixels per degree, per degree and per metre.
@@ -195,7 +207,8 @@ class RPCModel:
         [[1000.0, 0.0, 0.0], [0.0, 1000.0, 0.0]]
         """
         x, y, z = self._normalise(lon, lat, alt)
-        mono = _monomials(x, y, z)
+        if mono is None:
+            mono = _monomials(x, y, z)
         dmono = _monomial_partials(x, y, z)
         scales = np.array([self.lon_scale, self.lat_scale, self.alt_scale])
         out = []
@@ -204,7 +217,7 @@ class RPCModel:
                                          (self.row_num, self.row_den, self.row_scale, self.row_off)):  # fmt: skip
             num, den = np.tensordot(num_c, mono, axes=1), np.tensordot(den_c, mono, axes=1)
             out.append(num / den * scale + off + HALF_PIXEL)
-            d_num, d_den = np.tensordot(dmono, num_c, axes=([1], [0])), np.tensordot(dmono, den_c, axes=([1], [0]))
+            d_num, d_den = np.tensordot(dmono, num_c, axes=([-1], [0])), np.tensordot(dmono, den_c, axes=([-1], [0]))
             # d(num/den) = (d_num den - num d_den) / den^2, per normalised unit -> per degree / metre
             parts.append((d_num * den - num * d_den) / (den * den) * (scale / scales.reshape((3,) + (1,) * den.ndim)))
         jac = np.moveaxis(np.stack(parts), (0, 1), (-2, -1))

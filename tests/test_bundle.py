@@ -47,6 +47,61 @@ def test_jacobian_matches_finite_differences(date_exact_ref) -> None:
     assert np.all((j != 0).sum(axis=1) <= 6)
 
 
+def test_problem_indexes_each_cameras_observations(date_exact_ref) -> None:
+    """The per-camera observation indices and centres precomputed by the problem, a camera without observations."""
+    d, tracks, _ = date_exact_ref
+    tr = tracks.subset_observations((tracks.track_id < 40) & (tracks.image_index != 2))
+    rng = np.random.default_rng(1)
+    order = rng.permutation(tr.n_obs)  # observations in no camera order
+    centers = rng.normal(0.0, 1e6, (4, 3))
+    prob = bundle_solver._Problem(d.rpcs, centers, np.array([-1, 0, 1, 2]), tr.image_index[order], tr.track_id[order],
+                                  np.stack([tr.col, tr.row], 1)[order], tr.xyz_ecef, 3)  # fmt: skip
+    assert len(prob.obs_of_camera) == 4 and prob.obs_of_camera[2].size == 0
+    for m, om in enumerate(prob.obs_of_camera):
+        np.testing.assert_array_equal(om, np.flatnonzero(tr.image_index[order] == m))
+    np.testing.assert_array_equal(np.sort(np.concatenate(prob.obs_of_camera)), np.arange(tr.n_obs))
+    np.testing.assert_array_equal(prob.centers_obs, centers[tr.image_index[order]])
+
+
+def test_normal_equations_are_those_of_the_sparse_jacobian(date_exact_ref) -> None:
+    """The per-observation blocks gathered by camera and track give J^T W J and J^T W r of :meth:`jacobian`."""
+    d, tracks, _ = date_exact_ref
+    tr = tracks.subset_observations(tracks.track_id < 30)
+    order = np.random.default_rng(2).permutation(tr.n_obs)
+    centers = np.stack([camera.approximate_rpc(r, 3199, 1349).center_ecef for r in d.rpcs])
+    prob = bundle_solver._Problem(d.rpcs, centers, np.array([1, -1, 0, 2]), tr.image_index[order], tr.track_id[order],
+                                  np.stack([tr.col, tr.row], 1)[order], tr.xyz_ecef, 3)  # fmt: skip
+    x = np.concatenate([np.full(9, 20e-6), np.random.default_rng(3).normal(0.0, 0.5, 3 * tr.n_tracks)])
+    ev = prob.evaluate(x)
+    np.testing.assert_array_equal(ev.res.ravel(), prob.residuals(x))
+    ne = bundle_solver._normal_equations(prob, ev, "soft_l1", 1.0)
+    w = bundle_solver._robust_weights(np.hypot(*ev.res.T), "soft_l1", 1.0)
+    j = prob.jacobian(x).toarray()
+    jtw = j.T * np.repeat(w, 2)
+    h, g = jtw @ j, jtw @ ev.res.ravel()
+    nt, scale = tr.n_tracks, np.abs(h).max()
+    blocks = h[9:, 9:].reshape(nt, 3, nt, 3)
+    np.testing.assert_allclose(ne.v, blocks[np.arange(nt), :, np.arange(nt), :], rtol=1e-12, atol=1e-12 * scale)
+    np.testing.assert_allclose(ne.u, [h[3 * c : 3 * c + 3, 3 * c : 3 * c + 3] for c in range(3)], rtol=1e-12,
+                               atol=1e-12 * scale)  # fmt: skip
+    w_track = h[:9, 9:].reshape(3, 3, nt, 3).transpose(2, 0, 1, 3)  # (track, camera, angle, point)
+    np.testing.assert_allclose(ne.w_track, w_track, rtol=1e-12, atol=1e-12 * scale)
+    np.testing.assert_allclose(ne.g_a.ravel(), g[:9], rtol=1e-12, atol=1e-12 * np.abs(g).max())
+    np.testing.assert_allclose(ne.g_p.ravel(), g[9:], rtol=1e-12, atol=1e-12 * np.abs(g).max())
+
+
+def test_gram_sums_are_the_einsums_summed_in_the_rows_order() -> None:
+    rng = np.random.default_rng(4)
+    a, b = rng.normal(0, 1, (500, 2, 3)) * 1e3, rng.normal(0, 1, (500, 2, 3))
+    r, index = rng.normal(0, 1, (500, 2)), rng.integers(0, 40, 500)
+    expect = np.zeros((41, 3, 3))
+    np.add.at(expect, index, np.einsum("nki,nkj->nij", a, b))
+    np.testing.assert_array_equal(bundle_solver._gram_sums(index, a, b, 41), expect)  # the same bits
+    expect = np.zeros((41, 3))
+    np.add.at(expect, index, np.einsum("nki,nk->ni", a, r))
+    np.testing.assert_array_equal(bundle_solver._dot_sums(index, a, r, 41), expect)
+
+
 def test_recovers_injected_rotations(date_exact_ref) -> None:
     d, tracks, xyz_true = date_exact_ref
     # exact reference and noiseless observations: the unconstrained minimum is the truth (the gauge
