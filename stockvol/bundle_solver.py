@@ -72,11 +72,15 @@ class _Problem:
     #: per camera, the indices of its observations (increasing): ``flatnonzero(image_index == m)``
     obs_of_camera: tuple[NDArrayi, ...] = field(init=False, repr=False, compare=False)
     centers_obs: NDArrayf = field(init=False, repr=False, compare=False)  # (n_obs, 3) centre of each obs' camera
+    #: the last :meth:`evaluate` (at most one): the solver starts where its caller measured the errors before,
+    #: and the caller measures the errors after where the solver ended
+    _last: list[_Evaluation] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         index = np.asarray(self.image_index)
         object.__setattr__(self, "obs_of_camera", tuple(np.flatnonzero(index == m) for m in range(len(self.rpcs))))
         object.__setattr__(self, "centers_obs", self.centers[index])
+        object.__setattr__(self, "_last", [])
 
     @property
     def n_tracks(self) -> int:
@@ -118,7 +122,17 @@ class _Problem:
         return y, d
 
     def evaluate(self, params: NDArrayf) -> _Evaluation:
-        """The residuals at ``params`` with what :meth:`blocks` needs of the same point."""
+        """The residuals at ``params`` with what :meth:`blocks` needs of the same point.
+
+        Evaluated again only when ``params`` differ (in any bit) from the last call's.
+        """
+        if self._last and self._last[0].params.tobytes() == np.asarray(params).tobytes():
+            return self._last[0]
+        ev = self._evaluate(np.array(params, dtype=np.float64))  # a copy: the caller may change its array
+        self._last[:] = [ev]
+        return ev
+
+    def _evaluate(self, params: NDArrayf) -> _Evaluation:
         angles, xyz = self.unpack(params)
         rots = np.stack([camera.euler_to_matrix(*a) for a in angles])
         y, d = self.rotated_points(rots, xyz)
@@ -136,7 +150,7 @@ class _Problem:
 
     def residuals(self, params: NDArrayf) -> NDArrayf:
         """``(2 n_obs,)`` reprojection errors ``(col, row)`` per observation, pixels."""
-        return self.evaluate(params).res.ravel()
+        return self.evaluate(params).res.ravel().copy()  # the kept evaluation stays as it was
 
     def project_partials(self, ev: _Evaluation) -> NDArrayf:
         """``(n_obs, 2, 3)`` analytic ``d(col, row) / dY`` (pixels per metre) at the rotated ECEF points of ``ev``.

@@ -83,10 +83,12 @@ def _monomial_partials(x: NDArrayf, y: NDArrayf, z: NDArrayf) -> NDArrayf:
     x, y, z = np.broadcast_arrays(x, y, z)
     out = np.zeros((3,) + x.shape + (20,), dtype=np.result_type(x, y, z))
     one = np.ones_like(x)
+    xx, yy, zz, xy, xz, yz = x * x, y * y, z * z, x * y, x * z, y * z
+    xy2, xz2, yz2 = 2 * x * y, 2 * x * z, 2 * y * z  # (2 x) y: each product in the order written
     terms = (
-        {1: one, 4: y, 5: z, 7: 2 * x, 10: y * z, 11: 3 * x * x, 12: y * y, 13: z * z, 14: 2 * x * y, 17: 2 * x * z},
-        {2: one, 4: x, 6: z, 8: 2 * y, 10: x * z, 12: 2 * x * y, 14: x * x, 15: 3 * y * y, 16: z * z, 18: 2 * y * z},
-        {3: one, 5: x, 6: y, 9: 2 * z, 10: x * y, 13: 2 * x * z, 16: 2 * y * z, 17: x * x, 18: y * y, 19: 3 * z * z},
+        {1: one, 4: y, 5: z, 7: 2 * x, 10: yz, 11: 3 * x * x, 12: yy, 13: zz, 14: xy2, 17: xz2},
+        {2: one, 4: x, 6: z, 8: 2 * y, 10: xz, 12: xy2, 14: xx, 15: 3 * y * y, 16: zz, 18: yz2},
+        {3: one, 5: x, 6: y, 9: 2 * z, 10: xy, 13: xz2, 16: yz2, 17: xx, 18: yy, 19: 3 * z * z},
     )  # the non-zero terms of d/dx, d/dy, d/dz
     for axis, nonzero in enumerate(terms):
         for k, value in nonzero.items():

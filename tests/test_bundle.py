@@ -63,6 +63,25 @@ def test_problem_indexes_each_cameras_observations(date_exact_ref) -> None:
     np.testing.assert_array_equal(prob.centers_obs, centers[tr.image_index[order]])
 
 
+def test_problem_keeps_its_last_evaluation_only_for_the_same_parameters(date_exact_ref) -> None:
+    d, tracks, _ = date_exact_ref
+    tr = tracks.subset_observations(tracks.track_id < 20)
+    prob = bundle_solver._Problem(d.rpcs, np.zeros((4, 3)), np.array([-1, 0, 1, 2]), tr.image_index, tr.track_id,
+                                  np.stack([tr.col, tr.row], 1), tr.xyz_ecef, 3)  # fmt: skip
+    x = np.concatenate([np.full(9, 20e-6), np.full(3 * tr.n_tracks, 0.3)])
+    ev = prob.evaluate(x)
+    assert prob.evaluate(x.copy()) is ev  # the same values: kept
+    r = prob.residuals(x)
+    r[:] = 0.0  # the caller's copy
+    x[0] = 30e-6  # the caller changes its array: the kept evaluation is of the old values
+    assert prob.evaluate(x) is not ev and np.any(prob.evaluate(x).res != ev.res)
+    x[0] = 20e-6
+    np.testing.assert_array_equal(prob.evaluate(x).res, ev.res)
+    assert np.any(ev.res != 0.0)
+    x[5] = -0.0  # equal to 0.0 but not the same bits: evaluated again
+    assert prob.evaluate(x) is not prob.evaluate(np.where(np.arange(x.size) == 5, 0.0, x))
+
+
 def test_normal_equations_are_those_of_the_sparse_jacobian(date_exact_ref) -> None:
     """The per-observation blocks gathered by camera and track give J^T W J and J^T W r of :meth:`jacobian`."""
     d, tracks, _ = date_exact_ref
