@@ -524,6 +524,37 @@ def test_a_doubt_is_settled_by_a_neighbour_that_counted_the_same_heap() -> None:
     assert [c.cls for c in far.candidates] == ["uncertain"]
 
 
+def test_a_rejection_is_outvoted_only_when_it_is_the_odd_date_out() -> None:
+    """A 6 m block blurred by 1.6 m reads as a wall.  Counted (in doubt) with the same heights on every
+    neighbouring date, this date's verdict is the odd one out: counted in doubt, the neighbours named.  Counted
+    on one neighbour of two, the majority is the rejection: left out.  With other heights there, no vote."""
+    from stockvol.volume import Neighbour
+
+    yy, xx = np.mgrid[0:100, 0:100] + 0.5
+    block = (np.abs(yy - 50) < 10) & (np.abs(xx - 50) < 25)
+    dsm = ndimage.gaussian_filter(6.0 * block, 1.6)
+    ground, outside = np.zeros(dsm.shape), np.zeros(dsm.shape, bool)
+    alone = measure_volume(dsm, ground, outside, 1.0)
+    assert [(c.cls, c.counted) for c in alone.candidates] == [("wall", False)] and alone.volume_m3 == 0
+    near = ndimage.binary_dilation(block, iterations=4)
+    none = np.zeros(dsm.shape, bool)
+
+    def counted_by(*nbs: tuple[np.ndarray, float]) -> list[tuple[str, bool]]:
+        neighbours = tuple(Neighbour(f"2020-0{i + 1}-01", none, dsm + dz, counted=cells)
+                           for i, (cells, dz) in enumerate(nbs))  # fmt: skip
+        return [(c.cls, c.counted) for c in measure_volume(dsm, ground, outside, 1.0, neighbours=neighbours).candidates]
+
+    both = measure_volume(dsm, ground, outside, 1.0, neighbours=(Neighbour("2020-01-01", none, dsm, counted=near),
+                                                                  Neighbour("2020-03-01", none, dsm, counted=near)))
+    assert [(c.cls, c.counted) for c in both.candidates] == [("uncertain", True)]
+    assert "2020-01-01" in both.candidates[0].reason and "2020-03-01" in both.candidates[0].reason
+    assert "steeper than any angle of repose" in both.candidates[0].reason  # this date's own verdict kept in view
+    assert both.uncertain_m3 > 0.9 * both.volume_m3 > 0  # in doubt: its whole volume in the 1 sigma's class term
+    assert counted_by((near, 0.0)) == [("uncertain", True)]  # the only neighbour (a series' end)
+    assert counted_by((near, 0.0), (none, 0.0)) == [("wall", False)]  # one of two: the majority rejects it
+    assert counted_by((near, 2.0), (near, 2.0)) == [("wall", False)]  # other heights there: not the same object
+
+
 def test_every_volume_schema_key_reaches_the_params_with_the_schema_default() -> None:
     """The schema's defaults are the dataclasses' defaults, and every key of the schema changes the params."""
     import yaml
