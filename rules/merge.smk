@@ -18,6 +18,7 @@ rule merge:
         "logs/merge/{rpcset}/{date}.log",
     benchmark:
         "benchmarks/merge/{rpcset}/{date}.tsv"
+    threads: 2
     resources:
         mem_mb=2000,
     conda:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import logging
+from concurrent.futures import Executor
 from dataclasses import dataclass
 from typing import Any
 
@@ -23,7 +24,7 @@ import scipy.interpolate
 import scipy.ndimage
 
 from stockvol import pairs, stereo
-from stockvol._typing import NDArrayf
+from stockvol._typing import NDArrayb, NDArrayf, NDArrayi
 from stockvol.grid import Grid
 from stockvol.stereo import StereoParams
 
@@ -66,24 +67,39 @@ class MergedDSM:
 
 
 def merge_pair_dsms(
-    dsms: list[NDArrayf], flags: list[tuple[str, ...]] | None = None, min_valid_cells: int = 1
-) -> MergedDSM:
+    dsms: list[NDArrayf], flags: list[tuple[str, ...]] | None = None, min_valid_cells: int = 1,
+    pool: Executor | None = None, rows_per_band: int = 64,
+) -> MergedDSM:  # fmt: skip
     """NaN-aware mean, count and std of pair DSMs on the same grid.
+
+    The std is taken about the mean (a second pass over the pairs), not from the sum of squares: heights are
+    ~1e3 m and their spread ~0.1 m.  Both passes run band by band (``rows_per_band`` rows, all the pairs'
+    rows of a band while they are in the cache), the bands on ``pool``'s threads when given (numpy releases
+    the GIL); each cell sums its pairs in the order given, so any band height and any number of threads give
+    the same bits.
 
     :param dsms: pair DSMs, each ``(H, W)`` metres, NaN = no data.
     :param flags: per-pair flags (``PairDSMInfo.flags``); a pair with any flag is dropped.
     :param min_valid_cells: pairs with fewer valid cells are dropped too.
+    :param pool: threads for the per-pair valid counts and for the bands; ``None``: this thread.
+    :param rows_per_band: rows of a band.
     :returns: the merge; ``mean`` is all NaN when no pair remains.
+
+    >>> a = np.array([[1.0, np.nan, 5.0]])
+    >>> m = merge_pair_dsms([a, np.array([[3.0, 2.0, np.nan]])])
+    >>> m.mean.tolist(), m.count.tolist(), np.nan_to_num(m.std, nan=-1.0).tolist()
+    ([[2.0, 2.0, 5.0]], [[2, 1, 1]], [[1.0, -1.0, -1.0]])
     """
     if not dsms:
         raise ValueError("no pair DSM to merge")
     shape = np.shape(dsms[0])
     flags = flags or [()] * len(dsms)
-    used, dropped = [], []
-    for i, (d, f) in enumerate(zip(dsms, flags)):
+    for i, d in enumerate(dsms):
         if np.shape(d) != shape:
             raise ValueError(f"pair DSM {i} has shape {np.shape(d)}, expected {shape}")
-        n = int(np.isfinite(d).sum())
+    n_valid = list((pool.map if pool is not None else map)(lambda d: int(np.count_nonzero(np.isfinite(d))), dsms))
+    used, dropped = [], []
+    for i, (n, f) in enumerate(zip(n_valid, flags)):
         if f:
             dropped.append((i, "flagged: " + ", ".join(f)))
         elif n < min_valid_cells:
@@ -92,26 +108,47 @@ def merge_pair_dsms(
             used.append(i)
     for i, why in dropped:
         log.warning("pair DSM %d dropped from the merge (%s)", i, why)
-    total = np.zeros(shape)
-    total2 = np.zeros(shape)
-    count = np.zeros(shape, np.int64)
-    for i in used:
-        d = np.asarray(dsms[i], np.float64)
-        ok = np.isfinite(d)
-        ref = np.where(ok, d, 0.0)
-        total += ref
-        total2 += ref * ref
-        count += ok
-    # centre on the mean before the std for numerical safety (heights ~ 1e3 m)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean = np.where(count > 0, total / np.maximum(count, 1), np.nan)
-        var = np.zeros(shape)
-        for i in used:
-            d = np.asarray(dsms[i], np.float64)
-            ok = np.isfinite(d)
-            var += np.where(ok, (d - np.nan_to_num(mean)) ** 2, 0.0)
-        std = np.where(count >= 2, np.sqrt(var / np.maximum(count, 1)), np.nan)
+    mean = np.empty(shape)
+    count = np.empty(shape, np.int64)
+    std = np.empty(shape)
+    pair_dsms = [np.asarray(dsms[i], np.float64) for i in used]
+
+    def band(r: int) -> None:
+        rows = slice(r, r + max(1, rows_per_band))
+        _merge_band([d[rows] for d in pair_dsms], mean[rows], count[rows], std[rows])
+
+    list((pool.map if pool is not None else map)(band, range(0, shape[0], max(1, rows_per_band))))
     return MergedDSM(mean, count, std, tuple(used), tuple(dropped))
+
+
+def _merge_band(pair_dsms: list[NDArrayf], mean: NDArrayf, count: NDArrayi, std: NDArrayf) -> None:
+    """Mean, count and std of one band of the pair DSMs, written into ``mean``, ``count`` and ``std`` (views).
+
+    Each cell sums its valid heights in the pairs' order, then the squared deviations from the mean (NaN
+    taken as 0) in the same order; the invalid cells add nothing (the sums, from +0.0, are never -0.0,
+    so skipping a +0.0 is the same as adding it).
+    """
+    total = np.zeros(mean.shape)
+    count[...] = 0
+    valid = []
+    for d in pair_dsms:
+        ok = np.isfinite(d)
+        np.add(total, d, out=total, where=ok)
+        count += ok
+        valid.append(ok)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        np.divide(total, np.maximum(count, 1), out=mean)
+        mean[count == 0] = np.nan
+        centre = np.nan_to_num(mean)
+        var = np.zeros(mean.shape)
+        dev = np.empty(mean.shape)
+        for d, ok in zip(pair_dsms, valid):
+            np.subtract(d, centre, out=dev)
+            np.multiply(dev, dev, out=dev)
+            np.add(var, dev, out=var, where=ok)
+        np.divide(var, np.maximum(count, 1), out=var)
+        np.sqrt(var, out=std)
+        std[count < 2] = np.nan
 
 
 def inter_pair_std(merged: MergedDSM, min_count: int = 2) -> tuple[float, int]:
@@ -120,8 +157,9 @@ def inter_pair_std(merged: MergedDSM, min_count: int = 2) -> tuple[float, int]:
     :returns: ``(median std metres (NaN without overlap), number of overlap cells)``.
     """
     sel = (merged.count >= min_count) & np.isfinite(merged.std)
-    n = int(sel.sum())
-    return (float(np.median(merged.std[sel])) if n else float("nan")), n
+    n = int(np.count_nonzero(sel))
+    # the median partitions the selection (a copy already) in place
+    return (float(np.median(merged.std[sel], overwrite_input=True)) if n else float("nan")), n
 
 
 @dataclass(frozen=True)
@@ -162,15 +200,18 @@ def fill_holes(
         area = float(nan.sum() * cell_m2)
         return out, FillInfo(0, 0, int(nan.any()), area, area)
     lab, n = scipy.ndimage.label(nan)
-    sizes = np.bincount(lab.ravel(), minlength=n + 1)
+    # the NaN cells' rows and columns (row-major); the holes' cells are these of the small components
+    ni, nj = np.nonzero(nan)
+    nan_lab = lab[ni, nj]
+    sizes = np.bincount(nan_lab, minlength=n + 1)
     small = sizes * cell_m2 <= max_hole_area_m2
     small[0] = False
-    holes = small[lab]
+    in_hole = small[nan_lab]
+    ii, jj = ni[in_hole], nj[in_hole]
     # 1. median of the valid neighbours
     r = median_size // 2
     pad = np.pad(out, r, constant_values=np.nan)
     win = np.lib.stride_tricks.sliding_window_view(pad, (median_size, median_size))
-    ii, jj = np.nonzero(holes)
     vals = win[ii, jj].reshape(len(ii), -1)
     support = np.isfinite(vals).sum(axis=1)
     ok = support >= min_median_support
@@ -179,25 +220,53 @@ def fill_holes(
         with np.errstate(all="ignore"):
             out[ii[ok], jj[ok]] = np.nanmedian(vals[ok], axis=1)
     # 2. cubic interpolation of what remains of the small holes, from their valid border ring
-    rest = holes & ~np.isfinite(out)
+    rest = ~np.isfinite(out[ii, jj])
+    ti, tj = ii[rest], jj[rest]
     n_cub = 0
-    if rest.any():
-        ring = scipy.ndimage.binary_dilation(rest, np.ones((3, 3), bool), iterations=2) & np.isfinite(out)
+    if len(ti):
+        ring = _chebyshev_dilation(ti, tj, out.shape, 2) & np.isfinite(out)
         ri, rj = np.nonzero(ring)
-        ti, tj = np.nonzero(rest)
         if len(ri) >= 4:
             z = scipy.interpolate.griddata((ri, rj), out[ri, rj], (ti, tj), method="cubic")
             good = np.isfinite(z)
             out[ti[good], tj[good]] = z[good]
             n_cub = int(good.sum())
-    left = ~np.isfinite(out)
-    lab2, n2 = scipy.ndimage.label(left)
-    sizes2 = np.bincount(lab2.ravel(), minlength=n2 + 1)[1:]
-    info = FillInfo(n_med, n_cub, int(n2), float(left.sum() * cell_m2),
-                    float(sizes2.max() * cell_m2) if n2 else 0.0)  # fmt: skip
+    # the voids left: the large components whole, and the pieces of the small ones neither step reached (NaN
+    # components are not 4-adjacent, so the pieces of one small hole cannot touch another component's cells)
+    large = sizes[1:][~small[1:]]
+    still = ~np.isfinite(out[ti, tj])
+    piece_sizes = np.zeros(0, np.int64)
+    if still.any():
+        pieces = np.zeros(out.shape, bool)
+        pieces[ti[still], tj[still]] = True
+        piece_lab, n_pieces = scipy.ndimage.label(pieces)
+        piece_sizes = np.bincount(piece_lab[ti[still], tj[still]], minlength=n_pieces + 1)[1:]
+    void_sizes = np.concatenate([large, piece_sizes])
+    n2 = len(void_sizes)
+    info = FillInfo(n_med, n_cub, int(n2), float(void_sizes.sum() * cell_m2),
+                    float(void_sizes.max() * cell_m2) if n2 else 0.0)  # fmt: skip
     log.info("hole filling: %d cells by median, %d by cubic interpolation; %d voids left (%.0f m2)",
              n_med, n_cub, n2, info.void_area_m2)  # fmt: skip
     return out, info
+
+
+def _chebyshev_dilation(rows: NDArrayi, cols: NDArrayi, shape: tuple[int, int], radius: int) -> NDArrayb:
+    """``shape`` boolean mask of the cells within ``radius`` cells (Chebyshev: a square) of the given cells.
+
+    The same cells as ``scipy.ndimage.binary_dilation`` of their mask by a 3 x 3 square, ``radius`` times, at the
+    cost of the given cells instead of the whole grid.
+
+    >>> _chebyshev_dilation(np.array([0]), np.array([1]), (3, 4), 1).astype(int).tolist()
+    [[1, 1, 1, 0], [1, 1, 1, 0], [0, 0, 0, 0]]
+    """
+    mask = np.zeros(shape, bool)
+    for di in range(-radius, radius + 1):
+        r = rows + di
+        for dj in range(-radius, radius + 1):
+            c = cols + dj
+            inside = (r >= 0) & (r < shape[0]) & (c >= 0) & (c < shape[1])
+            mask[r[inside], c[inside]] = True
+    return mask
 
 
 @dataclass(frozen=True)
@@ -238,6 +307,7 @@ def date_dsm(
     gsd_m: float,
     params: MergeParams | None = None,
     min_valid_cells: int = 1,
+    pool: Executor | None = None,
 ) -> tuple[MergedDSM | None, NDArrayf | None, DateDSMInfo]:
     """Merge, measure and fill one date.
 
@@ -245,6 +315,8 @@ def date_dsm(
     :param flags: their ``PairDSMInfo.flags`` (a flagged pair is dropped), or ``None``.
     :param gsd_m: cell size, metres.
     :param params: :class:`MergeParams` (the defaults when ``None``).
+    :param pool: threads for the merge (:func:`merge_pair_dsms`; the same bits on any number), the inter-pair
+        std beside the hole filling; ``None``: this thread.
 
     :returns: ``(merge or None, filled DSM or None, info)``; ``None`` and a ``flag`` when no
         usable pair DSM remains (no pair, all flagged, all empty).
@@ -253,17 +325,18 @@ def date_dsm(
         info = DateDSMInfo(0, (), (), 0, 0, float("nan"), 0, None, "no pair DSM for this date")
         log.warning("date DSM: %s", info.flag)
         return None, None, info
-    merged = merge_pair_dsms(dsms, flags, min_valid_cells)
-    n_valid = int(np.isfinite(merged.mean).sum())
+    merged = merge_pair_dsms(dsms, flags, min_valid_cells, pool)
+    n_valid = int(np.count_nonzero(np.isfinite(merged.mean)))
     if not merged.used or n_valid == 0:
         info = DateDSMInfo(len(dsms), merged.used, merged.dropped, 0, 0, float("nan"), 0, None,
                            "no usable pair DSM (all dropped or empty)")  # fmt: skip
         log.warning("date DSM: %s", info.flag)
         return merged, None, info
-    std, n_ov = inter_pair_std(merged)
+    overlap = pool.submit(inter_pair_std, merged) if pool is not None else None  # beside the filling
     filled, fill = fill_holes(merged.mean, gsd_m, (params or MergeParams()).max_hole_area_m2)
-    info = DateDSMInfo(len(dsms), merged.used, merged.dropped, n_valid, int(np.isfinite(filled).sum()), std, n_ov,
-                       fill, "")  # fmt: skip
+    std, n_ov = overlap.result() if overlap is not None else inter_pair_std(merged)
+    info = DateDSMInfo(len(dsms), merged.used, merged.dropped, n_valid, int(np.count_nonzero(np.isfinite(filled))),
+                       std, n_ov, fill, "")  # fmt: skip
     return merged, filled, info
 
 

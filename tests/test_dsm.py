@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import concurrent.futures
+import warnings
+
 import numpy as np
 import pytest
+import scipy.ndimage
 
 import sim_truth
 from stockvol import dsm
@@ -92,6 +96,78 @@ def test_date_dsm_reports_inter_pair_std():
     # std of 2 samples of N(0, 0.2): |a-b|/2, median = 0.2 * sqrt(2) * 0.674 / 2 ~ 0.095
     assert info.inter_pair_std_m == pytest.approx(0.095, rel=0.15)
     assert info.flag == "" and info.n_overlap_cells == truth.size and np.isfinite(filled).all()
+
+
+def _noisy_pairs(n_pairs=5, shape=(83, 61), seed=4):
+    """Pair DSMs of the cone with noise, speckle, blocks of NaN and one empty pair."""
+    truth = cone_on_plane(shape)
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(n_pairs):
+        d = truth + rng.normal(0.0, 0.3, shape)
+        d[rng.random(shape) < 0.1] = np.nan
+        d[10 * k:10 * k + 12, 5:20] = np.nan
+        out.append(d)
+    out[-1] = np.full(shape, np.nan)
+    return out
+
+
+def _same_bits(a, b) -> bool:
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+@pytest.mark.allow_warnings
+@pytest.mark.parametrize("rows_per_band", [1, 7, 64, 1000])
+def test_merge_on_threads_by_bands_is_the_same_bits(rows_per_band):
+    dsms = _noisy_pairs()
+    one = dsm.merge_pair_dsms(dsms, None, 1, None, rows_per_band=10_000)
+    with concurrent.futures.ThreadPoolExecutor(2) as pool:
+        two = dsm.merge_pair_dsms(dsms, None, 1, pool, rows_per_band=rows_per_band)
+    assert one.used == two.used == (0, 1, 2, 3) and one.dropped == two.dropped
+    for field in ("mean", "count", "std"):
+        assert _same_bits(getattr(one, field), getattr(two, field)), field
+    # and the plain formulas: NaN-aware mean, population std about it
+    stack = np.stack(dsms[:4])
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        assert np.allclose(two.mean, np.nanmean(stack, 0), equal_nan=True)
+        std = np.where(one.count >= 2, np.nanstd(stack, 0), np.nan)
+    assert np.allclose(two.std, std, equal_nan=True) and (two.count == np.isfinite(stack).sum(0)).all()
+
+
+@pytest.mark.allow_warnings
+def test_date_dsm_on_threads_is_the_same_bits():
+    dsms = _noisy_pairs()
+    merged1, filled1, info1 = dsm.date_dsm(dsms, None, 1.0)
+    with concurrent.futures.ThreadPoolExecutor(2) as pool:
+        merged2, filled2, info2 = dsm.date_dsm(dsms, None, 1.0, pool=pool)
+    assert _same_bits(filled1, filled2) and _same_bits(merged1.std, merged2.std)
+    assert info1 == info2 and info1.fill.n_filled_median > 0
+
+
+def test_fill_reports_the_voids_left_as_labelled():
+    """The voids of the info are the 4-connected NaN components of the filled DSM, the pieces of a small hole
+    the interpolation cannot reach (the top edge) included."""
+    d = cone_on_plane()
+    d[0:6, 0:40] = np.nan  # 240 m2 along the edge: small, but its corner is outside the ring's hull
+    d[60:75, 5:35] = np.nan  # 450 m2: large
+    d[30:33, 45:48] = np.nan
+    filled, info = dsm.fill_holes(d, 0.5, 75.0)
+    left = ~np.isfinite(filled)
+    lab, n = scipy.ndimage.label(left)
+    sizes = np.bincount(lab.ravel())[1:]
+    assert info.n_large_voids == n == 2 and 0 < sizes.min() < 240
+    assert info.void_area_m2 == left.sum() * 0.25 and info.max_void_area_m2 == sizes.max() * 0.25
+
+
+@pytest.mark.parametrize("radius", [1, 2, 3])
+def test_chebyshev_dilation_is_the_binary_dilation(radius):
+    rng = np.random.default_rng(radius)
+    mask = rng.random((40, 33)) < 0.02
+    mask[0, 0] = mask[-1, 5] = mask[7, -1] = True
+    rows, cols = np.nonzero(mask)
+    ref = scipy.ndimage.binary_dilation(mask, np.ones((3, 3), bool), iterations=radius)
+    assert np.array_equal(dsm._chebyshev_dilation(rows, cols, mask.shape, radius), ref)
 
 
 @pytest.fixture(scope="module")

@@ -23,5 +23,7 @@ set-resources:
   bundle:
     mem_mb: 3000
     cpus_per_task: 1
+  merge:
+    cpus_per_task: 2
   volume:
     mem_mb: 8000
