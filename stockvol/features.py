@@ -18,7 +18,6 @@ and robust on repetitive texture.  ``"exhaustive"`` compares every pair of descr
 from __future__ import annotations
 
 import concurrent.futures
-import itertools
 import logging
 from dataclasses import dataclass
 from typing import Literal
@@ -315,22 +314,93 @@ def epipolar_segments(
     return ends[0], ends[1]
 
 
+def _band_candidates(
+    xy_dst: NDArrayf, a: NDArrayf, b: NDArrayf, band_px: float, cell_px: float = 4.0
+) -> tuple[NDArrayi, NDArrayi]:
+    """The points of ``xy_dst`` near a rectangle about each segment ``a-b`` that holds its band of ``band_px``.
+
+    The rectangles are aligned with the mean direction ``u`` of the segments: a pair's epipolar segments are
+    nearly parallel, so each is ``length + 2 band`` by little more than ``2 band`` (on SkySat 0.8 of the
+    candidates are in the band, against 0.65 for the circle about the segment's middle).  The points are
+    binned in cells of ``cell_px`` along and across ``u`` and sorted by cell, row of cells by row; a rectangle
+    is one run of sorted points per row of cells it crosses, from its first to its last cell (a look-up in the
+    cumulative cell counts).  The cells are widened by a few micro-pixels beyond the band: they hold every
+    point the exact test of :func:`_ratio_epipolar` keeps (the rounding of the projections on ``u`` is
+    ~1e-15 of the coordinates; floor and division are monotone, so a point in a rectangle is in its cells).
+
+    :param xy_dst: ``(m, 2)`` ``(col, row)`` points of the destination image, pixels.
+    :param a: ``(n, 2)`` first ends of the segments, pixels (same frame).
+    :param b: ``(n, 2)`` second ends, pixels.
+    :param band_px: half-width of the band, pixels.
+    :param cell_px: side of the cells, pixels (larger when the points spread over more than 64 cells each).
+    :returns: ``(q, t)`` int64: segment ``q[k]`` and point ``t[k]`` of each candidate, ``q`` non-decreasing
+        (the points of one segment in no particular order); segments or points with a non-finite
+        coordinate have none.
+
+    >>> xy = np.array([[0.0, 0.0], [5.0, 1.0], [5.0, 30.5], [40.0, 0.0]])
+    >>> q, t = _band_candidates(xy, np.array([[0.0, 0.0]]), np.array([[10.0, 0.0]]), 2.0)
+    >>> sorted(t.tolist())
+    [0, 1]
+    """
+    empty = np.zeros(0, dtype=np.int64)
+    seg = b - a
+    ok_q = np.isfinite(seg).all(axis=1) & np.isfinite(a).all(axis=1)
+    ok_t = np.flatnonzero(np.isfinite(xy_dst).all(axis=1))
+    if not ok_q.any() or ok_t.size == 0:
+        return empty, empty
+    mean = seg[ok_q].sum(axis=0)
+    norm = float(np.hypot(mean[0], mean[1]))
+    u_col, u_row = (float(mean[0]) / norm, float(mean[1]) / norm) if norm > 0 else (1.0, 0.0)
+
+    def along_across(xy: NDArrayf) -> tuple[NDArrayf, NDArrayf]:
+        return xy[:, 0] * u_col + xy[:, 1] * u_row, xy[:, 1] * u_col - xy[:, 0] * u_row
+
+    xy_ok = xy_dst[ok_t]
+    s_pt, w_pt = along_across(xy_ok)
+    s_a, w_a = along_across(a)
+    s_b, w_b = along_across(b)
+    scale = max(float(np.abs(xy_ok).max()), float(np.abs(a[ok_q]).max()), float(np.abs(b[ok_q]).max()))
+    margin = band_px + 1e-9 * (1.0 + scale)
+    s0, w0 = float(s_pt.min()), float(w_pt.min())
+    extent_s, extent_w = float(s_pt.max()) - s0, float(w_pt.max()) - w0
+    cell_px = max(cell_px, float(np.sqrt(extent_s * extent_w / (64.0 * s_pt.size + 65536.0))))  # cells: a few MB
+    n_s = int(np.floor(extent_s / cell_px)) + 1
+    n_w = int(np.floor(extent_w / cell_px)) + 1
+    cell = np.floor((w_pt - w0) / cell_px).astype(np.int64) * n_s + np.floor((s_pt - s0) / cell_px).astype(np.int64)
+    order = ok_t[np.argsort(cell)]
+    first_of_cell = np.r_[0, np.cumsum(np.bincount(cell, minlength=n_w * n_s))]
+
+    def cells(lo: NDArrayf, hi: NDArrayf, origin: float, n: int) -> tuple[NDArrayi, NDArrayi]:
+        """First and last cell index of ``[lo, hi]`` (clipped to the cells), 0 and -1 for a non-finite one."""
+        c_lo = np.where(ok_q, np.clip(np.floor((lo - origin) / cell_px), 0, n), 0).astype(np.int64)
+        c_hi = np.where(ok_q, np.clip(np.floor((hi - origin) / cell_px), -1, n - 1), -1).astype(np.int64)
+        return c_lo, c_hi
+
+    s_lo, s_hi = cells(np.fmin(s_a, s_b) - margin, np.fmax(s_a, s_b) + margin, s0, n_s)
+    w_lo, w_hi = cells(np.fmin(w_a, w_b) - margin, np.fmax(w_a, w_b) + margin, w0, n_w)
+    n_rows = np.where(s_hi >= s_lo, np.maximum(w_hi - w_lo + 1, 0), 0)
+    seg_of = np.repeat(np.arange(len(a)), n_rows)  # one entry per row of cells a rectangle crosses
+    row = np.repeat(w_lo, n_rows) + np.arange(seg_of.size) - np.repeat(np.cumsum(n_rows) - n_rows, n_rows)
+    lo = first_of_cell[row * n_s + s_lo[seg_of]]
+    count = first_of_cell[row * n_s + s_hi[seg_of] + 1] - lo
+    q = np.repeat(seg_of, count)
+    pos = np.arange(q.size) - np.repeat(np.cumsum(count) - count - lo, count)  # lo .. lo + count - 1 of each run
+    return q, order[pos]
+
+
 def _ratio_epipolar(
     kp1: Keypoints, kp2: Keypoints, a: NDArrayf, b: NDArrayf, band_px: float, ratio: float, chunk: int = 4096
 ) -> NDArrayi:
-    """Ratio test among the keypoints of image 2 within ``band_px`` of each segment ``a-b``."""
-    from scipy.spatial import cKDTree  # here: 0.3-0.5 s of imports that the keypoint jobs (no matching) do without
+    """Ratio test among the keypoints of image 2 within ``band_px`` of each segment ``a-b``.
 
-    tree = cKDTree(kp2.xy_colrow)
-    mid = 0.5 * (a + b)
-    radius = 0.5 * np.linalg.norm(b - a, axis=1) + band_px
-    # Query with one radius per point, grouped so that the tree is queried a few times only.
-    cand_lists = tree.query_ball_point(mid, r=radius)
-    lens = np.fromiter(map(len, cand_lists), dtype=np.int64, count=len(cand_lists))
-    if lens.sum() == 0:
+    The candidates are :func:`_band_candidates`, kept by their exact point-to-segment distance.  Each
+    keypoint's best candidate is its nearest descriptor, the lowest keypoint index among equal distances
+    (a stable sort by distance of the candidates in index order); the two smallest of each keypoint are
+    found as the minimum of one 64-bit key per candidate (distance bits, then index), twice.
+    """
+    q, t = _band_candidates(kp2.xy_colrow, a, b, band_px)
+    if q.size == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    q = np.repeat(np.arange(len(kp1)), lens)
-    t = np.fromiter(itertools.chain.from_iterable(cand_lists), dtype=np.int64, count=int(lens.sum()))
     # Exact point-to-segment distance.
     ab = b[q] - a[q]
     ap = kp2.xy_colrow[t] - a[q]
@@ -347,15 +417,21 @@ def _ratio_epipolar(
         sl = slice(s0, s0 + chunk)
         diff = d1[q[sl]] - d2[t[sl]]
         desc_d[sl] = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-    # Best and second best per query (q is sorted by construction).
-    order = np.lexsort((desc_d, q))
-    q, t, desc_d = q[order], t[order], desc_d[order]
+    # Best and second best per query (q is non-decreasing): a distance >= 0 orders as its float32 bits.
     first = np.flatnonzero(np.r_[True, q[1:] != q[:-1]])
     counts = np.diff(np.r_[first, q.size])
-    best_d = desc_d[first]
-    second_d = np.where(counts > 1, desc_d[np.minimum(first + 1, q.size - 1)], np.inf)
+    key = (desc_d.view(np.uint32).astype(np.uint64) << np.uint64(32)) | t.astype(np.uint64)
+    best = np.minimum.reduceat(key, first)
+    key[key == np.repeat(best, counts)] = np.iinfo(np.uint64).max  # keys are unique: the best only
+    second = np.minimum.reduceat(key, first)
+
+    def distance(k: NDArrayi) -> NDArrayf:
+        return (k >> np.uint64(32)).astype(np.uint32).view(np.float32)
+
+    best_d = distance(best)
+    second_d = np.where(counts > 1, distance(second), np.inf)
     ok = best_d < ratio * second_d
-    return np.stack([q[first][ok], t[first][ok]], axis=1)
+    return np.stack([q[first][ok], (best[ok] & np.uint64(0xFFFFFFFF)).astype(np.int64)], axis=1)
 
 
 def _epipolar_offset(

@@ -172,3 +172,65 @@ def test_keypoints_crowded_out_of_the_mask_are_searched_again(caplog) -> None:
     ref_xy = np.array([k.pt for k in ref]) + features.OPENCV_SIFT_TO_CORNER_PX
     got = kp.xy_colrow[np.lexsort(kp.xy_colrow.T)]
     np.testing.assert_allclose(got, ref_xy[np.lexsort(ref_xy.T)], rtol=0, atol=1e-3)
+
+
+def _band_pairs_brute_force(xy: np.ndarray, a: np.ndarray, b: np.ndarray, band_px: float) -> np.ndarray:
+    """Every (segment, point) of exact point-to-segment distance <= band_px, by the expressions of the matcher."""
+    q, t = np.repeat(np.arange(len(a)), len(xy)), np.tile(np.arange(len(xy)), len(a))
+    ab, ap = b[q] - a[q], xy[t] - a[q]
+    with np.errstate(invalid="ignore"):
+        s = np.clip(np.einsum("ij,ij->i", ap, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0.0, 1.0)
+        keep = np.linalg.norm(ap - s[:, None] * ab, axis=1) <= band_px
+    return np.stack([q[keep], t[keep]], axis=1)
+
+
+def _epipolar_segments_case(seed: int) -> tuple[features.Keypoints, features.Keypoints, np.ndarray, np.ndarray]:
+    """Keypoints on a 400 x 300 image, integer descriptors of few values (many equal distances), segments of
+    scattered directions and lengths (some of length 0, some off the image, one NaN), points on a segment's end."""
+    rng = np.random.default_rng(seed)
+    n1, n2 = 300, 900
+
+    def kp(n: int, xy: np.ndarray) -> features.Keypoints:
+        z = np.zeros(n)
+        return features.Keypoints(xy, rng.integers(0, 3, (n, 128)).astype(np.float32), z, z, z, (300, 400))
+
+    a = rng.uniform([-30, -30], [430, 330], (n1, 2))
+    angle = rng.normal(1.5, 0.6, n1)
+    length = rng.choice([0.0, 5.0, 40.0, 120.0], n1)
+    b = a + length[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    a[7] = np.nan
+    xy2 = rng.uniform([0, 0], [400, 300], (n2, 2))
+    xy2[:40:2], xy2[1:40:2] = a[20:40] + [0.0, 15.0], b[20:40]  # at exactly the band's distance and on an end
+    xy2[40:50] = xy2[50:60]  # equal points
+    return kp(n1, rng.uniform(0, 400, (n1, 2))), kp(n2, xy2), a, b
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_band_candidates_hold_every_point_of_the_band_once(seed: int) -> None:
+    _, kp2, a, b = _epipolar_segments_case(seed)
+    q, t = features._band_candidates(kp2.xy_colrow, a, b, 15.0)
+    pairs = np.stack([q, t], axis=1)
+    assert np.all(np.diff(q) >= 0) and len(np.unique(pairs, axis=0)) == len(pairs)  # q sorted, no pair twice
+    expected = _band_pairs_brute_force(kp2.xy_colrow, a, b, 15.0)
+    found = set(map(tuple, pairs.tolist()))
+    assert len(expected) > 2500 and all(tuple(p) in found for p in expected.tolist())
+    assert not np.any(q == 7)  # the NaN segment has none
+    assert len(pairs) < 3 * len(expected)  # a rectangle per segment, not the whole image
+
+
+@pytest.mark.parametrize("seed, ratio", [(0, 0.99), (1, 0.99), (2, 1.0), (2, 1.2)])
+def test_ratio_epipolar_equals_the_sorted_brute_force(seed: int, ratio: float) -> None:
+    """The best candidate is the nearest descriptor, the lowest keypoint index among equals (as a stable sort;
+    seen only with a ratio above 1, else equal best and second fail the test)."""
+    kp1, kp2, a, b = _epipolar_segments_case(seed)
+    q, t = _band_pairs_brute_force(kp2.xy_colrow, a, b, 15.0).T
+    diff = kp1.descriptors[q] - kp2.descriptors[t]
+    d = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+    order = np.lexsort((d, q))
+    q, t, d = q[order], t[order], d[order]
+    first = np.flatnonzero(np.r_[True, q[1:] != q[:-1]])
+    second = np.where(np.diff(np.r_[first, q.size]) > 1, d[np.minimum(first + 1, q.size - 1)], np.inf)
+    ok = d[first] < ratio * second
+    expected = np.stack([q[first][ok], t[first][ok]], axis=1)
+    got = features._ratio_epipolar(kp1, kp2, a, b, 15.0, ratio)
+    assert len(expected) > 50 and got.dtype == np.int64 and np.array_equal(got, expected)
