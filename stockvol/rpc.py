@@ -49,13 +49,28 @@ class RPCError(InputError):
     """Raised for a missing, malformed or degenerate RPC; the message names the source (an :class:`InputError`)."""
 
 
-def _monomials(x: NDArrayf, y: NDArrayf, z: NDArrayf) -> NDArrayf:
+#: Rows of the cubes ``x**3, y**3, z**3`` in :func:`_monomials`' output.
+_CUBE_ROWS = (11, 15, 19)
+
+
+def _monomials(
+    x: NDArrayf, y: NDArrayf, z: NDArrayf, cubes: tuple[NDArrayf | None, NDArrayf | None, NDArrayf | None] = (None,) * 3
+) -> NDArrayf:
     """The 20 RPC00B monomials of normalised ``x = lon``, ``y = lat``, ``z = alt``.
 
     Each term is written into its row of the output (no stack of temporaries), the cubic ones from the
     quadratic ones by the same products, in the same order, as ``x * y * y`` etc. (bit for bit).
 
+    :param cubes: ``x**3, y**3, z**3`` already computed by this function (its rows :data:`_CUBE_ROWS`) for the
+        same ``x``, ``y`` or ``z``, else ``None``: copied, not computed again.  The cubes are libm's ``pow``,
+        60-80 ns a value, 30 times a product: most of the time of the monomials, which
+        :meth:`RPCModel.localization` evaluates at five points per step that share a coordinate or two.
     :returns: array of shape ``(20,) + broadcast shape``, in the RPC00B term order.
+
+    >>> x, y, z = np.array([0.3, -0.7]), np.array([0.1, 0.2]), np.array([0.5, 0.5])
+    >>> m = _monomials(x, y, z)
+    >>> bool(np.array_equal(_monomials(x + 1e-3, y, z, (None, m[15], m[19])), _monomials(x + 1e-3, y, z)))
+    True
     """
     x, y, z = np.broadcast_arrays(x, y, z)
     out = np.empty((20,) + x.shape, dtype=np.result_type(x, y, z))
@@ -67,8 +82,11 @@ def _monomials(x: NDArrayf, y: NDArrayf, z: NDArrayf) -> NDArrayf:
     # (x y) z, (x y) y, (x z) z, (x x) y, (y z) z, (x x) z, (y y) z: the left-to-right order of ``x * y * z``
     for k, (a, b) in {10: (4, z), 12: (4, y), 13: (5, z), 14: (7, y), 16: (6, z), 17: (7, z), 18: (8, z)}.items():
         np.multiply(row[a], b, out=row[k])
-    for k, a in ((11, x), (15, y), (19, z)):
-        np.power(a, 3, out=row[k])  # libm's pow, as ``x**3`` (not x * x * x, which rounds differently)
+    for k, a, cube in zip(_CUBE_ROWS, (x, y, z), cubes):
+        if cube is None:
+            np.power(a, 3, out=row[k])  # libm's pow, as ``x**3`` (not x * x * x, which rounds differently)
+        else:
+            row[k][...] = cube
     return out
 
 
@@ -226,13 +244,26 @@ class RPCModel:
         return out[0], out[1], jac
 
     def _projection_jacobian(
-        self, lon: NDArrayf, lat: NDArrayf, alt: NDArrayf, step_deg: float = 1e-7
+        self, lon: NDArrayf, lat: NDArrayf, alt: NDArrayf, step_deg: float = 1e-7, mono: NDArrayf | None = None
     ) -> tuple[NDArrayf, NDArrayf, NDArrayf, NDArrayf]:
-        """Central-difference partials d(col,row)/d(lon,lat), pixels per degree."""
-        c1, r1 = self.projection(lon + step_deg, lat, alt)
-        c0, r0 = self.projection(lon - step_deg, lat, alt)
-        c3, r3 = self.projection(lon, lat + step_deg, alt)
-        c2, r2 = self.projection(lon, lat - step_deg, alt)
+        """Central-difference partials d(col,row)/d(lon,lat), pixels per degree.
+
+        :param mono: :meth:`monomials` at ``(lon, lat, alt)`` (all of one shape), when known: its cubes serve
+            the four shifted points, each of which shares two coordinates with it (the same result).
+        """
+
+        def shifted(d_lon: float, d_lat: float) -> tuple[NDArrayf, NDArrayf]:
+            lon_s, lat_s = (lon + d_lon, lat) if d_lon else (lon, lat + d_lat)
+            if mono is None:
+                return self.projection(lon_s, lat_s, alt)
+            x_cube, y_cube, z_cube = (mono[k] for k in _CUBE_ROWS)
+            cubes = (None, y_cube, z_cube) if d_lon else (x_cube, None, z_cube)
+            return self.projection(lon_s, lat_s, alt, mono=_monomials(*self._normalise(lon_s, lat_s, alt), cubes))
+
+        c1, r1 = shifted(step_deg, 0.0)
+        c0, r0 = shifted(-step_deg, 0.0)
+        c3, r3 = shifted(0.0, step_deg)
+        c2, r2 = shifted(0.0, -step_deg)
         h = 2.0 * step_deg
         return (c1 - c0) / h, (c3 - c2) / h, (r1 - r0) / h, (r3 - r2) / h
 
@@ -257,12 +288,15 @@ class RPCModel:
         # Initial guess: the affine part of the inverse at the scene centre.
         lon = np.full(col.shape, self.lon_off, dtype=np.float64)
         lat = np.full(col.shape, self.lat_off, dtype=np.float64)
+        z_cube = None  # the height's cube: one for all steps
         for _ in range(max_iter):
-            c, r = self.projection(lon, lat, alt)
+            mono = _monomials(*self._normalise(lon, lat, alt), (None, None, z_cube))
+            z_cube = mono[_CUBE_ROWS[2]]
+            c, r = self.projection(lon, lat, alt, mono=mono)
             dc, dr = col - c, row - r
             if np.all(np.abs(dc) < tol_px) and np.all(np.abs(dr) < tol_px):
                 break
-            a, b, cc, d = self._projection_jacobian(lon, lat, alt)
+            a, b, cc, d = self._projection_jacobian(lon, lat, alt, mono=mono)
             det = a * d - b * cc
             lon = lon + (d * dc - b * dr) / det
             lat = lat + (-cc * dc + a * dr) / det

@@ -85,6 +85,38 @@ def test_geodetic_partials_invert_pyprojs_conversion() -> None:
     np.testing.assert_allclose(jac[:, 2], num[:, 2], rtol=0, atol=1e-8)  # metres per metre
 
 
+def _localization_by_plain_projections(rpc: RPCModel, col, row, alt, tol_px: float = 1e-7, max_iter: int = 30):
+    """The Newton iterations of :meth:`RPCModel.localization`, every projection evaluated from scratch."""
+    col, row, alt = np.broadcast_arrays(*(np.asarray(v, dtype=np.float64) for v in (col, row, alt)))
+    lon, lat = np.full(col.shape, rpc.lon_off), np.full(col.shape, rpc.lat_off)
+    for _ in range(max_iter):
+        c, r = rpc.projection(lon, lat, alt)
+        dc, dr = col - c, row - r
+        if np.all(np.abs(dc) < tol_px) and np.all(np.abs(dr) < tol_px):
+            break
+        (c1, r1), (c0, r0) = rpc.projection(lon + 1e-7, lat, alt), rpc.projection(lon - 1e-7, lat, alt)
+        (c3, r3), (c2, r2) = rpc.projection(lon, lat + 1e-7, alt), rpc.projection(lon, lat - 1e-7, alt)
+        a, b, cc, d = (c1 - c0) / 2e-7, (c3 - c2) / 2e-7, (r1 - r0) / 2e-7, (r3 - r2) / 2e-7
+        det = a * d - b * cc
+        lon = lon + (d * dc - b * dr) / det
+        lat = lat + (-cc * dc + a * dr) / det
+    return lon, lat
+
+
+@pytest.mark.parametrize("name", [SKYSAT[0], "s2p_pair/img_01.tif"])
+def test_localization_shares_cubes_to_the_bit(shared_data: Path, name: str) -> None:
+    """Localization reuses the cubes of its monomials across the Jacobian's shifted points: the same bits."""
+    rpc = RPCModel.from_file(shared_data / name)
+    rng = np.random.default_rng(5)
+    col, row = rng.uniform(0, 1024, 500), rng.uniform(0, 1024, 500)
+    for alt in (rpc.alt_off - 30.0, np.linspace(-50.0, 80.0, 500) + rpc.alt_off):
+        got, expected = rpc.localization(col, row, alt), _localization_by_plain_projections(rpc, col, row, alt)
+        assert all(g.tobytes() == e.tobytes() for g, e in zip(got, expected))
+    got = rpc.localization(10.5, 20.0, rpc.alt_off)  # 0-d
+    assert all(g.tobytes() == e.tobytes() for g, e in zip(got, _localization_by_plain_projections(rpc, 10.5, 20.0,
+                                                                                               rpc.alt_off)))
+
+
 def test_broadcasting_shapes(shared_data: Path) -> None:
     rpc = RPCModel.from_file(shared_data / SKYSAT[0])
     col, row = rpc.projection(np.full((2, 3), rpc.lon_off), rpc.lat_off, np.zeros((1, 3)))
