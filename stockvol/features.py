@@ -549,23 +549,36 @@ def match_date(
 ) -> list[PairMatches]:
     """:func:`match_pair` over the pairs ``(i, j)`` of one date (same parameters), on ``workers`` threads
     (numpy, BLAS and OpenCV release the GIL; each pair's RANSAC is seeded on its own thread, whose OpenCV
-    random generator is the thread's own: the same matches as on one thread)."""
-    ends: dict[int, NDArrayf] = {}
-    if mode == "epipolar":
-        for i in sorted({int(p[0]) for p in pairs}):
-            ends[i] = ray_ends_lonlat(keypoints[i].xy_colrow, rpcs[i], alt_range)
+    random generator is the thread's own: the same matches as on one thread).
 
-    def one(p: tuple[int, int]) -> PairMatches:
+    The keypoints of each first scene ``i`` are localised at both heights once (:func:`ray_ends_lonlat`), on
+    the threads too: each a task queued before the first pair that needs it, which waits for it.
+    """
+
+    def ends_of(i: int) -> NDArrayf | None:
+        return ray_ends_lonlat(keypoints[i].xy_colrow, rpcs[i], alt_range) if mode == "epipolar" else None
+
+    def one(p: tuple[int, int], ends_i: NDArrayf | None) -> PairMatches:
         i, j = int(p[0]), int(p[1])
         return match_pair(
             keypoints[i], keypoints[j], rpcs[i], rpcs[j], alt_range, mode, ratio, band_px, ransac_px,
-            coarse_band_px=coarse_band_px, min_matches=min_matches, seed=seed, i=i, j=j, ends_lonlat=ends.get(i),
+            coarse_band_px=coarse_band_px, min_matches=min_matches, seed=seed, i=i, j=j, ends_lonlat=ends_i,
         )  # fmt: skip
 
     if workers > 1 and len(pairs) > 1:
         with concurrent.futures.ThreadPoolExecutor(workers) as pool:
-            return list(pool.map(one, pairs))
-    return [one(p) for p in pairs]
+            # the pool starts its tasks in the order queued: a pair's localisation is running or done when the
+            # pair starts and waits for it, so no thread waits for a task that no thread runs
+            ends: dict[int, concurrent.futures.Future[NDArrayf | None]] = {}
+            queued = []
+            for p in pairs:
+                i = int(p[0])
+                if i not in ends:
+                    ends[i] = pool.submit(ends_of, i)
+                queued.append(pool.submit(lambda p, e: one(p, e.result()), p, ends[i]))
+            return [f.result() for f in queued]
+    known = {i: ends_of(i) for i in sorted({int(p[0]) for p in pairs})}
+    return [one(p, known[int(p[0])]) for p in pairs]
 
 
 def aoi_mask(

@@ -143,22 +143,34 @@ def footprint(rpc: RPCModel, width: int, height: int, alt_m: float, n_per_edge: 
     return np.stack([lon, lat], -1)
 
 
+def viewing_direction_ecef(rpc: RPCModel, lon: float, lat: float, alt_m: float, dz_m: float = 100.0) -> NDArrayf:
+    """Unit ``(3,)`` ECEF direction of an RPC's viewing ray at the ground point ``(lon, lat, alt_m)``.
+
+    The ray is the line through the point's image pixel localised at ``alt_m - dz_m`` and ``alt_m + dz_m``
+    (pointing up).
+    """
+    col, row = rpc.projection(lon, lat, alt_m)
+    ends = []
+    for alt in (alt_m - dz_m, alt_m + dz_m):
+        lo, la = rpc.localization(col, row, alt)
+        ends.append(np.array(geo.lonlatalt_to_ecef(lo, la, alt), float).ravel())
+    d = ends[1] - ends[0]
+    return np.asarray(d / np.linalg.norm(d))
+
+
+def angle_between_deg(u: NDArrayf, v: NDArrayf) -> float:
+    """Angle between two unit vectors, degrees."""
+    return float(np.degrees(np.arccos(np.clip(np.dot(u, v), -1.0, 1.0))))
+
+
 def convergence_angle_deg(rpc_a: RPCModel, rpc_b: RPCModel, lon: float, lat: float, alt_m: float,
                           dz_m: float = 100.0) -> float:  # fmt: skip
     """Angle between the viewing rays of two RPCs at the ground point ``(lon, lat, alt_m)``, degrees.
 
-    Each ray is the line through the point's image pixel localised at ``alt_m ± dz_m``.
+    Each ray is the line through the point's image pixel localised at ``alt_m ± dz_m``
+    (:func:`viewing_direction_ecef`).
     """
-    dirs = []
-    for rpc in (rpc_a, rpc_b):
-        col, row = rpc.projection(lon, lat, alt_m)
-        ends = []
-        for alt in (alt_m - dz_m, alt_m + dz_m):
-            lo, la = rpc.localization(col, row, alt)
-            ends.append(np.array(geo.lonlatalt_to_ecef(lo, la, alt), float).ravel())
-        d = ends[1] - ends[0]
-        dirs.append(d / np.linalg.norm(d))
-    return float(np.degrees(np.arccos(np.clip(np.dot(dirs[0], dirs[1]), -1.0, 1.0))))
+    return angle_between_deg(*(viewing_direction_ecef(rpc, lon, lat, alt_m, dz_m) for rpc in (rpc_a, rpc_b)))
 
 
 def select_pairs(
@@ -191,9 +203,10 @@ def select_pairs(
     for s in scenes:
         fp = footprint(s.rpc, s.width, s.height, alt_m)
         feet[s.name] = np.stack(geo.lonlat_to_utm(fp[:, 0], fp[:, 1], epsg), -1)
+    view = {s.name: viewing_direction_ecef(s.rpc, lon_c, lat_c, alt_m) for s in scenes}  # once a scene, not a pair
     out, overlaps = [], {}
     for sa, sb in itertools.combinations(scenes, 2):
-        angle = convergence_angle_deg(sa.rpc, sb.rpc, lon_c, lat_c, alt_m)
+        angle = angle_between_deg(view[sa.name], view[sb.name])  # convergence_angle_deg's
         overlaps[(sa.name, sb.name)] = geom = aoi.clip_utm(epsg, feet[sa.name], feet[sb.name])
         poly = outline(geom)
         if len(poly) >= 3:

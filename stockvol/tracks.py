@@ -12,6 +12,7 @@ the RPC rays, ECEF) of the stereo matches it contains.
 
 from __future__ import annotations
 
+import concurrent.futures
 import logging
 from dataclasses import dataclass, replace
 
@@ -165,6 +166,7 @@ def initialise_points(
     rpcs: list[RPCModel],
     alt_range: tuple[float, float],
     matches: list[PairMatches] | None = None,
+    workers: int = 1,
 ) -> Tracks:
     """Tie points: mean of the RPC triangulations of every stereo match of each track.
 
@@ -173,16 +175,28 @@ def initialise_points(
     :param alt_range: heights (m) at which the RPC rays are sampled (should bracket the scene).
     :param matches: the pairwise matches the tracks came from; when given only those pairs of
         observations are triangulated, otherwise every pair of observations of a track.
+    :param workers: threads localising the scenes' observations (numpy releases the GIL; the same
+        points on any number: each scene's observations are localised together, as on one).
     :returns: the tracks with ``xyz_ecef`` filled in (ECEF metres).
     """
     if tracks.n_obs == 0:
         return tracks
     p0 = np.zeros((tracks.n_obs, 3))
     p1 = np.zeros((tracks.n_obs, 3))
-    for m, rpc in enumerate(rpcs):
+    scenes = [m for m in range(len(rpcs)) if np.any(tracks.image_index == m)]
+
+    def rays(m: int) -> tuple[NDArrayf, NDArrayf]:
         sel = tracks.image_index == m
-        if np.any(sel):
-            p0[sel], p1[sel] = camera.rpc_rays_ecef(rpc, tracks.col[sel], tracks.row[sel], alt_range)
+        return camera.rpc_rays_ecef(rpcs[m], tracks.col[sel], tracks.row[sel], alt_range)
+
+    if workers > 1 and len(scenes) > 1:
+        with concurrent.futures.ThreadPoolExecutor(workers) as pool:
+            scene_rays = list(pool.map(rays, scenes))
+    else:
+        scene_rays = [rays(m) for m in scenes]
+    for m, (r0, r1) in zip(scenes, scene_rays):
+        sel = tracks.image_index == m
+        p0[sel], p1[sel] = r0, r1
     a, b = stereo_pairs_of_tracks(tracks)
     if matches is not None:
         def code(image: NDArrayi, kp: NDArrayi) -> NDArrayi:
@@ -280,7 +294,7 @@ def tracks_for_date(
     :param min_convergence_deg: minimum convergence angle of a matched pair, degrees.
     :param min_matches: minimum ratio-test matches for a pair to be kept.
     :param seed: RANSAC seed.
-    :param workers: threads matching the pairs (the same matches on any number).
+    :param workers: threads matching the pairs and localising the observations (the same tracks on any number).
     :returns: the initialised tracks and the statistics.
     """
     import time
@@ -301,7 +315,7 @@ def tracks_for_date(
             ransac_px=ransac_px, min_matches=min_matches, seed=seed, coarse_band_px=coarse_band_px, workers=workers,
         )  # fmt: skip
     tracks = build_tracks(matches, keypoints, scene_ids=scene_ids)
-    tracks = initialise_points(tracks, rpcs, alt_range, matches)
+    tracks = initialise_points(tracks, rpcs, alt_range, matches, workers=workers)
     lengths, counts = np.unique(tracks.track_lengths(), return_counts=True)
     pair_stats = tuple(
         {"i": m.i, "j": m.j, "scenes": f"{scene_ids[m.i]}__{scene_ids[m.j]}", "overlap_bbox_m": [p.bbox_width_m,

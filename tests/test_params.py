@@ -163,7 +163,8 @@ def _bundle(p: BundleParams, mp: pytest.MonkeyPatch) -> dict[str, Any]:
 
 def _pairs(p: PairsParams, mp: pytest.MonkeyPatch) -> dict[str, Any]:
     seen: dict[str, Any] = {}
-    mp.setattr(pairs, "convergence_angle_deg", lambda *a: seen.setdefault("angle", 20.0))
+    mp.setattr(pairs, "viewing_direction_ecef", lambda *a: np.array([0.0, 0.0, 1.0]))
+    mp.setattr(pairs, "angle_between_deg", lambda *a: seen.setdefault("angle", 20.0))
     mp.setattr(pairs, "footprint", lambda *a: np.array([[0.0, 0.0], [0.01, 0.0], [0.01, 0.01], [0.0, 0.01]]))
     scenes = [pairs.Scene(n, None, 10, 10) for n in "abcdefghijkl"]  # 66 pairs: more than max_pairs
     sel = pairs.select_pairs(scenes, np.array([[0.0, 0.0], [0.01, 0.0], [0.01, 0.01], [0.0, 0.01]]), 0.0,

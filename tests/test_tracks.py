@@ -71,7 +71,15 @@ def test_tracks_from_rendered_images_and_round_trip(tmp_path) -> None:
     for one, two in zip(matches, threaded, strict=True):
         assert (one.i, one.j) == (two.i, two.j)
         np.testing.assert_array_equal(one.idx, two.idx)
+    # pairs not in the order of their first scene, more threads than the date's work: each scene's localisation
+    # queued before its first pair, the same matches in the order asked
+    shuffled = features.match_date(kps, d.rpcs, [(1, 2), (0, 2), (0, 1)], (-10.0, 40.0), workers=3)
+    assert [(m.i, m.j) for m in shuffled] == [(1, 2), (0, 2), (0, 1)]
+    for one, two in zip(matches, shuffled[::-1], strict=True):
+        np.testing.assert_array_equal(one.idx, two.idx)
     tr = initialise_points(build_tracks(matches, kps), d.rpcs, d.alt_range, matches)
+    tr2 = initialise_points(build_tracks(matches, kps), d.rpcs, d.alt_range, matches, workers=2)
+    assert tr.xyz_ecef.tobytes() == tr2.xyz_ecef.tobytes()  # each scene's rays on a thread: the same bits
     assert tr.n_tracks > 200
     assert np.sum(tr.track_lengths() == 3) > 100
     # exact RPCs: the tie points lie on the rendered relief
