@@ -264,7 +264,12 @@ def _ratio_exhaustive(d1: NDArrayf, d2: NDArrayf, ratio: float, chunk: int = 102
     out = []
     for s0 in range(0, len(a_all), chunk):
         a = a_all[s0 : s0 + chunk]
-        sq = nb[None, :] - 2.0 * (a @ b.T)  # |a - b|^2 - |a|^2
+        # |a - b|^2 - |a|^2 = |b|^2 - 2 a.b, in place in the product (an IEEE difference is the sum with the
+        # negation: the same bits as the two temporaries of nb - 2.0 * (a @ b.T), without their 2 x 10 MB of
+        # fresh pages for 300 x 8000)
+        sq = np.matmul(a, b.T)
+        np.multiply(sq, -2.0, out=sq)
+        np.add(sq, nb[None, :], out=sq)
         # the two smallest by two argmin passes (a tie between them fails the ratio test, one with the third
         # gives the same second distance): the same pairs as argpartition's, at a third of its cost
         rows = np.arange(len(a))
@@ -385,7 +390,7 @@ def _band_candidates(
     count = first_of_cell[row * n_s + s_hi[seg_of] + 1] - lo
     q = np.repeat(seg_of, count)
     pos = np.arange(q.size) - np.repeat(np.cumsum(count) - count - lo, count)  # lo .. lo + count - 1 of each run
-    return q, order[pos]
+    return q, np.take(order, pos)
 
 
 def _ratio_epipolar(
@@ -401,9 +406,10 @@ def _ratio_epipolar(
     q, t = _band_candidates(kp2.xy_colrow, a, b, band_px)
     if q.size == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    # Exact point-to-segment distance.
-    ab = b[q] - a[q]
-    ap = kp2.xy_colrow[t] - a[q]
+    # Exact point-to-segment distance (np.take: the rows fancy indexing gathers, in a third less time).
+    a_q = np.take(a, q, axis=0)
+    ab = np.take(b, q, axis=0) - a_q
+    ap = np.take(kp2.xy_colrow, t, axis=0) - a_q
     s = np.clip(np.einsum("ij,ij->i", ap, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0.0, 1.0)
     dist = np.linalg.norm(ap - s[:, None] * ab, axis=1)
     keep = dist <= band_px
@@ -415,7 +421,8 @@ def _ratio_epipolar(
     desc_d = np.empty(q.size, dtype=np.float32)
     for s0 in range(0, q.size, chunk):  # chunks of 2 MB, which stay in the cache: 6x faster than 250 MB
         sl = slice(s0, s0 + chunk)
-        diff = d1[q[sl]] - d2[t[sl]]
+        diff = np.take(d2, t[sl], axis=0)
+        np.subtract(np.take(d1, q[sl], axis=0), diff, out=diff)
         desc_d[sl] = np.sqrt(np.einsum("ij,ij->i", diff, diff))
     # Best and second best per query (q is non-decreasing): a distance >= 0 orders as its float32 bits.
     first = np.flatnonzero(np.r_[True, q[1:] != q[:-1]])
