@@ -8,6 +8,8 @@
   whose loops are compiled in :mod:`stockvol.stereo.sgm_kernels` (numba, imported only by that matcher);
 - :mod:`stockvol.stereo.triangulate`: RPC triangulation on a coarse lattice of the rectified frame
   and disparity, rasterisation on the site grid;
+- :mod:`stockvol.stereo.match_kernels`, :mod:`~stockvol.stereo.raster_kernels` (numba, imported by the stereo
+  jobs only): the left-right check, the tile's core and the binning of the points, one pass each;
 - :mod:`stockvol.stereo.pair`: the tiling of image A and :func:`pair_dsm`, which runs the three above.
 
 :class:`StereoParams` (:mod:`stockvol.stereo.params`) holds every parameter, built from the validated

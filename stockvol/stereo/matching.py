@@ -49,14 +49,14 @@ def match_rectified(
     rows, cols = left.shape
     one_pass = params.lr_check == "opencv"
     d_lr = _sgbm(left, right, num_disp, params, max(int(math.floor(params.lr_max_diff_px)), 0) if one_pass else -1)
+    if not one_pass:
+        from stockvol.stereo.match_kernels import left_right_check  # numba: loaded by the stereo jobs only
+
+        d_rl = _sgbm(right[:, ::-1].copy(), left[:, ::-1].copy(), num_disp, params)[:, ::-1]
+        return left_right_check(d_lr, d_rl, valid_left, valid_right, np.float32(params.lr_max_diff_px))
     jj = np.arange(cols)[None, :] - np.nan_to_num(d_lr, nan=0.0)
     jr = np.clip(np.rint(jj).astype(np.int64), 0, cols - 1)
-    ok = np.isfinite(d_lr)
-    if not one_pass:
-        d_rl = _sgbm(right[:, ::-1].copy(), left[:, ::-1].copy(), num_disp, params)[:, ::-1]
-        back = d_rl[np.arange(rows)[:, None], jr]
-        ok &= np.isfinite(back) & (np.abs(d_lr - back) <= params.lr_max_diff_px)
-    ok &= valid_left & valid_right[np.arange(rows)[:, None], jr] & (jj >= 0)
+    ok = np.isfinite(d_lr) & valid_left & valid_right[np.arange(rows)[:, None], jr] & (jj >= 0)
     out = np.where(ok, d_lr, np.nan).astype(np.float32)
     return out
 

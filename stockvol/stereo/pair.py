@@ -167,7 +167,6 @@ def _tile_matches(
     SGBM's disparity is ``d' = (u_a - u_b) + dmax >= 0``: B is warped with ``u' = u_b - dmax``.
     """
     p = pair.params
-    c0, r0, w, h = roi
     u0, v0, wu, hv = frame(rect, roi, p.margin_px)
     # SGBM needs a multiple of 16 disparities; the census matcher the range and one more at its end (its
     # sub-pixel fit rejects the range's ends): 15 % fewer disparities to aggregate on a skysat date
@@ -195,17 +194,15 @@ def _tile_matches(
                                 weighting=p.refine_weighting, model=p.refine_model,
                                 interpolation=p.refine_interpolation)
     # keep the tile's core only (the margin and the padding are context for the matcher)
-    ii, jj = np.mgrid[0 : shape[0], 0 : shape[1]]
-    uc, vc = origin[0] + jj + 0.5, origin[1] + ii + 0.5
-    inv_a = np.linalg.inv(rect.h_a)
-    ca = inv_a[0, 0] * uc + inv_a[0, 1] * vc + inv_a[0, 2]
-    ra = inv_a[1, 0] * uc + inv_a[1, 1] * vc + inv_a[1, 2]
-    core = (ca >= c0) & (ca < c0 + w) & (ra >= r0) & (ra < r0 + h) & np.isfinite(disp)
-    return uc[core], vc[core], disp[core] + shift
+    from stockvol.stereo.match_kernels import core_matches  # numba: loaded by the stereo jobs only
+
+    return core_matches(disp, origin, np.linalg.inv(rect.h_a), roi, disp.dtype.type(shift))  # d as numpy adds
 
 
-def _tile_points(pair: _Pair, roi: tuple[int, int, int, int]) -> tuple[NDArrayf, NDArrayf, TileInfo]:
-    """Match and triangulate one tile: ``(xyh (n, 3) UTM metres and height, miss_m (n,), info)``."""
+def _tile_points(
+    pair: _Pair, roi: tuple[int, int, int, int]
+) -> tuple[tuple[NDArrayf, NDArrayf, NDArrayf], NDArrayf, TileInfo]:
+    """Match and triangulate one tile: ``((x_m, y_m, h_m) (n,) each, UTM metres and height; miss_m (n,); info)``."""
     p = pair.params
     rect, drange, n_sift = _tile_rectification(pair, roi)
     dmin, dmax = drange[0] - p.disp_margin_px, drange[1] + p.disp_margin_px
@@ -216,7 +213,7 @@ def _tile_points(pair: _Pair, roi: tuple[int, int, int, int]) -> tuple[NDArrayf,
         return TileInfo(roi, (dmin, dmax), rect.row_rms_px, rect.row_offset_px, n_sift, n_matched, n_points)
 
     if n_matched == 0:
-        return np.zeros((0, 3)), np.zeros(0), info(0)
+        return (np.zeros(0), np.zeros(0), np.zeros(0)), np.zeros(0), info(0)
     # heights reachable by the searched range (the RPC range maps onto alt_range_m)
     slope = rect.disp_per_m if abs(rect.disp_per_m) > 1e-9 else 1e-9
     ext_m = max(rect.disp_range_px[0] - dmin, dmax - rect.disp_range_px[1], 0.0) / abs(slope) + 1.0
@@ -228,7 +225,7 @@ def _tile_points(pair: _Pair, roi: tuple[int, int, int, int]) -> tuple[NDArrayf,
     # the miss distance is systematic (the row offset applied to B when the RPCs are biased)
     keep = np.abs(miss - float(np.median(miss))) <= p.max_ray_miss_m
     keep &= (alt >= alt_ok[0]) & (alt <= alt_ok[1])
-    return np.stack([x[keep], y[keep], alt[keep]], -1), miss[keep], info(int(keep.sum()))
+    return (x[keep], y[keep], alt[keep]), miss[keep], info(int(keep.sum()))
 
 
 def _clip_roi(roi_a: tuple[float, float, float, float], shape: tuple[int, int]) -> tuple[float, float, float, float]:
@@ -277,8 +274,9 @@ def pair_dsm(
         tiles.append(info)
         log.info("tile %d/%d %s: %d matched, %d points (%.0f s)", k, len(all_tiles), tile, info.n_matched,
                  info.n_points, time.perf_counter() - t0)  # progress in the rule's log
-    xyh, miss = np.concatenate(xyh_all), np.concatenate(miss_all)
-    dsm, _ = rasterize_points(xyh[:, 0], xyh[:, 1], xyh[:, 2], grid, p.fill_empty_cells)
+    x_m, y_m, h_m = (np.concatenate([xyh[k] for xyh in xyh_all]) for k in range(3))
+    miss = np.concatenate(miss_all)
+    dsm, _ = rasterize_points(x_m, y_m, h_m, grid, p.fill_empty_cells)
     n_valid = int(np.isfinite(dsm).sum())
     # footprint of the ROI on the grid (at the mean height) to normalise the valid count
     frac = n_valid / max(_roi_area_cells(rpc_a, (c0, r0, w, h), float(np.mean(alts)), grid), 1)

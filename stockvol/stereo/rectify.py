@@ -163,6 +163,7 @@ def to_uint8(img: NDArrayf, valid: NDArrayb, percentiles: tuple[float, float] = 
 def warp(img: NDArrayf, h: NDArrayf, origin: tuple[float, float], shape: tuple[int, int]) -> tuple[NDArrayf, NDArrayb]:
     """Resample ``img`` on the rectified frame of ``shape`` whose top-left corner is ``origin``.
 
+    :param img: ``(rows, cols)`` image, any numeric dtype (float32: used as it is, the others converted).
     :param h: ``(3, 3)`` affine, image ``(col, row)`` -> rectified ``(u, v)``, corner convention.
     :param origin: ``(u0, v0)`` rectified coordinates of the frame's top-left corner.
     :returns: ``(warped float32 (rows, cols), valid mask)`` (bicubic; outside the image invalid).
@@ -171,7 +172,7 @@ def warp(img: NDArrayf, h: NDArrayf, origin: tuple[float, float], shape: tuple[i
     half = np.array([[1.0, 0.0, 0.5], [0.0, 1.0, 0.5], [0.0, 0.0, 1.0]])
     m = (t @ h @ half)[:2]  # pixel-centre convention of OpenCV
     size = (int(shape[1]), int(shape[0]))
-    out = cv2.warpAffine(img.astype(np.float32), m, size, flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_CONSTANT,
+    out = cv2.warpAffine(np.asarray(img, np.float32), m, size, flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_CONSTANT,
                          borderValue=0)  # fmt: skip
     ones = np.ones(img.shape, np.uint8)
     valid = cv2.warpAffine(ones, m, size, flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)

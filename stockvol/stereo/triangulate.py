@@ -115,7 +115,7 @@ def ecef_to_utm(xyz_ecef: NDArrayf, epsg: int) -> tuple[NDArrayf, NDArrayf, NDAr
 def rasterize_points(
     x_m: NDArrayf, y_m: NDArrayf, z_m: NDArrayf, grid: Grid, fill_min_neighbours: int = 0
 ) -> tuple[NDArrayf, NDArrayi]:
-    """Mean of the points falling in each cell of ``grid`` (``np.bincount``); empty cells NaN.
+    """Mean of the points falling in each cell of ``grid``; empty cells NaN.
 
     Where the grid is as fine as the points' spacing (a 0.5 m grid under 0.5-0.7 m pixels seen
     obliquely), some cells between points get none: a gap of the sampling, not of the matching.
@@ -127,6 +127,10 @@ def rasterize_points(
     :param y_m: ``(n,)`` UTM northing, metres.
     :param z_m: ``(n,)`` heights, metres.
     :param fill_min_neighbours: 0 (no filling) to 8, see above.
+
+    The points are binned in one compiled pass (:func:`~stockvol.stereo.raster_kernels.bin_points`, float64
+    coordinates, the sums in the points' order as ``np.bincount``'s).
+
     :returns: ``(dsm (height, width) float64, count (height, width) int64)``; ``count`` is the
         number of points in the cell itself (0 for a filled cell).
 
@@ -135,20 +139,20 @@ def rasterize_points(
     >>> np.isnan(rasterize_points(x, y, np.ones(4), g)[0][1, 1]), rasterize_points(x, y, np.ones(4), g, 4)[0][1, 1]
     (np.True_, np.float64(1.0))
     """
-    row, col = grid.index(x_m, y_m)
-    ok = (row >= 0) & (row < grid.height) & (col >= 0) & (col < grid.width) & np.isfinite(z_m)
-    dsm = np.full(grid.shape, np.nan)
+    from stockvol.stereo.raster_kernels import bin_points  # numba: loaded by the stereo jobs only
+
     cnt = np.zeros(grid.shape, np.int64)
-    if not ok.any():
+    tot = np.zeros(grid.shape)
+    xyz = (np.ascontiguousarray(np.ravel(v), np.float64) for v in (x_m, y_m, z_m))
+    origin = (float(grid.x0_m), float(grid.y0_m), float(grid.gsd_m))
+    row_min, row_max, col_min, col_max = bin_points(*xyz, *origin, cnt, tot)
+    dsm = np.full(grid.shape, np.nan)
+    if row_max < 0:
         return dsm, cnt
     # on the points' bounding box (a pair covers part of the site grid), one empty cell around it for the filling
-    r0, c0 = max(int(row[ok].min()) - 1, 0), max(int(col[ok].min()) - 1, 0)
-    r1, c1 = min(int(row[ok].max()) + 2, grid.height), min(int(col[ok].max()) + 2, grid.width)
-    shape = (r1 - r0, c1 - c0)
-    flat = (row[ok] - r0) * shape[1] + (col[ok] - c0)
-    size = shape[0] * shape[1]
-    cnt_b = np.bincount(flat, minlength=size).reshape(shape)
-    tot = np.bincount(flat, weights=z_m[ok], minlength=size).reshape(shape)
+    r0, c0 = max(row_min - 1, 0), max(col_min - 1, 0)
+    r1, c1 = min(row_max + 2, grid.height), min(col_max + 2, grid.width)
+    cnt_b, tot = cnt[r0:r1, c0:c1], tot[r0:r1, c0:c1]
     with np.errstate(invalid="ignore", divide="ignore"):
         dsm_b = np.where(cnt_b > 0, tot / np.maximum(cnt_b, 1), np.nan)
     if fill_min_neighbours > 0:
@@ -159,5 +163,4 @@ def rasterize_points(
         gap = (cnt_b == 0) & (box3(cnt_b > 0) >= fill_min_neighbours)
         dsm_b[gap] = (box3(tot) / np.maximum(box3(cnt_b), 1))[gap]
     dsm[r0:r1, c0:c1] = dsm_b
-    cnt[r0:r1, c0:c1] = cnt_b
     return dsm, cnt

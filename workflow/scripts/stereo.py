@@ -11,6 +11,7 @@ import logging
 from pathlib import Path
 
 import cv2
+import numpy as np
 
 from stockvol import io
 from stockvol.grid import Grid
@@ -23,7 +24,10 @@ log = logging.getLogger("stockvol.workflow.stereo")
 
 names = [p["name"] for p in io.read_json(snakemake.input.pairs)["pairs"]]
 used = sorted({s for n in names for s in n.split("__")})
-imgs = {s: io.read_image(snakemake.params.images[s]) for s in used}
+threads = max(int(snakemake.threads), 1)
+with concurrent.futures.ThreadPoolExecutor(threads) as pool:  # GDAL decodes without the GIL
+    # as float32 once per scene: every warp of its pairs would convert it again
+    imgs = dict(zip(used, pool.map(lambda s: io.read_image(snakemake.params.images[s]).astype(np.float32), used)))
 rpcs = {s: io.read_rpc(snakemake.params.rpcs[s]) for s in used}
 grid = Grid.from_dict(io.read_json(snakemake.input.grid))
 aoi = io.read_aoi(snakemake.input.aoi)
@@ -52,8 +56,8 @@ def one(name: str) -> None:
 
 
 cv2.setNumThreads(1)  # the pairs are the parallelism: OpenCV's own threads would only compete with them
-log.info("%d pairs on %d threads", len(names), snakemake.threads)
+log.info("%d pairs on %d threads", len(names), threads)
 # the largest regions of interest first: the last pairs to finish are short ones, and no thread idles long
 by_size = sorted(names, key=lambda name: pairs[name][2][2] * pairs[name][2][3], reverse=True)
-with concurrent.futures.ThreadPoolExecutor(max(int(snakemake.threads), 1)) as pool:
+with concurrent.futures.ThreadPoolExecutor(threads) as pool:
     list(pool.map(one, by_size))
