@@ -212,7 +212,7 @@ def fill_holes(
     r = median_size // 2
     pad = np.pad(out, r, constant_values=np.nan)
     win = np.lib.stride_tricks.sliding_window_view(pad, (median_size, median_size))
-    vals = win[ii, jj].reshape(len(ii), -1)
+    vals = win[ii, jj].reshape(len(ii), median_size * median_size)  # (no small hole: 0 rows, not an error)
     support = np.isfinite(vals).sum(axis=1)
     ok = support >= min_median_support
     n_med = int(ok.sum())

@@ -75,6 +75,12 @@ def test_fill_all_nan_and_no_hole():
     ok = cone_on_plane()
     out, info = dsm.fill_holes(ok, 1.0, 100.0)
     assert np.array_equal(out, ok) and info.n_large_voids == 0
+    # only voids too large to fill (a rendered yard's date, zoo 1020, had no small hole at all): left as they are
+    big = ok.copy()
+    big[:, -20:] = np.nan
+    out, info = dsm.fill_holes(big, 1.0, 100.0)
+    assert np.array_equal(out, big, equal_nan=True) and (info.n_filled_median, info.n_filled_cubic) == (0, 0)
+    assert info.n_large_voids == 1 and info.void_area_m2 == 20.0 * ok.shape[0]
 
 
 @pytest.mark.allow_warnings
