@@ -86,6 +86,12 @@ class ShapeParams:
         and the DSM's blur move it by up to about 2 deg (``tests/test_piles.py``), and the stereo as much (a
         44.8 deg cone of the rendered zoo reads 46.6-47.5 deg).  An unchanged component is a wall only
         beyond the repose limit by this plus 2 standard errors; closer, it is at the limit, in doubt.
+    :ivar material_accuracy: the relative accuracy of :attr:`Shape.material`: the same unchanged component reads
+        it within a median 4.1 % (90th percentile 10.9 %) from date to date on the rendered zoo's development
+        yards (relative std over 60 components seen on 3-6 dates, BENCHMARKS #11 session 14), so two of those
+        spreads.  A heap at the steepest repose holds just the least a heap of its top holds (1.0): an
+        unchanged component is narrow only below 1 by this margin; within it, it is in doubt, not counted, its
+        volume in the uncertainty.
     """
 
     max_repose_deg: float = 45.0
@@ -99,6 +105,7 @@ class ShapeParams:
     corr_length_m: float = 3.0
     min_dsm_blur_m: float = 1.0
     slope_accuracy_deg: float = 2.0
+    material_accuracy: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -484,9 +491,13 @@ def classify(shape: Shape, dynamic: NDArrayb, params: ShapeParams = ShapeParams(
         separable = wall - rep > 2.0 * tol + 2.0
         if ridge > rep + 2.0:
             c, ok, why = NARROW, False, f"too narrow for a heap of its height ({desc})"
-        elif not dynamic[k] and shape.material[k] < 1.0:
+        elif not dynamic[k] and shape.material[k] < 1.0 - params.material_accuracy:
             c, ok, why = NARROW, False, (f"unchanged, and {shape.material[k]:.2f} of the least material a heap of its "
                                          f"top holds: a gallery, a wall or a mast ({desc})")  # fmt: skip
+        elif not dynamic[k] and shape.material[k] < 1.0:
+            c, ok, why = UNCERTAIN, False, (f"unchanged, and {shape.material[k]:.2f} of the least material a heap of "
+                                            f"its top holds, within the measure's accuracy of a heap at the steepest "
+                                            f"repose: a gallery or a wall, or a steep heap ({desc})")  # fmt: skip
         elif shape.n_band[k] == 0:
             c, ok, why = WALL, False, f"no flank: it rises from the ground to its top within the DSM's blur ({desc})"
         elif se > params.max_slope_sigma_deg:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import cv2
@@ -12,7 +13,7 @@ from yard_zoo import GSD_M, SIZE_PX, _correlated_noise, box, dome, make_yard, wi
 
 from stockvol.piles import CONVEX, NARROW, PILE, UNCERTAIN, WALL, ShapeParams, blurred_wall_slope_deg, classify, flank_slopes
 from stockvol.piles import granular_envelope
-from stockvol.volume import volume_series
+from stockvol.volume import measure_volume, volume_series
 
 N = 300
 YY, XX = np.mgrid[0:N, 0:N] + 0.5
@@ -101,6 +102,32 @@ def test_what_is_not_a_heap_is_rejected_and_a_heap_is_kept() -> None:
     assert got["building"] == (WALL, False) and got["gallery"] == (NARROW, False), got
     assert got["dome"][1] is False and got["dome"][0] in (WALL, CONVEX), got
     assert got["shed"][1] is False, got
+
+
+def test_material_within_its_accuracy_of_a_heap_is_a_doubt_not_a_rejection() -> None:
+    """A heap at the steepest repose holds just the least material a heap of its top holds (1.0), and the same
+    component's measure moves by ~4-11 % from date to date: an unchanged component is `narrow` only below 1 by
+    ``material_accuracy``; within it, it is in doubt and not counted, its volume in the uncertainty.  A 4 m
+    high, 6 m wide block blurred by 1.6 m reads 0.99 (in doubt), a 5 m one 0.85 (narrow); both were narrow."""
+    yy, xx = np.mgrid[0:100, 0:100] + 0.5
+    got = {}
+    for height_m in (4.0, 5.0):
+        dsm = ndimage.gaussian_filter(height_m * ((np.abs(yy - 50) < 3) & (np.abs(xx - 50) < 25)), 1.6)
+        vol = measure_volume(dsm, np.zeros(dsm.shape), np.zeros(dsm.shape, bool), 1.0)
+        (c,) = vol.candidates
+        got[height_m] = (c.cls, c.counted, round(c.material, 2), vol.uncertain_m3 / c.volume_m3)
+    assert got[4.0][:2] == (UNCERTAIN, False) and 0.9 <= got[4.0][2] < 1.0 and got[4.0][3] == 1.0, got
+    assert got[5.0][:2] == (NARROW, False) and got[5.0][2] < 0.9 and got[5.0][3] == 0.0, got
+    strict = ShapeParams(material_accuracy=0.0)  # no margin: the old test, narrow at 0.99
+    assert classify_material_only(0.985, strict) == NARROW and classify_material_only(0.985, ShapeParams()) == UNCERTAIN
+
+
+def classify_material_only(material: float, params: ShapeParams) -> str:
+    """The class of an unchanged component that only its material could reject (a gentle granular flank)."""
+    shape = _measure(_turned(windrow(0.0, 0.0, 150.0, 6.0, math.tan(math.radians(35.0)), 0.0, None, None)[0], 0.0),
+                     0.1, blur_m=1.0, seed=4)  # fmt: skip
+    shape = dataclasses.replace(shape, material=np.array([np.inf, material]))
+    return classify(shape, np.zeros(2, bool), params).cls[1]
 
 
 @pytest.mark.parametrize(("blur_m", "az_deg"), [(1.0, 0.0), (1.3, 30.0), (1.6, 75.0)])
