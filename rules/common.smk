@@ -53,15 +53,6 @@ def get_site_dir(wildcards):
     return str(SITE)
 
 
-def get_scene_image(wildcards):
-    return str(SCENES[wildcards.date][wildcards.scene].image)
-
-
-def get_scene_rpc(wildcards):
-    cand = SCENES[wildcards.date][wildcards.scene]
-    return str(cand.rpc or cand.image)
-
-
 def get_date_images(wildcards):
     return LISTING.images(wildcards.date)
 
