@@ -24,9 +24,15 @@ registered on the truth by a 3-D translation (the bundle's frame is free) and me
 ``--date`` too: what each extra pair of that date buys (:func:`pair_value`).
 
 Fidelity (the truth only measures): ``k`` of the fit ``dh = k h`` on the pure pile cells (``h`` the
-true pile height, ``k < 0`` = compressed heights), the error of each cone's volume (the heights above
-the true ground over the cone's footprint grown by 3 m, against the truth's on the same cells), the
-NMAD on the flat bare ground, and median ``|dh|`` on the piles.
+true pile height, ``k < 0`` = compressed heights), by least squares and robustly (Huber weights), the
+error of each cone's volume (the heights above the true ground over the cone's footprint grown by 3 m,
+against the truth's on the same cells), the same for all the stock (``stock_volume_err``: the stock's
+footprint grown by 3 m, without the cells within 4 m of other objects), the NMAD on the flat bare
+ground, and median ``|dh|`` on the piles.  The least-squares ``k`` is mostly the DSM's resolution: the
+pure pile cells stop at 3 m, so a blur that takes height off the crests and moves it onto the toes
+lowers it without any volume lost; ``truth_blurred_vs_truth`` gives what the metrics read on the truth
+blurred by a Gaussian of 0.5, 1 and 1.5 m (skysat 2020-04-13: ``k`` -0.15, -0.64, -1.32 %, every volume
+within 0.1 %).
 """
 
 from __future__ import annotations
@@ -134,9 +140,12 @@ def truth_on_grid(truth_path: Path, grid: Grid) -> NDArrayf:
     return out
 
 
-def world_masks(preset: str, date: str, grid: Grid, pile_min_m: float = 3.0) -> tuple[NDArrayb, list[NDArrayb]]:
+def world_masks(preset: str, date: str, grid: Grid, pile_min_m: float = 3.0
+                ) -> tuple[NDArrayb, list[NDArrayb], NDArrayb]:  # fmt: skip
     """From the simulator's world (truth, measurement only), on ``grid``: the cells that are stockpile
-    more than ``pile_min_m`` high with nothing on top, and each cone's footprint grown by 3 m."""
+    more than ``pile_min_m`` high with nothing on top, each cone's footprint grown by 3 m, and the stock's
+    footprint grown by 3 m without the cells within 4 m of anything else standing on the ground (what the
+    piles' volume is measured on: a DSM's blur moves no volume out of it)."""
     from stockvol.simulate import load_config, plan_site, static_ground_albedo
     from stockvol.simulate.world import build_world
 
@@ -160,20 +169,43 @@ def world_masks(preset: str, date: str, grid: Grid, pile_min_m: float = 3.0) -> 
         if cid == 0:  # the slot is empty on this date
             continue
         cones.append(ndi.binary_dilation(on_grid(lab == cid) > 0, iterations=3))
-    return on_grid(pure) >= 1.0, cones
+    other = ndi.binary_dilation(on_grid(world.dsm - world.ground - world.pile_h > 0.05) > 0, iterations=4)
+    stock = ndi.binary_dilation(on_grid(world.pile_h > 0) > 0, iterations=3) & ~other
+    return on_grid(pure) >= 1.0, cones, stock
+
+
+def robust_line(h: NDArrayf, dh: NDArrayf, n_iter: int = 10, c: float = 1.5) -> tuple[float, float]:
+    """``(b, k)`` of ``dh = b + k h`` by iteratively reweighted least squares with Huber weights (``c`` NMADs)."""
+    a = np.c_[np.ones(h.size), h]
+    w = np.ones(h.size)
+    coef = np.zeros(2)
+    for _ in range(n_iter):
+        sw = np.sqrt(w)
+        coef = np.linalg.lstsq(a * sw[:, None], dh * sw, rcond=None)[0]
+        r = np.abs(dh - a @ coef)
+        s = 1.4826 * float(np.median(r)) + 1e-9
+        w = np.minimum(1.0, c * s / np.maximum(r, 1e-9))
+    return float(coef[0]), float(coef[1])
 
 
 def fidelity(dsm_m: NDArrayf, truth_m: NDArrayf, ground_m: NDArrayf, piles: NDArrayb,
-             cones: list[NDArrayb]) -> dict[str, object]:  # fmt: skip
-    """``k`` of ``dh = k h`` on the pile cells, cone volume errors, flat NMAD, median |dh| on the piles."""
+             cones: list[NDArrayb], stock: NDArrayb | None = None) -> dict[str, object]:  # fmt: skip
+    """``k`` of ``dh = k h`` on the pile cells (least squares, and robust), cone volume errors, the piles'
+    volume error on ``stock`` (their footprint grown by 3 m, away from other objects), flat NMAD, median
+    |dh| on the piles."""
     dh = dsm_m - truth_m
     h = truth_m - ground_m
     sel = piles & np.isfinite(dh)
     flat = (np.abs(h) < 0.05) & np.isfinite(dh)
-    k = float("nan")
+    k = k_robust = float("nan")
     if sel.any() and flat.any():  # dh = b + k h on the pile and flat cells: the flat ground fixes b
         both = sel | flat
         k = float(np.linalg.lstsq(np.c_[np.ones(both.sum()), h[both]], dh[both], rcond=None)[0][1])
+        k_robust = robust_line(h[both], dh[both])[1]
+    vol_err = None
+    if stock is not None and np.any(stock & np.isfinite(dsm_m)):
+        on = stock & np.isfinite(dsm_m)
+        vol_err = float(np.sum(dsm_m[on] - ground_m[on]) / np.sum(h[on]) - 1.0)
     fd = dh[flat]
     errs = []
     for m in cones:
@@ -182,7 +214,8 @@ def fidelity(dsm_m: NDArrayf, truth_m: NDArrayf, ground_m: NDArrayf, piles: NDAr
             continue  # empty slot or voids in the footprint: not a measure of the stereo's shape
         errs.append(float(np.nansum(dsm_m[m] - ground_m[m])) / true_v - 1.0)
     e = np.array(errs)
-    return {"k_dh_per_h": k, "piles_median_abs_dh_m": float(np.median(np.abs(dh[sel]))) if sel.any() else None,
+    return {"k_dh_per_h": k, "k_robust_dh_per_h": k_robust, "stock_volume_err": vol_err,
+            "piles_median_abs_dh_m": float(np.median(np.abs(dh[sel]))) if sel.any() else None,
             "piles_coverage": float(np.isfinite(dh[piles]).mean()) if piles.any() else None,
             "flat_nmad_m": float(1.4826 * np.median(np.abs(fd - np.median(fd)))) if fd.size else None,
             "n_cones": len(errs), "cone_volume_err_median": float(np.median(e)) if len(e) else None,
@@ -202,9 +235,9 @@ def bench_run(run: Path, site: Path, preset: str) -> dict[str, object]:
         truth = truth_on_grid(site / "truth" / "dsm" / f"{date}.tif", grid)
         ground = truth_on_grid(site / "truth" / "ground" / f"{date}.tif", grid)
         shift = align_dsm(truth, est, grid.gsd_m, max_shift_m=60.0)
-        piles, cones = world_masks(preset, date, grid)
+        piles, cones, stock = world_masks(preset, date, grid)
         out[date] = {"shift_m": [shift.dx_m, shift.dy_m, shift.dz_m],
-                     **fidelity(apply_shift(est, shift, grid.gsd_m), truth, ground, piles, cones)}  # fmt: skip
+                     **fidelity(apply_shift(est, shift, grid.gsd_m), truth, ground, piles, cones, stock)}  # fmt: skip
     return out
 
 
@@ -222,7 +255,7 @@ def pair_value(run: Path, site: Path, date: str, preset: str) -> list[dict[str, 
     ground = truth_on_grid(site / "truth" / "ground" / f"{date}.tif", grid)
     full = dsm.merge_pair_dsms(list(stack)).mean
     shift = align_dsm(truth, full, grid.gsd_m, max_shift_m=60.0)
-    piles, cones = world_masks(preset, date, grid)
+    piles, cones, stock = world_masks(preset, date, grid)
     count = np.zeros(grid.shape)
     left, out = list(range(len(paths))), []
     while left:
@@ -231,10 +264,11 @@ def pair_value(run: Path, site: Path, date: str, preset: str) -> list[dict[str, 
         best = left.pop(int(np.argmax(gains)))
         count += np.isfinite(stack[best])
         merged = dsm.merge_pair_dsms([stack[i] for i in range(len(paths)) if i not in left]).mean
-        m = fidelity(apply_shift(merged, shift, grid.gsd_m), truth, ground, piles, cones)
+        m = fidelity(apply_shift(merged, shift, grid.gsd_m), truth, ground, piles, cones, stock)
         out.append({"n_pairs": len(paths) - len(left), "added": paths[best].stem,
                     "aoi_cells_covered": int(np.sum(count > 0)), "median_pairs_per_cell": float(np.median(count[count > 0])),
-                    **{k: m[k] for k in ("k_dh_per_h", "piles_median_abs_dh_m", "flat_nmad_m", "cone_volume_err_median")}})  # fmt: skip
+                    **{k: m[k] for k in ("k_dh_per_h", "stock_volume_err", "piles_median_abs_dh_m", "flat_nmad_m",
+                                         "cone_volume_err_median")}})  # fmt: skip
     return out
 
 
@@ -287,9 +321,16 @@ def bench_site(site: Path, date: str, rpcs: str, truth: Path | None, alt_margins
     if truth is not None and res.filled is not None:
         t = truth_on_grid(truth, grid)
         g = truth_on_grid(truth.parent.parent / "ground" / truth.name, grid)
-        piles, cones = world_masks(preset, date, grid) if preset else ((t - g) > 3.0, [])
-        out["merged_vs_truth"] = fidelity(res.merged.mean, t, g, piles, cones)
+        piles, cones, stock = world_masks(preset, date, grid) if preset else ((t - g) > 3.0, [], None)
+        out["merged_vs_truth"] = fidelity(res.merged.mean, t, g, piles, cones, stock)
         out["pairs_vs_truth"] = {k: fidelity(v, t, g, piles, []) for k, v in res.pair_dsms.items()}
+        # the same metrics on the truth itself blurred by a Gaussian PSF: what a DSM with no height error reads
+        keys = ("k_dh_per_h", "k_robust_dh_per_h", "stock_volume_err", "cone_volume_err_worst")
+        out["truth_blurred_vs_truth"] = {}
+        for s in (0.5, 1.0, 1.5):
+            blurred = cv2.GaussianBlur(t.astype(np.float32), (0, 0), s / grid.gsd_m).astype(np.float64)
+            f = fidelity(blurred, t, g, piles, cones, stock)
+            out["truth_blurred_vs_truth"][f"{s:.2f}"] = {k: f[k] for k in keys}
     return out
 
 

@@ -2,7 +2,8 @@
 
 Measures alignment, volumes and the fitted density against ``truth/`` of ``stockvol simulate`` output
 (the truth only measures; nothing of it enters the computation except the DSM surfaces themselves,
-which stand in for the stereo DSMs).  The 0.5 m truth DSM is block-averaged to the 1 m site grid.
+which stand in for the stereo DSMs).  The 0.5 m truth DSM is block-averaged to the 1 m site grid and,
+with ``--blur-m``, blurred by a Gaussian of that sigma (a stereo DSM's resolution).
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/stockvol simulate small /tmp/sim_small --dates 6
     OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/check_sim_volumes.py /tmp/sim_small
@@ -14,6 +15,7 @@ import argparse
 import sys
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from stockvol import io
@@ -27,6 +29,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("site", type=Path, help="output folder of `stockvol simulate`")
     ap.add_argument("--noise-m", type=float, default=0.25)
+    ap.add_argument("--blur-m", type=float, default=0.0,
+                    help="Gaussian blur of each true DSM, metres (a stereo DSM's resolution; bench/dsm_blur.py)")
     ap.add_argument("--dtm", default="plane")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
@@ -39,6 +43,8 @@ def main() -> int:
         f = int(round(1.0 / g.gsd_m))
         h, w = (z.shape[0] // f) * f, (z.shape[1] // f) * f
         z1 = z[:h, :w].reshape(h // f, f, w // f, f).mean(axis=(1, 3))
+        if args.blur_m > 0:
+            z1 = cv2.GaussianBlur(z1.astype(np.float32), (0, 0), args.blur_m / (g.gsd_m * f)).astype(np.float64)
         dx, dy, dz = (0.0, 0.0, 0.0) if k == 0 else (rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(-1, 1))
         dsms.append(shift_image(z1, -dy, dx, 2) + dz + rng.normal(0, args.noise_m, z1.shape))
         shifts.append((dx, dy, dz))
@@ -48,7 +54,7 @@ def main() -> int:
     res = volume_series(np.stack([a for a, _ in out]), dates, grid.gsd_m, (grid.x0_m, grid.y0_m),
                         shifts=[r for _, r in out], params=SeriesParams(dtm_method=args.dtm))  # fmt: skip
     lines = [f"{args.site}: {len(dates)} dates, grid {grid.width} x {grid.height} at {grid.gsd_m} m, "
-             f"noise {args.noise_m} m, dtm {args.dtm}"]  # fmt: skip
+             f"noise {args.noise_m} m, blur {args.blur_m} m, dtm {args.dtm}"]  # fmt: skip
     for (_, r), s, row, vt in zip(out, shifts, res.rows, v_true):
         lines.append(f"{row.date}: shift error ({r.dx_m + s[0]:+.3f}, {r.dy_m + s[1]:+.3f}, {r.dz_m + s[2]:+.3f}) m; "
                      f"V {row.volume_m3:.0f} vs true {vt:.0f} m3 ({100 * (row.volume_m3 / vt - 1):+.2f} %, "

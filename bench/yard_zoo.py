@@ -8,7 +8,9 @@ of dates with |error| <= 2 sigma, and whether every date beyond 3 % is flagged.
 The zoo's DSMs carry a drawn stereo compression of the heights (0-1.5 %, ``compress_pct``), which no
 volume stage can know: ``err_nc`` is the error against the truth as that compression leaves it,
 ``V / ((1 + c) truth) - 1``, the part of the error that the volume stage owns.  ``floor`` is what a
-measurement that knew the ground and every object would still read: the compression alone.
+measurement that knew the ground, every object and each pile's footprint would still read: the
+compression and the drawn noise summed over the blurred stock's footprint (``Yard.floor_m3``);
+``noise floor`` the noise's part alone, the least ``err_nc`` can be.
 
     .venv/bin/python bench/yard_zoo.py --seeds heldout [--n 30]
     .venv/bin/python bench/yard_zoo.py --seeds 0-9 -v
@@ -44,8 +46,11 @@ def run_yard(seed: int) -> list[dict[str, object]]:
         truth = float(yard.truth_m3[t])
         err = 100.0 * (row.volume_m3 - truth) / truth
         err_nc = 100.0 * (row.volume_m3 / float(yard.compressed_truth_m3[t]) - 1.0)
+        floor = 100.0 * (float(yard.floor_m3[t]) / truth - 1.0)
+        noise_floor = 100.0 * (float(yard.floor_m3[t]) / float(yard.compressed_truth_m3[t]) - 1.0)
         out.append({"seed": seed, "date": row.date, "truth": truth, "vol": row.volume_m3, "err_pct": err,
                     "err_nc_pct": err_nc,
+                    "floor_pct": floor, "noise_floor_pct": noise_floor,
                     "sigma_pct": 100.0 * row.uncertainty_m3 / truth, "flags": row.flags,
                     "strict_pct": 100.0 * (row.volume_strict_m3 - truth) / truth,
                     "uncertain_pct": 100.0 * row.uncertain_m3 / truth, "left_out_pct": 100.0 * row.left_out_m3 / truth,
@@ -77,7 +82,8 @@ def main() -> None:
         args.json.write_text(json.dumps(rows, indent=1, default=float))
     err = np.array([r["err_pct"] for r in rows], float)
     err_nc = np.array([r["err_nc_pct"] for r in rows], float)
-    floor = np.array([float(r["meta"]["compress_pct"]) for r in rows])  # type: ignore[index]
+    floor = np.array([r["floor_pct"] for r in rows], float)
+    noise_floor = np.array([r["noise_floor_pct"] for r in rows], float)
     sig = np.array([r["sigma_pct"] for r in rows], float)
     flagged = np.array([bool(r["flags"]) for r in rows])
     big = np.abs(err) > 3.0
@@ -85,8 +91,10 @@ def main() -> None:
     print(f"median |error| {np.median(np.abs(err)):.2f} %, 90th pct {np.percentile(np.abs(err), 90):.2f} %, "
           f"worst {np.abs(err).max():.2f} %")  # fmt: skip
     print(f"against the compressed truth (err_nc): median |error| {np.median(np.abs(err_nc)):.2f} %, 90th pct "
-          f"{np.percentile(np.abs(err_nc), 90):.2f} %; the compression alone (floor): "
-          f"median {np.median(np.abs(floor)):.2f} %")  # fmt: skip
+          f"{np.percentile(np.abs(err_nc), 90):.2f} %")  # fmt: skip
+    print(f"floor (a measurement that knew the ground, every object and each footprint): median |floor| "
+          f"{np.median(np.abs(floor)):.2f} %, its noise alone (the least |err_nc|): "
+          f"{np.median(np.abs(noise_floor)):.2f} %")  # fmt: skip
     print(f"unflagged dates: {int((~flagged).sum())}, worst unflagged |error| "
           f"{np.abs(err[~flagged]).max() if (~flagged).any() else 0:.2f} %")  # fmt: skip
     print(f"dates beyond 3 %: {int(big.sum())}, of which flagged {int((big & flagged).sum())}")

@@ -304,3 +304,21 @@ def test_a_zoo_yard_turned_into_the_simulator_holds_the_zoo_stock() -> None:
     assert float(hmax.sum()) * 0.25 == pytest.approx(truth, rel=5e-3)
     bbox = piles[0].bbox()  # the turned bounding box holds the object
     assert bbox[0] < bbox[2] and bbox[1] < bbox[3] and piles[0].volume_m3() > 0
+
+
+def test_a_zoo_yards_floor_holds_the_noise_drawn_into_its_dsms() -> None:
+    """``Yard.noise_m`` is the noise in the DSMs (on the bare ground far from every object the DSM is the
+    ground plus it), and ``floor_m3`` moves the compressed truth by that noise over the stock's footprint."""
+    import cv2
+    from yard_zoo import make_yard
+
+    y = make_yard(5, n_dates=2)
+    assert y.noise_m is not None and y.stock_m is not None and y.kind_m is not None and y.ground_m is not None
+    objects = ((y.stock_m[0] > 0) | (y.kind_m[0] >= 0)).astype(np.uint8)
+    bare = (cv2.dilate(objects, np.ones((31, 31), np.uint8)) == 0) & np.isfinite(y.dsms[0])
+    assert bare.sum() > 10_000
+    residual = y.dsms[0][bare] - y.ground_m[0][bare] - y.noise_m[0][bare]
+    assert np.percentile(np.abs(residual), 99) < 0.02  # the blurred ground only (its undulation, float32)
+    assert float(np.std(y.dsms[0][bare] - y.ground_m[0][bare])) > 0.05  # while the noise itself is there
+    moved = y.floor_m3 - y.compressed_truth_m3
+    assert np.all(moved != 0) and np.all(np.abs(moved) < 0.05 * y.compressed_truth_m3)

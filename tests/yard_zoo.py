@@ -75,12 +75,28 @@ class Yard:
     stock_m: np.ndarray | None = None  # (T, H, W) true stock heights (measurement only)
     kind_m: np.ndarray | None = None  # (T, H, W) int8 index in KINDS of the tallest non-stock object, -1 = none
     ground_m: np.ndarray | None = None  # (T, H, W) true ground heights, the date's offset included (measurement only)
+    noise_m: np.ndarray | None = None  # (T, H, W) the correlated height noise drawn into each DSM (measurement only)
 
     @property
     def compressed_truth_m3(self) -> np.ndarray:
         """``(T,)`` the truth as the drawn stereo compression leaves it (``compress_pct``): what a volume
         stage that knew the ground and every object would read from these DSMs."""
         return self.truth_m3 * (1.0 + float(self.meta.get("compress_pct", 0.0)) / 100.0)
+
+    @property
+    def floor_m3(self) -> np.ndarray:
+        """``(T,)`` what a volume stage that knew the ground, every object and each pile's footprint would read:
+        the compressed truth plus the drawn noise summed over the stock's footprint grown by twice the blur
+        (where the blurred stock lies), inside the AOI.  Neither term can be measured from the DSM alone."""
+        if self.stock_m is None or self.noise_m is None:
+            return self.compressed_truth_m3
+        r = int(math.ceil(2.0 * float(self.meta["blur_m"]) / GSD_M))
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+        out = []
+        for stock, noise in zip(self.stock_m, self.noise_m):
+            fp = cv2.dilate((stock > 0).astype(np.uint8), k).astype(bool) & self.aoi
+            out.append(float(noise[fp].sum(dtype=np.float64)) * GSD_M**2)
+        return self.compressed_truth_m3 + np.array(out)
 
 
 KINDS = ("building", "shed", "dome", "tower", "gallery", "ground_conveyor", "rail", "machine", "boom", "truck")
@@ -366,13 +382,14 @@ def make_yard(seed: int, n_dates: int | None = None) -> Yard:
     blur_m = rng.uniform(1.0, 2.2)
     noise_m, corr_m = rng.uniform(0.1, 1.0), rng.uniform(1.0, 5.0)
     compress = rng.uniform(-0.015, 0.0)
-    dsms, truth, stocks, kinds, grounds = [], [], [], [], []
+    dsms, truth, stocks, kinds, grounds, noises = [], [], [], [], [], []
     for t, things in enumerate(per_date):
         pile_h = _block(_render(things, uu, vv, True))
         other_h = _block(_render(things, uu, vv, False))
         h = np.maximum(pile_h, other_h) * (1.0 + compress)
         z = cv2.GaussianBlur((ground_c + h).astype(np.float32), (0, 0), blur_m / GSD_M)
-        z = z + _correlated_noise(rng, z.shape, noise_m, corr_m)
+        noises.append(_correlated_noise(rng, z.shape, noise_m, corr_m))
+        z = z + noises[-1]
         offset_m = np.float32(rng.uniform(-0.3, 0.3))
         z = z + offset_m
         grounds.append((ground_c + offset_m).astype(np.float32))
@@ -389,4 +406,5 @@ def make_yard(seed: int, n_dates: int | None = None) -> Yard:
     meta.update({"azimuth_deg": math.degrees(az), "blur_m": blur_m, "noise_m": noise_m, "corr_m": corr_m,
                  "compress_pct": 100 * compress})  # fmt: skip
     dates = [f"2021-{1 + t // 28:02d}-{1 + t % 28:02d}" for t in range(0, 7 * n_dates, 7)][:n_dates]
-    return Yard(seed, dates, np.stack(dsms), np.array(truth), aoi, meta, np.stack(stocks), np.stack(kinds), np.stack(grounds))
+    return Yard(seed, dates, np.stack(dsms), np.array(truth), aoi, meta, np.stack(stocks), np.stack(kinds),
+                np.stack(grounds), np.stack(noises))
