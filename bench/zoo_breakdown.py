@@ -12,6 +12,10 @@ split, with the zoo's truth (``stock_m``: true stock heights), into
 (:func:`stockvol.volume.uncertainty_terms`); ``--sigma`` compares each with the error it stands for:
 ``dtm`` for ``s_dtm``, ``measure - dtm`` for ``s_rand`` and ``s_stereo`` together, and the classification
 error of the candidates of class uncertain (``class_unc``) for ``s_class``.
+Two parts of ``measure`` are named (the zoo's drawing: ``noise_m``, ``ground_m`` and the stock blurred as the
+DSM is): ``noise``, the drawn noise summed over those piles' cells, and ``objects``, the heights of other objects
+(a boom over a pile, a rail in its lane, a machine's blurred skirt) left in them, each attributed to the
+nearest object within 12 m in the per-kind summary (``objects:boom`` ...).
 ``oracle`` is the error had exactly the stock candidates been counted, with the same measurement:
 the floor that a better classification alone can reach; ``oracle_nc`` is that floor without the height
 compression the zoo draws for the stereo (0-1.5 %), which the volume stage cannot know.
@@ -29,7 +33,9 @@ from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+import cv2  # noqa: E402
 import numpy as np  # noqa: E402
+import scipy.ndimage as ndi  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from yard_zoo import GSD_M, KINDS, SIZE_PX, make_yard, seeds_of  # noqa: E402
@@ -87,11 +93,26 @@ def breakdown(seed: int, params: SeriesParams) -> list[dict[str, float]]:
         inside = float(truth_o[1:].sum()) * cell
         on = stock_pile[owner] & (v.labels > 0)
         dtm = -float(np.sum(np.where(on, v.dtm - yard.ground_m[t], 0.0), dtype=np.float64)) * cell
+        # the counted stock piles' heights that are neither the blurred stock nor the noise: other objects
+        blur_px = float(yard.meta["blur_m"]) / GSD_M
+        c = float(yard.meta["compress_pct"]) / 100.0
+        blurred = cv2.GaussianBlur((yard.stock_m[t] * (1.0 + c)).astype(np.float32), (0, 0), blur_px)
+        valid = np.isfinite(yard.dsms[t])
+        on_v = on & valid
+        noise = float(np.sum(yard.noise_m[t][on_v], dtype=np.float64)) * cell
+        objects_h = np.where(on_v, yard.dsms[t] - yard.noise_m[t] - yard.ground_m[t] - blurred, 0.0)
+        dist, (ir, ic) = ndi.distance_transform_edt(kind < 0, return_indices=True)
+        nearest = np.where(dist <= 12.0 / GSD_M, kind[ir, ic], -1)
+        for k_i, name in enumerate(KINDS):
+            val = float(np.sum(objects_h[on_v & (nearest == k_i)], dtype=np.float64)) * cell
+            if val != 0.0:
+                by["objects:" + name] = by.get("objects:" + name, 0.0) + 100 * val / truth
         outside = truth - inside
         terms = v.sigma_terms
         out.append({"seed": seed, "t": t, "err": 100 * (v.volume_m3 - truth) / truth,
                     "missed": -100 * missed / truth, "outside": -100 * outside / truth,
                     "false": 100 * false / truth, "measure": 100 * measure / truth, "dtm": 100 * dtm / truth,
+                    "noise": 100 * noise / truth, "objects": 100 * float(np.sum(objects_h, dtype=np.float64)) * cell / truth,
                     "oracle": 100 * (oracle - truth) / truth, "oracle_nc": 100 * (oracle / float(yard.compressed_truth_m3[t]) - 1),
                     "class_unc": 100 * class_unc / truth, "sigma": 100 * terms.total_m3 / truth,
                     **{"s_" + k[:-3]: 100 * val / truth for k, val in terms._asdict().items()}, "truth": truth,
@@ -122,7 +143,7 @@ def main() -> None:
     ap.add_argument("--json", type=Path, help="also write every date's terms and its uncertain candidates here")
     args = ap.parse_args()
     rows = []
-    keys = ("err", "missed", "outside", "false", "measure", "dtm", "oracle", "oracle_nc")
+    keys = ("err", "missed", "outside", "false", "measure", "dtm", "noise", "objects", "oracle", "oracle_nc")
     print("yard date " + " ".join(f"{k:>8s}" for k in keys) + "  flags")
     for seed in seeds_of(args.seeds, args.n):
         for r in breakdown(seed, SeriesParams(dtm_method=args.dtm)):
@@ -140,7 +161,8 @@ def main() -> None:
     for r in rows:
         for key, val in r["by"].items():
             tot.setdefault(key, []).append(val)
-    print("classification errors by kind / class (dates, sum over dates / number of dates, % of the truth):")
+    print("classification errors by kind / class, and other objects' heights in the counted stock piles by the "
+          "nearest object (dates, sum over dates / number of dates, % of the truth):")
     for key, vals in sorted(tot.items(), key=lambda kv: -abs(sum(kv[1]))):
         print(f"  {key:28s} {len(vals):4d} dates  {sum(vals) / len(rows):+7.2f}")
 
