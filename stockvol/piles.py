@@ -41,7 +41,8 @@ spread of the band's gradients and the number of independent cells in it.
 Then the series votes (:func:`vouch`): a component that this date rejects or doubts but that a
 neighbouring date counted as a ``pile`` over the same footprint, with heights that did not measurably
 change, is a ``pile`` here too; one counted there in doubt is counted here in doubt when this date doubts it,
-or when this date rejects it and every neighbouring date counted it (:func:`stockvol.volume.measure_volume`).
+or when this date rejects it (or its pairs' disagreement left it out) and every neighbouring date counted it
+(:func:`stockvol.volume.measure_volume`).
 """
 
 from __future__ import annotations

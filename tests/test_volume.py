@@ -805,6 +805,42 @@ def test_an_unchanged_heap_in_doubt_whose_pairs_disagree_like_a_roofs_is_left_ou
     assert all(c.counted for c in off.candidates)
 
 
+def test_a_heap_left_out_by_its_pairs_is_outvoted_only_when_it_is_the_odd_date_out() -> None:
+    """The unchanged mound whose pairs disagree 3 x as much as the changing cone's is left out on this date.
+    Counted (in doubt) with the same heights on every neighbouring date, this date's verdict is the odd one
+    out: counted in doubt, the neighbours and this date's own reason named.  Counted on one neighbour of two,
+    or with other heights there, it stays out (the held-out rendered yard 1022: a 7.3 m stock heap counted
+    on its neighbours, left out on 3 of 6 dates by 1.8 x)."""
+    from stockvol.volume import Neighbour
+
+    yy, xx = np.mgrid[0:120, 0:220] + 0.5
+    cone = np.clip(np.tan(np.radians(36)) * (16 - np.hypot(yy - 60, xx - 50)), 0, None)
+    mound = np.clip(np.tan(np.radians(36)) * (14 - np.hypot(yy - 60, xx - 160)), 0, 4.0)
+    dsm = ndimage.gaussian_filter(np.maximum(cone, mound), 1.6)
+    dsm += ndimage.gaussian_filter(np.random.default_rng(3).normal(0.0, 0.3, dsm.shape), 1.0)
+    ground = np.zeros(dsm.shape)
+    changed = np.hypot(yy - 60, xx - 50) < 20
+    near_mound = np.hypot(yy - 60, xx - 160) < 18
+    roof_like = np.where(near_mound, 0.8, 0.25).astype(np.float32)
+    none = np.zeros(dsm.shape, bool)
+
+    def mound_of(*nbs: tuple[np.ndarray, float]) -> tuple[bool, str, str]:
+        neighbours = tuple(Neighbour(f"2020-0{2 * i + 1}-01", none, dsm + dz, counted=cells)
+                           for i, (cells, dz) in enumerate(nbs))  # fmt: skip
+        vol = measure_volume(dsm, ground, changed, 1.0, pair_std_m=roof_like, neighbours=neighbours)
+        c = min(vol.candidates, key=lambda c: math.hypot(c.centroid_x_m - 160, c.centroid_y_m + 60))
+        return c.counted, c.cls, c.reason
+
+    alone = mound_of()
+    assert not alone[0] and "pairs disagree 3.2 x" in alone[2], alone
+    counted, cls, why = mound_of((near_mound, 0.0), (near_mound, 0.0))
+    assert counted and cls == "uncertain", why
+    assert "2020-01-01" in why and "2020-03-01" in why and "pairs disagree 3.2 x" in why, why
+    assert mound_of((near_mound, 0.0))[0]  # the only neighbour (a series' end)
+    assert not mound_of((near_mound, 0.0), (none, 0.0))[0]  # one of two: this date's verdict stands
+    assert not mound_of((near_mound, 2.0), (near_mound, 2.0))[0]  # other heights there: not the same object
+
+
 def test_the_band_heights_no_candidate_holds_are_reported(caplog) -> None:
     """A 10 m cone with a 20 m high, 4 m wide boom standing on its edge: the boom is cut out as machinery with
     the end of the cone under it, which no candidate holds.  That band volume is reported (the date's summary,

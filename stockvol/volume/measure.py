@@ -344,11 +344,11 @@ def _candidates(lab: NDArrayi, n: int, shape_h: NDArrayf, heights: NDArrayf, sur
             elif by:  # the same heights, a clear pile there and a clear rejection here: in doubt, not dropped
                 cls[k], counted[k] = UNCERTAIN, True
                 reason[k] = f"a pile on {', '.join(by)} with the same heights, but here: {reason[k]}"
-            elif cls[k] != MACHINERY and not counted[k] and not vetoed[k]:
+            elif cls[k] != MACHINERY and not counted[k]:
                 by = _vouched(lab[win] == k, heights[win], neighbours, noise_m, confident=False, window=win)
-                # counted there, in doubt, with the same heights: not dropped here on a doubt; a clear rejection
-                # here only when every neighbour counted it (this date's verdict is the odd one out)
-                if by and (cls[k] == UNCERTAIN or len(by) == len(neighbours)):
+                # counted there, in doubt, with the same heights: not dropped here on a doubt; a clear rejection,
+                # or this date's pairs' disagreement, only when every neighbour counted it (the odd one out)
+                if by and ((cls[k] == UNCERTAIN and not vetoed[k]) or len(by) == len(neighbours)):
                     cls[k], counted[k] = UNCERTAIN, True
                     reason[k] = f"counted on {', '.join(by)} with the same heights; here: {reason[k]}"
         out.append(Candidate(k, cls[k], bool(counted[k]), reason[k], float(vol[k]), float(area[k]),
