@@ -772,17 +772,24 @@ def test_change_must_exceed_the_dates_own_pair_disagreement() -> None:
     assert plain[75:95, 75:95].all() and paired[75:95, 75:95].all()
 
 
+def _cone_and_mound() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(dsm, yy, xx)``: a 10 m cone at column 50 and an unchanged 4 m mound at column 160, blurred by 1.6 m,
+    with 0.3 m of noise correlated over 1 m (the pairs' agreement tests)."""
+    yy, xx = np.mgrid[0:120, 0:220] + 0.5
+    cone = np.clip(np.tan(np.radians(36)) * (16 - np.hypot(yy - 60, xx - 50)), 0, None)
+    mound = np.clip(np.tan(np.radians(36)) * (14 - np.hypot(yy - 60, xx - 160)), 0, 4.0)
+    dsm = ndimage.gaussian_filter(np.maximum(cone, mound), 1.6)
+    dsm += ndimage.gaussian_filter(np.random.default_rng(3).normal(0.0, 0.3, dsm.shape), 1.0)
+    return dsm, yy, xx
+
+
 def test_an_unchanged_heap_in_doubt_whose_pairs_disagree_like_a_roofs_is_left_out() -> None:
     """A changing 10 m cone whose pairs agree to 0.25 m and, beside it, an unchanged 4 m mound that its
     shape cannot tell from a blurred roof (counted in doubt).  Where the mound's pairs disagree 3 x as
     much as on the changing cone (a textureless roof) it is left out, in doubt, with the reason; where
     they agree like the cone's, or disagree more by less than the DSM's height noise, it stays counted;
     with no pair std, or no changing pile to compare with, nothing changes."""
-    yy, xx = np.mgrid[0:120, 0:220] + 0.5
-    cone = np.clip(np.tan(np.radians(36)) * (16 - np.hypot(yy - 60, xx - 50)), 0, None)
-    mound = np.clip(np.tan(np.radians(36)) * (14 - np.hypot(yy - 60, xx - 160)), 0, 4.0)
-    dsm = ndimage.gaussian_filter(np.maximum(cone, mound), 1.6)
-    dsm += ndimage.gaussian_filter(np.random.default_rng(3).normal(0.0, 0.3, dsm.shape), 1.0)
+    dsm, yy, xx = _cone_and_mound()
     ground = np.zeros(dsm.shape)
     changed = np.hypot(yy - 60, xx - 50) < 20  # only the cone moved over the series
     near_mound = np.hypot(yy - 60, xx - 160) < 18
@@ -813,11 +820,7 @@ def test_a_heap_left_out_by_its_pairs_is_outvoted_only_when_it_is_the_odd_date_o
     on its neighbours, left out on 3 of 6 dates by 1.8 x)."""
     from stockvol.volume import Neighbour
 
-    yy, xx = np.mgrid[0:120, 0:220] + 0.5
-    cone = np.clip(np.tan(np.radians(36)) * (16 - np.hypot(yy - 60, xx - 50)), 0, None)
-    mound = np.clip(np.tan(np.radians(36)) * (14 - np.hypot(yy - 60, xx - 160)), 0, 4.0)
-    dsm = ndimage.gaussian_filter(np.maximum(cone, mound), 1.6)
-    dsm += ndimage.gaussian_filter(np.random.default_rng(3).normal(0.0, 0.3, dsm.shape), 1.0)
+    dsm, yy, xx = _cone_and_mound()
     ground = np.zeros(dsm.shape)
     changed = np.hypot(yy - 60, xx - 50) < 20
     near_mound = np.hypot(yy - 60, xx - 160) < 18
