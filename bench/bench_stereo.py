@@ -202,10 +202,8 @@ def fidelity(dsm_m: NDArrayf, truth_m: NDArrayf, ground_m: NDArrayf, piles: NDAr
         both = sel | flat
         k = float(np.linalg.lstsq(np.c_[np.ones(both.sum()), h[both]], dh[both], rcond=None)[0][1])
         k_robust = robust_line(h[both], dh[both])[1]
-    vol_err = None
-    if stock is not None and np.any(stock & np.isfinite(dsm_m)):
-        on = stock & np.isfinite(dsm_m)
-        vol_err = float(np.sum(dsm_m[on] - ground_m[on]) / np.sum(h[on]) - 1.0)
+    on = None if stock is None else stock & np.isfinite(dsm_m)
+    vol_err = float(np.sum(dsm_m[on] - ground_m[on]) / np.sum(h[on]) - 1.0) if on is not None and on.any() else None
     fd = dh[flat]
     errs = []
     for m in cones:

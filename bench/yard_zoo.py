@@ -42,12 +42,13 @@ def run_yard(seed: int) -> list[dict[str, object]]:
     yard = make_yard(seed)
     res = volume_series(yard.dsms, yard.dates, GSD_M, (0.0, SIZE_PX * GSD_M), aoi=yard.aoi, workers=2)
     out = []
+    floor_m3, compressed_m3 = yard.floor_m3, yard.compressed_truth_m3  # each a pass over the whole stack
     for t, row in enumerate(res.rows):
         truth = float(yard.truth_m3[t])
         err = 100.0 * (row.volume_m3 - truth) / truth
-        err_nc = 100.0 * (row.volume_m3 / float(yard.compressed_truth_m3[t]) - 1.0)
-        floor = 100.0 * (float(yard.floor_m3[t]) / truth - 1.0)
-        noise_floor = 100.0 * (float(yard.floor_m3[t]) / float(yard.compressed_truth_m3[t]) - 1.0)
+        err_nc = 100.0 * (row.volume_m3 / float(compressed_m3[t]) - 1.0)
+        floor = 100.0 * (float(floor_m3[t]) / truth - 1.0)
+        noise_floor = 100.0 * (float(floor_m3[t]) / float(compressed_m3[t]) - 1.0)
         out.append({"seed": seed, "date": row.date, "truth": truth, "vol": row.volume_m3, "err_pct": err,
                     "err_nc_pct": err_nc,
                     "floor_pct": floor, "noise_floor_pct": noise_floor,
