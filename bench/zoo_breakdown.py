@@ -14,7 +14,8 @@ split, with the zoo's truth (``stock_m``: true stock heights), into
 error of the candidates of class uncertain (``class_unc``) for ``s_class``.
 Two parts of ``measure`` are named (the zoo's drawing: ``noise_m``, ``ground_m`` and the stock blurred as the
 DSM is): ``noise``, the drawn noise summed over those piles' cells, and ``objects``, the heights of other objects
-(a boom over a pile, a rail in its lane, a machine's blurred skirt) left in them, each attributed to the
+(a boom over a pile, a rail in its lane, a machine's blurred skirt) left in them by the pipeline (its heights
+there, DTM added back, so what it cut out as machinery and interpolated is not counted), each attributed to the
 nearest object within 12 m in the per-kind summary (``objects:boom`` ...).
 ``oracle`` is the error had exactly the stock candidates been counted, with the same measurement:
 the floor that a better classification alone can reach; ``oracle_nc`` is that floor without the height
@@ -93,14 +94,15 @@ def breakdown(seed: int, params: SeriesParams) -> list[dict[str, float]]:
         inside = float(truth_o[1:].sum()) * cell
         on = stock_pile[owner] & (v.labels > 0)
         dtm = -float(np.sum(np.where(on, v.dtm - yard.ground_m[t], 0.0), dtype=np.float64)) * cell
-        # the counted stock piles' heights that are neither the blurred stock nor the noise: other objects
+        # the counted stock piles' heights that are neither the blurred stock nor the noise: other objects,
+        # as the pipeline left them (its heights, DTM added back: machinery it cut out and interpolated is not here)
         blur_px = float(yard.meta["blur_m"]) / GSD_M
         c = float(yard.meta["compress_pct"]) / 100.0
         blurred = cv2.GaussianBlur((yard.stock_m[t] * (1.0 + c)).astype(np.float32), (0, 0), blur_px)
         valid = np.isfinite(yard.dsms[t])
         on_v = on & valid
         noise = float(np.sum(yard.noise_m[t][on_v], dtype=np.float64)) * cell
-        objects_h = np.where(on_v, yard.dsms[t] - yard.noise_m[t] - yard.ground_m[t] - blurred, 0.0)
+        objects_h = np.where(on_v, v.ndsm + v.dtm - yard.noise_m[t] - yard.ground_m[t] - blurred, 0.0)
         dist, (ir, ic) = ndi.distance_transform_edt(kind < 0, return_indices=True)
         nearest = np.where(dist <= 12.0 / GSD_M, kind[ir, ic], -1)
         for k_i, name in enumerate(KINDS):
