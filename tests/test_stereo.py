@@ -403,6 +403,22 @@ def test_census_sgm_recovers_a_shift_through_a_radiometric_change():
     assert np.median(np.abs(d[core][sel] - 7.0)) < 0.1
 
 
+def test_census_sgm_matches_nothing_where_the_left_window_holds_no_intensity_difference():
+    """A saturated (constant) patch has no census information: the aggregation alone would give it the disparity
+    carried in from its borders.  It is left unmatched; the textured image around it keeps its match."""
+    from stockvol.stereo.census import census_sgm
+
+    rng = np.random.default_rng(2)
+    base = cv2.GaussianBlur((rng.random((100, 180)) * 255).astype(np.float32), (0, 0), 1.0) + rng.normal(0, 2, (100, 180))
+    base[30:70, 80:140] = 255.0  # saturated in both views
+    right = np.roll(base, -7, axis=1).astype(np.float32)
+    valid = np.ones(base.shape, bool)
+    d = census_sgm(base.astype(np.float32), right, valid, valid, 32)
+    assert not np.isfinite(d[34:66, 84:136]).any()
+    core = np.isfinite(d[10:-10, 40:70])
+    assert core.mean() > 0.95 and np.median(np.abs(d[10:-10, 40:70][core] - 7.0)) < 0.1
+
+
 def test_census_cost_volume_counts_differing_bits():
     from stockvol.stereo.census import census_cost_volume, census_transform
 

@@ -18,9 +18,11 @@ from __future__ import annotations
 
 import logging
 
+import cv2
 import numpy as np
 
 from stockvol._typing import NDArrayb, NDArrayf, NDArrayi
+from stockvol.stereo.matching import image_noise_std
 from stockvol.stereo.sgm_kernels import aggregate_paths, hamming_volume, valid_median, winners
 
 log = logging.getLogger(__name__)
@@ -165,7 +167,14 @@ def census_sgm(
     back = d_r[np.arange(rows)[:, None], jr]
     matched = np.take_along_axis(cost, d_int[..., None], 2)[..., 0] != _CAPPED_COST
     unique = best.astype(np.float32) * np.float32(1.0 + uniqueness_pct / 100.0) < second.astype(np.float32)
-    ok = unique & inner_l & ok_l & matched & (np.abs(d_l - back) <= lr_max_diff_px)
+    # a window whose intensities differ by less than the image's noise (a saturated or constant patch) carries no
+    # census information: its winner is only what the aggregation carried in from the borders and invalid pixels
+    # (the floor: float32 resampling's rounding on a constant image)
+    k = np.ones((2 * census_radius_px + 1,) * 2, np.uint8)
+    left32 = np.asarray(left, np.float32)
+    floor = 1e-6 * (float(np.max(np.abs(left32[valid_left]))) + 1.0) if valid_left.any() else 0.0
+    textured = cv2.dilate(left32, k) - cv2.erode(left32, k) > max(image_noise_std(left32, valid_left), floor)
+    ok = unique & inner_l & ok_l & matched & textured & (np.abs(d_l - back) <= lr_max_diff_px)
     log.debug("census SGM %d x %d x %d: %.1f %% matched", rows, cols, num, 100.0 * ok.mean())
     disp = np.where(ok, d_l, np.nan).astype(np.float32)
     return valid_median(disp, int(median_px) // 2) if median_px > 1 else disp
