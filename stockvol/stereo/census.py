@@ -153,7 +153,9 @@ def census_sgm(
     :param median_px: > 1: the kept disparities are replaced by the median of the kept ones in their
         ``median_px`` square window (:func:`~stockvol.stereo.sgm_kernels.valid_median`; CARS's and
         pandora's filter after SGM), pixels.
-    :returns: float32 ``(rows, cols)`` disparities (V-fit sub-pixel), NaN where rejected.
+    :returns: float32 ``(rows, cols)`` disparities (V-fit sub-pixel), NaN where rejected: not unique, not
+        left-right consistent, or a left window whose intensities differ by less than the image's noise
+        (:func:`~stockvol.stereo.matching.image_noise_std`).
     """
     codes_l, ok_l = census_transform(left, valid_left, census_radius_px)
     codes_r, ok_r = census_transform(right, valid_right, census_radius_px)
