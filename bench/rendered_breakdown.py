@@ -40,11 +40,10 @@ sys.path.append(str(BENCH))  # after tests/: bench/yard_zoo.py is the runner of 
 import volume_on_run  # noqa: E402
 from bench_stereo import truth_on_grid  # noqa: E402
 from yard_zoo import TurnedThing, seeds_of, yard_objects  # noqa: E402
-from zoo_rendered import AOI_SIDE_M  # noqa: E402
+from zoo_rendered import zoo_config  # noqa: E402
 
 from stockvol.align import align_dsm, apply_shift_xy  # noqa: E402
-from stockvol.simulate import load_config, plan_site  # noqa: E402
-from stockvol.simulate.config import config_from_dict  # noqa: E402
+from stockvol.simulate import plan_site  # noqa: E402
 from stockvol.simulate.world import COAL  # noqa: E402
 
 KEYS = ("err", "stereo", "dtm", "false", "missed", "rest")
@@ -52,12 +51,7 @@ KEYS = ("err", "stereo", "dtm", "false", "missed", "rest")
 
 def layout_center(seed: int, n_dates: int, preset: str = "small") -> tuple[float, float]:
     """The centre about which ``zoo_rendered.rendered_site`` turned the yard (the preset's layout, resized)."""
-    cfg_d = load_config(preset).to_dict()
-    cfg_d["name"] = f"zoo{seed}"
-    cfg_d["site"].update(width_m=AOI_SIDE_M, height_m=AOI_SIDE_M)
-    cfg_d["sensor"].update(height_px=1000)
-    cfg_d["schedule"].update(n_dates=n_dates)
-    return plan_site(config_from_dict(cfg_d, source=f"zoo yard {seed}")).layout.center
+    return plan_site(zoo_config(seed, n_dates, preset)).layout.center
 
 
 def breakdown(seed: int, outdir: Path) -> list[dict[str, float | str]]:

@@ -36,7 +36,7 @@ from yard_zoo import TurnedThing, seeds_of, yard_objects  # noqa: E402
 from stockvol import io  # noqa: E402
 from stockvol.demo import snakemake_command  # noqa: E402
 from stockvol.simulate import load_config, plan_site, run_simulation  # noqa: E402
-from stockvol.simulate.config import config_from_dict  # noqa: E402
+from stockvol.simulate.config import SimConfig, config_from_dict  # noqa: E402
 from stockvol.simulate.world import BALLAST, COAL, CONCRETE, MACHINE, ROOF, DateState  # noqa: E402
 
 log = logging.getLogger("zoo_rendered")
@@ -46,15 +46,20 @@ MATERIAL = {"building": ROOF, "shed": ROOF, "dome": ROOF, "tower": ROOF, "galler
 AOI_SIDE_M = 500.0  # holds the zoo's 400 x 300 m yard at any orientation (its diagonal is 500 m)
 
 
-def rendered_site(seed: int, site_dir: Path, preset: str = "small") -> list[tuple[str, float]]:
-    """Simulate yard ``seed`` into ``site_dir``; ``[(date, true volume m3), ...]``."""
-    _, az, per_date, _ = yard_objects(seed)
+def zoo_config(seed: int, n_dates: int, preset: str = "small") -> SimConfig:
+    """The simulator config of zoo yard ``seed``: the ``preset``'s pass over a square AOI that holds the yard."""
     cfg_d = load_config(preset).to_dict()
     cfg_d["name"] = f"zoo{seed}"
     cfg_d["site"].update(width_m=AOI_SIDE_M, height_m=AOI_SIDE_M)
     cfg_d["sensor"].update(height_px=1000)  # the preset's 600 px rows cover 430 m: too short for a 500 m AOI
-    cfg_d["schedule"].update(n_dates=len(per_date))
-    cfg = config_from_dict(cfg_d, source=f"zoo yard {seed}")
+    cfg_d["schedule"].update(n_dates=n_dates)
+    return config_from_dict(cfg_d, source=f"zoo yard {seed}")
+
+
+def rendered_site(seed: int, site_dir: Path, preset: str = "small") -> list[tuple[str, float]]:
+    """Simulate yard ``seed`` into ``site_dir``; ``[(date, true volume m3), ...]``."""
+    _, az, per_date, _ = yard_objects(seed)
+    cfg = zoo_config(seed, len(per_date), preset)
     plan = plan_site(cfg)
     cx, cy = plan.layout.center
     states = []

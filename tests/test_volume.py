@@ -773,14 +773,15 @@ def test_change_must_exceed_the_dates_own_pair_disagreement() -> None:
 
 
 def _cone_and_mound() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(dsm, yy, xx)``: a 10 m cone at column 50 and an unchanged 4 m mound at column 160, blurred by 1.6 m,
-    with 0.3 m of noise correlated over 1 m (the pairs' agreement tests)."""
+    """``(dsm, changed, near_mound)``: a 10 m cone at column 50 and an unchanged 4 m mound at column 160, blurred
+    by 1.6 m, with 0.3 m of noise correlated over 1 m (the pairs' agreement tests); the cone's cells (the only
+    ones that moved over the series) and the mound's."""
     yy, xx = np.mgrid[0:120, 0:220] + 0.5
     cone = np.clip(np.tan(np.radians(36)) * (16 - np.hypot(yy - 60, xx - 50)), 0, None)
     mound = np.clip(np.tan(np.radians(36)) * (14 - np.hypot(yy - 60, xx - 160)), 0, 4.0)
     dsm = ndimage.gaussian_filter(np.maximum(cone, mound), 1.6)
     dsm += ndimage.gaussian_filter(np.random.default_rng(3).normal(0.0, 0.3, dsm.shape), 1.0)
-    return dsm, yy, xx
+    return dsm, np.hypot(yy - 60, xx - 50) < 20, np.hypot(yy - 60, xx - 160) < 18
 
 
 def test_an_unchanged_heap_in_doubt_whose_pairs_disagree_like_a_roofs_is_left_out() -> None:
@@ -789,10 +790,8 @@ def test_an_unchanged_heap_in_doubt_whose_pairs_disagree_like_a_roofs_is_left_ou
     much as on the changing cone (a textureless roof) it is left out, in doubt, with the reason; where
     they agree like the cone's, or disagree more by less than the DSM's height noise, it stays counted;
     with no pair std, or no changing pile to compare with, nothing changes."""
-    dsm, yy, xx = _cone_and_mound()
+    dsm, changed, near_mound = _cone_and_mound()
     ground = np.zeros(dsm.shape)
-    changed = np.hypot(yy - 60, xx - 50) < 20  # only the cone moved over the series
-    near_mound = np.hypot(yy - 60, xx - 160) < 18
 
     def mound_of(pair_std: np.ndarray | None, mask: np.ndarray = changed) -> tuple[bool, str]:
         vol = measure_volume(dsm, ground, mask, 1.0, pair_std_m=pair_std)
@@ -820,10 +819,8 @@ def test_a_heap_left_out_by_its_pairs_is_outvoted_only_when_it_is_the_odd_date_o
     on its neighbours, left out on 3 of 6 dates by 1.8 x)."""
     from stockvol.volume import Neighbour
 
-    dsm, yy, xx = _cone_and_mound()
+    dsm, changed, near_mound = _cone_and_mound()
     ground = np.zeros(dsm.shape)
-    changed = np.hypot(yy - 60, xx - 50) < 20
-    near_mound = np.hypot(yy - 60, xx - 160) < 18
     roof_like = np.where(near_mound, 0.8, 0.25).astype(np.float32)
     none = np.zeros(dsm.shape, bool)
 

@@ -174,7 +174,7 @@ def census_sgm(
     # (the floor: float32 resampling's rounding on a constant image)
     k = np.ones((2 * census_radius_px + 1,) * 2, np.uint8)
     left32 = np.asarray(left, np.float32)
-    floor = 1e-6 * (float(np.max(np.abs(left32[valid_left]))) + 1.0) if valid_left.any() else 0.0
+    floor = 1e-6 * (float(np.max(np.abs(left32), where=valid_left, initial=0.0)) + 1.0)
     textured = cv2.dilate(left32, k) - cv2.erode(left32, k) > max(image_noise_std(left32, valid_left), floor)
     ok = unique & inner_l & ok_l & matched & textured & (np.abs(d_l - back) <= lr_max_diff_px)
     log.debug("census SGM %d x %d x %d: %.1f %% matched", rows, cols, num, 100.0 * ok.mean())
